@@ -1,0 +1,301 @@
+"""Session directories (DESIGN section 6): `meta.toml`, `audio.wav`, `truth.csv`.
+
+A session is a directory that any audio tool can open. This module reads and
+writes them; `sim_harness.session` re-exports it for the simulator. Every
+failure to read raises `SessionError` whose message names the file and the
+problem.
+
+Glossary: M microphones, N samples, K truth rows.
+"""
+
+from __future__ import annotations
+
+import csv
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import soundfile as sf
+import tomli_w
+
+from adapters.types import ArrayGeometry
+
+META_FILE = "meta.toml"
+AUDIO_FILE = "audio.wav"
+TRUTH_FILE = "truth.csv"
+SAMPLE_FORMATS = {"int16": "PCM_16", "float32": "FLOAT", "int32": "PCM_32"}
+TRUTH_HEADER = ["t", "x", "y", "z", "present"]
+
+
+class SessionError(Exception):
+    """A session directory is missing a part or a part is malformed."""
+
+
+@dataclass(frozen=True)
+class Site:
+    """Where the array stands: WGS84 lat/lon (deg), altitude AMSL (m) of the array origin,
+    and yaw_deg, the compass bearing (deg clockwise from true north) of the array frame's +y axis
+    (0 = the array frame is ENU). gcs_plugin.geo converts with exactly this convention."""
+
+    name: str
+    lat: float
+    lon: float
+    alt_amsl: float
+    yaw_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Ground truth of a session.
+
+    Attributes:
+        t: (K,) float64 seconds since stream start (sample index / fs).
+        pos: (K, 3) float64 ENU metres in the array frame.
+        present: (K,) bool, whether the drone is there (audible) at t.
+    """
+
+    t: np.ndarray
+    pos: np.ndarray
+    present: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.t.ndim != 1 or self.pos.shape != (self.t.shape[0], 3):
+            raise ValueError(f"truth shapes disagree: t {self.t.shape}, pos {self.pos.shape}")
+        if self.present.shape != self.t.shape:
+            raise ValueError(f"truth present shape {self.present.shape} != t {self.t.shape}")
+
+    def position_at(self, t: np.ndarray | float) -> np.ndarray:
+        """Linearly interpolated truth position(s): (3,) for a scalar t, (T, 3) for (T,)."""
+        tt = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        out = np.stack([np.interp(tt, self.t, self.pos[:, a]) for a in range(3)], axis=-1)
+        return out[0] if np.ndim(t) == 0 else out
+
+    def present_at(self, t: np.ndarray | float) -> np.ndarray:
+        """Nearest-row presence flag(s) at t."""
+        tt = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        idx = np.clip(np.searchsorted(self.t, tt), 0, len(self.t) - 1)
+        prev = np.clip(idx - 1, 0, len(self.t) - 1)
+        pick = np.where(np.abs(self.t[prev] - tt) < np.abs(self.t[idx] - tt), prev, idx)
+        out = self.present[pick]
+        return out[0] if np.ndim(t) == 0 else out
+
+
+@dataclass(frozen=True)
+class Session:
+    """An in-memory session.
+
+    Attributes:
+        geometry: the array (positions, fs, id).
+        audio: (M, N) float32 in digital full-scale units (1.0 = full scale).
+        sample_format: "int16", "float32" or "int32" (how audio.wav stores it).
+        full_scale_pa: pascals at digital full scale.
+        site: the array's site.
+        scene: the [scene] table (name, drone, trajectory, seed, ...).
+        truth: ground truth, or None for a real recording without it.
+        extra: any other top-level tables of meta.toml (kept on round trips).
+    """
+
+    geometry: ArrayGeometry
+    audio: np.ndarray
+    sample_format: str
+    full_scale_pa: float
+    site: Site
+    scene: dict[str, Any] = field(default_factory=dict)
+    truth: Truth | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def fs(self) -> int:
+        return self.geometry.fs
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.audio.shape[1]) / self.fs
+
+
+def write_session(session: Session, out_dir: str | Path) -> Path:
+    """Write `session` into directory `out_dir` (created). Returns the directory path.
+
+    Raises SessionError if the sample format is unknown or audio clips.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if session.sample_format not in SAMPLE_FORMATS:
+        raise SessionError(
+            f"{out / META_FILE}: sample_format {session.sample_format!r} not one of "
+            f"{sorted(SAMPLE_FORMATS)}"
+        )
+    audio = np.asarray(session.audio, dtype=np.float32)
+    if audio.ndim != 2 or audio.shape[0] != session.geometry.n_mics:
+        raise SessionError(
+            f"audio must be (M={session.geometry.n_mics}, N), got {audio.shape}"
+        )
+    meta: dict[str, Any] = dict(session.extra)
+    meta["array"] = {
+        "id": session.geometry.array_id,
+        "fs": session.geometry.fs,
+        "sample_format": session.sample_format,
+        "mic_positions": session.geometry.mic_positions.tolist(),
+        "full_scale_pa": float(session.full_scale_pa),
+    }
+    meta["site"] = {
+        "name": session.site.name,
+        "lat": float(session.site.lat),
+        "lon": float(session.site.lon),
+        "alt_amsl": float(session.site.alt_amsl),
+        "yaw_deg": float(session.site.yaw_deg),
+    }
+    meta["scene"] = dict(session.scene)
+    (out / META_FILE).write_text(tomli_w.dumps(meta))
+    if session.sample_format == "int16":
+        pcm = np.clip(np.round(audio.T * 32768.0), -32768, 32767).astype(np.int16)
+        sf.write(out / AUDIO_FILE, pcm, session.fs, subtype="PCM_16")
+    elif session.sample_format == "int32":
+        pcm32 = np.clip(np.round(audio.T.astype(np.float64) * 2147483648.0),
+                        -2147483648, 2147483647).astype(np.int32)
+        sf.write(out / AUDIO_FILE, pcm32, session.fs, subtype="PCM_32")
+    else:
+        sf.write(out / AUDIO_FILE, audio.T, session.fs, subtype="FLOAT")
+    if session.truth is not None:
+        with open(out / TRUTH_FILE, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(TRUTH_HEADER)
+            tr = session.truth
+            for k in range(len(tr.t)):
+                w.writerow([f"{tr.t[k]:.6f}", f"{tr.pos[k, 0]:.6f}", f"{tr.pos[k, 1]:.6f}",
+                            f"{tr.pos[k, 2]:.6f}", int(bool(tr.present[k]))])
+    elif (out / TRUTH_FILE).exists():
+        (out / TRUTH_FILE).unlink()
+    return out
+
+
+def _require(table: dict[str, Any], key: str, path: Path, section: str) -> Any:
+    if key not in table:
+        raise SessionError(f"{path}: [{section}] is missing key {key!r}")
+    return table[key]
+
+
+def read_meta(session_dir: str | Path) -> dict[str, Any]:
+    """Parse meta.toml of a session directory; SessionError naming the file on failure."""
+    path = Path(session_dir) / META_FILE
+    if not Path(session_dir).is_dir():
+        raise SessionError(f"{session_dir}: not a session directory (does not exist)")
+    if not path.is_file():
+        raise SessionError(f"{path}: missing (a session needs meta.toml)")
+    try:
+        return tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise SessionError(f"{path}: not valid TOML ({exc})") from exc
+
+
+def read_truth(path: Path) -> Truth:
+    """Read truth.csv (`t,x,y,z[,present]`)."""
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.reader(fh))
+    except OSError as exc:
+        raise SessionError(f"{path}: cannot read ({exc})") from exc
+    if not rows:
+        raise SessionError(f"{path}: empty (expected header t,x,y,z[,present])")
+    header = [h.strip() for h in rows[0]]
+    if header[:4] != ["t", "x", "y", "z"]:
+        raise SessionError(f"{path}: header {header} does not start with t,x,y,z")
+    has_present = len(header) >= 5 and header[4] == "present"
+    try:
+        body = np.array([[float(v) for v in r[: 5 if has_present else 4]] for r in rows[1:] if r],
+                        dtype=np.float64)
+    except (ValueError, IndexError) as exc:
+        raise SessionError(f"{path}: malformed row ({exc})") from exc
+    if body.ndim != 2 or body.shape[0] < 1:
+        raise SessionError(f"{path}: no data rows")
+    if not np.all(np.isfinite(body)):
+        raise SessionError(f"{path}: non-finite values")
+    if np.any(np.diff(body[:, 0]) <= 0):
+        raise SessionError(f"{path}: column t is not strictly increasing")
+    present = body[:, 4] > 0.5 if has_present else np.ones(body.shape[0], dtype=bool)
+    return Truth(t=body[:, 0].copy(), pos=body[:, 1:4].copy(), present=present)
+
+
+def read_session(session_dir: str | Path, *, load_audio: bool = True) -> Session:
+    """Read a session directory.
+
+    Args:
+        session_dir: the directory.
+        load_audio: if False, `audio` is an empty (M, 0) array (metadata and truth only).
+
+    Raises:
+        SessionError: a part is missing or malformed; the message names the file.
+    """
+    d = Path(session_dir)
+    meta = read_meta(d)
+    mpath = d / META_FILE
+    arr = meta.get("array")
+    if not isinstance(arr, dict):
+        raise SessionError(f"{mpath}: missing table [array]")
+    site_t = meta.get("site")
+    if not isinstance(site_t, dict):
+        raise SessionError(f"{mpath}: missing table [site]")
+    try:
+        geometry = ArrayGeometry(
+            mic_positions=np.asarray(_require(arr, "mic_positions", mpath, "array"), dtype=float),
+            fs=int(_require(arr, "fs", mpath, "array")),
+            array_id=str(_require(arr, "id", mpath, "array")),
+        )
+    except (ValueError, TypeError) as exc:
+        raise SessionError(f"{mpath}: [array] invalid ({exc})") from exc
+    sample_format = str(_require(arr, "sample_format", mpath, "array"))
+    if sample_format not in SAMPLE_FORMATS:
+        raise SessionError(
+            f"{mpath}: [array] sample_format {sample_format!r} not one of {sorted(SAMPLE_FORMATS)}"
+        )
+    full_scale_pa = float(_require(arr, "full_scale_pa", mpath, "array"))
+    try:
+        site = Site(
+            name=str(_require(site_t, "name", mpath, "site")),
+            lat=float(_require(site_t, "lat", mpath, "site")),
+            lon=float(_require(site_t, "lon", mpath, "site")),
+            alt_amsl=float(_require(site_t, "alt_amsl", mpath, "site")),
+            yaw_deg=float(site_t.get("yaw_deg", 0.0)),
+        )
+    except (ValueError, TypeError) as exc:
+        raise SessionError(f"{mpath}: [site] invalid ({exc})") from exc
+    apath = d / AUDIO_FILE
+    if not apath.is_file():
+        raise SessionError(f"{apath}: missing (a session needs audio.wav)")
+    try:
+        info = sf.info(str(apath))
+    except RuntimeError as exc:
+        raise SessionError(f"{apath}: not a readable audio file ({exc})") from exc
+    if info.channels != geometry.n_mics:
+        raise SessionError(
+            f"{apath}: has {info.channels} channels, meta.toml lists {geometry.n_mics} mics"
+        )
+    if info.samplerate != geometry.fs:
+        raise SessionError(f"{apath}: sample rate {info.samplerate} Hz, meta.toml says {geometry.fs}")
+    if load_audio:
+        try:
+            data, _ = sf.read(str(apath), dtype="float32", always_2d=True)
+        except RuntimeError as exc:
+            raise SessionError(f"{apath}: cannot decode ({exc})") from exc
+        audio = np.ascontiguousarray(data.T)
+    else:
+        audio = np.zeros((geometry.n_mics, 0), dtype=np.float32)
+    tpath = d / TRUTH_FILE
+    truth = read_truth(tpath) if tpath.exists() else None
+    scene = meta.get("scene", {})
+    extra = {k: v for k, v in meta.items() if k not in ("array", "site", "scene")}
+    return Session(geometry=geometry, audio=audio, sample_format=sample_format,
+                   full_scale_pa=full_scale_pa, site=site, scene=dict(scene), truth=truth,
+                   extra=extra)
+
+
+def read_audio_frames(session_dir: str | Path, start: int, stop: int) -> np.ndarray:
+    """Read frames [start, stop) of audio.wav as (M, n) float32 without loading the whole file."""
+    apath = Path(session_dir) / AUDIO_FILE
+    try:
+        data, _ = sf.read(str(apath), start=start, stop=stop, dtype="float32", always_2d=True)
+    except RuntimeError as exc:
+        raise SessionError(f"{apath}: cannot read frames {start}:{stop} ({exc})") from exc
+    return np.ascontiguousarray(data.T)
