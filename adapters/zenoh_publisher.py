@@ -1,0 +1,193 @@
+"""A mic node on zenoh: audio chunks, a liveliness token and the `info` queryable.
+
+Key expressions (DESIGN section 5), `<site>`/`<array>` from the config:
+
+    cuas/<site>/array/<array>/audio   chunks (adapters.wire payloads)
+    cuas/<site>/array/<array>/info    queryable: geometry + fs + sample format as JSON
+    cuas/<site>/array/<array>/alive   liveliness token while the node runs
+
+`MicNodePublisher.play` plays an (M, N) recording as 20 ms chunks paced on an
+absolute schedule (chunk i leaves at start + (i+1) * chunk / speed, the time
+its last frame would have been captured), so pacing never drifts. A real
+capture loop calls `publish_chunk` for each block it reads.
+
+Glossary: M microphones, N frames of a recording, n frames in a chunk.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from adapters.types import ArrayGeometry, AudioChunk
+from adapters.wire import FORMAT_CODES, encode_chunk
+
+DEFAULT_CHUNK_FRAMES = 960
+
+
+def audio_key(site: str, array_id: str) -> str:
+    """`cuas/<site>/array/<array>/audio`."""
+    return f"cuas/{site}/array/{array_id}/audio"
+
+
+def info_key(site: str, array_id: str) -> str:
+    """`cuas/<site>/array/<array>/info`."""
+    return f"cuas/{site}/array/{array_id}/info"
+
+
+def alive_key(site: str, array_id: str) -> str:
+    """`cuas/<site>/array/<array>/alive`."""
+    return f"cuas/{site}/array/{array_id}/alive"
+
+
+def tracks_key(site: str, track: str) -> str:
+    """`cuas/<site>/tracks/<track>`."""
+    return f"cuas/{site}/tracks/{track}"
+
+
+def check_key_name(kind: str, name: str) -> str:
+    """A site or array name must be one non-empty key-expression chunk (no / * $ ? #)."""
+    if not isinstance(name, str) or not name or any(c in name for c in "/*$?# "):
+        raise ValueError(f"{kind} name {name!r}: expected a non-empty name without / * $ ? # "
+                         "or spaces")
+    return name
+
+
+@dataclass(frozen=True)
+class PlayStats:
+    """What `play` did.
+
+    Attributes:
+        chunks: chunks published.
+        frames: frames published.
+        max_late_s: worst lateness of a chunk against its schedule, s (0 if never late).
+        wall_s: wall time of the play, s.
+    """
+
+    chunks: int
+    frames: int
+    max_late_s: float
+    wall_s: float
+
+
+class MicNodePublisher:
+    """Publishes one array's audio on an open zenoh session.
+
+    Args:
+        session: an open zenoh session (the caller owns and closes it).
+        site: site name (key-expression chunk).
+        geometry: the array; its `array_id` and `fs` go into keys and headers.
+        sample_format: wire sample format, "int16" (default), "float32" or "int32".
+        chunk_frames: frames per chunk (960 = 20 ms at 48 kHz).
+        extra_info: more JSON fields for the `info` reply (e.g. site position).
+    """
+
+    def __init__(self, session: zenoh.Session, site: str, geometry: ArrayGeometry, *,
+                 sample_format: str = "int16", chunk_frames: int = DEFAULT_CHUNK_FRAMES,
+                 extra_info: dict[str, object] | None = None) -> None:
+        if sample_format not in FORMAT_CODES:
+            raise ValueError(f"sample_format {sample_format!r} not one of {sorted(FORMAT_CODES)}")
+        if chunk_frames < 1:
+            raise ValueError(f"chunk_frames must be >= 1, got {chunk_frames}")
+        self.site = check_key_name("site", site)
+        self.geometry = geometry
+        check_key_name("array", geometry.array_id)
+        self.sample_format = sample_format
+        self.chunk_frames = int(chunk_frames)
+        self._info = json.dumps(geometry.to_json_dict() | {
+            "sample_format": sample_format, "chunk_frames": self.chunk_frames,
+        } | dict(extra_info or {}))
+        self._session = session
+        self._pub = session.declare_publisher(audio_key(site, geometry.array_id))
+        self._queryable = session.declare_queryable(info_key(site, geometry.array_id),
+                                                    self._on_query)
+        self._token = session.liveliness().declare_token(alive_key(site, geometry.array_id))
+        self._seq = 0
+        self._closed = False
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        query.reply(info_key(self.site, self.geometry.array_id), self._info)
+
+    def publish_chunk(self, chunk: AudioChunk) -> None:
+        """Encode and put one chunk (seq and first_sample as given)."""
+        self._pub.put(encode_chunk(chunk, self.sample_format))
+
+    def publish_raw(self, payload: bytes) -> None:
+        """Put an already-encoded (or deliberately malformed) payload on the audio key."""
+        self._pub.put(payload)
+
+    def play(self, audio: np.ndarray, *, speed: float = 1.0, loop: bool = False,
+             first_sample: int = 0, stop: threading.Event | None = None,
+             clock: Callable[[], float] = time.monotonic,
+             on_chunk: Callable[[int], None] | None = None) -> PlayStats:
+        """Play `audio` (M, N) float32 as chunks at `speed` x real time.
+
+        Frames keep their absolute index: chunk c covers [first_sample + c*n, ...).
+        With `loop`, the recording repeats and the index keeps counting up.
+        Returns when the audio ends (or `stop` is set).
+
+        Raises:
+            ValueError: audio not (M, N) with M = the geometry's mics, or speed <= 0.
+        """
+        audio = np.asarray(audio, dtype=np.float32)
+        if audio.ndim != 2 or audio.shape[0] != self.geometry.n_mics or audio.shape[1] < 1:
+            raise ValueError(f"audio must be (M={self.geometry.n_mics}, N>=1), got {audio.shape}")
+        if not speed > 0 or not np.isfinite(speed):
+            raise ValueError(f"speed must be a positive finite factor, got {speed!r}")
+        fs = self.geometry.fs
+        n_total = audio.shape[1]
+        t_start = clock()
+        utc_start_ns = time.time_ns()
+        max_late = 0.0
+        c = 0
+        frames = 0
+        pos = 0
+        while stop is None or not stop.is_set():
+            if pos >= n_total:
+                if not loop:
+                    break
+                pos = 0
+            block = audio[:, pos:pos + self.chunk_frames]
+            due = t_start + (frames + block.shape[1]) / fs / speed
+            wait = due - clock()
+            if wait > 0:
+                if stop is not None:
+                    if stop.wait(wait):
+                        break
+                else:
+                    time.sleep(wait)
+            else:
+                max_late = max(max_late, -wait)
+            n_abs = first_sample + frames
+            capture_ns = utc_start_ns + round(frames / fs / speed * 1e9)
+            self.publish_chunk(AudioChunk(self.geometry.array_id, self._seq, n_abs, capture_ns,
+                                          fs, block))
+            self._seq = (self._seq + 1) % (1 << 32)
+            frames += block.shape[1]
+            pos += block.shape[1]
+            c += 1
+            if on_chunk is not None:
+                on_chunk(c)
+        return PlayStats(chunks=c, frames=frames, max_late_s=max_late, wall_s=clock() - t_start)
+
+    def close(self) -> None:
+        """Undeclare the token (peers see the node leave), the queryable and the publisher."""
+        if self._closed:
+            return
+        self._closed = True
+        for ent in (self._token, self._queryable, self._pub):
+            with contextlib.suppress(zenoh.ZError):
+                ent.undeclare()
+
+    def __enter__(self) -> MicNodePublisher:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,275 @@
+"""AACS probe cues (paper eqs. 1-7): Q, D, C_clo and the pairwise TDOAs of a probe.
+
+Glossary of dimension letters:
+    M  microphones            P  pairs (i, j), i < j, lexicographic; P = M(M-1)/2
+    T  triplets (i, j, l)     N  samples of the probe
+    F  rfft bins (nfft//2+1)  L  lags of the feasible window, 2*Lmax+1
+    S  sub-probes: 0 = whole probe, 1 = first half, 2 = second half
+
+Computation (vectorised: one rfft per channel and sub-probe, never per pair):
+
+1. GCC-PHAT, eq. 1: G_ij = IFFT(conj(X_i) X_j / (|X_i X_j| + eps)), zero-padded to
+   nfft >= N + Lmax + 2 so the correlation at the lags we read is linear, not circular.
+   The conjugate sits on X_i (the paper writes X_i X_j*, whose peak is at t_i - t_j), so
+   that G_ij peaks at lag tau_ij = t_j - t_i, the DESIGN convention.
+2. Feasible lags |l| <= ceil(tau_max_ij fs), tau_max_ij = d_ij / c (eq. 2).
+3. Dominant peak: argmax of |G| over the feasible lags (eq. 3).
+4. Second peak: max |G| over feasible lags outside the main lobe
+   N(tau_hat) = +-1/(2B) s, B = bandwidth_hz (default fs/2, i.e. +-1 sample; eq. 4).
+5. q_ij = clip((g1 - g2) / (g1 + eps), 0, 1); Q = mean q (eq. 5).
+6. D from the delays of the two halves, weighted by sqrt(q1 q2) (eq. 6).
+7. C_clo = exp(-eta_c R), R = mean triplet closure residual (eq. 7);
+   eta_c = ln 2 / 0.05 (C_clo = 0.5 at R = 0.05, method defaults).
+
+Sub-sample refinement: the whitened (PHAT) correlation of a broadband delay is a
+sampled sinc, for which the three samples around the peak determine the fractional
+offset exactly: with a = |G(l-1)|, b = |G(l)|, c = |G(l+1)|, the offset is
+c / (b + c) if c >= a else -a / (a + b). This "sinc interpolation" is unbiased for a
+flat whitened band (a parabola through the same three points is biased by up to
+~0.1 sample). The refined delay is clipped to +-tau_max_ij.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import scipy.fft as sfft
+
+from gcs_plugin.types import ProbeCues
+
+DEFAULT_ETA_C = math.log(2.0) / 0.05
+"""C_clo = exp(-eta_c R) is 0.5 at R = 0.05 (method defaults)."""
+
+
+def pair_indices(n_mics: int) -> list[tuple[int, int]]:
+    """Pairs (i, j), i < j, in lexicographic order (P of them)."""
+    return list(itertools.combinations(range(n_mics), 2))
+
+
+def triplet_indices(n_mics: int) -> list[tuple[int, int, int]]:
+    """Triplets (i, j, l), i < j < l, in lexicographic order (T of them)."""
+    return list(itertools.combinations(range(n_mics), 3))
+
+
+def _sinc_offset(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Fractional peak offset in samples from |G| at l-1, l, l+1 (any matching shapes)."""
+    right = c / (b + c + 1e-30)
+    left = -a / (a + b + 1e-30)
+    return np.where(c >= a, right, left)
+
+
+class AcousticStateExtractor:
+    """Computes the label-free probe cues of eqs. 1-7 for one array.
+
+    Args:
+        mic_positions: (M, 3) metres, array frame.
+        fs: sample rate, Hz.
+        c: speed of sound, m/s.
+        eta_c: closure sharpness of eq. 7.
+        peak_exclusion_s: half-width of N(tau_hat), s; default 1/(2 bandwidth_hz).
+        eps: the eps of eqs. 1, 5, 6, 7.
+        bandwidth_hz: analysis bandwidth B, Hz; default fs/2.
+    """
+
+    def __init__(self, mic_positions: np.ndarray, fs: int, c: float = 343.0,
+                 eta_c: float = DEFAULT_ETA_C, peak_exclusion_s: float | None = None,
+                 eps: float = 1e-8, bandwidth_hz: float | None = None) -> None:
+        pos = np.asarray(mic_positions, dtype=np.float64)
+        if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] < 3:
+            raise ValueError(f"mic_positions must have shape (M>=3, 3), got {pos.shape}")
+        if fs <= 0 or c <= 0 or eta_c <= 0 or eps <= 0:
+            raise ValueError(f"fs, c, eta_c, eps must be positive, got {fs}, {c}, {eta_c}, {eps}")
+        self.mic_positions = pos
+        self.fs = int(fs)
+        self.c = float(c)
+        self.eta_c = float(eta_c)
+        self.eps = float(eps)
+        self.bandwidth_hz = float(bandwidth_hz) if bandwidth_hz is not None else fs / 2.0
+        if not 0 < self.bandwidth_hz <= fs / 2.0:
+            raise ValueError(f"bandwidth_hz={bandwidth_hz} outside (0, fs/2={fs / 2}]")
+        self.peak_exclusion_s = (float(peak_exclusion_s) if peak_exclusion_s is not None
+                                 else 1.0 / (2.0 * self.bandwidth_hz))
+        if self.peak_exclusion_s < 0:
+            raise ValueError(f"peak_exclusion_s must be >= 0, got {peak_exclusion_s}")
+        self.n_mics = pos.shape[0]
+        self.pairs = pair_indices(self.n_mics)
+        self.triplets = triplet_indices(self.n_mics)
+        self._pi = np.array([p[0] for p in self.pairs])
+        self._pj = np.array([p[1] for p in self.pairs])
+        d = np.linalg.norm(pos[self._pj] - pos[self._pi], axis=1)
+        if np.any(d <= 0):
+            raise ValueError("two microphones share a position")
+        self.tau_max = d / self.c  # (P,) s
+        self.max_lag = np.ceil(self.tau_max * self.fs - 1e-9).astype(int)  # (P,)
+        self.Lmax = int(self.max_lag.max())
+        self.excl = max(1, int(math.ceil(self.peak_exclusion_s * self.fs - 1e-9)))
+        lags = np.arange(-self.Lmax - 1, self.Lmax + 2)  # with one guard lag each side
+        self._lags = lags
+        self._feasible = np.abs(lags)[None, :] <= self.max_lag[:, None]  # (P, L+2)
+        pidx = {p: k for k, p in enumerate(self.pairs)}
+        self._tri = np.array([(pidx[(i, j)], pidx[(j, l)], pidx[(i, l)])
+                              for i, j, l in self.triplets], dtype=int).reshape(-1, 3)
+        self._nfft_cache: dict[int, int] = {}
+
+    # -- helpers ------------------------------------------------------------------------
+    def _nfft(self, n: int) -> int:
+        if n not in self._nfft_cache:
+            self._nfft_cache[n] = sfft.next_fast_len(n + self.Lmax + 2, real=True)
+        return self._nfft_cache[n]
+
+    def _check(self, probe: np.ndarray) -> np.ndarray:
+        x = np.asarray(probe)
+        if x.ndim != 2 or x.shape[0] != self.n_mics:
+            raise ValueError(f"probe must have shape (M={self.n_mics}, N), got {x.shape}")
+        if x.shape[1] < 4 * (self.Lmax + 2):
+            raise ValueError(f"probe of {x.shape[1]} samples too short for max lag {self.Lmax}")
+        return x
+
+    def _peaks(self, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """G (S, P, L+2) correlation at self._lags -> tau (S, P) s, q (S, P)."""
+        A = np.abs(G)
+        feas = np.where(self._feasible[None], A, -1.0)
+        k = np.argmax(feas, axis=-1)  # (S, P) index into lags
+        g1 = np.take_along_axis(A, k[..., None], axis=-1)[..., 0]
+        near = np.abs(np.arange(A.shape[-1])[None, None, :] - k[..., None]) <= self.excl
+        g2 = np.where(near, -1.0, feas).max(axis=-1)
+        g2 = np.maximum(g2, 0.0)
+        q = np.clip((g1 - g2) / (g1 + self.eps), 0.0, 1.0)
+        a = np.take_along_axis(A, (k - 1)[..., None], axis=-1)[..., 0]
+        c = np.take_along_axis(A, (k + 1)[..., None], axis=-1)[..., 0]
+        frac = _sinc_offset(a, g1, c)
+        tau = (self._lags[k] + frac) / self.fs
+        tau = np.clip(tau, -self.tau_max, self.tau_max)
+        return tau, q
+
+    def _combine(self, tau: np.ndarray, q: np.ndarray) -> ProbeCues:
+        """tau, q (3, P) for whole/half1/half2 -> ProbeCues (eqs. 5-7)."""
+        Q = float(q[0].mean())
+        d = np.clip(np.abs(tau[2] - tau[1]) / (2.0 * self.tau_max + self.eps), 0.0, 1.0)
+        w = np.sqrt(q[1] * q[2])
+        D = float((w * d).sum() / (w.sum() + self.eps))
+        t0 = tau[0]
+        ij, jl, il = self._tri[:, 0], self._tri[:, 1], self._tri[:, 2]
+        r = np.abs(t0[ij] + t0[jl] - t0[il]) / (
+            self.tau_max[ij] + self.tau_max[jl] + self.tau_max[il] + self.eps)
+        C = float(np.exp(-self.eta_c * r.mean()))
+        return ProbeCues(Q=Q, D=D, C_clo=C, tau=t0.astype(np.float64), q=q[0].astype(np.float64))
+
+    # -- public ---------------------------------------------------------------------------
+    def gcc_tdoa(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """GCC-PHAT delays of one block x (M, N): tau (P,) s (t_j - t_i) and q (P,)."""
+        x = self._check(x)
+        nfft = self._nfft(x.shape[1])
+        X = sfft.rfft(x.astype(np.float32, copy=False), n=nfft, axis=-1, workers=1)
+        G = self._gcc(X[None], nfft)
+        tau, q = self._peaks(G)
+        return tau[0], q[0]
+
+    def _gcc(self, X: np.ndarray, nfft: int) -> np.ndarray:
+        """X (S, M, F) spectra -> G (S, P, L+2) at self._lags (eq. 1).
+
+        PHAT weighting is applied per channel (X / (|X| + sqrt(eps))) before the pair
+        products: |X_i X_j| = |X_i| |X_j|, so this equals eq. 1 up to where eps enters,
+        and costs M normalisations instead of P.
+        """
+        U = X / (np.abs(X) + math.sqrt(self.eps))
+        cross = np.conj(U[:, self._pi]) * U[:, self._pj]
+        g = sfft.irfft(cross, n=nfft, axis=-1, workers=1)
+        return g[..., self._lags % nfft]
+
+    def probe_cues(self, probe: np.ndarray) -> ProbeCues:
+        """Cues of one probe.
+
+        Args:
+            probe: (M, N) float, the W_min window centred on t_k.
+
+        Returns:
+            ProbeCues with Q, D, C_clo in [0, 1], tau (P,) s and q (P,).
+        """
+        x = self._check(probe).astype(np.float32, copy=False)
+        n = x.shape[1]
+        h = n // 2
+        nfft, nfft_h = self._nfft(n), self._nfft(n - h)
+        halves = np.zeros((2, self.n_mics, n - h), dtype=np.float32)
+        halves[0, :, :h] = x[:, :h]
+        halves[1] = x[:, h:]
+        X = sfft.rfft(x, n=nfft, axis=-1, workers=1)
+        Xh = sfft.rfft(halves, n=nfft_h, axis=-1, workers=1)
+        tau0, q0 = self._peaks(self._gcc(X[None], nfft))
+        tauh, qh = self._peaks(self._gcc(Xh, nfft_h))
+        return self._combine(np.concatenate([tau0, tauh]), np.concatenate([q0, qh]))
+
+
+def probe_cues_reference(probe: np.ndarray, mic_positions: np.ndarray, fs: int,
+                         c: float = 343.0, eta_c: float = DEFAULT_ETA_C,
+                         peak_exclusion_s: float | None = None, eps: float = 1e-8,
+                         bandwidth_hz: float | None = None) -> ProbeCues:
+    """Plain per-pair implementation of eqs. 1-7 (loops, one FFT pair per pair, float64).
+
+    The reference for tests and the baseline of the benchmark; same conventions,
+    FFT length (nfft = next_fast_len(N + Lmax + 2): the PHAT-whitened correlation
+    depends on the frequency grid) and refinement as `AcousticStateExtractor.probe_cues`.
+
+    Args:
+        probe: (M, N) float.
+        mic_positions: (M, 3) m.
+    """
+    x = np.asarray(probe, dtype=np.float64)
+    pos = np.asarray(mic_positions, dtype=np.float64)
+    m = pos.shape[0]
+    bw = fs / 2.0 if bandwidth_hz is None else bandwidth_hz
+    excl_s = 1.0 / (2.0 * bw) if peak_exclusion_s is None else peak_exclusion_s
+    excl = max(1, int(math.ceil(excl_s * fs - 1e-9)))
+    pairs = pair_indices(m)
+    tmax = {p: float(np.linalg.norm(pos[p[1]] - pos[p[0]]) / c) for p in pairs}
+    lmax = max(int(math.ceil(t * fs - 1e-9)) for t in tmax.values())
+
+    def one_pair(xi: np.ndarray, xj: np.ndarray, tm: float) -> tuple[float, float]:
+        n = xi.shape[0]
+        L = int(math.ceil(tm * fs - 1e-9))
+        nfft = sfft.next_fast_len(n + lmax + 2, real=True)  # PHAT depends on nfft
+        cross = np.conj(np.fft.rfft(xi, nfft)) * np.fft.rfft(xj, nfft)
+        g = np.fft.irfft(cross / (np.abs(cross) + eps), nfft)
+        best_l, g1 = 0, -1.0
+        for lag in range(-L, L + 1):
+            v = abs(g[lag % nfft])
+            if v > g1:
+                best_l, g1 = lag, v
+        g2 = 0.0
+        for lag in range(-L, L + 1):
+            if abs(lag - best_l) > excl:
+                g2 = max(g2, abs(g[lag % nfft]))
+        q = min(max((g1 - g2) / (g1 + eps), 0.0), 1.0)
+        a, cc = abs(g[(best_l - 1) % nfft]), abs(g[(best_l + 1) % nfft])
+        frac = cc / (g1 + cc + 1e-30) if cc >= a else -a / (a + g1 + 1e-30)
+        tau = min(max((best_l + frac) / fs, -tm), tm)
+        return tau, q
+
+    n = x.shape[1]
+    h = n // 2
+    res = {}
+    for p in pairs:
+        full = one_pair(x[p[0]], x[p[1]], tmax[p])
+        first = one_pair(x[p[0], :h], x[p[1], :h], tmax[p])
+        second = one_pair(x[p[0], h:], x[p[1], h:], tmax[p])
+        res[p] = (full, first, second)
+    Q = float(np.mean([res[p][0][1] for p in pairs]))
+    num = den = 0.0
+    for p in pairs:
+        (_, _), (t1, q1), (t2, q2) = res[p][0], res[p][1], res[p][2]
+        d = min(max(abs(t2 - t1) / (2 * tmax[p] + eps), 0.0), 1.0)
+        w = math.sqrt(q1 * q2)
+        num += w * d
+        den += w
+    D = num / (den + eps)
+    rs = []
+    for i, j, l in triplet_indices(m):
+        t = {pp: res[pp][0][0] for pp in ((i, j), (j, l), (i, l))}
+        rs.append(abs(t[(i, j)] + t[(j, l)] - t[(i, l)])
+                  / (tmax[(i, j)] + tmax[(j, l)] + tmax[(i, l)] + eps))
+    C = math.exp(-eta_c * float(np.mean(rs)))
+    return ProbeCues(Q=Q, D=float(D), C_clo=C,
+                     tau=np.array([res[p][0][0] for p in pairs]),
+                     q=np.array([res[p][0][1] for p in pairs]))

@@ -1,0 +1,352 @@
+"""`site.toml`: the plugin's configuration, parsed once into validated frozen dataclasses.
+
+Tables:
+
+    [site]        name, lat, lon (deg WGS84), alt_amsl (m), yaw_deg
+    [zenoh]       mode, listen, connect (endpoint lists), multicast_scouting
+    [[arrays]]    id; preset or mic_positions (or neither: geometry from the node's
+                  `info` queryable); fs, full_scale_pa, sample_format; optional
+                  lat/lon/alt_amsl/yaw_deg where the array stands apart from the site
+    [models]      localizer ("classical" | "onnx"), localizer_path, policy (spec),
+                  actor_path, step_rate_hz
+    [mavlink]     see gcs_plugin.mavlink_config (absent: no MAVLink output)
+    [[cameras]]   see gcs_plugin.mavlink_config
+
+Every error is a ValueError whose message names the key (`[arrays][1].fs`) and
+the value expected. `EXAMPLE_TOML` is the commented example of `cuas config
+example`; it binds loopback only.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from adapters.session import SAMPLE_FORMATS, Site
+from adapters.types import ArrayGeometry
+from adapters.zenoh_config import MODES, ZenohSettings
+from adapters.zenoh_publisher import check_key_name
+from gcs_plugin.mavlink_config import (
+    CameraConfig,
+    MavlinkConfig,
+    parse_cameras,
+    parse_mavlink_config,
+)
+
+LOCALIZERS = ("classical", "onnx")
+
+
+@dataclass(frozen=True)
+class ArrayConfig:
+    """One configured array.
+
+    Attributes:
+        array_id: the array's name (key-expression chunk).
+        geometry: configured geometry, or None (taken from the node's `info`).
+        fs: expected sample rate, Hz (None: whatever the node says).
+        full_scale_pa: pascals at digital full scale (classical localizer, recorder).
+        sample_format: how the recorder stores its audio and the publisher sends it.
+        site: where the array stands (the site's position unless the array gives its own).
+    """
+
+    array_id: str
+    geometry: ArrayGeometry | None
+    fs: int | None
+    full_scale_pa: float
+    sample_format: str
+    site: Site
+
+
+@dataclass(frozen=True)
+class ModelsConfig:
+    """What runs the loop.
+
+    Attributes:
+        localizer: "classical" or "onnx" (gcs_plugin.localizer.make_localizer).
+        localizer_path: ONNX model or classical calibration file (None: the shipped default).
+        policy: a `make_policy` spec ("fixed:0.5", "adaptive", ...).
+        actor_path: actor ONNX for learned policies (None: the shipped default).
+        step_rate_hz: decision rate, Hz.
+    """
+
+    localizer: str = "classical"
+    localizer_path: Path | None = None
+    policy: str = "fixed:0.5"
+    actor_path: Path | None = None
+    step_rate_hz: float = 10.0
+
+
+@dataclass(frozen=True)
+class SiteConfig:
+    """The whole site.toml.
+
+    Attributes:
+        site: the site (name = key-expression chunk of every zenoh key).
+        zenoh: how the plugin opens its zenoh session.
+        arrays: configured arrays (ids unique).
+        models: localizer and policy.
+        mavlink: MAVLink output, None when [mavlink] is absent.
+        cameras: pan-tilt cameras to cue.
+        source: the file it came from ("" if parsed from a dict).
+    """
+
+    site: Site
+    zenoh: ZenohSettings
+    arrays: tuple[ArrayConfig, ...]
+    models: ModelsConfig
+    mavlink: MavlinkConfig | None = None
+    cameras: tuple[CameraConfig, ...] = ()
+    source: str = ""
+
+    def array(self, array_id: str) -> ArrayConfig:
+        """The array named `array_id`; ValueError listing the configured ones."""
+        for a in self.arrays:
+            if a.array_id == array_id:
+                return a
+        raise ValueError(f"array {array_id!r} is not configured (arrays: "
+                         f"{', '.join(a.array_id for a in self.arrays)})")
+
+
+def _get(table: dict[str, Any], key: str, where: str, kinds: tuple[type, ...], expected: str,
+         default: Any = ..., ) -> Any:
+    if key not in table:
+        if default is ...:
+            raise ValueError(f"{where}.{key}: missing (expected {expected})")
+        return default
+    v = table[key]
+    if isinstance(v, bool) and bool not in kinds:
+        raise ValueError(f"{where}.{key} = {v!r}: expected {expected}")
+    if not isinstance(v, kinds):
+        raise ValueError(f"{where}.{key} = {v!r}: expected {expected}")
+    return v
+
+
+def _float(table: dict[str, Any], key: str, where: str, lo: float, hi: float,
+           default: Any = ...) -> float:
+    v = _get(table, key, where, (int, float), f"a number in [{lo}, {hi}]", default)
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise ValueError(f"{where}.{key} = {v!r}: expected a number in [{lo}, {hi}]")
+    return float(v)
+
+
+def _unknown(table: dict[str, Any], allowed: set[str], where: str) -> None:
+    extra = sorted(set(table) - allowed)
+    if extra:
+        raise ValueError(f"{where}: unknown key(s) {extra} (expected some of {sorted(allowed)})")
+
+
+def _table(doc: dict[str, Any], key: str, required: bool) -> dict[str, Any]:
+    if key not in doc:
+        if required:
+            raise ValueError(f"[{key}]: missing table")
+        return {}
+    t = doc[key]
+    if not isinstance(t, dict):
+        raise ValueError(f"[{key}] must be a table, got {t!r}")
+    return t
+
+
+def _parse_site(t: dict[str, Any], where: str = "[site]") -> Site:
+    _unknown(t, {"name", "lat", "lon", "alt_amsl", "yaw_deg"}, where)
+    name = _get(t, "name", where, (str,), "a name without / * $ ? # or spaces")
+    try:
+        check_key_name("site", name)
+    except ValueError as exc:
+        raise ValueError(f"{where}.name: {exc}") from None
+    return Site(name=name, lat=_float(t, "lat", where, -90, 90),
+                lon=_float(t, "lon", where, -180, 180),
+                alt_amsl=_float(t, "alt_amsl", where, -500, 9000),
+                yaw_deg=_float(t, "yaw_deg", where, -360, 360, 0.0))
+
+
+def _endpoints(t: dict[str, Any], key: str, where: str) -> tuple[str, ...]:
+    v = _get(t, key, where, (list,), "a list of endpoints like \"tcp/127.0.0.1:7447\"", [])
+    if not all(isinstance(e, str) for e in v):
+        raise ValueError(f"{where}.{key} = {v!r}: expected a list of endpoint strings")
+    return tuple(v)
+
+
+def _parse_zenoh(t: dict[str, Any], where: str = "[zenoh]") -> ZenohSettings:
+    _unknown(t, {"mode", "listen", "connect", "multicast_scouting"}, where)
+    mode = _get(t, "mode", where, (str,), f"one of {MODES}", "peer")
+    try:
+        return ZenohSettings(mode=mode, listen=_endpoints(t, "listen", where),
+                             connect=_endpoints(t, "connect", where),
+                             multicast_scouting=_get(t, "multicast_scouting", where, (bool,),
+                                                     "true or false", False))
+    except ValueError as exc:
+        raise ValueError(f"{where}: {exc}") from None
+
+
+def _preset(name: str, where: str) -> np.ndarray:
+    # Presets live in sim_harness.arrays (pure numpy data); imported only when a preset is named.
+    from sim_harness.arrays import ARRAY_PRESETS
+
+    if name not in ARRAY_PRESETS:
+        raise ValueError(f"{where}.preset = {name!r}: expected one of {sorted(ARRAY_PRESETS)}")
+    return np.array(ARRAY_PRESETS[name], dtype=np.float64)
+
+
+_ARRAY_KEYS = {"id", "preset", "mic_positions", "fs", "full_scale_pa", "sample_format",
+               "lat", "lon", "alt_amsl", "yaw_deg"}
+
+
+def _parse_array(t: Any, where: str, site: Site) -> ArrayConfig:
+    if not isinstance(t, dict):
+        raise ValueError(f"{where} must be a table, got {t!r}")
+    _unknown(t, _ARRAY_KEYS, where)
+    aid = _get(t, "id", where, (str,), "an array name without / * $ ? # or spaces")
+    try:
+        check_key_name("array", aid)
+    except ValueError as exc:
+        raise ValueError(f"{where}.id: {exc}") from None
+    fs_v = _get(t, "fs", where, (int,), "a sample rate in Hz (integer, 1..1000000)", None)
+    if fs_v is not None and not 1 <= fs_v <= 1_000_000:
+        raise ValueError(f"{where}.fs = {fs_v!r}: expected a sample rate in Hz (1..1000000)")
+    if "preset" in t and "mic_positions" in t:
+        raise ValueError(f"{where}: give either preset or mic_positions, not both")
+    pos: np.ndarray | None = None
+    if "preset" in t:
+        pos = _preset(_get(t, "preset", where, (str,), "a preset name"), where)
+    elif "mic_positions" in t:
+        raw = _get(t, "mic_positions", where, (list,), "a list of [x, y, z] in metres")
+        try:
+            pos = np.array(raw, dtype=np.float64)
+        except (ValueError, TypeError):
+            raise ValueError(f"{where}.mic_positions: expected a list of [x, y, z] in metres"
+                             ) from None
+        if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] < 2 or not np.all(np.isfinite(pos)):
+            raise ValueError(f"{where}.mic_positions: expected at least 2 finite [x, y, z] rows "
+                             f"in metres, got shape {pos.shape}")
+    geometry = None
+    if pos is not None:
+        geometry = ArrayGeometry(pos, 48000 if fs_v is None else fs_v, aid)
+        fs_v = geometry.fs
+    fmt = _get(t, "sample_format", where, (str,), f"one of {sorted(SAMPLE_FORMATS)}", "int16")
+    if fmt not in SAMPLE_FORMATS:
+        raise ValueError(f"{where}.sample_format = {fmt!r}: expected one of "
+                         f"{sorted(SAMPLE_FORMATS)}")
+    own = {k: t[k] for k in ("lat", "lon", "alt_amsl", "yaw_deg") if k in t}
+    if own:
+        merged = {"name": site.name, "lat": site.lat, "lon": site.lon,
+                  "alt_amsl": site.alt_amsl, "yaw_deg": site.yaw_deg} | own
+        site = _parse_site(merged, where)
+    return ArrayConfig(array_id=aid, geometry=geometry, fs=fs_v,
+                       full_scale_pa=_float(t, "full_scale_pa", where, 1e-6, 1e9, 20.0),
+                       sample_format=fmt, site=site)
+
+
+def _parse_models(t: dict[str, Any], where: str = "[models]") -> ModelsConfig:
+    _unknown(t, {"localizer", "localizer_path", "policy", "actor_path", "step_rate_hz"}, where)
+    loc = _get(t, "localizer", where, (str,), f"one of {LOCALIZERS}", "classical")
+    if loc not in LOCALIZERS:
+        raise ValueError(f"{where}.localizer = {loc!r}: expected one of {LOCALIZERS}")
+    lp = _get(t, "localizer_path", where, (str,), "a file path", None)
+    ap = _get(t, "actor_path", where, (str,), "a file path", None)
+    policy = _get(t, "policy", where, (str,), "a policy spec like \"fixed:0.5\" or \"adaptive\"",
+                  "fixed:0.5")
+    if not policy.strip():
+        raise ValueError(f"{where}.policy = {policy!r}: expected a policy spec like \"fixed:0.5\"")
+    return ModelsConfig(localizer=loc, localizer_path=None if lp is None else Path(lp),
+                        policy=policy, actor_path=None if ap is None else Path(ap),
+                        step_rate_hz=_float(t, "step_rate_hz", where, 0.1, 100.0, 10.0))
+
+
+def parse_config(doc: dict[str, Any], source: str = "") -> SiteConfig:
+    """Validate a parsed site.toml document.
+
+    Raises:
+        ValueError: naming the key and the expected value (prefixed by `source`).
+    """
+    try:
+        _unknown(doc, {"site", "zenoh", "arrays", "models", "mavlink", "cameras"}, "site.toml")
+        site = _parse_site(_table(doc, "site", True))
+        zenoh = _parse_zenoh(_table(doc, "zenoh", False))
+        raw_arrays = doc.get("arrays")
+        if not isinstance(raw_arrays, list) or not raw_arrays:
+            raise ValueError("[[arrays]]: expected at least one [[arrays]] table")
+        arrays = tuple(_parse_array(a, f"[arrays][{i}]", site) for i, a in enumerate(raw_arrays))
+        ids = [a.array_id for a in arrays]
+        dup = sorted({i for i in ids if ids.count(i) > 1})
+        if dup:
+            raise ValueError(f"[[arrays]]: ids must be unique, repeated: {dup}")
+        models = _parse_models(_table(doc, "models", False))
+        mav = parse_mavlink_config(doc["mavlink"]) if "mavlink" in doc else None
+        cams = parse_cameras(doc["cameras"]) if "cameras" in doc else ()
+    except ValueError as exc:
+        raise ValueError(f"{source}: {exc}" if source else str(exc)) from None
+    return SiteConfig(site=site, zenoh=zenoh, arrays=arrays, models=models, mavlink=mav,
+                      cameras=cams, source=source)
+
+
+def load_config(path: str | Path) -> SiteConfig:
+    """Read and validate a site.toml file.
+
+    Raises:
+        FileNotFoundError: no such file. ValueError: invalid TOML or a bad key (named).
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: config file not found (write one with `cuas config "
+                                "example > site.toml`)")
+    try:
+        doc = tomllib.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{p}: not valid TOML ({exc})") from None
+    return parse_config(doc, str(p))
+
+
+EXAMPLE_TOML = """\
+# site.toml - configuration of the acoustic counter-UAV cueing plugin (`cuas run`).
+# Works as is on one machine: everything binds 127.0.0.1 and multicast scouting is off.
+# Try it:  cuas run --config site.toml       (terminal 1)
+#          cuas publish SESSION_DIR --config site.toml --array rig1   (terminal 2)
+
+[site]
+name = "lab"              # key-expression name: cuas/lab/...
+lat = 47.3977             # deg WGS84 of the array reference point
+lon = 8.5456
+alt_amsl = 488.0          # m above mean sea level
+yaw_deg = 0.0             # compass bearing of the array frame's +y axis (0 = ENU)
+
+[zenoh]
+mode = "peer"
+# Where `cuas run` / `cuas record` listen. Mic nodes (`cuas publish`) connect here.
+# Use a LAN address only on a trusted network; 127.0.0.1 keeps everything on this machine.
+listen = ["tcp/127.0.0.1:7447"]
+connect = []              # e.g. ["tcp/192.168.1.20:7447"] for mic nodes that listen
+multicast_scouting = false
+
+[[arrays]]
+id = "rig1"               # cuas/lab/array/rig1/{audio,info,alive}
+preset = "mmaud-rig"      # or mic_positions = [[x, y, z], ...] in metres (array frame);
+                          # omit both to take the geometry from the node's `info` reply
+fs = 48000                # Hz; chunks at another rate are rejected
+full_scale_pa = 20.0      # pascals at digital full scale
+sample_format = "int16"   # what `cuas record` writes and `cuas publish` sends
+# lat/lon/alt_amsl/yaw_deg here place this array apart from [site]
+
+[models]
+localizer = "classical"   # or "onnx" (models/artifacts/localizer.onnx)
+policy = "fixed:0.5"      # or "adaptive" (ONNX actor), "heuristic", "grid:0.5"
+step_rate_hz = 10.0
+
+# MAVLink output to a GCS (QGroundControl / Mission Planner listen on UDP 14550).
+# Remove this table to run without MAVLink (tracks still go to zenoh and the log).
+[mavlink]
+url = "udpout:127.0.0.1:14550"
+source_system = 200
+source_component = 191
+
+# Pan-tilt cameras to cue (optional, repeatable).
+# [[cameras]]
+# name = "ptz1"
+# lat = 47.3978
+# lon = 8.5457
+# alt_amsl = 490.0
+"""

@@ -1,0 +1,345 @@
+"""`cuas run --config site.toml [--duration S]`: the live plugin.
+
+One closed loop (gcs_plugin.pipeline.Pipeline) per configured array, fed by
+adapters.zenoh_source on that array's own worker thread. A step starts as
+soon as its probe's samples have arrived and localizes as soon as the samples
+up to t_k + W_k/2 have (the pipeline runs every step a chunk completes); a
+window with missing samples is not localized (the tracker coasts) and is
+counted. Every step's track goes out as JSON on `cuas/<site>/tracks/<array>-<id>`
+(gcs_plugin.track_publisher) and to the cue sinks: a LoggingCueSink, plus
+MavlinkCueSink when [mavlink] is configured.
+
+Added latency, per step: from the moment the last chunk the step needed became
+available (its arrival, or later if it waited for a reordered predecessor) to
+the moment its track message was put on zenoh.
+
+On SIGINT/SIGTERM or after `--duration`, the runner stops cleanly and prints
+ONE JSON line with every counter (per array and totals) on stdout. Logs are
+`key=value` lines on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from adapters.types import ArrayGeometry
+from adapters.zenoh_config import ZenohSettings, open_session
+from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
+from gcs_plugin.aacs import AcousticStateExtractor
+from gcs_plugin.config import ArrayConfig, ModelsConfig, SiteConfig, load_config
+from gcs_plugin.cue_sink import CueSink, LoggingCueSink, MultiCueSink
+from gcs_plugin.localizer import make_localizer
+from gcs_plugin.pipeline import Pipeline, StepResult
+from gcs_plugin.policy import make_policy
+from gcs_plugin.track_publisher import TrackPublisher
+from gcs_plugin.tracker import Tracker
+from gcs_plugin.types import AudioChunk, Track, TrackStatus
+
+_log = logging.getLogger("cuas.live")
+
+MAX_GAP_S = 10.0
+"""A gap longer than this resets the array's loop (a new stream) instead of coasting through it."""
+
+
+def build_pipeline(geometry: ArrayGeometry, models: ModelsConfig, full_scale_pa: float,
+                   clock: Callable[[], float] = time.perf_counter) -> Pipeline:
+    """The loop of one array, built as `cuas replay` builds it (same components, same defaults)."""
+    kwargs: dict[str, Any] = {}
+    if models.localizer == "classical":
+        kwargs = {"full_scale_pa": full_scale_pa, "calibration_path": models.localizer_path}
+    elif models.localizer_path is not None:
+        kwargs = {"model_path": models.localizer_path}
+    localizer = make_localizer(models.localizer, geometry, **kwargs)
+    extractor = AcousticStateExtractor(geometry.mic_positions, geometry.fs)
+    context: dict[str, Any] = {"localizer": localizer, "geometry": geometry,
+                               "extractor": extractor, "fs": geometry.fs}
+    if models.actor_path is not None:
+        context["policy_model"] = models.actor_path
+    policy = make_policy(models.policy, **context)
+    tracker = Tracker(dt=1.0 / models.step_rate_hz)
+    return Pipeline(geometry, extractor, policy, localizer, tracker,
+                    step_rate_hz=models.step_rate_hz, clock=clock)
+
+
+class LockedSink(CueSink):
+    """Serialises calls into a sink shared by several array threads."""
+
+    def __init__(self, sink: CueSink) -> None:
+        self._sink = sink
+        self._lock = threading.Lock()
+
+    def on_track(self, array_id: str, track: Track, now_s: float) -> None:
+        with self._lock:
+            self._sink.on_track(array_id, track, now_s)
+
+    def tick(self, now_s: float) -> None:
+        with self._lock:
+            self._sink.tick(now_s)
+
+    def close(self) -> None:
+        with self._lock:
+            self._sink.close()
+
+
+@dataclass
+class ArrayCounters:
+    """Runner counters of one array (mutated by its worker thread only).
+
+    latency_s: added latency of each step (last needed chunk available -> track published).
+    overhead_s: the part of it that is not the step's compute L_i (queueing, decode, publish).
+    """
+
+    steps: int = 0
+    localized: int = 0
+    gap_steps: int = 0
+    confirmed_steps: int = 0
+    published: int = 0
+    pipeline_errors: int = 0
+    stream_resets: int = 0
+    latency_s: list[float] = field(default_factory=list)
+    overhead_s: list[float] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {k: v for k, v in self.__dict__.items()
+                             if k not in ("latency_s", "overhead_s")}
+        d["latency_ms"] = percentiles_ms(self.latency_s)
+        d["overhead_ms"] = percentiles_ms(self.overhead_s)
+        return d
+
+
+def percentiles_ms(values_s: list[float]) -> dict[str, Any]:
+    """{"n", "p50", "p99", "max"} in ms of a list of seconds (None when empty)."""
+    v = np.asarray(values_s, dtype=np.float64) * 1e3
+    if v.size == 0:
+        return {"n": 0, "p50": None, "p99": None, "max": None}
+    return {"n": int(v.size), "p50": round(float(np.percentile(v, 50)), 4),
+            "p99": round(float(np.percentile(v, 99)), 4), "max": round(float(v.max()), 4)}
+
+
+class ArrayRunner:
+    """Feeds one array's deliveries into its pipeline and publishes every step.
+
+    Args:
+        config: the array's configuration. models: the loop's models.
+        publisher: where track messages go. sink: cue sink (thread-safe).
+        clock: the source's clock (s), for the added latency.
+        on_step: optional callback(array_id, step, message) after publication (tests).
+    """
+
+    def __init__(self, config: ArrayConfig, models: ModelsConfig, publisher: TrackPublisher,
+                 sink: CueSink, clock: Callable[[], float] = time.perf_counter,
+                 on_step: Callable[[str, StepResult, dict[str, Any]], None] | None = None
+                 ) -> None:
+        self.config = config
+        self.models = models
+        self.publisher = publisher
+        self.sink = sink
+        self.clock = clock
+        self.on_step = on_step
+        self.pipeline: Pipeline | None = None
+        if config.geometry is not None:
+            self.pipeline = self._build(config.geometry)
+        self.counters = ArrayCounters()
+        self._last_status = TrackStatus.NONE
+
+    def _build(self, geometry: ArrayGeometry) -> Pipeline:
+        """Build the loop, after warming a throw-away copy up on W_max of silence (so the
+        first live steps do not pay for first-call costs)."""
+        warm = build_pipeline(geometry, self.models, self.config.full_scale_pa)
+        n = int(warm.w_max * geometry.fs) + warm.n_probe
+        warm.push(AudioChunk(geometry.array_id, 0, 0, 0, geometry.fs,
+                             np.zeros((geometry.n_mics, n), dtype=np.float32)))
+        return build_pipeline(geometry, self.models, self.config.full_scale_pa)
+
+    def on_delivery(self, geometry: ArrayGeometry, d: Delivery) -> None:
+        """Source handler: push the chunk, publish what it completed."""
+        aid = self.config.array_id
+        if self.pipeline is None:
+            self.pipeline = self._build(geometry)
+        elif d.new_stream or d.gap_frames > MAX_GAP_S * geometry.fs:
+            self.pipeline.reset()
+            self.counters.stream_resets += 1
+            _log.info("array=%s event=stream_reset first_sample=%d gap_frames=%d", aid,
+                      d.chunk.first_sample, d.gap_frames)
+        try:
+            steps = self.pipeline.push(d.chunk)
+        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            self.counters.pipeline_errors += 1
+            _log.error("array=%s event=pipeline_error first_sample=%d error=%r", aid,
+                       d.chunk.first_sample, str(exc))
+            self.pipeline.reset()
+            return
+        for s in steps:
+            msg = self.publisher.publish(aid, s)
+            lat = self.clock() - d.available_s
+            self.counters.latency_s.append(lat)
+            self.counters.overhead_s.append(max(lat - s.estimate.L_i, 0.0))
+            self.counters.published += 1
+            self.counters.steps += 1
+            self.counters.localized += int(s.localized)
+            self.counters.gap_steps += int(s.gap)
+            self.counters.confirmed_steps += int(s.track.status == TrackStatus.CONFIRMED)
+            self.sink.on_track(aid, s.track, time.time())
+            if s.track.status != self._last_status:
+                _log.info("array=%s event=track track_id=%d status=%s t_k=%.2f", aid,
+                          s.track.track_id, s.track.status.value, s.t_k)
+                self._last_status = s.track.status
+            if self.on_step is not None:
+                self.on_step(aid, s, msg)
+
+
+def make_sinks(cfg: SiteConfig, tlog: Path | None = None) -> CueSink:
+    """LoggingCueSink, plus MavlinkCueSink when [mavlink] is configured; one locked sink."""
+    sinks: list[CueSink] = [LoggingCueSink()]
+    if cfg.mavlink is not None:
+        from gcs_plugin.mavlink_out import MavlinkCueSink
+
+        sinks.append(MavlinkCueSink(cfg.mavlink, {a.array_id: a.site for a in cfg.arrays},
+                                    cameras=cfg.cameras, tlog_path=tlog))
+    return LockedSink(MultiCueSink(sinks))
+
+
+class LiveRunner:
+    """The whole live plugin on one zenoh session.
+
+    Args:
+        config: the site. zenoh: session settings (default: config.zenoh).
+        sink: cue sink (default `make_sinks(config)`).
+        on_step: optional per-step callback (tests).
+    """
+
+    def __init__(self, config: SiteConfig, zenoh: ZenohSettings | None = None,
+                 sink: CueSink | None = None,
+                 on_step: Callable[[str, StepResult, dict[str, Any]], None] | None = None,
+                 tlog: Path | None = None) -> None:
+        self.config = config
+        self.zenoh_settings = zenoh or config.zenoh
+        self.session = open_session(self.zenoh_settings)
+        try:
+            self.sink = sink if sink is not None else make_sinks(config, tlog)
+        except Exception:
+            self.session.close()
+            raise
+        self.publisher = TrackPublisher(self.session, config.site.name)
+        clock = time.perf_counter
+        self.runners = {a.array_id: ArrayRunner(a, config.models, self.publisher, self.sink,
+                                                clock, on_step) for a in config.arrays}
+        self.source = ZenohSource(
+            self.session, config.site.name,
+            [SourceArray(a.array_id, a.geometry) for a in config.arrays],
+            self._handle, clock=clock)
+        self.started_s = 0.0
+        self._closed = False
+
+    def _handle(self, geometry: ArrayGeometry, d: Delivery) -> None:
+        self.runners[geometry.array_id].on_delivery(geometry, d)
+
+    def start(self) -> None:
+        self.started_s = time.monotonic()
+        self.source.start()
+        _log.info("event=ready site=%s arrays=%s listen=%s connect=%s", self.config.site.name,
+                  ",".join(self.runners), list(self.zenoh_settings.listen),
+                  list(self.zenoh_settings.connect))
+
+    def tick(self) -> None:
+        self.sink.tick(time.time())
+
+    def counters(self) -> dict[str, Any]:
+        """Every counter: per array (source + runner) and totals of the integer ones."""
+        src = self.source.counters()
+        arrays: dict[str, Any] = {}
+        totals: dict[str, int] = {}
+        for aid, r in self.runners.items():
+            d = src[aid] | r.counters.as_dict()
+            arrays[aid] = d
+            for k, v in d.items():
+                if isinstance(v, int) and not isinstance(v, bool):
+                    totals[k] = totals.get(k, 0) + v
+            for reason, n in d["rejected"].items():
+                totals[f"rejected_{reason}"] = totals.get(f"rejected_{reason}", 0) + n
+        totals_d: dict[str, Any] = dict(totals)
+        totals_d["latency_ms"] = percentiles_ms(
+            [v for r in self.runners.values() for v in r.counters.latency_s])
+        totals_d["overhead_ms"] = percentiles_ms(
+            [v for r in self.runners.values() for v in r.counters.overhead_s])
+        return {"arrays": arrays, "totals": totals_d}
+
+    def close(self) -> dict[str, Any]:
+        """Stop the source (joins the workers), close sinks and the session; final counters."""
+        if self._closed:
+            return self.counters()
+        self._closed = True
+        self.source.close()
+        out = self.counters()
+        self.publisher.close()
+        self.sink.close()
+        self.session.close()
+        return out
+
+
+def run_live(config: SiteConfig, stop: threading.Event, duration_s: float | None = None,
+             zenoh: ZenohSettings | None = None, tlog: Path | None = None) -> dict[str, Any]:
+    """Run until `stop` is set or `duration_s` passes; returns the final counters."""
+    runner = LiveRunner(config, zenoh=zenoh, tlog=tlog)
+    t0 = time.monotonic()
+    reason = "stopped"
+    try:
+        runner.start()
+        while not stop.is_set():
+            if duration_s is not None and time.monotonic() - t0 >= duration_s:
+                reason = "duration"
+                break
+            stop.wait(0.1)
+            runner.tick()
+        else:
+            reason = "signal"
+    finally:
+        counters = runner.close()
+    return {"event": "stopped", "reason": reason,
+            "duration_s": round(time.monotonic() - t0, 3)} | counters
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, required=True, help="site.toml")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="stop after this many seconds (default: until SIGINT/SIGTERM)")
+    parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                        help="listen on ENDPOINT instead of [zenoh].listen (repeatable)")
+    parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                        help="connect to ENDPOINT instead of [zenoh].connect (repeatable)")
+    parser.add_argument("--tlog", type=Path, default=None,
+                        help="write every MAVLink message sent to this .tlog")
+    parser.add_argument("--log-level", default="INFO",
+                        choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
+                        format="ts=%(asctime)s level=%(levelname)s logger=%(name)s %(message)s")
+    cfg = load_config(args.config)
+    if args.duration is not None and not args.duration > 0:
+        raise ValueError(f"--duration {args.duration}: expected a positive number of seconds")
+    zs = cfg.zenoh.with_overrides(listen=args.listen, connect=args.connect)
+    stop = threading.Event()
+
+    def _stop(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    result = run_live(cfg, stop, args.duration, zs, args.tlog)
+    print(json.dumps(result), flush=True)
+    return 0

@@ -1,0 +1,240 @@
+"""The closed loop of DESIGN section 1, driven by audio chunks.
+
+Glossary: M microphones, N samples of a window, fs Hz.
+
+For each step k of the decision grid (t_k = k / step_rate_hz on the array clock):
+
+1. probe: the W_min window centred on t_k -> `AcousticStateExtractor.probe_cues`;
+2. state s_k = [Q, D, C_clo, xi_bar_{k-1}] (xi_bar from the tracker) -> policy -> (W_k, alpha_k);
+3. window A_k(W_k) centred on t_k -> localizer -> p_hat;
+4. tracker step (p_hat, cues) -> Track.
+
+Sample ranges: centre sample c_k = round(t_k fs); a window of W seconds has
+N = floor(fs W) samples [c_k - N//2, c_k - N//2 + N). The first step is the
+earliest t_k whose probe starts at or after the stream's first sample (unless
+`first_t_k` is given).
+
+Chunking: `push(chunk)` writes the chunk into a ring buffer indexed by absolute
+sample number (big chunks in pieces of at most one probe) and runs every step
+whose samples have all arrived; a step whose window is still incomplete stays
+pending (nothing blocks). The result depends only on the samples, never on how
+they were chunked.
+
+Edges (our choice): a window that would reach before the stream's first sample is
+shrunk symmetrically about t_k until it fits (it stays centred, so it still
+matches the truth at t_k); at `flush()` (end of stream) the same is done at the
+end for the steps whose probe fits, and steps whose probe does not fit are not
+run. The W reported (Estimate.W, and so L_w, t_out) is the window actually used;
+StepResult.action keeps what the policy chose.
+
+Gaps: if any sample of the probe or of the window is missing (a gap in
+first_sample, or evicted), the step is a gap step: the cues are computed on the
+probe with missing samples as zeros, the policy still acts, the localizer is not
+run, the tracker coasts (`gap=True`, `localized=False`, p = NaN).
+
+L_i is the measured wall-clock (injected `clock`) of probe cues + policy +
+localizer + tracker of the step, waiting excluded; t_out = t_k + W/2 + L_i.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from gcs_plugin.aacs import AcousticStateExtractor
+from gcs_plugin.localizer import Localizer
+from gcs_plugin.policy import W_MAX, W_MIN, Policy
+from gcs_plugin.ring_buffer import RingBuffer
+from gcs_plugin.tracker import Tracker
+from gcs_plugin.types import (
+    AcousticState,
+    Action,
+    ArrayGeometry,
+    AudioChunk,
+    Estimate,
+    ProbeCues,
+    Track,
+)
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """Everything one step produced.
+
+    Attributes:
+        t_k: step centre time, s. cues: probe cues. state: the policy's input.
+        action: the policy's choice. estimate: what was localized (W = window used).
+        track: the tracker's output. localized: whether the localizer ran.
+        gap: whether the probe or window had missing samples.
+    """
+
+    t_k: float
+    cues: ProbeCues
+    state: AcousticState
+    action: Action
+    estimate: Estimate
+    track: Track
+    localized: bool
+    gap: bool
+
+
+@dataclass(frozen=True)
+class _Pending:
+    k: int
+    t_k: float
+    centre: int
+    cues: ProbeCues
+    state: AcousticState
+    action: Action
+    probe_complete: bool
+    elapsed: float
+
+
+class Pipeline:
+    """Chunk-driven loop for one array.
+
+    Args:
+        geometry: the array (M, fs).
+        extractor: probe cues. policy: window decisions. localizer: positions.
+        tracker: temporal consistency and lifecycle (its dt should be 1/step_rate_hz).
+        step_rate_hz: decision rate, Hz.
+        first_t_k: first step time, s (default: earliest whose probe fits).
+        clock: seconds, monotonic (for L_i).
+        w_min, w_max: probe length and longest window, s.
+    """
+
+    def __init__(self, geometry: ArrayGeometry, extractor: AcousticStateExtractor,
+                 policy: Policy, localizer: Localizer, tracker: Tracker,
+                 step_rate_hz: float = 10.0, first_t_k: float | None = None,
+                 clock: Callable[[], float] = time.perf_counter, w_min: float = W_MIN,
+                 w_max: float = W_MAX) -> None:
+        if step_rate_hz <= 0:
+            raise ValueError(f"step_rate_hz must be positive, got {step_rate_hz}")
+        if localizer.n_mics != geometry.n_mics or localizer.fs != geometry.fs:
+            raise ValueError(f"localizer expects M={localizer.n_mics}, fs={localizer.fs}; "
+                             f"array has M={geometry.n_mics}, fs={geometry.fs}")
+        self.geometry = geometry
+        self.extractor = extractor
+        self.policy = policy
+        self.localizer = localizer
+        self.tracker = tracker
+        self.rate = float(step_rate_hz)
+        self.first_t_k = first_t_k
+        self.clock = clock
+        self.fs = geometry.fs
+        self.w_min, self.w_max = float(w_min), float(w_max)
+        self.n_probe = int(math.floor(self.fs * self.w_min))
+        self.piece = self.n_probe
+        cap = int(math.ceil(self.w_max * self.fs)) + 4 * self.n_probe
+        self.buffer = RingBuffer(geometry.n_mics, cap)
+        self._k: int | None = None
+        self._pending: _Pending | None = None
+
+    def reset(self) -> None:
+        """Start a new stream: empty buffer, no pending step, tracker and policy reset."""
+        self.buffer = RingBuffer(self.geometry.n_mics, self.buffer.capacity)
+        self._k = None
+        self._pending = None
+        self.tracker.reset()
+        self.policy.reset()
+
+    # -- helpers ------------------------------------------------------------------------
+    def _t(self, k: int) -> float:
+        return k / self.rate
+
+    def _centre(self, k: int) -> int:
+        return int(round(self._t(k) * self.fs))
+
+    def _first_k(self, start: int) -> int:
+        if self.first_t_k is not None:
+            return int(math.ceil(self.first_t_k * self.rate - 1e-9))
+        k = int(math.floor((start / self.fs) * self.rate))
+        while self._centre(k) - self.n_probe // 2 < start:
+            k += 1
+        return k
+
+    def _range(self, centre: int, W: float, end: int | None) -> tuple[int, int]:
+        """Sample range [a, b) of a W-second window centred on `centre`, shrunk
+        symmetrically to start at/after the stream start and (at flush) end by `end`."""
+        n = int(math.floor(self.fs * W + 1e-9))
+        half = n // 2
+        start0 = self.buffer.start if self.buffer.start is not None else 0
+        lim_left = centre - start0
+        lim_right = (end - centre) if end is not None else n
+        if half <= lim_left and n - half <= lim_right:
+            return centre - half, centre - half + n
+        h = max(min(half, lim_left, lim_right), self.n_probe // 2)
+        return centre - h, centre + h
+
+    # -- public -------------------------------------------------------------------------
+    def push(self, chunk: AudioChunk) -> list[StepResult]:
+        """Add a chunk; returns the steps completed by it (possibly none), in order."""
+        if chunk.fs != self.fs or chunk.n_channels != self.geometry.n_mics:
+            raise ValueError(f"chunk has fs={chunk.fs}, M={chunk.n_channels}; pipeline expects "
+                             f"fs={self.fs}, M={self.geometry.n_mics}")
+        out: list[StepResult] = []
+        for a in range(0, chunk.n_frames, self.piece):
+            self.buffer.write(chunk.first_sample + a, chunk.data[:, a:a + self.piece])
+            out.extend(self._run(final=False))
+        return out
+
+    def flush(self) -> list[StepResult]:
+        """End of stream: run the steps whose probe fits, windows shrunk to the data."""
+        return self._run(final=True)
+
+    def _run(self, final: bool) -> list[StepResult]:
+        out: list[StepResult] = []
+        if self.buffer.start is None:
+            return out
+        if self._k is None:
+            self._k = self._first_k(self.buffer.start)
+        while True:
+            if self._pending is None:
+                c = self._centre(self._k)
+                pa = c - self.n_probe // 2
+                pb = pa + self.n_probe
+                if not self.buffer.available(pa, pb):
+                    return out
+                self._pending = self._decide(self._k, c, pa, pb)
+            pend = self._pending
+            a, b = self._range(pend.centre, pend.action.W, self.buffer.end if final else None)
+            if not self.buffer.available(a, b):
+                return out
+            out.append(self._finish(pend, a, b))
+            self._pending = None
+            self._k += 1
+
+    def _decide(self, k: int, c: int, pa: int, pb: int) -> _Pending:
+        t0 = self.clock()
+        probe, complete = self.buffer.read(pa, pb)
+        cues = self.extractor.probe_cues(probe)
+        state = AcousticState(Q=cues.Q, D=cues.D, C_clo=cues.C_clo, xi_bar=self.tracker.xi_bar)
+        begin_step = getattr(self.policy, "begin_step", None)  # evaluation-only policies
+        if begin_step is not None:  # (OraclePolicy) learn t_k before act
+            begin_step(self._t(k))
+        action = self.policy.act(state)
+        if not self.w_min - 1e-9 <= action.W <= self.w_max + 1e-9:
+            raise ValueError(f"policy {self.policy.name} chose W={action.W} s outside "
+                             f"[{self.w_min}, {self.w_max}]")
+        return _Pending(k=k, t_k=self._t(k), centre=c, cues=cues, state=state, action=action,
+                        probe_complete=complete, elapsed=self.clock() - t0)
+
+    def _finish(self, pend: _Pending, a: int, b: int) -> StepResult:
+        t1 = self.clock()
+        window, complete = self.buffer.read(a, b)
+        gap = not (complete and pend.probe_complete)
+        p: np.ndarray | None = None
+        if not gap:
+            p = np.asarray(self.localizer.localize(window, pend.action.alpha), dtype=np.float64)
+        track = self.tracker.step(pend.t_k, p, pend.cues)
+        L_i = pend.elapsed + (self.clock() - t1)
+        W = (b - a) / self.fs
+        est = Estimate(t_k=pend.t_k, W=W, alpha=pend.action.alpha,
+                       p=p if p is not None else np.full(3, np.nan),
+                       t_out=pend.t_k + W / 2 + L_i, L_i=L_i)
+        return StepResult(t_k=pend.t_k, cues=pend.cues, state=pend.state, action=pend.action,
+                          estimate=est, track=track, localized=p is not None, gap=gap)

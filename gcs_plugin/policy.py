@@ -1,0 +1,139 @@
+"""The window policy interface: an AACS state in, an action (W, alpha) out.
+
+`unit_to_action` is the paper's h(.) (Sec. III-A), the one place where a unit
+action a = [a_W, a_feat] in [0, 1]^2 becomes W = W_min + a_W (W_max - W_min)
+seconds and alpha = a_feat. Every policy (fixed, learned ONNX actor,
+baselines) goes through it or its inverse.
+
+`make_policy(spec, **context)` parses the `--policy` argument. Specs are
+`name` or `name:arg` (e.g. `fixed:1.0`). The registry `POLICY_FACTORIES`
+maps a name to a factory `(arg: str | None, context: dict) -> Policy`;
+other modules add names with `register_policy(name, factory)`
+(gcs_plugin.policy_baselines registers its names when imported;
+`make_policy` imports it lazily when a name is not known yet).
+"""
+
+from __future__ import annotations
+
+import abc
+import importlib
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from gcs_plugin.types import AcousticState, Action
+
+W_MIN = 0.1
+"""Shortest window (the probe length), seconds."""
+W_MAX = 2.0
+"""Longest window, seconds."""
+
+# modules imported (once) when make_policy meets an unknown name
+_PLUGIN_MODULES = ("gcs_plugin.policy_baselines",)
+
+
+class Policy(abc.ABC):
+    """Maps the AACS state s_k to the action (W_k, alpha_k)."""
+
+    name: str = "policy"
+
+    @abc.abstractmethod
+    def act(self, state: AcousticState) -> Action:
+        """Decide the window of this step from its state."""
+
+    def reset(self) -> None:  # noqa: B027 - stateless policies need nothing
+        """Forget any per-stream state (start of a new session/stream)."""
+
+
+def unit_to_action(a: np.ndarray, w_min: float = W_MIN, w_max: float = W_MAX) -> Action:
+    """h(.): unit action (2,) [a_W, a_feat] in [0, 1] -> Action(W seconds, alpha).
+
+    Values outside [0, 1] are clipped (a Gaussian policy may sample past the bounds).
+    """
+    arr = np.asarray(a, dtype=np.float64).reshape(-1)
+    if arr.shape != (2,):
+        raise ValueError(f"unit action must have shape (2,), got {np.asarray(a).shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"unit action must be finite, got {arr.tolist()}")
+    if not 0.0 < w_min < w_max:
+        raise ValueError(f"need 0 < w_min < w_max, got w_min={w_min}, w_max={w_max}")
+    u = np.clip(arr, 0.0, 1.0)
+    return Action(W=float(w_min + u[0] * (w_max - w_min)), alpha=float(u[1]))
+
+
+def action_to_unit(action: Action, w_min: float = W_MIN, w_max: float = W_MAX) -> np.ndarray:
+    """Inverse of h(.): Action -> (2,) float64 [a_W, a_feat] in [0, 1]."""
+    if not w_min <= action.W <= w_max:
+        raise ValueError(f"W={action.W} s outside [{w_min}, {w_max}] s")
+    if not 0.0 <= action.alpha <= 1.0:
+        raise ValueError(f"alpha={action.alpha} outside [0, 1]")
+    return np.array([(action.W - w_min) / (w_max - w_min), action.alpha], dtype=np.float64)
+
+
+class FixedPolicy(Policy):
+    """Always the same window W (s) and alpha: the fixed-window baselines."""
+
+    def __init__(self, W: float, alpha: float = 1.0, w_min: float = W_MIN,
+                 w_max: float = W_MAX) -> None:
+        if not w_min <= W <= w_max:
+            raise ValueError(f"fixed window W={W} s outside [{w_min}, {w_max}] s")
+        if not 0.0 <= alpha <= 1.0:
+            raise ValueError(f"alpha={alpha} outside [0, 1]")
+        self._action = Action(W=float(W), alpha=float(alpha))
+        self.name = f"fixed:{W:g}"
+
+    def act(self, state: AcousticState) -> Action:
+        return self._action
+
+
+PolicyFactory = Callable[[str | None, dict[str, Any]], Policy]
+
+
+def _fixed_factory(arg: str | None, context: dict[str, Any]) -> Policy:
+    if arg is None:
+        raise ValueError("policy 'fixed' needs a window: fixed:W with W in seconds, e.g. fixed:1.0")
+    try:
+        W = float(arg)
+    except ValueError:
+        raise ValueError(f"policy fixed:{arg}: {arg!r} is not a number of seconds") from None
+    alpha = context.get("alpha")
+    return FixedPolicy(W, 1.0 if alpha is None else float(alpha))
+
+
+POLICY_FACTORIES: dict[str, PolicyFactory] = {"fixed": _fixed_factory}
+
+
+def register_policy(name: str, factory: PolicyFactory) -> None:
+    """Add (or replace) a policy name for `make_policy` / `--policy`."""
+    if not name or ":" in name:
+        raise ValueError(f"policy name must be non-empty without ':', got {name!r}")
+    POLICY_FACTORIES[name] = factory
+
+
+def _load_plugins() -> None:
+    for mod in _PLUGIN_MODULES:
+        try:
+            importlib.import_module(mod)
+        except ModuleNotFoundError as exc:
+            if exc.name != mod:
+                raise
+
+
+def make_policy(spec: str, **context: Any) -> Policy:
+    """Build a policy from a `--policy` spec `name[:arg]`.
+
+    Args:
+        spec: e.g. "fixed:1.0", "adaptive", "grid:0.5".
+        context: what factories may need: `alpha` (float, for fixed), `truth`
+            (adapters.session.Truth, oracle), `localizer`, `model_path`, ...
+
+    Raises:
+        ValueError: unknown name (the message lists the known ones) or bad argument.
+    """
+    name, _, arg = spec.strip().partition(":")
+    if name not in POLICY_FACTORIES:
+        _load_plugins()
+    if name not in POLICY_FACTORIES:
+        raise ValueError(f"unknown policy {spec!r} (known: {', '.join(sorted(POLICY_FACTORIES))})")
+    return POLICY_FACTORIES[name](arg or None, dict(context))

@@ -1,0 +1,209 @@
+"""SBS-1 (BaseStation) feed: a TCP server writing one line per message per confirmed track.
+
+QGroundControl (ADSB server setting, default host 127.0.0.1 port 30003) and
+most ADS-B tools read this format. Each line has 22 comma-separated fields:
+
+    MSG,<type>,1,1,<HexIdent>,1,<date gen>,<time gen>,<date log>,<time log>,
+    <callsign>,<altitude ft>,<ground speed kt>,<track deg>,<lat>,<lon>,
+    <vertical rate ft/min>,<squawk>,<alert>,<emergency>,<SPI>,<on ground>
+
+- MSG,1 (identification: callsign) once when a track is first confirmed,
+- MSG,3 (airborne position: altitude in feet AMSL, lat, lon in degrees),
+- MSG,4 (airborne velocity: ground speed knots, track deg over ground,
+  vertical rate ft/min positive up),
+
+at `rate_hz` per confirmed track. Dates/times are UTC (`yyyy/mm/dd`,
+`hh:mm:ss.sss`) from the injected wall clock. Lines end in CRLF.
+
+Never blocks: the listening socket and the clients are non-blocking; a
+client that does not keep up (more than `max_backlog_bytes` queued) or
+hangs up is dropped, others keep their feed. Clients may connect at any time.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import math
+import socket
+import time
+from collections.abc import Callable, Mapping
+
+from adapters.session import Site
+from gcs_plugin.cue_sink import CueSink
+from gcs_plugin.geo import GeoFix, track_to_fix
+from gcs_plugin.mavlink_units import fpm_from_m_s, ft_from_m, ground_course_deg, knots_from_m_s
+from gcs_plugin.target_ids import TargetId, TargetIdentities
+from gcs_plugin.types import Track, TrackStatus
+
+__all__ = ["SbsCueSink", "sbs_lines", "parse_sbs_line"]
+
+
+def _stamp(wall_s: float) -> tuple[str, str]:
+    t = dt.datetime.fromtimestamp(wall_s, tz=dt.UTC)
+    return t.strftime("%Y/%m/%d"), t.strftime("%H:%M:%S.") + f"{t.microsecond // 1000:03d}"
+
+
+def _line(kind: int, tid: TargetId, wall_s: float, fields: dict[int, str]) -> str:
+    d, t = _stamp(wall_s)
+    cols = ["MSG", str(kind), "1", "1", tid.icao_hex, "1", d, t, d, t] + [""] * 12
+    for idx, val in fields.items():
+        cols[idx] = val
+    return ",".join(cols) + "\r\n"
+
+
+def sbs_lines(tid: TargetId, fix: GeoFix, wall_s: float, identify: bool) -> list[str]:
+    """The SBS-1 lines of one fix: [MSG,1 if identify], MSG,3, MSG,4 (field indices 0-based)."""
+    ve, vn, vu = (float(v) for v in fix.vel_enu_m_s)
+    out = []
+    if identify:
+        out.append(_line(1, tid, wall_s, {10: tid.callsign, 18: "0", 19: "0", 20: "0", 21: "0"}))
+    out.append(_line(3, tid, wall_s, {
+        11: f"{ft_from_m(fix.alt_amsl_m):.0f}", 14: f"{fix.lat_deg:.7f}",
+        15: f"{fix.lon_deg:.7f}", 18: "0", 19: "0", 20: "0", 21: "0"}))
+    out.append(_line(4, tid, wall_s, {
+        12: f"{knots_from_m_s(math.hypot(ve, vn)):.1f}",
+        13: f"{ground_course_deg(ve, vn):.1f}", 16: f"{fpm_from_m_s(vu):.0f}"}))
+    return out
+
+
+def parse_sbs_line(line: str) -> dict[str, str]:
+    """Split one SBS-1 line into named fields (for clients and tests).
+
+    Raises ValueError if the line is not a 22-field MSG line.
+    """
+    cols = line.rstrip("\r\n").split(",")
+    if len(cols) != 22 or cols[0] != "MSG":
+        raise ValueError(f"not an SBS-1 MSG line with 22 fields: {line!r}")
+    names = ["msg", "type", "session", "aircraft", "hex", "flight", "date_gen", "time_gen",
+             "date_log", "time_log", "callsign", "altitude_ft", "ground_speed_kt", "track_deg",
+             "lat", "lon", "vertical_rate_fpm", "squawk", "alert", "emergency", "spi",
+             "on_ground"]
+    return dict(zip(names, cols, strict=True))
+
+
+class SbsCueSink(CueSink):
+    """The SBS-1 TCP server as a CueSink.
+
+    Args:
+        site: the array's site, or a mapping array_id -> Site.
+        host, port: where to listen (port 0 = pick a free one; see `port`).
+        rate_hz: lines per confirmed track per second.
+        identities: ICAO/callsign allocation (share the MAVLink sink's to get the same addresses).
+        wall_clock: s since the Unix epoch, for the date/time fields.
+        max_backlog_bytes: drop a client with more than this queued.
+    """
+
+    def __init__(self, site: Site | Mapping[str, Site], host: str = "127.0.0.1",
+                 port: int = 30003, rate_hz: float = 2.0,
+                 identities: TargetIdentities | None = None,
+                 wall_clock: Callable[[], float] = time.time,
+                 max_backlog_bytes: int = 65536) -> None:
+        if not (isinstance(rate_hz, int | float) and 0.0 < rate_hz <= 100.0):
+            raise ValueError(f"SBS-1 rate_hz must be in (0, 100] Hz, got {rate_hz!r}")
+        if not 0 <= port <= 65535:
+            raise ValueError(f"SBS-1 port must be in [0, 65535], got {port!r}")
+        self._sites = site
+        self._rate_hz = float(rate_hz)
+        self.identities = identities or TargetIdentities()
+        self._clock = wall_clock
+        self._max_backlog = max_backlog_bytes
+        self._server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            self._server.bind((host, port))
+        except OSError as exc:
+            self._server.close()
+            raise ValueError(f"SBS-1 feed cannot listen on {host}:{port}: {exc}") from exc
+        self._server.listen(8)
+        self._server.setblocking(False)
+        self.port = int(self._server.getsockname()[1])
+        self._clients: dict[socket.socket, bytearray] = {}
+        self._next_due: dict[tuple[str, int], float] = {}
+        self._identified: set[tuple[str, int]] = set()
+        self.lines_sent = 0
+
+    @property
+    def n_clients(self) -> int:
+        return len(self._clients)
+
+    def _site(self, array_id: str) -> Site:
+        if isinstance(self._sites, Site):
+            return self._sites
+        if array_id not in self._sites:
+            raise ValueError(f"no site configured for array {array_id!r}")
+        return self._sites[array_id]
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                conn, _ = self._server.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            conn.setblocking(False)
+            self._clients[conn] = bytearray()
+
+    def _drop(self, conn: socket.socket) -> None:
+        self._clients.pop(conn, None)
+        with contextlib.suppress(OSError):
+            conn.close()
+
+    def _flush(self) -> None:
+        for conn, buf in list(self._clients.items()):
+            # read and discard whatever a client sends; b"" means it hung up
+            try:
+                if conn.recv(4096) == b"":
+                    self._drop(conn)
+                    continue
+            except (BlockingIOError, InterruptedError):
+                pass
+            except OSError:
+                self._drop(conn)
+                continue
+            if not buf:
+                continue
+            try:
+                n = conn.send(buf)
+                del buf[:n]
+            except (BlockingIOError, InterruptedError):
+                pass
+            except OSError:
+                self._drop(conn)
+                continue
+            if len(buf) > self._max_backlog:
+                self._drop(conn)
+
+    def _broadcast(self, lines: list[str]) -> None:
+        data = "".join(lines).encode("ascii")
+        for buf in self._clients.values():
+            buf.extend(data)
+        self.lines_sent += len(lines)
+
+    def on_track(self, array_id: str, track: Track, now_s: float) -> None:
+        self._accept()
+        key = (array_id, int(track.track_id))
+        if track.status != TrackStatus.CONFIRMED:
+            self._next_due.pop(key, None)
+            self._identified.discard(key)
+        else:
+            due = self._next_due.get(key, -math.inf)
+            if now_s >= due:
+                period = 1.0 / self._rate_hz
+                self._next_due[key] = now_s + period if now_s - due > period else due + period
+                tid = self.identities.get(array_id, track.track_id)
+                fix = track_to_fix(track, self._site(array_id))
+                self._broadcast(sbs_lines(tid, fix, self._clock(), key not in self._identified))
+                self._identified.add(key)
+        self._flush()
+
+    def tick(self, now_s: float) -> None:
+        self._accept()
+        self._flush()
+
+    def close(self) -> None:
+        for conn in list(self._clients):
+            self._drop(conn)
+        with contextlib.suppress(OSError):
+            self._server.close()

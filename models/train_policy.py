@@ -1,0 +1,454 @@
+"""Stage III: train the PPO window controller (paper Sec. III-C, III-E), cleanrl style.
+
+`cuas train policy --seed N [--state-mask Q,D,C,X] [--no-feature-control] [--timesteps T]`
+
+Reads top to bottom: the arguments (`PolicyTrainArgs`, the paper's
+hyper-parameters in one place), the vectorised cached environment
+(models.env.WindowEnv, rooftop-train, frozen localizer), stable-baselines3
+PPO with the sigmoid-Gaussian actor-critic (models.policy_net), a callback
+that records the learning curve, and the outputs of one run:
+
+    OUT/model.zip        the SB3 model (actor + critic)
+    OUT/curve.csv        timesteps, mean raw reward per step, mean E, mean W per rollout
+    OUT/curve.png        the same, drawn
+    OUT/run.json         arguments, wall times, final figures
+
+Rollouts: `n_steps` = 2048 environment steps per update in total, collected
+by `n_envs` environments in lock-step (2048 / n_envs each). Rewards are
+normalised by VecNormalize(norm_obs=False, norm_reward=True) (the
+observation is already in [0, 1]^4). Deterministic for a seed: PPO's seed,
+the env seeds (seed + i) and one torch thread.
+
+`--finalize RUN_DIR...` (models.policy_card) picks the run best on
+rooftop-val, exports the actor to ONNX and writes the model card.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_RUNS = REPO / "runs" / "policy"
+DEFAULT_DATA = REPO / "data_cache"
+DEFAULT_LOCALIZER = REPO / "models" / "artifacts" / "localizer.onnx"
+
+
+@dataclass
+class PolicyTrainArgs:
+    """Every setting of one stage III run (written into run.json and the model card)."""
+
+    seed: int = 0
+    """seed of PPO, of the environments (seed + i) and of torch"""
+    timesteps: int = 300_000
+    """total environment steps"""
+    learning_rate: float = 3e-4
+    """Adam learning rate (paper)"""
+    clip_range: float = 0.2
+    """PPO clipping epsilon (paper)"""
+    gamma: float = 0.99
+    """discount (paper)"""
+    gae_lambda: float = 0.95
+    """GAE lambda (paper)"""
+    ent_coef: float = 0.01
+    """entropy coefficient (paper)"""
+    vf_coef: float = 0.5
+    """value-loss coefficient (paper)"""
+    n_steps: int = 2048
+    """environment steps per PPO update, summed over the n_envs environments (paper: 2048)"""
+    n_envs: int = 8
+    """environments stepped in lock-step (DummyVecEnv); each collects n_steps / n_envs"""
+    batch_size: int = 64
+    """minibatch size (paper)"""
+    n_epochs: int = 10
+    """epochs per update (paper)"""
+    max_grad_norm: float = 0.5
+    """gradient-norm clip (paper)"""
+    norm_reward: bool = True
+    """reward normalisation by a running return std (VecNormalize)"""
+    log_std_init: float = 0.0
+    """initial log sigma of the pre-sigmoid Gaussian"""
+    episode_steps: int = 200
+    """steps per episode (20 s at 10 Hz), a contiguous stretch of one flight"""
+    state_mask: str = "Q,D,C,X"
+    """cues the agent sees (Q, D, C = C_clo, X = xi_bar); the others read mask_value"""
+    mask_value: float = 0.0
+    """constant fed for masked cues"""
+    feature_control: bool = True
+    """False: alpha is fixed to 1 (the 'w/o feature control' ablation)"""
+    interpolation: str = "nearest"
+    """how a continuous (W, alpha) reads the cache grid: nearest or linear"""
+    torch_threads: int = 1
+    """torch intra-op threads (the MLPs are tiny; more threads only add overhead)"""
+    benchmark: str = "rooftop-train"
+    """benchmark the environment runs over"""
+    quick: bool = False
+    """quick benchmark sessions (CI smoke runs)"""
+    localizer: str = "onnx"
+    """frozen localizer: onnx (models/artifacts/localizer.onnx) or classical"""
+    model_path: str = str(DEFAULT_LOCALIZER)
+    """the localizer ONNX file (for localizer = onnx)"""
+    cache: str = ""
+    """training cache .npz (default: runs/policy/cache_<benchmark>[_quick]_<localizer>.npz)"""
+    out_dir: str = ""
+    """run directory (default: runs/policy/seed<seed>)"""
+    data_dir: str = str(DEFAULT_DATA)
+    """where benchmark sessions are simulated / cached"""
+
+    def per_env_steps(self) -> int:
+        if self.n_envs < 1 or self.n_steps % self.n_envs:
+            raise ValueError(f"n_steps={self.n_steps} must be a multiple of n_envs={self.n_envs}")
+        return self.n_steps // self.n_envs
+
+    def cache_path(self) -> Path:
+        if self.cache:
+            return Path(self.cache)
+        q = "_quick" if self.quick else ""
+        return DEFAULT_RUNS / f"cache_{self.benchmark}{q}_{self.localizer}.npz"
+
+    def run_dir(self) -> Path:
+        return Path(self.out_dir) if self.out_dir else DEFAULT_RUNS / f"seed{self.seed}"
+
+
+@dataclass
+class Curve:
+    """The learning curve: one row per PPO rollout (raw, unnormalised rewards)."""
+
+    timesteps: list[int] = field(default_factory=list)
+    reward: list[float] = field(default_factory=list)
+    E: list[float] = field(default_factory=list)
+    W: list[float] = field(default_factory=list)
+    wall_s: list[float] = field(default_factory=list)
+
+    def write_csv(self, path: Path) -> None:
+        with path.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["timesteps", "reward_per_step", "E_m", "W_s", "wall_s"])
+            for row in zip(self.timesteps, self.reward, self.E, self.W, self.wall_s, strict=True):
+                w.writerow([row[0], f"{row[1]:.6f}", f"{row[2]:.6f}", f"{row[3]:.6f}",
+                            f"{row[4]:.3f}"])
+
+    @classmethod
+    def read_csv(cls, path: Path) -> Curve:
+        c = cls()
+        with path.open() as fh:
+            for r in csv.DictReader(fh):
+                c.timesteps.append(int(r["timesteps"]))
+                c.reward.append(float(r["reward_per_step"]))
+                c.E.append(float(r["E_m"]))
+                c.W.append(float(r["W_s"]))
+                c.wall_s.append(float(r["wall_s"]))
+        return c
+
+
+def make_tracker_factory(step_rate_hz: float) -> Any:
+    """() -> a fresh gcs_plugin.tracker.Tracker with the paper's defaults at dt = 1 / rate."""
+    from gcs_plugin.tracker import Tracker
+
+    dt = 1.0 / step_rate_hz
+
+    def factory() -> Any:
+        return Tracker(dt=dt)
+
+    return factory
+
+
+def make_vec_env(cache: Any, args: PolicyTrainArgs, tracker_factory: Any) -> Any:
+    """The n_envs cached WindowEnvs in a DummyVecEnv under VecNormalize (reward only)."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from models.env import WindowEnv, parse_state_mask
+
+    mask = parse_state_mask(args.state_mask)
+
+    def make(i: int) -> Any:
+        def thunk() -> Any:
+            env = WindowEnv(cache, tracker_factory, episode_steps=args.episode_steps,
+                            state_mask=mask, mask_value=args.mask_value,
+                            feature_control=args.feature_control,
+                            interpolation=args.interpolation)
+            env.reset(seed=args.seed * 1000 + i)
+            env.action_space.seed(args.seed * 1000 + i)
+            return env
+        return thunk
+
+    venv = DummyVecEnv([make(i) for i in range(args.n_envs)])
+    venv.seed(args.seed * 1000)
+    return VecNormalize(venv, norm_obs=False, norm_reward=args.norm_reward, gamma=args.gamma)
+
+
+def _curve_callback(curve: Curve, t0: float, progress: bool, total: int) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm import tqdm
+
+    class CurveCallback(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self._r: list[float] = []
+            self._e: list[float] = []
+            self._w: list[float] = []
+            self._bar = tqdm(total=total, desc="ppo", unit="step", disable=not progress,
+                             file=sys.stderr)
+
+        def _on_step(self) -> bool:
+            env = self.training_env
+            raw = env.get_original_reward() if hasattr(env, "get_original_reward") \
+                else self.locals["rewards"]
+            self._r.extend(float(v) for v in np.asarray(raw).reshape(-1))
+            for info in self.locals["infos"]:
+                self._e.append(float(info.get("E", np.nan)))
+                self._w.append(float(info.get("W", np.nan)))
+            self._bar.update(int(env.num_envs))
+            return True
+
+        def _on_rollout_end(self) -> None:
+            curve.timesteps.append(int(self.num_timesteps))
+            curve.reward.append(float(np.mean(self._r)))
+            curve.E.append(float(np.nanmean(self._e)))
+            curve.W.append(float(np.nanmean(self._w)))
+            curve.wall_s.append(time.perf_counter() - t0)
+            self._bar.set_postfix(r=f"{curve.reward[-1]:.3f}", E=f"{curve.E[-1]:.2f}",
+                                  W=f"{curve.W[-1]:.2f}")
+            self._r, self._e, self._w = [], [], []
+
+        def _on_training_end(self) -> None:
+            self._bar.close()
+
+    return CurveCallback()
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """One trained policy: the SB3 model, its learning curve and the training wall time (s)."""
+
+    model: Any
+    curve: Curve
+    wall_s: float
+
+
+def train(args: PolicyTrainArgs, cache: Any, tracker_factory: Any | None = None,
+          progress: bool = True) -> TrainResult:
+    """Train PPO on the cached environment. Deterministic for `args.seed`."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.utils import set_random_seed
+
+    from models.policy_net import SigmoidGaussianActorCriticPolicy
+
+    if args.timesteps < 1:
+        raise ValueError(f"timesteps must be >= 1, got {args.timesteps}")
+    torch.set_num_threads(args.torch_threads)
+    set_random_seed(args.seed)
+    tf = tracker_factory or make_tracker_factory(cache.step_rate_hz)
+    venv = make_vec_env(cache, args, tf)
+    model = PPO(
+        SigmoidGaussianActorCriticPolicy, venv,
+        learning_rate=args.learning_rate, n_steps=args.per_env_steps(),
+        batch_size=args.batch_size, n_epochs=args.n_epochs, gamma=args.gamma,
+        gae_lambda=args.gae_lambda, clip_range=args.clip_range, ent_coef=args.ent_coef,
+        vf_coef=args.vf_coef, max_grad_norm=args.max_grad_norm,
+        policy_kwargs={"log_std_init": args.log_std_init}, seed=args.seed, device="cpu",
+        verbose=0,
+    )
+    curve = Curve()
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=args.timesteps,
+                callback=_curve_callback(curve, t0, progress, args.timesteps))
+    return TrainResult(model=model, curve=curve, wall_s=time.perf_counter() - t0)
+
+
+def plot_curve(curves: list[Curve], path: Path, title: str) -> Path:
+    """Learning curve PNG: mean reward per step vs timesteps; several curves give mean +- 3 std."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = min(len(c.timesteps) for c in curves)
+    x = np.asarray(curves[0].timesteps[:n])
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
+    for ax, key, label in zip(axes, ("reward", "E", "W"),
+                              ("mean reward per step", "E (m)", "mean W (s)"), strict=True):
+        ys = np.array([getattr(c, key)[:n] for c in curves])
+        m = ys.mean(axis=0)
+        ax.plot(x, m, color="C0", label=f"mean of {len(curves)}" if len(curves) > 1 else "run")
+        if len(curves) > 1:
+            s = ys.std(axis=0)
+            ax.fill_between(x, m - 3 * s, m + 3 * s, color="C0", alpha=0.25, label="+- 3 std")
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="lower right")
+    fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def localizer_factory(args: PolicyTrainArgs) -> Any:
+    """geometry -> the frozen localizer named by args (gcs_plugin.localizer.make_localizer)."""
+    from gcs_plugin.localizer import make_localizer
+
+    def factory(geometry: Any) -> Any:
+        if args.localizer == "onnx":
+            if not Path(args.model_path).is_file():
+                raise FileNotFoundError(f"localizer model {args.model_path} does not exist")
+            return make_localizer("onnx", geometry, model_path=args.model_path)
+        return make_localizer(args.localizer, geometry)
+
+    return factory
+
+
+def extractor_factory(geometry: Any) -> Any:
+    """geometry -> the AcousticStateExtractor with its defaults."""
+    from gcs_plugin.aacs import AcousticStateExtractor
+
+    return AcousticStateExtractor(geometry.mic_positions, geometry.fs)
+
+
+def benchmark_sessions(name: str, data_dir: str | Path, quick: bool) -> list[Path]:
+    """Session directories of a benchmark (simulated on first use)."""
+    from sim_harness.benchmarks import materialize_benchmark
+
+    return list(materialize_benchmark(name, Path(data_dir), quick=quick))
+
+
+def get_or_build_cache(args: PolicyTrainArgs, progress: bool = True) -> Any:
+    """Load the training cache, building it first if it does not exist."""
+    from models.env import build_cache, load_cache, save_cache
+
+    path = args.cache_path()
+    if path.is_file():
+        return load_cache(path)
+    sessions = benchmark_sessions(args.benchmark, args.data_dir, args.quick)
+    meta = {"benchmark": args.benchmark, "quick": args.quick, "localizer": args.localizer,
+            "model_path": args.model_path if args.localizer == "onnx" else ""}
+    cache = build_cache(sessions, localizer_factory(args), extractor_factory, progress=progress,
+                        meta=meta)
+    tmp = path.with_name(path.stem + f".tmp{os.getpid()}.npz")
+    save_cache(cache, tmp)
+    tmp.replace(path)
+    return cache
+
+
+def run_one(args: PolicyTrainArgs, progress: bool = True) -> Path:
+    """Train one seed and write its run directory; returns the directory."""
+    out = args.run_dir()
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    cache = get_or_build_cache(args, progress)
+    t_cache = time.perf_counter() - t0
+    res = train(args, cache, progress=progress)
+    res.model.save(out / "model.zip")
+    res.curve.write_csv(out / "curve.csv")
+    plot_curve([res.curve], out / "curve.png", f"PPO seed {args.seed}")
+    run_info = {
+        "args": asdict(args),
+        "cache": str(args.cache_path()),
+        "cache_meta": cache.meta,
+        "cache_load_or_build_s": t_cache,
+        "train_wall_s": res.wall_s,
+        "final_reward_per_step": res.curve.reward[-1] if res.curve.reward else None,
+        "final_E_m": res.curve.E[-1] if res.curve.E else None,
+        "final_W_s": res.curve.W[-1] if res.curve.W else None,
+    }
+    (out / "run.json").write_text(json.dumps(run_info, indent=2) + "\n")
+    return out
+
+
+# -- CLI ---------------------------------------------------------------------------
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """`cuas train policy` options (one per PolicyTrainArgs field that users change)."""
+    d = PolicyTrainArgs()
+    parser.add_argument("--seed", type=int, default=d.seed, help="seed (default %(default)s)")
+    parser.add_argument("--timesteps", type=int, default=d.timesteps,
+                        help="environment steps (default %(default)s)")
+    parser.add_argument("--state-mask", default=d.state_mask,
+                        help="cues the agent sees, subset of Q,D,C,X (default %(default)s)")
+    parser.add_argument("--no-feature-control", action="store_true",
+                        help="fix alpha = 1 (ablation)")
+    parser.add_argument("--n-envs", type=int, default=d.n_envs,
+                        help="lock-step environments (default %(default)s)")
+    parser.add_argument("--localizer", choices=["onnx", "classical"], default=d.localizer,
+                        help="frozen localizer (default %(default)s)")
+    parser.add_argument("--model", default=d.model_path, help="localizer ONNX file")
+    parser.add_argument("--cache", default="", help="training cache .npz (built if missing)")
+    parser.add_argument("--out", default="", help="run directory (default runs/policy/seed<N>)")
+    parser.add_argument("--data-dir", default=d.data_dir, help="benchmark session cache")
+    parser.add_argument("--quick", action="store_true", help="quick benchmark sessions (CI)")
+    parser.add_argument("--finalize", nargs="+", metavar="RUN_DIR", default=None,
+                        help="pick the run best on rooftop-val, export actor.onnx, write the card")
+    parser.add_argument("--artifacts", default=str(REPO / "models" / "artifacts"),
+                        help="where --finalize writes actor.onnx / actor.json")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def args_from_namespace(ns: argparse.Namespace) -> PolicyTrainArgs:
+    from models.env import parse_state_mask
+
+    parse_state_mask(ns.state_mask)  # validates
+    a = PolicyTrainArgs(
+        seed=ns.seed, timesteps=ns.timesteps, state_mask=ns.state_mask,
+        feature_control=not ns.no_feature_control, n_envs=ns.n_envs, localizer=ns.localizer,
+        model_path=ns.model, cache=ns.cache, out_dir=ns.out, data_dir=ns.data_dir,
+        quick=ns.quick)
+    a.per_env_steps()
+    return a
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry of `cuas train policy`."""
+    progress = not args.no_progress
+    targs = args_from_namespace(args)
+    if args.finalize:
+        from models.policy_card import finalize
+
+        card = finalize([Path(p) for p in args.finalize], Path(args.artifacts), targs,
+                        progress=progress)
+        print(json.dumps(card.get("selection", {}), indent=2))
+        return 0
+    out = run_one(targs, progress)
+    info = json.loads((out / "run.json").read_text())
+    print(f"trained seed {targs.seed} in {info['train_wall_s']:.1f} s "
+          f"(cache {info['cache_load_or_build_s']:.1f} s): final reward/step "
+          f"{info['final_reward_per_step']:.4f}, E {info['final_E_m']:.3f} m, "
+          f"W {info['final_W_s']:.3f} s -> {out}")
+    return 0
+
+
+def field_docs() -> dict[str, str]:
+    """name -> docstring of every PolicyTrainArgs field (for the model card)."""
+    import ast
+    import inspect
+
+    src = inspect.getsource(PolicyTrainArgs)
+    tree = ast.parse(src)
+    docs: dict[str, str] = {}
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    for a, b in zip(body, body[1:], strict=False):
+        if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and \
+                isinstance(b.value, ast.Constant):
+            docs[a.target.id] = str(b.value.value)  # type: ignore[union-attr]
+    return {f.name: docs.get(f.name, "") for f in fields(PolicyTrainArgs)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="cuas train policy", description=__doc__.split("\n")[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

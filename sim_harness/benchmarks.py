@@ -1,0 +1,136 @@
+"""Named, seeded benchmark sets of simulated sessions (issue 2 item 9).
+
+Sets (physics defaults: `mmaud-rig` array, `rooftop` scene, int16 at 48 kHz):
+
+- `rooftop-train`: the MMAUD Mavic2, Mavic3 and Phantom4 flights, each flown by
+  its matching drone profile, from t = 0 to the start of the validation span
+  (80 % of the flight), with 2 seeds (noise draws, source level, detuning, mics).
+- `rooftop-val`: the last 20 % of the same three flights (from 80 % of the
+  flight to its end), with other seeds (100, 101). Audio of train and val never
+  overlaps in flight time; use it to choose hyper-parameters.
+- `rooftop-test`: the Avata and M300 flights (avata / m300 profiles), whole,
+  2 seeds each. Never used for training.
+- `carpark-test`: the `carpark` scene (louder ambient, machinery, asphalt):
+  the Avata and M300 flights scaled up in range (x4.5 and x3.5: up to ~90 m)
+  plus 60 s synthetic approaches and passes by mavic2 and phantom4 (ranges
+  up to 100 m). Cross-domain: no carpark audio is used for training.
+
+`quick=True` gives 2 sessions of 20 s per set (same flights, drones and spans)
+for CI tests. Sessions are named deterministically from their config (a hash of
+it and the simulator version is part of the name), so a cache directory can be
+filled once and reused: `materialize_benchmark` simulates only what is missing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from pathlib import Path
+
+from tqdm import tqdm
+
+from adapters.session import META_FILE, write_session
+from sim_harness.simulate import SIM_VERSION, SimConfig, simulate_session
+from sim_harness.trajectories import load_mmaud
+
+VAL_FRACTION = 0.2
+QUICK_DURATION_S = 20.0
+TRAIN_FLIGHTS = (("Mavic2", "mavic2"), ("Mavic3", "mavic3"), ("Phantom4", "phantom4"))
+TEST_FLIGHTS = (("Avata", "avata"), ("M300", "m300"))
+CARPARK_SCALE = {"Avata": 4.5, "M300": 3.5}
+
+
+def val_start_s(flight: str) -> float:
+    """Flight time where the validation span of a training flight begins, s (rounded to 0.1)."""
+    return round(load_mmaud(flight).duration_s * (1 - VAL_FRACTION), 1)
+
+
+def _rooftop_train() -> list[SimConfig]:
+    return [SimConfig(drone=d, trajectory=f"mmaud:{f}", start_s=0.0, duration_s=val_start_s(f),
+                      seed=s) for f, d in TRAIN_FLIGHTS for s in (0, 1)]
+
+
+def _rooftop_val() -> list[SimConfig]:
+    return [SimConfig(drone=d, trajectory=f"mmaud:{f}", start_s=val_start_s(f), duration_s=None,
+                      seed=s) for f, d in TRAIN_FLIGHTS for s in (100, 101)]
+
+
+def _rooftop_test() -> list[SimConfig]:
+    return [SimConfig(drone=d, trajectory=f"mmaud:{f}", seed=s)
+            for f, d in TEST_FLIGHTS for s in (200, 201)]
+
+
+def _carpark_test() -> list[SimConfig]:
+    out = [SimConfig(scene="carpark", drone=d, trajectory=f"mmaud:{f}", seed=300,
+                     range_scale=CARPARK_SCALE[f]) for f, d in TEST_FLIGHTS]
+    out += [SimConfig(scene="carpark", drone=d, trajectory=f"synthetic:{k}", duration_s=60.0,
+                      seed=s)
+            for d, k, s in (("mavic2", "approach", 301), ("phantom4", "pass", 302),
+                            ("mavic2", "pass", 303), ("phantom4", "approach", 304))]
+    return out
+
+
+BENCHMARKS = {
+    "rooftop-train": _rooftop_train,
+    "rooftop-val": _rooftop_val,
+    "rooftop-test": _rooftop_test,
+    "carpark-test": _carpark_test,
+}
+
+
+def _quick(cfgs: list[SimConfig]) -> list[SimConfig]:
+    picked = [cfgs[0], cfgs[-1]]
+    return [SimConfig(**{**_fields(c), "duration_s": QUICK_DURATION_S,
+                         "start_s": c.start_s + (10.0 if c.trajectory.startswith("mmaud:") else 0)})
+            for c in picked]
+
+
+def _fields(cfg: SimConfig) -> dict[str, object]:
+    return {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
+
+
+def get_benchmark(name: str, quick: bool = False) -> list[SimConfig]:
+    """The session configs of benchmark `name` (2 short ones if `quick`).
+
+    Raises:
+        ValueError: unknown name (the message lists the known ones).
+    """
+    if name not in BENCHMARKS:
+        raise ValueError(f"unknown benchmark {name!r}; choose from {', '.join(BENCHMARKS)}")
+    cfgs = BENCHMARKS[name]()
+    return _quick(cfgs) if quick else cfgs
+
+
+def session_name(cfg: SimConfig) -> str:
+    """Deterministic directory name of a config: readable parts + a hash of everything."""
+    desc = json.dumps({k: (dict(v) if hasattr(v, "items") else v) for k, v in _fields(cfg).items()},
+                      sort_keys=True, default=str) + SIM_VERSION
+    digest = hashlib.sha256(desc.encode()).hexdigest()[:10]
+    traj = cfg.trajectory.replace(":", "-").replace("/", "_")[-40:]
+    return f"{cfg.scene}_{cfg.drone}_{traj}_t{cfg.start_s:g}_s{cfg.seed}_{digest}"
+
+
+def materialize_benchmark(name: str, cache_dir: Path, quick: bool = False,
+                          progress: bool = True) -> list[Path]:
+    """Make sure every session of benchmark `name` exists under cache_dir; return their dirs.
+
+    Sessions go to cache_dir / NAME[-quick] / session_name(cfg); only missing ones
+    are simulated (written to a temporary directory, then renamed into place).
+    """
+    cfgs = get_benchmark(name, quick)
+    root = Path(cache_dir) / (f"{name}-quick" if quick else name)
+    root.mkdir(parents=True, exist_ok=True)
+    paths = [root / session_name(c) for c in cfgs]
+    missing = [(c, p) for c, p in zip(cfgs, paths, strict=True) if not (p / META_FILE).is_file()]
+    for cfg, path in tqdm(missing, desc=f"benchmark {name}", unit="session",
+                          disable=not progress or not missing):
+        tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+        if tmp.exists():
+            shutil.rmtree(tmp)
+        write_session(simulate_session(cfg, progress=progress), tmp)
+        if path.exists():
+            shutil.rmtree(path)
+        tmp.rename(path)
+    return paths

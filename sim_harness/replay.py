@@ -1,0 +1,208 @@
+"""`cuas replay SESSION`: run the closed loop on a session, write tracks.csv, print metrics.
+
+The audio is fed to `gcs_plugin.pipeline.Pipeline` in 20 ms chunks, as the live
+runner would, as fast as the CPU allows (L_i is still the measured compute).
+Outputs go to `--out` (default SESSION/replay), never over the session's files:
+
+    tracks.csv     one row per step (header TRACKS_HEADER; raw estimate columns are
+                   `nan` for a step that was not localized, tracked columns `nan`
+                   while there is no track, truth columns empty without truth)
+    metrics.json   only with --metrics-json PATH (keys METRIC_KEYS of sim_harness.metrics)
+
+`replay_session(...)` is the library form (used by `cuas eval` and the e2e test);
+`build_sinks(...)` is the one place where the cue sinks of a replay are made.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from adapters.session import Session, read_session
+from gcs_plugin.aacs import AcousticStateExtractor
+from gcs_plugin.cli import CliError
+from gcs_plugin.cue_sink import CueSink, LoggingCueSink
+from gcs_plugin.localizer import make_localizer
+from gcs_plugin.pipeline import Pipeline, StepResult
+from gcs_plugin.policy import make_policy
+from gcs_plugin.tracker import Tracker
+from gcs_plugin.types import AudioChunk, TrackStatus
+from sim_harness.metrics import Metrics, compute_metrics, format_table
+
+TRACKS_HEADER = ["t_k", "W", "alpha", "Q", "D", "C_clo", "xi_bar", "x_hat", "y_hat", "z_hat",
+                 "x", "y", "z", "vx", "vy", "vz", "t_out", "L_i", "status", "x_gt", "y_gt",
+                 "z_gt"]
+CHUNK_S = 0.02
+STEP_RATE_HZ = 10.0
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    """What a replay produced.
+
+    Attributes:
+        out_dir: where the files went. tracks_csv: the tracks file.
+        steps: every StepResult, in order (K of them).
+        truth: (K, 3) truth at t_k, or None without truth. present: (K,) bool or None.
+        metrics: Table I over the steps, or None without truth.
+    """
+
+    out_dir: Path
+    tracks_csv: Path
+    steps: list[StepResult]
+    truth: np.ndarray | None
+    present: np.ndarray | None
+    metrics: Metrics | None
+
+    @property
+    def estimates(self) -> np.ndarray:
+        """(K, 3) raw estimates (NaN where not localized)."""
+        return np.array([s.estimate.p for s in self.steps]).reshape(-1, 3)
+
+    def first_confirmed_t(self) -> float | None:
+        """t_k of the first confirmed step, or None."""
+        for s in self.steps:
+            if s.track.status == TrackStatus.CONFIRMED:
+                return s.t_k
+        return None
+
+
+def build_sinks(out_dir: Path, session: Session) -> list[CueSink]:
+    """The cue sinks of a replay (the one place they are made): a LoggingCueSink."""
+    return [LoggingCueSink()]
+
+
+def _fmt(v: float) -> str:
+    return "nan" if not np.isfinite(v) else f"{v:.6g}"
+
+
+def write_tracks_csv(path: Path, steps: list[StepResult], truth: np.ndarray | None) -> Path:
+    """Write steps as tracks.csv (header TRACKS_HEADER); truth (K, 3) or None."""
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(TRACKS_HEADER)
+        for k, s in enumerate(steps):
+            e, tr = s.estimate, s.track
+            gt = ["", "", ""] if truth is None else [f"{v:.6g}" for v in truth[k]]
+            w.writerow([f"{s.t_k:.6f}", f"{e.W:.6g}", f"{e.alpha:.6g}", f"{s.cues.Q:.6g}",
+                        f"{s.cues.D:.6g}", f"{s.cues.C_clo:.6g}", f"{tr.xi_bar:.6g}",
+                        *[_fmt(v) for v in e.p], *[_fmt(v) for v in tr.x],
+                        f"{e.t_out:.6f}", f"{e.L_i:.6g}", tr.status.value, *gt])
+    return path
+
+
+def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alpha: float = 1.0,
+                   localizer_name: str = "classical", out_dir: str | Path | None = None,
+                   sinks: list[CueSink] | None = None, model_path: str | Path | None = None,
+                   calibration_path: str | Path | None = None, progress: bool = False,
+                   chunk_s: float = CHUNK_S) -> ReplayResult:
+    """Run the loop over a session and write tracks.csv.
+
+    Args:
+        session_dir: the session directory.
+        policy_spec: `--policy` spec (e.g. "fixed:1.0"). alpha: alpha of a fixed policy.
+        localizer_name: "classical" or "onnx". model_path: ONNX model (onnx only).
+        calibration_path: classical calibration JSON (default models/artifacts/classical.json).
+        out_dir: output directory (default SESSION/replay; must not be SESSION itself).
+        sinks: cue sinks (default `build_sinks(out_dir, session)`); closed at the end.
+        progress: tqdm bar on stderr. chunk_s: chunk length fed to the pipeline, s.
+
+    Raises:
+        CliError: out_dir is the session directory. SessionError: bad session.
+    """
+    sdir = Path(session_dir)
+    session = read_session(sdir)
+    out = Path(out_dir) if out_dir is not None else sdir / "replay"
+    if out.resolve() == sdir.resolve():
+        raise CliError(f"--out {out} is the session directory; outputs go beside it")
+    out.mkdir(parents=True, exist_ok=True)
+    geom = session.geometry
+    kwargs: dict[str, Any] = {}
+    if localizer_name == "classical":
+        kwargs = {"full_scale_pa": session.full_scale_pa, "calibration_path": calibration_path}
+    elif model_path is not None:
+        kwargs = {"model_path": model_path}
+    localizer = make_localizer(localizer_name, geom, **kwargs)
+    extractor = AcousticStateExtractor(geom.mic_positions, geom.fs)
+    policy = make_policy(policy_spec, alpha=alpha, truth=session.truth, localizer=localizer,
+                         geometry=geom, extractor=extractor, session=session)
+    tracker = Tracker(dt=1.0 / STEP_RATE_HZ)
+    pipe = Pipeline(geom, extractor, policy, localizer, tracker, step_rate_hz=STEP_RATE_HZ)
+    sink_list = build_sinks(out, session) if sinks is None else sinks
+    steps: list[StepResult] = []
+
+    def deliver(new: list[StepResult]) -> None:
+        for s in new:
+            for sink in sink_list:
+                sink.on_track(geom.array_id, s.track, s.estimate.t_out)
+                sink.tick(s.estimate.t_out)
+        steps.extend(new)
+
+    n = int(round(chunk_s * geom.fs))
+    total = session.audio.shape[1]
+    try:
+        for seq, a in enumerate(tqdm(range(0, total, n), desc=f"replay {sdir.name}",
+                                     unit="chunk", disable=not progress, file=sys.stderr)):
+            chunk = AudioChunk(array_id=geom.array_id, seq=seq & 0xFFFFFFFF, first_sample=a,
+                               capture_time_ns=0, fs=geom.fs,
+                               data=session.audio[:, a:a + n])
+            deliver(pipe.push(chunk))
+        deliver(pipe.flush())
+    finally:
+        for sink in sink_list:
+            sink.close()
+    truth = present = None
+    metrics = None
+    if session.truth is not None and steps:
+        tk = np.array([s.t_k for s in steps])
+        truth = session.truth.position_at(tk).reshape(-1, 3)
+        present = np.asarray(session.truth.present_at(tk), dtype=bool).reshape(-1)
+        est = np.array([s.estimate.p for s in steps]).reshape(-1, 3)
+        metrics = compute_metrics(est, truth, np.array([s.estimate.W for s in steps]),
+                                  np.array([s.estimate.L_i for s in steps]), present)
+    tracks = write_tracks_csv(out / "tracks.csv", steps, truth)
+    return ReplayResult(out_dir=out, tracks_csv=tracks, steps=steps, truth=truth,
+                        present=present, metrics=metrics)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("session", type=Path, help="session directory")
+    parser.add_argument("--policy", default="fixed:1.0",
+                        help="window policy: fixed:W (s), or a registered name (default fixed:1.0)")
+    parser.add_argument("--alpha", type=float, default=1.0, help="alpha of a fixed policy")
+    parser.add_argument("--localizer", choices=["classical", "onnx"], default="classical")
+    parser.add_argument("--model", type=Path, default=None, help="ONNX localizer model path")
+    parser.add_argument("--calibration", type=Path, default=None,
+                        help="classical calibration JSON (default models/artifacts/classical.json)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output directory (default SESSION/replay)")
+    parser.add_argument("--metrics-json", type=Path, default=None,
+                        help="also write the metrics as JSON here")
+
+
+def run(args: argparse.Namespace) -> int:
+    if not Path(args.session).is_dir():
+        raise FileNotFoundError(f"session directory {args.session} does not exist")
+    res = replay_session(args.session, policy_spec=args.policy, alpha=args.alpha,
+                         localizer_name=args.localizer, out_dir=args.out, model_path=args.model,
+                         calibration_path=args.calibration, progress=True)
+    print(f"wrote {res.tracks_csv} ({len(res.steps)} steps)")
+    if res.metrics is None:
+        print("session has no truth: metrics not computed")
+        if args.metrics_json is not None:
+            raise CliError(f"--metrics-json {args.metrics_json}: session has no truth")
+        return 0
+    print(format_table({Path(args.session).name: res.metrics}))
+    if args.metrics_json is not None:
+        Path(args.metrics_json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.metrics_json).write_text(json.dumps(res.metrics.as_dict(), indent=2) + "\n")
+        print(f"wrote {args.metrics_json}")
+    return 0

@@ -1,0 +1,309 @@
+"""`simulate_session`: one simulated session from a `SimConfig` (issue 2 items 4-8).
+
+Steps: trajectory -> rotor speed from thrust -> source signal (sources.py) ->
+propagation over the direct and reflected paths (acoustics.py) -> scene noise
+and microphone mismatch (scenes.py) -> digital full scale -> `Session` with
+truth at 10 Hz. Every random draw comes from a stream of `numpy.random.SeedSequence([seed, k])`
+with a fixed k per part, so the same config gives the same bytes.
+
+Session time t (s) runs from 0 at the first sample; the trajectory is read at
+flight time start_s + t. truth.csv holds the source position at time t (not
+retarded) and present = 1 while the drone is emitting.
+
+Glossary: M microphones, N samples, K truth rows, Tc control-rate samples.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from importlib import metadata
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+from tqdm import tqdm
+
+from adapters.session import SAMPLE_FORMATS, Session, Truth
+from adapters.types import ArrayGeometry
+from sim_harness.acoustics import PathSpec, PositionFn, propagate, speed_of_sound
+from sim_harness.arrays import get_array
+from sim_harness.scenes import (
+    Scene,
+    apply_mic_mismatch,
+    db_to_pa,
+    diffuse_noise,
+    get_scene,
+    machinery_signal,
+    wind_noise,
+)
+from sim_harness.sources import (
+    CTRL_FS,
+    DroneProfile,
+    get_profile,
+    rotor_speed_factor,
+    synthesize_source,
+)
+from sim_harness.trajectories import Trajectory, load_trajectory
+
+SIM_VERSION = "sim-1"
+TRUTH_RATE_HZ = 10.0
+BLOCK = 48000
+_STREAMS = {"source": 1, "ambient": 2, "wind": 3, "mics": 4, "machinery": 5}
+
+
+def _tool_version() -> str:
+    try:
+        return metadata.version("cuas")
+    except metadata.PackageNotFoundError:
+        return "0+unknown"
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything that makes one simulated session.
+
+    Attributes:
+        scene: scene preset (`anechoic`, `rooftop`, `carpark`).
+        array: array preset (`mmaud-rig`, `compact-4`, `distributed-4`).
+        drone: drone profile (`mavic2`, `mavic3`, `phantom4`, `avata`, `m300`).
+        trajectory: `mmaud:NAME`, `csv:PATH`, `synthetic:KIND` or `none`.
+        start_s: flight time of the session's first sample, s.
+        duration_s: session length, s; None = to the end of the flight (60 s for
+            synthetic and none).
+        seed: seed of every random draw.
+        fs: sample rate, Hz.
+        sample_format: how audio.wav stores samples (`int16`, `float32`, `int32`).
+        range_scale: scale the trajectory's positions about the array origin.
+        absent: (start, end) session-time intervals in which the drone is silent
+            (present = 0 in truth.csv), s.
+        scene_overrides: Scene fields to replace (e.g. {"reflection_coeff": 0.9}).
+        drone_overrides: DroneProfile fields to replace (e.g. {"fm_pct": 0.0}).
+        array_id: the array's id in meta.toml (default: the preset name).
+    """
+
+    scene: str = "rooftop"
+    array: str = "mmaud-rig"
+    drone: str = "mavic2"
+    trajectory: str = "mmaud:Mavic2"
+    start_s: float = 0.0
+    duration_s: float | None = None
+    seed: int = 0
+    fs: int = 48000
+    sample_format: str = "int16"
+    range_scale: float = 1.0
+    absent: tuple[tuple[float, float], ...] = ()
+    scene_overrides: Mapping[str, Any] = field(default_factory=dict)
+    drone_overrides: Mapping[str, Any] = field(default_factory=dict)
+    array_id: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "scene_overrides", MappingProxyType(dict(self.scene_overrides)))
+        object.__setattr__(self, "drone_overrides", MappingProxyType(dict(self.drone_overrides)))
+        object.__setattr__(self, "absent", tuple((float(a), float(b)) for a, b in self.absent))
+        if self.sample_format not in SAMPLE_FORMATS:
+            raise ValueError(f"sample_format {self.sample_format!r} not one of "
+                             f"{sorted(SAMPLE_FORMATS)}")
+        if self.fs < 8000:
+            raise ValueError(f"fs must be >= 8000 Hz, got {self.fs}")
+        if self.start_s < 0:
+            raise ValueError(f"start must be >= 0 s, got {self.start_s}")
+        if self.duration_s is not None and not self.duration_s > 0:
+            raise ValueError(f"duration must be > 0 s, got {self.duration_s}")
+        for a, b in self.absent:
+            if not b > a:
+                raise ValueError(f"absent interval ({a}, {b}) must have end > start")
+
+    def resolved_scene(self) -> Scene:
+        """The scene preset with `scene_overrides` applied."""
+        return _replace(get_scene(self.scene), self.scene_overrides, "scene")
+
+    def resolved_drone(self) -> DroneProfile:
+        """The drone profile with `drone_overrides` applied."""
+        return _replace(get_profile(self.drone), self.drone_overrides, "drone")
+
+
+def _replace(obj: Any, overrides: Mapping[str, Any], what: str) -> Any:
+    names = {f.name for f in dataclasses.fields(obj)}
+    bad = sorted(set(overrides) - names)
+    if bad:
+        raise ValueError(f"unknown {what} override(s) {bad}; known: {sorted(names)}")
+    return dataclasses.replace(obj, **dict(overrides))
+
+
+def _rng(seed: int, part: str) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([int(seed), _STREAMS[part]]))
+
+
+def _session_duration(cfg: SimConfig, traj: Trajectory | None) -> float:
+    if cfg.duration_s is not None:
+        return float(cfg.duration_s)
+    if traj is None or cfg.trajectory.startswith("synthetic:"):
+        return 60.0 - cfg.start_s if cfg.start_s < 60.0 else 60.0
+    rest = traj.duration_s - cfg.start_s
+    if rest <= 0:
+        raise ValueError(f"start {cfg.start_s} s is past the end of {cfg.trajectory} "
+                         f"({traj.duration_s:.1f} s)")
+    return rest
+
+
+def _presence(cfg: SimConfig, t: np.ndarray) -> np.ndarray:
+    """(T,) emission gain in [0, 1]: 0 inside `absent` intervals, 50 ms ramps."""
+    g = np.ones_like(t)
+    for a, b in cfg.absent:
+        g = np.minimum(g, np.clip(np.maximum(a - t, t - b) / 0.05 + 0.5, 0.0, 1.0))
+    return g
+
+
+def simulate_session(cfg: SimConfig, progress: bool = False) -> Session:
+    """Simulate one session.
+
+    Args:
+        cfg: the configuration (recorded in meta.toml [scene]).
+        progress: show a tqdm progress bar on stderr.
+
+    Returns:
+        The session: audio (M, N) float32 in full-scale units, truth at 10 Hz.
+
+    Raises:
+        ValueError / FileNotFoundError naming a bad preset, spec or value.
+    """
+    scene = cfg.resolved_scene()
+    profile = cfg.resolved_drone()
+    mics = get_array(cfg.array)
+    M = mics.shape[0]
+    fs = cfg.fs
+    c = speed_of_sound(scene.temp_c)
+    traj = load_trajectory(cfg.trajectory, cfg.seed, cfg.duration_s, scene.max_range_m)
+    if traj is not None and cfg.range_scale != 1.0:
+        traj = traj.scaled(cfg.range_scale)
+    dur = _session_duration(cfg, traj)
+    n = int(round(dur * fs))
+    absorption = ((scene.temp_c, scene.humidity_pct, scene.pressure_kpa)
+                  if scene.air_absorption else None)
+    n_blocks = -(-n // BLOCK)
+    total = n_blocks * ((traj is not None) + (scene.machinery_db is not None)) + 1
+    bar = tqdm(total=total, desc="sim", unit="block", disable=not progress, leave=False)
+    audio = np.zeros((M, n), dtype=np.float32)
+    meta: dict[str, Any] = {}
+    tk = np.arange(int(np.ceil(dur * TRUTH_RATE_HZ - 1e-9))) / TRUTH_RATE_HZ
+    if traj is not None:
+        tr: Trajectory = traj
+        start = cfg.start_s
+
+        def direct(t: np.ndarray) -> np.ndarray:
+            return np.asarray(tr.position(start + t))
+
+        def image(t: np.ndarray) -> np.ndarray:
+            p = np.asarray(tr.position(start + t)).copy()
+            p[..., 2] = 2 * scene.ground_z_m - p[..., 2]
+            return p
+
+        paths = [PathSpec("direct", direct, 1.0)]
+        if scene.reflection_coeff > 0:
+            paths.append(PathSpec("reflection", image, scene.reflection_coeff))
+        span = tr.position(np.clip(start + np.arange(-1.0, dur + 1.0, 0.05), 0, None))
+        r_max = max(float(np.max(np.linalg.norm(span, axis=-1))), 1.0)
+        r_max = r_max + 2 * abs(scene.ground_z_m) + float(np.max(np.linalg.norm(mics, axis=1)))
+        pre = r_max / c + 0.05
+        t0 = -pre
+        n_src = int(np.ceil((dur + pre + 0.05) * fs))
+        ctrl_t = np.arange(t0 - 0.2, dur + 0.3, 1.0 / CTRL_FS)
+        vel = np.asarray(tr.velocity(start + ctrl_t))
+        acc = gaussian_filter1d(np.asarray(tr.acceleration(start + ctrl_t)), 0.3 * CTRL_FS,
+                                axis=0, mode="nearest")
+        speed = rotor_speed_factor(vel, acc, profile.drag_per_m)
+        src = synthesize_source(profile, ctrl_t, speed, t0, n_src, fs, _rng(cfg.seed, "source"),
+                                gain=_presence(cfg, ctrl_t))
+        audio += propagate(src.signal, t0, fs, paths, mics, n, c, absorption, BLOCK,
+                           on_block=lambda: bar.update(1))
+        truth = Truth(t=tk, pos=direct(tk), present=_presence(cfg, tk) > 0.5)
+        meta |= {"source_level_db": round(src.level_db, 3),
+                 "hover_bpf_hz": profile.hover_bpf_hz,
+                 "mean_speed_factor": round(float(np.mean(speed)), 5)}
+    else:
+        truth = Truth(t=tk, pos=np.zeros((tk.size, 3)), present=np.zeros(tk.size, dtype=bool))
+    if scene.machinery_db is not None:
+        rng = _rng(cfg.seed, "machinery")
+        dist = rng.uniform(*scene.machinery_range_m)
+        az = rng.uniform(0, 2 * np.pi)
+        mpos = np.array([dist * np.cos(az), dist * np.sin(az), 2.0 + scene.ground_z_m])
+        pre = (dist + 5.0) / c + 0.05
+        n_src = int(np.ceil((dur + pre + 0.05) * fs))
+        q = machinery_signal(n_src, fs, rng) * db_to_pa(scene.machinery_db) * dist
+
+        def still(t: np.ndarray, p: np.ndarray = mpos) -> np.ndarray:
+            return np.broadcast_to(p, (*np.shape(t), 3))
+
+        def still_img(t: np.ndarray, p: np.ndarray = mpos) -> np.ndarray:
+            return np.broadcast_to(p * [1, 1, -1] + [0, 0, 2 * scene.ground_z_m], (*np.shape(t), 3))
+
+        mpaths: list[PathSpec] = [PathSpec("direct", still, 1.0)]
+        if scene.reflection_coeff > 0:
+            mpaths.append(PathSpec("reflection", still_img, scene.reflection_coeff))
+        audio += propagate(q, -pre, fs, mpaths, mics, n, c, absorption, BLOCK,
+                           on_block=lambda: bar.update(1))
+        meta["machinery_pos_m"] = [round(float(v), 3) for v in mpos]
+    if scene.ambient_db is not None:
+        audio += diffuse_noise(mics, n, fs, c, scene.ambient_db, scene.ambient_tilt_db_per_oct,
+                               _rng(cfg.seed, "ambient"))
+    if scene.wind_db is not None:
+        audio += wind_noise(M, n, fs, scene.wind_db, scene.wind_corner_hz, scene.gust_depth,
+                            _rng(cfg.seed, "wind"))
+    rng_m = _rng(cfg.seed, "mics")
+    gains_db = rng_m.standard_normal(M) * scene.mic_gain_std_db
+    hp = None if scene.mic_highpass_hz is None else rng_m.uniform(*scene.mic_highpass_hz, size=M)
+    if scene.mic_gain_std_db > 0 or hp is not None:
+        audio = apply_mic_mismatch(audio, fs, gains_db, hp)
+    bar.update(1)
+    bar.close()
+    audio /= np.float32(scene.full_scale_pa)
+    clipped = float(np.mean(np.abs(audio) >= 1.0))
+    scene_meta = _scene_meta(cfg, scene, profile, dur, c, traj)
+    scene_meta |= meta | {
+        "mic_gain_db": [round(float(v), 4) for v in gains_db],
+        "mic_highpass_hz": [] if hp is None else [round(float(v), 3) for v in hp],
+        "clipped_fraction": clipped,
+    }
+    geometry = ArrayGeometry(mic_positions=mics, fs=fs, array_id=cfg.array_id or cfg.array)
+    return Session(geometry=geometry, audio=audio, sample_format=cfg.sample_format,
+                   full_scale_pa=scene.full_scale_pa, site=scene.site, scene=scene_meta,
+                   truth=truth)
+
+
+def _toml_value(v: Any) -> Any:
+    if isinstance(v, tuple | list):
+        return [_toml_value(x) for x in v]
+    if isinstance(v, Mapping):
+        return {str(k): _toml_value(x) for k, x in v.items() if x is not None}
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _scene_meta(cfg: SimConfig, scene: Scene, profile: DroneProfile, dur: float, c: float,
+                traj: Trajectory | None) -> dict[str, Any]:
+    """The [scene] table: everything that made the session (None values left out)."""
+    sc = {f.name: getattr(scene, f.name) for f in dataclasses.fields(scene) if f.name != "site"}
+    dr = {f.name: getattr(profile, f.name) for f in dataclasses.fields(profile)}
+    out: dict[str, Any] = {
+        "name": cfg.scene,
+        "drone": cfg.drone if traj is not None else "none",
+        "trajectory": cfg.trajectory,
+        "seed": int(cfg.seed),
+        "start_s": float(cfg.start_s),
+        "duration_s": float(dur),
+        "range_scale": float(cfg.range_scale),
+        "absent": [list(a) for a in cfg.absent],
+        "array_preset": cfg.array,
+        "speed_of_sound_m_s": round(c, 4),
+        "tool_version": _tool_version(),
+        "sim_version": SIM_VERSION,
+        "scene_overrides": dict(cfg.scene_overrides),
+        "drone_overrides": dict(cfg.drone_overrides),
+        "scene_params": sc,
+        "drone_profile": dr,
+    }
+    return dict(_toml_value(out))

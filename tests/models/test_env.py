@@ -1,0 +1,118 @@
+"""WindowEnv: the gymnasium contract, the reward of the paper, the state mask, the cache."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from gcs_plugin.policy import W_MAX, W_MIN
+from gcs_plugin.tracker import Tracker
+from models.env import (
+    LAMBDA_E,
+    LAMBDA_W,
+    LAMBDA_XI,
+    WindowEnv,
+    centred_window,
+    load_cache,
+    make_toy_cache,
+    parse_state_mask,
+    save_cache,
+    step_times,
+)
+
+
+def _tracker() -> Tracker:
+    return Tracker(dt=0.1)
+
+
+def test_check_env_on_toy_cache() -> None:
+    env = WindowEnv(make_toy_cache(0, n_flights=1, n_steps=120), _tracker, episode_steps=50)
+    check_env(env, skip_render_check=True)
+
+
+def test_reward_is_the_papers_and_episode_is_contiguous() -> None:
+    cache = make_toy_cache(1, n_flights=1, n_steps=80)
+    f = cache.flights[0]
+    env = WindowEnv(cache, _tracker, episode_steps=30)
+    obs, info = env.reset(seed=0, options={"flight": 0, "start": 10})
+    ref = _tracker()
+    ks = []
+    for i in range(30):
+        a = np.array([i / 29, 1.0], np.float32)
+        xi_bar_prev = ref.xi_bar
+        assert obs[3] == pytest.approx(min(max(xi_bar_prev, 0), 1), abs=1e-6)
+        assert obs[0] == pytest.approx(f.Q[10 + i], abs=1e-6)
+        obs, r, term, trunc, info = env.step(a)
+        W = W_MIN + a[0] * (W_MAX - W_MIN)
+        gi = int(np.argmin(np.abs(np.log(cache.grid_W) - np.log(W))))
+        p = f.p[10 + i, gi, -1].astype(np.float64)
+        tr = ref.step(float(f.t[10 + i]), p, f.cues(10 + i))
+        xi = tr.xi if np.isfinite(tr.xi) else 0.0
+        E = np.linalg.norm(p - f.truth[10 + i])
+        expect = -LAMBDA_E * E - LAMBDA_W * (cache.grid_W[gi] - W_MIN) / (W_MAX - W_MIN) \
+            - LAMBDA_XI * (1 - xi)
+        assert r == pytest.approx(expect, rel=1e-9, abs=1e-9)
+        assert info["W"] == pytest.approx(cache.grid_W[gi])
+        ks.append(info["t_k"])
+        assert not term
+        assert trunc == (i == 29)
+    assert np.allclose(np.diff(ks), 0.1)
+
+
+def test_state_mask_feeds_constant_and_feature_control_off_fixes_alpha() -> None:
+    cache = make_toy_cache(2, n_flights=1, n_steps=60)
+    env = WindowEnv(cache, _tracker, state_mask=parse_state_mask("D,X"), mask_value=0.25,
+                    feature_control=False)
+    obs, _ = env.reset(seed=1)
+    for _ in range(10):
+        assert obs[0] == 0.25 and obs[2] == 0.25
+        obs, _, _, _, info = env.step(np.array([0.3, 0.0], np.float32))
+        assert info["alpha"] == 1.0
+    assert parse_state_mask(None) == (True, True, True, True)
+    assert parse_state_mask("q,c") == (True, False, True, False)
+    with pytest.raises(ValueError, match="'Z'"):
+        parse_state_mask("Q,Z")
+
+
+def test_linear_interpolation_between_grid_points() -> None:
+    cache = make_toy_cache(3, n_flights=1, n_steps=20)
+    env = WindowEnv(cache, _tracker, interpolation="linear")
+    f = cache.flights[0]
+    gW = cache.grid_W
+    p, W = env.lookup(f, 5, float(gW[3]), 1.0)
+    np.testing.assert_allclose(p, f.p[5, 3, -1], atol=1e-6)
+    mid = float(np.sqrt(gW[3] * gW[4]))  # halfway in log W
+    p, _ = env.lookup(f, 5, mid, 0.25)  # halfway between alpha 0 and 0.5
+    expect = 0.25 * (f.p[5, 3, 0] + f.p[5, 3, 1] + f.p[5, 4, 0] + f.p[5, 4, 1])
+    np.testing.assert_allclose(p, expect, atol=1e-5)
+
+
+def test_cache_round_trip(tmp_path: Path) -> None:
+    cache = make_toy_cache(4, n_flights=2, n_steps=30)
+    back = load_cache(save_cache(cache, tmp_path / "c.npz"))
+    assert [f.name for f in back.flights] == ["toy0", "toy1"]
+    np.testing.assert_array_equal(back.flights[1].p, cache.flights[1].p)
+    np.testing.assert_array_equal(back.grid_W, cache.grid_W)
+    assert back.meta == cache.meta
+    with pytest.raises(FileNotFoundError, match="nope.npz"):
+        load_cache(tmp_path / "nope.npz")
+
+
+def test_windows_and_step_times() -> None:
+    audio = np.arange(4 * 48000, dtype=np.float32).reshape(1, -1)
+    w = centred_window(audio, 2.0, 0.1, 48000)
+    assert w.shape == (1, 4800) and w[0, 0] == 96000 - 2400
+    with pytest.raises(ValueError, match="outside the audio"):
+        centred_window(audio, 0.5, 2.0, 48000)
+    t = step_times(4.0, 10.0)
+    assert t[0] == pytest.approx(1.0) and t[-1] == pytest.approx(3.0) and len(t) == 21
+
+
+def test_bad_actions_are_rejected() -> None:
+    env = WindowEnv(make_toy_cache(0, n_flights=1, n_steps=30), _tracker)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="finite"):
+        env.step(np.array([np.nan, 0.5], np.float32))
