@@ -154,6 +154,7 @@ class ArrayRunner:
             self.pipeline = self._build(config.geometry)
         self.counters = ArrayCounters()
         self._last_status = TrackStatus.NONE
+        self._fed = False
 
     def _build(self, geometry: ArrayGeometry) -> Pipeline:
         """Build the loop, after warming a throw-away copy up on W_max of silence (so the
@@ -169,11 +170,12 @@ class ArrayRunner:
         aid = self.config.array_id
         if self.pipeline is None:
             self.pipeline = self._build(geometry)
-        elif d.new_stream or d.gap_frames > MAX_GAP_S * geometry.fs:
+        elif self._fed and (d.new_stream or d.gap_frames > MAX_GAP_S * geometry.fs):
             self.pipeline.reset()
             self.counters.stream_resets += 1
             _log.info("array=%s event=stream_reset first_sample=%d gap_frames=%d", aid,
                       d.chunk.first_sample, d.gap_frames)
+        self._fed = True
         try:
             steps = self.pipeline.push(d.chunk)
         except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
