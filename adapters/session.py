@@ -210,6 +210,9 @@ def read_truth(path: Path) -> Truth:
         raise SessionError(f"{path}: malformed row ({exc})") from exc
     if body.ndim != 2 or body.shape[0] < 1:
         raise SessionError(f"{path}: no data rows")
+    if body.shape[1] != (5 if has_present else 4):
+        raise SessionError(f"{path}: rows have {body.shape[1]} values, header {header} "
+                           f"needs {5 if has_present else 4}")
     if not np.all(np.isfinite(body)):
         raise SessionError(f"{path}: non-finite values")
     if np.any(np.diff(body[:, 0]) <= 0):

@@ -105,7 +105,11 @@ class MicNodePublisher:
             "sample_format": sample_format, "chunk_frames": self.chunk_frames,
         } | dict(extra_info or {}))
         self._session = session
-        self._pub = session.declare_publisher(audio_key(site, geometry.array_id))
+        # BLOCK: a slow subscriber slows the node down instead of losing audio; express:
+        # no batching delay. Real-time priority over the tracks and queries.
+        self._pub = session.declare_publisher(audio_key(site, geometry.array_id),
+                                              congestion_control=zenoh.CongestionControl.BLOCK,
+                                              priority=zenoh.Priority.REAL_TIME, express=True)
         self._queryable = session.declare_queryable(info_key(site, geometry.array_id),
                                                     self._on_query)
         self._token = session.liveliness().declare_token(alive_key(site, geometry.array_id))

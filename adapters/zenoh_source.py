@@ -327,7 +327,8 @@ class _Worker:
                     p, ta = held.popleft()
                     self.handle(self.stream.feed(p, ta))
                 self.handle(self.stream.feed(obj, t))
-            if self.geometry is not None and self.stream.has_pending:
+            if self.geometry is not None and self.stream.has_pending and self.q.empty():
+                # only when nothing queued could still fill the hole
                 self.handle(self.stream.flush(self.src.clock()))
 
 

@@ -158,14 +158,20 @@ class AcousticStateExtractor:
         return ProbeCues(Q=Q, D=D, C_clo=C, tau=t0.astype(np.float64), q=q[0].astype(np.float64))
 
     # -- public ---------------------------------------------------------------------------
-    def gcc_tdoa(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """GCC-PHAT delays of one block x (M, N): tau (P,) s (t_j - t_i) and q (P,)."""
+    def spectrum(self, x: np.ndarray) -> tuple[np.ndarray, int]:
+        """rfft of one block x (M, N), zero-padded for linear correlation: (M, F) and nfft."""
         x = self._check(x)
         nfft = self._nfft(x.shape[1])
-        X = sfft.rfft(x.astype(np.float32, copy=False), n=nfft, axis=-1, workers=1)
-        G = self._gcc(X[None], nfft)
-        tau, q = self._peaks(G)
+        return sfft.rfft(x.astype(np.float32, copy=False), n=nfft, axis=-1, workers=1), nfft
+
+    def tdoa_from_spectrum(self, X: np.ndarray, nfft: int) -> tuple[np.ndarray, np.ndarray]:
+        """GCC-PHAT delays from `spectrum` output: tau (P,) s (t_j - t_i) and q (P,)."""
+        tau, q = self._peaks(self._gcc(X[None], nfft))
         return tau[0], q[0]
+
+    def gcc_tdoa(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """GCC-PHAT delays of one block x (M, N): tau (P,) s (t_j - t_i) and q (P,)."""
+        return self.tdoa_from_spectrum(*self.spectrum(x))
 
     def _gcc(self, X: np.ndarray, nfft: int) -> np.ndarray:
         """X (S, M, F) spectra -> G (S, P, L+2) at self._lags (eq. 1).

@@ -17,8 +17,8 @@ Classical method (and what it cannot see):
 - Elevation sign: a planar array (all mics at one height) cannot tell up from down;
   then u_z = +sqrt(1 - |u_xy|^2) (the drone is assumed above the array plane).
   A non-planar array resolves it from the fit.
-- Range: a compact array (aperture of tens of cm) sees a flat wavefront at drone
-  ranges, so TDOAs carry no usable range. Range comes from the received level:
+- Range: a compact array sees an almost flat wavefront at drone ranges, so TDOAs carry
+  little range. The first guess comes from the received level:
   L_rx = L_src - 20 log10(r) (spherical spreading), with L_src, the band source
   level at 1 m, calibrated on training sessions with truth
   (`calibrate_source_level`, stored as JSON in models/artifacts/classical.json).
@@ -26,6 +26,14 @@ Classical method (and what it cannot see):
   the calibration drones: a louder drone reads nearer, a quieter one farther;
   ambient noise in the band biases far ranges short. Range is clipped to
   [r_min, r_max].
+- Curvature refinement (`curvature=True`, default): the position is then refined by
+  a MAP fit of the spherical-wave model tau_ij(p) = (|p - m_j| - |p - m_i|) / c to the
+  measured delays (std `sigma_tau_samples` / fs, weighted by q_ij), with the level
+  range as a log-normal prior (std from the calibration spread). Near the array the
+  wavefront curvature pins the range (mmaud-rig, 0.85 m diagonal: about 1.6 samples of
+  delay change per metre at 4 m range); far away (or on a 6.5 cm board everywhere) the
+  curvature term is flat and the level prior decides: the fit then returns the level
+  range, never a range the data cannot support.
 """
 
 from __future__ import annotations
@@ -38,7 +46,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.signal as ss
+import scipy.optimize as so
 
 from adapters.types import ArrayGeometry
 from gcs_plugin.aacs import AcousticStateExtractor
@@ -123,7 +131,11 @@ small multirotor; ranges from it are rough (say so wherever it is used)."""
 
 
 class BandLevel:
-    """Mean band level of a window in dB SPL (re 20 uPa).
+    """Mean band level of a window in dB SPL (re 20 uPa), from its spectrum.
+
+    The band power is the Parseval sum of |X(f)|^2 over the rfft bins in [lo, hi),
+    averaged over mics: a brick-wall band, computed from the FFT the delay estimate
+    already made (no extra filtering).
 
     Args:
         fs: Hz. band_hz: (lo, hi) Hz. full_scale_pa: pascals at digital full scale.
@@ -135,14 +147,22 @@ class BandLevel:
             raise ValueError(f"band {band_hz} Hz must satisfy 0 < lo < hi < fs/2 = {fs / 2}")
         if full_scale_pa <= 0:
             raise ValueError(f"full_scale_pa must be positive, got {full_scale_pa}")
-        self._sos = ss.butter(4, [lo, hi], btype="bandpass", fs=fs, output="sos")
+        self.fs = int(fs)
+        self.band_hz = (float(lo), float(hi))
         self.full_scale_pa = float(full_scale_pa)
+
+    def level_from_spectrum(self, X: np.ndarray, nfft: int, n: int) -> float:
+        """X (M, F) rfft of n samples zero-padded to nfft -> band level, dB SPL."""
+        f = np.arange(X.shape[-1]) * (self.fs / nfft)
+        band = (f >= self.band_hz[0]) & (f < self.band_hz[1])
+        e = np.abs(X[:, band]) ** 2
+        p2 = 2.0 * float(e.sum()) / X.shape[0] / nfft / n * self.full_scale_pa ** 2
+        return 10.0 * math.log10(p2 / P_REF ** 2 + 1e-30)
 
     def level_db(self, window: np.ndarray) -> float:
         """window (M, N) full-scale units -> band level, dB SPL, mean power over mics."""
-        y = ss.sosfiltfilt(self._sos, np.asarray(window, dtype=np.float64), axis=-1)
-        p2 = float(np.mean(y * y)) * self.full_scale_pa ** 2
-        return 10.0 * math.log10(p2 / P_REF ** 2 + 1e-30)
+        x = np.asarray(window, dtype=np.float64)
+        return self.level_from_spectrum(np.fft.rfft(x, axis=-1), x.shape[1], x.shape[1])
 
 
 def plane_wave_direction(tau: np.ndarray, weights: np.ndarray, pair_vectors: np.ndarray,
@@ -181,13 +201,16 @@ class ClassicalLocalizer(Localizer):
         calibration: source level and band; `UNCALIBRATED` if None.
         full_scale_pa: pascals at digital full scale of the input audio.
         c: m/s. r_min, r_max: range clip, m.
+        curvature: refine by the spherical-wave MAP fit (module docstring).
+        sigma_tau_samples: delay std of that fit, samples.
     """
 
     name = "classical"
 
     def __init__(self, geometry: ArrayGeometry, calibration: ClassicalCalibration | None = None,
                  full_scale_pa: float = 1.0, c: float = 343.0, r_min: float = 1.0,
-                 r_max: float = 500.0) -> None:
+                 r_max: float = 500.0, curvature: bool = True,
+                 sigma_tau_samples: float = 0.25) -> None:
         self.geometry = geometry
         self.n_mics = geometry.n_mics
         self.fs = geometry.fs
@@ -202,6 +225,15 @@ class ClassicalLocalizer(Localizer):
         centred = pos - pos.mean(axis=0)
         self._planar = bool(np.linalg.svd(centred, compute_uv=False)[-1] < 1e-3)
         self._level = BandLevel(self.fs, self.calibration.band_hz, full_scale_pa)
+        self.curvature = bool(curvature)
+        if sigma_tau_samples <= 0:
+            raise ValueError(f"sigma_tau_samples must be positive, got {sigma_tau_samples}")
+        self.sigma_tau = float(sigma_tau_samples) / self.fs
+        spread = self.calibration.spread_db
+        self.sigma_logr = max(0.3, (spread if np.isfinite(spread) else 6.0) * math.log(10) / 20)
+        self._centre = pos.mean(axis=0)
+        self._pi = np.array([i for i, _ in self._gcc.pairs])
+        self._pj = np.array([j for _, j in self._gcc.pairs])
 
     def direction(self, window: np.ndarray) -> np.ndarray:
         """(M, N) -> (3,) unit vector towards the source."""
@@ -210,14 +242,57 @@ class ClassicalLocalizer(Localizer):
 
     def range_m(self, window: np.ndarray) -> float:
         """(M, N) -> range from the band level, m, clipped to [r_min, r_max]."""
-        lvl = self._level.level_db(self._check_window(window))
-        r = 10.0 ** ((self.calibration.source_level_db - lvl) / 20.0)
+        return self._range_from_level(self._level.level_db(self._check_window(window)))
+
+    def _range_from_level(self, level_db: float) -> float:
+        r = 10.0 ** ((self.calibration.source_level_db - level_db) / 20.0)
         return float(min(max(r, self.r_min), self.r_max))
+
+    def refine(self, p0: np.ndarray, tau: np.ndarray, q: np.ndarray, r_level: float,
+               ) -> np.ndarray:
+        """Spherical-wave MAP fit of the position (3,) m from delays tau (P,) s, weights q (P,),
+        starting at p0 (3,), with the level range r_level (m) as log-normal prior."""
+        mics = self.geometry.mic_positions
+        w = np.sqrt(np.maximum(q, 1e-3)) / self.sigma_tau
+        log_r0 = math.log(r_level)
+
+        def resid(p: np.ndarray) -> np.ndarray:
+            d = np.linalg.norm(p[None, :] - mics, axis=1)
+            model = (d[self._pj] - d[self._pi]) / self.c
+            r = max(float(np.linalg.norm(p - self._centre)), 1e-6)
+            return np.concatenate([(model - tau) * w, [(math.log(r) - log_r0) / self.sigma_logr]])
+
+        def jac(p: np.ndarray) -> np.ndarray:
+            diff = p[None, :] - mics
+            d = np.maximum(np.linalg.norm(diff, axis=1), 1e-9)
+            g = diff / d[:, None]  # (M, 3) d|p - m| / dp
+            jt = (g[self._pj] - g[self._pi]) / self.c * w[:, None]
+            v = p - self._centre
+            r2 = max(float(v @ v), 1e-12)
+            return np.vstack([jt, v / r2 / self.sigma_logr])
+
+        sol = so.least_squares(resid, p0, jac=jac, method="lm", max_nfev=50)
+        p = sol.x if np.all(np.isfinite(sol.x)) else p0
+        if self._planar and p[2] < self._centre[2]:
+            p = p.copy()
+            p[2] = 2 * self._centre[2] - p[2]  # mirror into the upper half-space
+        v = p - self._centre
+        r = float(np.linalg.norm(v))
+        if r > self.r_max or r < self.r_min:
+            p = self._centre + v / max(r, 1e-9) * min(max(r, self.r_min), self.r_max)
+        return p
 
     def localize(self, window: np.ndarray, alpha: float) -> np.ndarray:
         """window (M, N) -> (3,) ENU m; alpha is ignored (no temporal features here)."""
         w = self._check_window(window)
-        return self.direction(w) * self.range_m(w) + self.geometry.mic_positions.mean(axis=0)
+        X, nfft = self._gcc.spectrum(w)
+        tau, q = self._gcc.tdoa_from_spectrum(X, nfft)
+        u = plane_wave_direction(tau, q, self._pair_vec, self.c, self._planar)
+        r = self._range_from_level(self._level.level_from_spectrum(X, nfft, w.shape[1]))
+        p0 = self._centre + u * r
+        if not self.curvature:
+            return p0
+        return self.refine(p0, tau, q, r)
 
 
 def calibrate_source_level(sessions: list[Any], band_hz: tuple[float, float] = DEFAULT_BAND_HZ,

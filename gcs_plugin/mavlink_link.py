@@ -24,7 +24,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from gcs_plugin.signing import SigningConfig, apply_signing
 from gcs_plugin.tlog import TlogWriter
 
-__all__ = ["MavlinkLink", "MavutilTransport", "Transport", "mavlink2"]
+__all__ = ["MavlinkLink", "MavutilTransport", "NullTransport", "Transport", "mavlink2"]
 
 
 class Transport(abc.ABC):
@@ -40,6 +40,13 @@ class Transport(abc.ABC):
 
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release the port. Idempotent."""
+
+
+class NullTransport(Transport):
+    """Sends nowhere (a replay that only writes cues.tlog)."""
+
+    def write(self, packet: bytes) -> None:
+        return None
 
 
 class MavutilTransport(Transport):

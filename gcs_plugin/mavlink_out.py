@@ -53,7 +53,9 @@ from gcs_plugin.target_ids import TargetId, TargetIdentities
 from gcs_plugin.tlog import TlogWriter
 from gcs_plugin.types import Track, TrackStatus
 
-__all__ = ["MavlinkCueSink", "adsb_message", "ADSB_BASE_FLAGS"]
+__all__ = ["ADSB_BASE_FLAGS", "REPLAY_EPOCH_S", "MavlinkCueSink", "adsb_message"]
+
+REPLAY_EPOCH_S = 1_735_689_600.0  # 2025-01-01T00:00:00Z: t = 0 of a replay's cues.tlog
 
 MIN_HEADING_SPEED_M_S = 0.5
 ADSB_BASE_FLAGS = (mavlink2.ADSB_FLAGS_VALID_COORDS | mavlink2.ADSB_FLAGS_VALID_ALTITUDE
@@ -91,14 +93,21 @@ class MavlinkCueSink(CueSink):
         wall_clock: s since the Unix epoch, for tlog stamps and signing timestamps.
         transport: where packets go (default: a pymavlink connection to config.url).
         identities: shared ICAO/callsign allocation (default: one from config).
+        replay_epoch_s: if given, tlog stamps are replay_epoch_s + now_s (the caller time of
+            the message) instead of the wall clock, so a replay's tlog is deterministic.
     """
 
     def __init__(self, config: MavlinkConfig, site: Site | Mapping[str, Site],
                  cameras: Sequence[CameraConfig] = (), tlog_path: str | Path | None = None,
                  wall_clock: Callable[[], float] = time.time,
                  transport: Transport | None = None,
-                 identities: TargetIdentities | None = None) -> None:
+                 identities: TargetIdentities | None = None,
+                 replay_epoch_s: float | None = None) -> None:
         self.config = config
+        self._now_s = 0.0
+        if replay_epoch_s is not None:
+            epoch = float(replay_epoch_s)
+            wall_clock = lambda: epoch + max(self._now_s, 0.0)  # noqa: E731
         self._sites = site
         signing = None
         if config.signing_key_file is not None:
@@ -174,6 +183,7 @@ class MavlinkCueSink(CueSink):
     def on_track(self, array_id: str, track: Track, now_s: float) -> None:
         if self._closed:
             return
+        self._now_s = now_s
         self._poll()
         self._heartbeat_if_due(now_s)
         key = (array_id, int(track.track_id))
@@ -207,6 +217,7 @@ class MavlinkCueSink(CueSink):
     def tick(self, now_s: float) -> None:
         if self._closed:
             return
+        self._now_s = now_s
         self._poll()
         self._heartbeat_if_due(now_s)
         if self._interceptor is not None:

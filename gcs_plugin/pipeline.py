@@ -34,6 +34,12 @@ run, the tracker coasts (`gap=True`, `localized=False`, p = NaN).
 
 L_i is the measured wall-clock (injected `clock`) of probe cues + policy +
 localizer + tracker of the step, waiting excluded; t_out = t_k + W/2 + L_i.
+
+Causal windows (evaluation ablation, `window_anchor="causal"`; the default is
+"centre"): the window ends at t_k instead of being centred on it, samples
+[c_k - N, c_k), and the probe is its last W_min [c_k - N_probe, c_k); the
+estimate targets the truth at t_k (the window's end), t_out = t_k + L_i. A
+window reaching before the stream's first sample is cut at that sample.
 """
 
 from __future__ import annotations
@@ -105,13 +111,18 @@ class Pipeline:
         first_t_k: first step time, s (default: earliest whose probe fits).
         clock: seconds, monotonic (for L_i).
         w_min, w_max: probe length and longest window, s.
+        window_anchor: "centre" (the paper's centred windows) or "causal" (windows
+            ending at t_k; see the module docstring).
     """
 
     def __init__(self, geometry: ArrayGeometry, extractor: AcousticStateExtractor,
                  policy: Policy, localizer: Localizer, tracker: Tracker,
                  step_rate_hz: float = 10.0, first_t_k: float | None = None,
                  clock: Callable[[], float] = time.perf_counter, w_min: float = W_MIN,
-                 w_max: float = W_MAX) -> None:
+                 w_max: float = W_MAX, window_anchor: str = "centre") -> None:
+        if window_anchor not in ("centre", "causal"):
+            raise ValueError(f"window_anchor must be 'centre' or 'causal', got {window_anchor!r}")
+        self.causal = window_anchor == "causal"
         if step_rate_hz <= 0:
             raise ValueError(f"step_rate_hz must be positive, got {step_rate_hz}")
         if localizer.n_mics != geometry.n_mics or localizer.fs != geometry.fs:
@@ -149,11 +160,15 @@ class Pipeline:
     def _centre(self, k: int) -> int:
         return int(round(self._t(k) * self.fs))
 
+    def _probe_start(self, centre: int) -> int:
+        """First sample of the probe of the step whose reference sample is `centre`."""
+        return centre - (self.n_probe if self.causal else self.n_probe // 2)
+
     def _first_k(self, start: int) -> int:
         if self.first_t_k is not None:
             return int(math.ceil(self.first_t_k * self.rate - 1e-9))
         k = int(math.floor((start / self.fs) * self.rate))
-        while self._centre(k) - self.n_probe // 2 < start:
+        while self._probe_start(self._centre(k)) < start:
             k += 1
         return k
 
@@ -163,6 +178,8 @@ class Pipeline:
         n = int(math.floor(self.fs * W + 1e-9))
         half = n // 2
         start0 = self.buffer.start if self.buffer.start is not None else 0
+        if self.causal:
+            return max(centre - n, start0), centre
         lim_left = centre - start0
         lim_right = (end - centre) if end is not None else n
         if half <= lim_left and n - half <= lim_right:
@@ -195,7 +212,7 @@ class Pipeline:
         while True:
             if self._pending is None:
                 c = self._centre(self._k)
-                pa = c - self.n_probe // 2
+                pa = self._probe_start(c)
                 pb = pa + self.n_probe
                 if not self.buffer.available(pa, pb):
                     return out
@@ -235,6 +252,6 @@ class Pipeline:
         W = (b - a) / self.fs
         est = Estimate(t_k=pend.t_k, W=W, alpha=pend.action.alpha,
                        p=p if p is not None else np.full(3, np.nan),
-                       t_out=pend.t_k + W / 2 + L_i, L_i=L_i)
+                       t_out=pend.t_k + (0.0 if self.causal else W / 2) + L_i, L_i=L_i)
         return StepResult(t_k=pend.t_k, cues=pend.cues, state=pend.state, action=pend.action,
                           estimate=est, track=track, localized=p is not None, gap=gap)

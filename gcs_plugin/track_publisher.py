@@ -96,7 +96,7 @@ class TrackPublisher:
         with self._lock:
             pub = self._pubs.get(key)
             if pub is None:
-                pub = self._pubs[key] = self._session.declare_publisher(key)
+                pub = self._pubs[key] = self._session.declare_publisher(key, express=True)
         pub.put(json.dumps(msg, allow_nan=False))
         return msg
 

@@ -44,7 +44,6 @@ import numpy as np
 from tqdm import tqdm
 
 from adapters.session import Session, read_session
-from adapters.types import ArrayGeometry
 from gcs_plugin.policy import W_MAX, W_MIN
 from gcs_plugin.types import ProbeCues
 
@@ -195,12 +194,12 @@ def build_flight_cache(session: Session, name: str, localizer: Any, extractor: A
 
 
 def build_cache(session_dirs: Sequence[str | Path],
-                localizer_factory: Callable[[ArrayGeometry], Any],
-                extractor_factory: Callable[[ArrayGeometry], Any],
+                localizer_factory: Callable[[Session], Any],
+                extractor_factory: Callable[[Session], Any],
                 grid_W: Sequence[float] = GRID_W, grid_alpha: Sequence[float] = GRID_ALPHA,
                 step_rate_hz: float = 10.0, progress: bool = True,
                 meta: dict[str, Any] | None = None) -> PolicyCache:
-    """Build the training cache over sessions (one localizer and extractor per session geometry)."""
+    """Build the training cache over sessions (a localizer and an extractor made per session)."""
     import time
 
     t0 = time.perf_counter()
@@ -208,7 +207,7 @@ def build_cache(session_dirs: Sequence[str | Path],
     for d in tqdm(list(session_dirs), desc="policy cache", disable=not progress):
         s = read_session(d)
         flights.append(build_flight_cache(
-            s, Path(d).name, localizer_factory(s.geometry), extractor_factory(s.geometry),
+            s, Path(d).name, localizer_factory(s), extractor_factory(s),
             grid_W, grid_alpha, step_rate_hz, progress))
     m = dict(meta or {})
     m.update(build_wall_s=time.perf_counter() - t0, sessions=[str(d) for d in session_dirs],
@@ -422,12 +421,14 @@ def make_toy_cache(seed: int = 0, n_flights: int = 2, n_steps: int = 400,
                    grid_alpha: Sequence[float] = GRID_ALPHA) -> PolicyCache:
     """A synthetic cache (no audio) where the best window depends on the state: the toy env.
 
-    Per step the cue Q_k switches between a clean regime (Q ~ 0.95) and a poor
-    one (Q ~ 0.45) as a two-state Markov chain (mean dwell 30 steps); the
-    localizer output is the truth plus Gaussian noise of std
-    sigma_k(W, alpha) = 0.05 + 6 (1 - Q_k)^2 sqrt(W_min / W) (1.2 - 0.2 alpha),
-    so a clean probe wants the shortest window and a poor one a long window
-    and alpha = 1. D and C_clo are fixed at 0.1 and 0.9. Deterministic for `seed`.
+    Per step the cue Q_k switches between two regimes, a two-state Markov chain
+    (mean dwell 30 steps): "clean but fast" (Q ~ 0.95; a long window smears the
+    moving source) and "noisy" (Q ~ 0.45; a long window averages the noise out).
+    The localizer output is the truth plus Gaussian noise of std
+    sigma_k(W, alpha) = 0.05 + m_k W + n_k sqrt(W_min / W) (1.2 - 0.2 alpha),
+    (m, n) = (0.8, 0) clean, (0, 1.5) noisy: the best window is short when Q is
+    high and long when it is low, and alpha = 1 helps. D and C_clo are fixed at
+    0.1 and 0.9. Deterministic for `seed`.
     """
     rng = np.random.default_rng(seed)
     gw = np.asarray(grid_W, float)
@@ -441,8 +442,10 @@ def make_toy_cache(seed: int = 0, n_flights: int = 2, n_steps: int = 400,
         for k in range(1, n_steps):
             regime[k] = regime[k - 1] if rng.random() > 1 / 30 else not regime[k - 1]
         Q = np.clip(np.where(regime, 0.95, 0.45) + rng.normal(0.0, 0.02, n_steps), 0, 1)
-        sig = 0.05 + 6.0 * ((1 - Q) ** 2)[:, None, None] * np.sqrt(W_MIN / gw)[None, :, None] \
-            * (1.2 - 0.2 * ga)[None, None, :]
+        m = np.where(regime, 0.8, 0.0)[:, None, None]
+        n = np.where(regime, 0.0, 1.5)[:, None, None]
+        sig = 0.05 + m * gw[None, :, None] \
+            + n * np.sqrt(W_MIN / gw)[None, :, None] * (1.2 - 0.2 * ga)[None, None, :]
         noise = rng.normal(0.0, 1.0, (n_steps, gw.size, ga.size, 3)) * sig[..., None]
         p = (truth[:, None, None, :] + noise).astype(np.float32)
         flights.append(FlightCache(

@@ -297,24 +297,32 @@ def plot_curve(curves: list[Curve], path: Path, title: str) -> Path:
 
 
 def localizer_factory(args: PolicyTrainArgs) -> Any:
-    """geometry -> the frozen localizer named by args (gcs_plugin.localizer.make_localizer)."""
+    """session -> the frozen localizer named by args (gcs_plugin.localizer.make_localizer)."""
+    return make_localizer_factory(args.localizer, args.model_path)
+
+
+def make_localizer_factory(name: str, model_path: str | Path | None = None) -> Any:
+    """session -> localizer `name` ("onnx": model_path; "classical": the session's full scale)."""
     from gcs_plugin.localizer import make_localizer
 
-    def factory(geometry: Any) -> Any:
-        if args.localizer == "onnx":
-            if not Path(args.model_path).is_file():
-                raise FileNotFoundError(f"localizer model {args.model_path} does not exist")
-            return make_localizer("onnx", geometry, model_path=args.model_path)
-        return make_localizer(args.localizer, geometry)
+    def factory(session: Any) -> Any:
+        if name == "onnx":
+            if model_path is None or not Path(model_path).is_file():
+                raise FileNotFoundError(f"localizer model {model_path} does not exist")
+            return make_localizer("onnx", session.geometry, model_path=str(model_path))
+        if name == "classical":
+            return make_localizer("classical", session.geometry,
+                                  full_scale_pa=session.full_scale_pa)
+        raise ValueError(f"unknown localizer {name!r} (choose from onnx, classical)")
 
     return factory
 
 
-def extractor_factory(geometry: Any) -> Any:
-    """geometry -> the AcousticStateExtractor with its defaults."""
+def extractor_factory(session: Any) -> Any:
+    """session -> the AcousticStateExtractor of its array, with its defaults."""
     from gcs_plugin.aacs import AcousticStateExtractor
 
-    return AcousticStateExtractor(geometry.mic_positions, geometry.fs)
+    return AcousticStateExtractor(session.geometry.mic_positions, session.geometry.fs)
 
 
 def benchmark_sessions(name: str, data_dir: str | Path, quick: bool) -> list[Path]:

@@ -88,6 +88,7 @@ def _farrow_matrix(order: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 _OFFS, _FARROW = _farrow_matrix(LAGRANGE_ORDER)
+_FARROW32 = _FARROW.astype(np.float32)
 
 
 def fractional_read(x: np.ndarray, pos: np.ndarray) -> np.ndarray:
@@ -101,7 +102,7 @@ def fractional_read(x: np.ndarray, pos: np.ndarray) -> np.ndarray:
             (floor(pos) - 3 .. floor(pos) + 4) must lie inside x.
 
     Returns:
-        (..., N) float64 interpolated values.
+        (..., N) float32 interpolated values (float32 arithmetic: ~1e-7 relative error).
     """
     k = np.floor(pos).astype(np.int64)
     mu = pos - k
@@ -109,14 +110,17 @@ def fractional_read(x: np.ndarray, pos: np.ndarray) -> np.ndarray:
     hi = int(k.max()) + int(_OFFS[-1]) + 1
     if lo < 0 or hi > x.size:
         raise ValueError(f"fractional read outside the signal: taps {lo}..{hi} of {x.size}")
-    seg = np.asarray(x[lo:hi], dtype=np.float64)
+    seg = np.asarray(x[lo:hi], dtype=np.float32)
+    n = seg.size - (int(_OFFS[-1]) - int(_OFFS[0]))
     # c_p[i] = sum_j C[j, p] seg[i + j]; row i belongs to k = i + lo - offs[0]
-    coef = np.stack([np.convolve(seg, _FARROW[::-1, p], "valid")
-                     for p in range(_FARROW.shape[1])], axis=1)  # (n, P+1)
+    coef = np.zeros((n, _FARROW.shape[1]), dtype=np.float32)
+    for j in range(_OFFS.size):
+        coef += seg[j:j + n, None] * _FARROW32[j][None, :]
     rows = np.take(coef, k - lo + int(_OFFS[0]), axis=0)  # (..., N, P+1)
+    mu32 = mu.astype(np.float32)
     out = rows[..., -1].copy()
     for p in range(_FARROW.shape[1] - 2, -1, -1):
-        out *= mu
+        out *= mu32
         out += rows[..., p]
     return out
 
@@ -150,21 +154,22 @@ def _frames_gain_ola(x: np.ndarray, gains: Callable[[np.ndarray], np.ndarray]) -
     """
     S = x.size
     n_frames = S // ABS_HOP + 2
-    pad = np.zeros((n_frames + 1) * ABS_HOP, dtype=np.float64)
+    pad = np.zeros((n_frames + 1) * ABS_HOP, dtype=np.float32)
     pad[ABS_HOP:ABS_HOP + S] = x
-    win = np.sqrt(0.5 - 0.5 * np.cos(2 * np.pi * np.arange(ABS_NFFT) / ABS_NFFT))
+    win = np.sqrt(0.5 - 0.5 * np.cos(2 * np.pi * np.arange(ABS_NFFT) / ABS_NFFT)).astype(
+        np.float32)
     out = np.zeros_like(pad)
     step = 512
+    view = np.lib.stride_tricks.sliding_window_view(pad, ABS_NFFT)
     for f0 in range(0, n_frames, step):
         f1 = min(f0 + step, n_frames)
         idx = np.arange(f0, f1)
-        frames = np.lib.stride_tricks.sliding_window_view(pad, ABS_NFFT)[idx * ABS_HOP]
-        spec = np.fft.rfft(frames * win, axis=1)
-        spec *= gains(idx * ABS_HOP)  # frame i is centred on x sample i * hop
+        spec = np.fft.rfft(view[idx * ABS_HOP] * win, axis=1)
+        spec *= gains(idx * ABS_HOP).astype(np.float32)  # frame i centred on x sample i * hop
         y = np.fft.irfft(spec, n=ABS_NFFT, axis=1) * win
-        half = ABS_HOP
-        for i, fr in enumerate(idx):
-            out[fr * half:fr * half + ABS_NFFT] += y[i]
+        T = f1 - f0
+        out[f0 * ABS_HOP:(f0 + T) * ABS_HOP] += y[:, :ABS_HOP].reshape(-1)
+        out[(f0 + 1) * ABS_HOP:(f0 + 1 + T) * ABS_HOP] += y[:, ABS_HOP:].reshape(-1)
     return out[ABS_HOP:ABS_HOP + S].astype(np.float32)
 
 
@@ -179,7 +184,7 @@ def absorb(q: np.ndarray, t0_s: float, fs: int, dist_fn: Callable[[np.ndarray], 
         r = dist_fn(t0_s + centres / fs)
         return np.asarray(10 ** (-alpha[None, :] * r[:, None] / 20))
 
-    return _frames_gain_ola(np.asarray(q, dtype=np.float64), gains)
+    return _frames_gain_ola(np.asarray(q, dtype=np.float32), gains)
 
 
 @dataclass(frozen=True)
@@ -200,6 +205,13 @@ class PathSpec:
 def _blocks(n: int, block: int) -> Iterator[tuple[int, int]]:
     for i0 in range(0, n, block):
         yield i0, min(i0 + block, n)
+
+
+def _lerp_grid(v: np.ndarray, step: int) -> np.ndarray:
+    """Linear interpolation of (M, G) grid values spaced `step` samples: (M, (G-1) step)."""
+    frac = np.arange(step) / step
+    d = np.diff(v, axis=1)
+    return (v[:, :-1, None] + d[:, :, None] * frac[None, None, :]).reshape(v.shape[0], -1)
 
 
 def propagate(q: np.ndarray, q_t0_s: float, fs: int, paths: list[PathSpec], mics: np.ndarray,
@@ -235,17 +247,18 @@ def propagate(q: np.ndarray, q_t0_s: float, fs: int, paths: list[PathSpec], mics
             sources.append(absorb(q, q_t0_s, fs, dist, *absorption))
     for i0, i1 in _blocks(n_out, block):
         g0 = i0 - i0 % GRID_STEP
-        grid = np.arange(g0, i1 + GRID_STEP, GRID_STEP)
-        n_idx = np.arange(i0, i1)
+        grid_t = np.arange(g0, i1 + GRID_STEP, GRID_STEP) / fs
         for path, src in zip(paths, sources, strict=True):
-            tau = np.empty((M, i1 - i0))
-            r = np.empty((M, i1 - i0))
+            tau_g = np.empty((M, grid_t.size))
+            inv_r = np.empty((M, grid_t.size))
             for m in range(M):
-                tau_g, r_g = retarded_time(path.pos_fn, mics[m], grid / fs, c)
-                tau[m] = np.interp(n_idx, grid, tau_g)
-                r[m] = np.interp(n_idx, grid, r_g)
+                tau_g[m], r_g = retarded_time(path.pos_fn, mics[m], grid_t, c)
+                inv_r[m] = path.gain / r_g
+            tau = _lerp_grid(tau_g, GRID_STEP)[:, i0 - g0:i1 - g0]
+            amp = _lerp_grid(inv_r, GRID_STEP)[:, i0 - g0:i1 - g0]
             val = fractional_read(src, (tau - q_t0_s) * fs)
-            out[:, i0:i1] += (path.gain * val / r).astype(np.float32)
+            val *= amp
+            out[:, i0:i1] += val
         if on_block is not None:
             on_block()
     return out

@@ -52,6 +52,8 @@ class BenchRow:
 
 # suite name -> "module:function"; each function takes `quick: bool` and returns list[BenchRow]
 SUITES: dict[str, str] = {
+    "core": "gcs_plugin.bench_core:bench",
+    "mavlink": "gcs_plugin.mavlink_bench:bench",
 }
 
 

@@ -16,7 +16,7 @@ Columns (over the counted steps):
     SR03, SR05  % of steps with 3D error <= 0.3 m / <= 0.5 m
     Lw          mean window W, s
     Li          mean measured compute L_i, s
-    Lt          mean W/2 + L_i, s
+    Lt          mean W/2 + L_i, s (L_i alone for causal windows, `window_anchor="causal"`)
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ def _mask(est: np.ndarray, truth: np.ndarray, W: np.ndarray, L_i: np.ndarray,
 
 
 def compute_metrics(est: np.ndarray, truth: np.ndarray, W: np.ndarray, L_i: np.ndarray,
-                    valid: np.ndarray | None = None) -> Metrics:
+                    valid: np.ndarray | None = None, window_anchor: str = "centre") -> Metrics:
     """Table I over the counted steps.
 
     Args:
@@ -71,7 +71,10 @@ def compute_metrics(est: np.ndarray, truth: np.ndarray, W: np.ndarray, L_i: np.n
         truth: (K, 3) truth at t_k, m.
         W: (K,) window used, s. L_i: (K,) compute, s.
         valid: (K,) bool, truth present (default all).
+        window_anchor: "centre" (L_t = W/2 + L_i) or "causal" (window ends at t_k: L_t = L_i).
     """
+    if window_anchor not in ("centre", "causal"):
+        raise ValueError(f"window_anchor must be 'centre' or 'causal', got {window_anchor!r}")
     est = np.asarray(est, dtype=np.float64)
     truth = np.asarray(truth, dtype=np.float64)
     W = np.asarray(W, dtype=np.float64)
@@ -87,7 +90,9 @@ def compute_metrics(est: np.ndarray, truth: np.ndarray, W: np.ndarray, L_i: np.n
     return Metrics(Dx=float(mae[0]), Dy=float(mae[1]), Dz=float(mae[2]), E=float(e.mean()),
                    P95=float(np.percentile(e, 95)), SR03=float(100.0 * np.mean(e <= 0.3)),
                    SR05=float(100.0 * np.mean(e <= 0.5)), Lw=float(W[m].mean()),
-                   Li=float(L_i[m].mean()), Lt=float((W[m] / 2 + L_i[m]).mean()), steps=n)
+                   Li=float(L_i[m].mean()),
+                   Lt=float(((0.0 if window_anchor == "causal" else W[m] / 2) + L_i[m]).mean()),
+                   steps=n)
 
 
 def coverage(est: np.ndarray, valid: np.ndarray) -> float:

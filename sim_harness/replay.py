@@ -76,8 +76,16 @@ class ReplayResult:
 
 
 def build_sinks(out_dir: Path, session: Session) -> list[CueSink]:
-    """The cue sinks of a replay (the one place they are made): a LoggingCueSink."""
-    return [LoggingCueSink()]
+    """The cue sinks of a replay (the one place they are made): a LoggingCueSink and the
+    MAVLink cues written to out_dir/cues.tlog (nothing sent on the network)."""
+    from gcs_plugin.mavlink_config import MavlinkConfig
+    from gcs_plugin.mavlink_link import NullTransport
+    from gcs_plugin.mavlink_out import REPLAY_EPOCH_S, MavlinkCueSink
+
+    mav = MavlinkCueSink(MavlinkConfig(simulated="sim_version" in session.scene), session.site,
+                         tlog_path=out_dir / "cues.tlog", transport=NullTransport(),
+                         replay_epoch_s=REPLAY_EPOCH_S)
+    return [LoggingCueSink(), mav]
 
 
 def _fmt(v: float) -> str:
@@ -103,7 +111,7 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
                    localizer_name: str = "classical", out_dir: str | Path | None = None,
                    sinks: list[CueSink] | None = None, model_path: str | Path | None = None,
                    calibration_path: str | Path | None = None, progress: bool = False,
-                   chunk_s: float = CHUNK_S) -> ReplayResult:
+                   chunk_s: float = CHUNK_S, window_anchor: str = "centre") -> ReplayResult:
     """Run the loop over a session and write tracks.csv.
 
     Args:
@@ -114,6 +122,7 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
         out_dir: output directory (default SESSION/replay; must not be SESSION itself).
         sinks: cue sinks (default `build_sinks(out_dir, session)`); closed at the end.
         progress: tqdm bar on stderr. chunk_s: chunk length fed to the pipeline, s.
+        window_anchor: "centre" (default) or "causal" windows (gcs_plugin.pipeline).
 
     Raises:
         CliError: out_dir is the session directory. SessionError: bad session.
@@ -135,7 +144,8 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
     policy = make_policy(policy_spec, alpha=alpha, truth=session.truth, localizer=localizer,
                          geometry=geom, extractor=extractor, session=session)
     tracker = Tracker(dt=1.0 / STEP_RATE_HZ)
-    pipe = Pipeline(geom, extractor, policy, localizer, tracker, step_rate_hz=STEP_RATE_HZ)
+    pipe = Pipeline(geom, extractor, policy, localizer, tracker, step_rate_hz=STEP_RATE_HZ,
+                    window_anchor=window_anchor)
     sink_list = build_sinks(out, session) if sinks is None else sinks
     steps: list[StepResult] = []
 
@@ -167,7 +177,8 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
         present = np.asarray(session.truth.present_at(tk), dtype=bool).reshape(-1)
         est = np.array([s.estimate.p for s in steps]).reshape(-1, 3)
         metrics = compute_metrics(est, truth, np.array([s.estimate.W for s in steps]),
-                                  np.array([s.estimate.L_i for s in steps]), present)
+                                  np.array([s.estimate.L_i for s in steps]), present,
+                                  window_anchor=window_anchor)
     tracks = write_tracks_csv(out / "tracks.csv", steps, truth)
     return ReplayResult(out_dir=out, tracks_csv=tracks, steps=steps, truth=truth,
                         present=present, metrics=metrics)

@@ -51,6 +51,7 @@ from sim_harness.trajectories import Trajectory, load_trajectory
 SIM_VERSION = "sim-1"
 TRUTH_RATE_HZ = 10.0
 BLOCK = 48000
+PRE_ROLL_S = 1.0  # s of source synthesised before session time 0 (max delay 343 m)
 _STREAMS = {"source": 1, "ambient": 2, "wind": 3, "mics": 4, "machinery": 5}
 
 
@@ -78,7 +79,7 @@ class SimConfig:
         sample_format: how audio.wav stores samples (`int16`, `float32`, `int32`).
         range_scale: scale the trajectory's positions about the array origin.
         absent: (start, end) session-time intervals in which the drone is silent
-            (present = 0 in truth.csv), s.
+            (present = 0 in truth.csv on the closed interval), s.
         scene_overrides: Scene fields to replace (e.g. {"reflection_coeff": 0.9}).
         drone_overrides: DroneProfile fields to replace (e.g. {"fm_pct": 0.0}).
         array_id: the array's id in meta.toml (default: the preset name).
@@ -138,10 +139,13 @@ def _rng(seed: int, part: str) -> np.random.Generator:
 
 
 def _session_duration(cfg: SimConfig, traj: Trajectory | None) -> float:
-    if cfg.duration_s is not None:
-        return float(cfg.duration_s)
     if traj is None or cfg.trajectory.startswith("synthetic:"):
-        return 60.0 - cfg.start_s if cfg.start_s < 60.0 else 60.0
+        return 60.0 if cfg.duration_s is None else float(cfg.duration_s)
+    if cfg.duration_s is not None:
+        if cfg.start_s + cfg.duration_s > traj.duration_s + 0.5:
+            raise ValueError(f"start {cfg.start_s} s + duration {cfg.duration_s} s runs past the "
+                             f"end of {cfg.trajectory} ({traj.duration_s:.1f} s)")
+        return float(cfg.duration_s)
     rest = traj.duration_s - cfg.start_s
     if rest <= 0:
         raise ValueError(f"start {cfg.start_s} s is past the end of {cfg.trajectory} "
@@ -207,7 +211,10 @@ def simulate_session(cfg: SimConfig, progress: bool = False) -> Session:
         span = tr.position(np.clip(start + np.arange(-1.0, dur + 1.0, 0.05), 0, None))
         r_max = max(float(np.max(np.linalg.norm(span, axis=-1))), 1.0)
         r_max = r_max + 2 * abs(scene.ground_z_m) + float(np.max(np.linalg.norm(mics, axis=1)))
-        pre = r_max / c + 0.05
+        if r_max / c + 0.05 > PRE_ROLL_S:
+            raise ValueError(f"source up to {r_max:.0f} m away: delays exceed the "
+                             f"{PRE_ROLL_S} s pre-roll (range_scale {cfg.range_scale})")
+        pre = PRE_ROLL_S  # fixed, so the source waveform does not depend on the range
         t0 = -pre
         n_src = int(np.ceil((dur + pre + 0.05) * fs))
         ctrl_t = np.arange(t0 - 0.2, dur + 0.3, 1.0 / CTRL_FS)

@@ -82,7 +82,7 @@ class DroneProfile:
     harmonic_decay_db: float = 3.0
     shaft_order_db: float = -18.0
     whine_order: int = 42
-    whine_db: float = -22.0
+    whine_db: float = -15.0
     detune_pct: float = 1.5
     fm_pct: float = 0.6
     am_depth: float = 0.15

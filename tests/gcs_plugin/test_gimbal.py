@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 import numpy as np
 from mavlink_helpers import P0, SITE, V0, UdpPeer, flight_truth, settle
@@ -19,12 +20,13 @@ MANAGER_SYS, MANAGER_COMP = 42, mavlink2.MAV_COMP_ID_GIMBAL
 
 
 class FakeGimbalManager(UdpPeer):
-    """Announces itself, grants control on MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, records pitch/yaw."""
+    """Announces itself, grants control on MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE (1001),
+    records pitch/yaw."""
 
     def __init__(self) -> None:
         super().__init__(sysid=MANAGER_SYS, compid=MANAGER_COMP)
         self.primary = (0, 0)
-        self.pitchyaw: list[tuple[float, object]] = []
+        self.pitchyaw: list[tuple[float, Any]] = []
 
     def announce(self) -> None:
         self.send(mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_GIMBAL,

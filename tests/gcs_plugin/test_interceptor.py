@@ -1,4 +1,4 @@
-"""Interceptor cue: FOLLOW_TARGET and a virtual system's GLOBAL_POSITION_INT at the ADSB position."""
+"""Interceptor cue: FOLLOW_TARGET and a virtual GLOBAL_POSITION_INT at the ADSB position."""
 
 from __future__ import annotations
 

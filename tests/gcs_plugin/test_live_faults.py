@@ -72,6 +72,7 @@ class Rig:
         self.geometry = self.cfg.arrays[0].geometry
         assert self.geometry is not None
         self.audio = _plane_wave(SECONDS)
+        self.t0_ns = 0
         self.pub = self.new_publisher()
         ref = build_pipeline(self.geometry, self.cfg.models, self.cfg.arrays[0].full_scale_pa)
         self.reference = {}
@@ -80,6 +81,7 @@ class Rig:
                 self.reference[round(s.t_k, 6)] = s.estimate.p
 
     def new_publisher(self) -> MicNodePublisher:
+        self.t0_ns += 10**12  # a (re)started node reads a later capture clock
         pub = MicNodePublisher(self.tx, "lab", self.geometry)  # type: ignore[arg-type]
         _wait(lambda: self.c()["appeared"] >= 1)
         time.sleep(0.1)
@@ -87,7 +89,7 @@ class Rig:
 
     def chunk(self, i: int, base: int = 0, seq: int | None = None) -> AudioChunk:
         j = i % (self.audio.shape[1] // N)
-        return AudioChunk("rig1", i if seq is None else seq, base + i * N, 1000 + i, FS,
+        return AudioChunk("rig1", i if seq is None else seq, base + i * N, self.t0_ns + i, FS,
                           self.audio[:, j * N:(j + 1) * N])
 
     def send(self, indices: list[int] | range, **kw: Any) -> None:
@@ -259,7 +261,7 @@ def test_publisher_disappears_and_comes_back_where_it_was(rig: Rig) -> None:
     time.sleep(0.3)
     rig.pub = rig.new_publisher()
     assert _wait(lambda: rig.c()["appeared"] == 2)
-    rig.send(range(110, 200))  # resumes 1 s later on the same clock: a gap, not a restart
+    rig.send(range(110, 200))  # resumes 1 s later on its stream: a gap, not a restart
     rig.settle(150)
     c = rig.c()
     assert c["restarts"] == 0 and c["gaps"] == 1 and c["gap_frames"] == 50 * N

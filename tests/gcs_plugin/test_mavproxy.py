@@ -56,6 +56,6 @@ def test_mavproxy_module_sends_adsb_to_outputs(tmp_path):
     lat0, lon0, _ = enu_to_geodetic(P0 + V0 * 0.5, SITE)
     assert adsb[0].callsign == "CUAS0001" and adsb[0].ICAO_address == 0xF0C000
     # first confirmed update is at t = 0.5 s; positions move east-north-east from there
-    assert abs(adsb[0].lat * 1e-7 - float(lat0)) < 2e-5 and abs(adsb[0].lon * 1e-7 - float(lon0)) < 2e-5
+    assert (adsb[0].lat, adsb[0].lon) == (round(float(lat0) * 1e7), round(float(lon0) * 1e7))
     assert all(m.get_srcSystem() == 200 for m in adsb)
-    assert listener.of_type("HEARTBEAT")
+    assert any(h.get_srcSystem() == 200 for h in listener.of_type("HEARTBEAT"))

@@ -20,8 +20,9 @@ QUIET = {"detune_pct": 0.0, "fm_pct": 0.0, "am_depth": 0.0, "drag_per_m": 0.0}
 def gcc_phat_lag(x: np.ndarray, y: np.ndarray, max_lag: float, up: int = 32) -> float:
     """Lag (samples) of the GCC-PHAT peak of y relative to x (y(t) ~ x(t - lag))."""
     n = 2 * x.size
-    X = np.fft.rfft(x, n)
-    Y = np.fft.rfft(y, n)
+    w = np.hanning(x.size)  # no common rectangular edges at lag 0
+    X = np.fft.rfft(x * w, n)
+    Y = np.fft.rfft(y * w, n)
     R = np.conj(X) * Y
     R /= np.abs(R) + 1e-20
     cc = np.fft.irfft(R, n * up)
@@ -45,10 +46,11 @@ def static_csv(path: Path, p: tuple[float, float, float]) -> str:
 
 @pytest.mark.parametrize(("array", "traj", "seed"), [
     ("mmaud-rig", "synthetic:hover", 3),
-    ("distributed-4", "synthetic:orbit", 5),
-    ("compact-4", "synthetic:pass", 7),
+    ("distributed-4", "synthetic:hover", 5),
+    ("compact-4", "synthetic:hover", 7),
 ])
 def test_gcc_phat_peak_matches_geometric_tdoa(array: str, traj: str, seed: int) -> None:
+    # a hovering (slowly wandering) drone: over a 0.2 s window the TDOA moves << 0.25 samples
     s = simulate_session(SimConfig(scene="anechoic", array=array, trajectory=traj, drone="mavic2",
                                    duration_s=1.2, seed=seed, sample_format="float32"))
     c = s.scene["speed_of_sound_m_s"]
@@ -69,15 +71,17 @@ def test_gcc_phat_peak_matches_geometric_tdoa(array: str, traj: str, seed: int) 
 def test_level_falls_6_db_per_doubling(tmp_path: Path) -> None:
     u = np.array([0.6, 0.64, 0.48])
     u /= np.linalg.norm(u)
-    levels = []
+    levels, dists = [], []
     for r in (4.0, 8.0, 16.0, 32.0):
         spec = static_csv(tmp_path / f"r{r}.csv", tuple(r * u))
         s = simulate_session(SimConfig(scene="anechoic", trajectory=spec, duration_s=2.0,
                                        seed=11, sample_format="float32"))
         x = s.audio[:, int(0.2 * FS):].astype(np.float64)
         levels.append(10 * np.log10(np.mean(x**2, axis=1)))
-    drops = -np.diff(np.array(levels), axis=0)  # (3 doublings, M)
-    assert np.all(np.abs(drops - 6.02) < 0.5), drops
+        dists.append(np.linalg.norm(r * u - s.geometry.mic_positions, axis=1))
+    # dB drop per doubling of each mic's own distance, for each doubling step
+    per_doubling = -np.diff(np.array(levels), axis=0) / np.diff(np.log2(np.array(dists)), axis=0)
+    assert np.all(np.abs(per_doubling - 6.02) < 0.5), per_doubling
 
 
 @pytest.mark.parametrize("direction", [+1, -1])

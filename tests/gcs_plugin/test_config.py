@@ -1,0 +1,163 @@
+"""site.toml parsing, its errors, the example, and what a session opened from it binds."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import tomli_w
+
+from adapters.zenoh_config import free_loopback_endpoint, open_session
+from gcs_plugin.config import EXAMPLE_TOML, load_config, parse_config
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _doc() -> dict[str, Any]:
+    return tomllib.loads(EXAMPLE_TOML)
+
+
+def test_example_parses_and_binds_loopback_only() -> None:
+    cfg = parse_config(_doc(), "example")
+    assert cfg.site.name == "lab" and cfg.zenoh.mode == "peer"
+    assert cfg.zenoh.listen == ("tcp/127.0.0.1:7447",) and not cfg.zenoh.multicast_scouting
+    assert cfg.zenoh.loopback_only()
+    a = cfg.array("rig1")
+    assert a.geometry is not None and a.geometry.n_mics == 4 and a.fs == 48000
+    assert a.site == cfg.site
+    assert cfg.mavlink is not None and cfg.mavlink.url.startswith("udpout:127.0.0.1")
+    node = cfg.zenoh.as_node()
+    assert node.listen == () and node.connect == ("tcp/127.0.0.1:7447",)
+
+
+def _listening_sockets(pid: int) -> list[str]:
+    """Local addresses of the LISTEN tcp sockets and the bound udp sockets of process `pid`."""
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            link = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if link.startswith("socket:["):
+            inodes.add(link[8:-1])
+    out = []
+    for proto in ("tcp", "tcp6", "udp", "udp6"):
+        with open(f"/proc/{pid}/net/{proto}") as fh:
+            next(fh)
+            for line in fh:
+                f = line.split()
+                if f[9] in inodes and (proto.startswith("udp") or f[3] == "0A"):
+                    out.append(f"{proto} {f[1]}")
+    return out
+
+
+def _is_loopback_hex(addr: str) -> bool:
+    host = addr.split(" ")[1].split(":")[0]
+    if len(host) == 8:  # IPv4, little-endian hex
+        return host.endswith("7F")
+    return host == "00000000000000000000000001000000"  # ::1
+
+
+def test_session_from_config_listens_only_on_loopback() -> None:
+    doc = _doc()
+    doc["zenoh"]["listen"] = [free_loopback_endpoint()]
+    cfg = parse_config(doc)
+    before = set(_listening_sockets(os.getpid()))
+    s = open_session(cfg.zenoh)
+    try:
+        time.sleep(0.3)
+        new = set(_listening_sockets(os.getpid())) - before
+        assert new, "the session should listen on its configured endpoint"
+        assert all(_is_loopback_hex(a) for a in new), new
+        node = open_session(cfg.zenoh.as_node())  # a mic node binds nothing to listen
+        time.sleep(0.3)
+        newer = set(_listening_sockets(os.getpid())) - before - new
+        assert all(_is_loopback_hex(a) for a in newer if a.startswith("tcp")), newer
+        assert not [a for a in newer if a.startswith("tcp")]
+        node.close()
+    finally:
+        s.close()
+
+
+@pytest.mark.parametrize(
+    ("edit", "needle"),
+    [
+        (lambda d: d["site"].pop("lat"), "[site].lat: missing"),
+        (lambda d: d["site"].update(lat=123.0), "[site].lat = 123.0: expected a number in"),
+        (lambda d: d["site"].update(name="a/b"), "[site].name"),
+        (lambda d: d["zenoh"].update(mode="mesh"), "zenoh mode 'mesh'"),
+        (lambda d: d["zenoh"].update(listen=["127.0.0.1:7447"]), "expected 'proto/host:port'"),
+        (lambda d: d["zenoh"].update(listen="tcp/127.0.0.1:1"), "[zenoh].listen"),
+        (lambda d: d["zenoh"].update(multicast_scouting="no"), "[zenoh].multicast_scouting"),
+        (lambda d: d["arrays"][0].update(fs=0), "[arrays][0].fs = 0"),
+        (lambda d: d["arrays"][0].update(preset="nope"), "[arrays][0].preset = 'nope'"),
+        (lambda d: d["arrays"][0].update(mic_positions=[[0, 0]]), "[arrays][0]: give either"),
+        (lambda d: d["arrays"].append(dict(d["arrays"][0])), "ids must be unique"),
+        (lambda d: d["arrays"][0].update(sample_format="int8"), "[arrays][0].sample_format"),
+        (lambda d: d["arrays"][0].update(colour="red"), "[arrays][0]: unknown key(s) ['colour']"),
+        (lambda d: d.pop("arrays"), "[[arrays]]: expected at least one"),
+        (lambda d: d["models"].update(localizer="magic"), "[models].localizer = 'magic'"),
+        (lambda d: d["models"].update(step_rate_hz=0), "[models].step_rate_hz = 0"),
+        (lambda d: d["mavlink"].update(source_system=999), "[mavlink]"),
+        (lambda d: d.update(extra={}), "unknown key(s) ['extra']"),
+    ],
+)
+def test_errors_name_key_and_expected_value(edit: Any, needle: str) -> None:
+    doc = _doc()
+    edit(doc)
+    with pytest.raises(ValueError) as ei:
+        parse_config(doc, "site.toml")
+    assert needle in str(ei.value)
+    assert str(ei.value).startswith("site.toml: ")
+
+
+def test_explicit_geometry_and_own_position(tmp_path: Path) -> None:
+    doc = _doc()
+    a = doc["arrays"][0]
+    del a["preset"]
+    a["mic_positions"] = [[0, 0, 0], [1, 0, 0], [0, 1, 0]]
+    a["lat"] = 47.5
+    doc["arrays"].append({"id": "rig2"})  # no geometry: from the node's info queryable
+    p = tmp_path / "site.toml"
+    p.write_text(tomli_w.dumps(doc))
+    cfg = load_config(p)
+    r1, r2 = cfg.arrays
+    assert r1.geometry is not None
+    np.testing.assert_array_equal(r1.geometry.mic_positions[1], [1, 0, 0])
+    assert r1.site.lat == 47.5 and r1.site.lon == cfg.site.lon
+    assert r2.geometry is None and r2.fs is None
+    with pytest.raises(ValueError, match="array 'rig3' is not configured"):
+        cfg.array("rig3")
+
+
+def test_load_config_errors(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="cuas config example"):
+        load_config(tmp_path / "none.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[site\n")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        load_config(bad)
+
+
+def test_cli_config_example_and_check(tmp_path: Path) -> None:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    ex = subprocess.run([sys.executable, "-m", "gcs_plugin.cli", "config", "example"],
+                        cwd=tmp_path, capture_output=True, text=True, env=env, timeout=60)
+    assert ex.returncode == 0 and ex.stdout == EXAMPLE_TOML
+    p = tmp_path / "site.toml"
+    p.write_text(ex.stdout)
+    ok = subprocess.run([sys.executable, "-m", "gcs_plugin.cli", "config", "check", str(p)],
+                        cwd=tmp_path, capture_output=True, text=True, env=env, timeout=60)
+    assert ok.returncode == 0 and '"loopback_only": true' in ok.stdout
+    p.write_text(ex.stdout.replace("fs = 48000", "fs = -1"))
+    bad = subprocess.run([sys.executable, "-m", "gcs_plugin.cli", "config", "check", str(p)],
+                         cwd=tmp_path, capture_output=True, text=True, env=env, timeout=60)
+    assert bad.returncode == 2
+    assert bad.stderr.strip().count("\n") == 0 and "[arrays][0].fs = -1" in bad.stderr

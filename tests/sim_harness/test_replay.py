@@ -1,0 +1,95 @@
+"""`cuas replay` on simulated sessions: acceptance of issue 3 (direction, metrics, presence)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from adapters.session import write_session
+from gcs_plugin.cli import main
+from sim_harness.metrics import METRIC_KEYS, direction_error_deg
+from sim_harness.replay import TRACKS_HEADER, replay_session
+from sim_harness.simulate import SimConfig, simulate_session
+
+STATUSES = {"tentative", "confirmed", "coasting", "deleted", "none"}
+
+
+@pytest.fixture(scope="module")
+def sessions(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("core_replay")
+    cfgs = {
+        "anechoic": SimConfig(scene="anechoic", array="mmaud-rig", drone="mavic2",
+                              trajectory="mmaud:Mavic2", start_s=30.0, duration_s=10.0, seed=1),
+        "rooftop": SimConfig(scene="rooftop", array="mmaud-rig", drone="mavic2",
+                             trajectory="mmaud:Mavic2", start_s=60.0, duration_s=10.0, seed=3),
+        "none": SimConfig(scene="rooftop", array="mmaud-rig", drone="mavic2", trajectory="none",
+                          duration_s=60.0, seed=4),
+    }
+    return {k: write_session(simulate_session(c), root / k) for k, c in cfgs.items()}
+
+
+def read_tracks(path: Path) -> tuple[list[str], list[dict[str, str]]]:
+    with open(path, newline="") as fh:
+        r = csv.reader(fh)
+        header = next(r)
+        rows = [dict(zip(header, row, strict=True)) for row in r]
+    return header, rows
+
+
+def col(rows: list[dict[str, str]], *names: str) -> np.ndarray:
+    return np.array([[float(r[n]) for n in names] for r in rows])
+
+
+def test_anechoic_direction_error_under_two_degrees(sessions: dict[str, Path],
+                                                    capsys: pytest.CaptureFixture) -> None:
+    sdir = sessions["anechoic"]
+    assert main(["replay", str(sdir), "--policy", "fixed:1.0", "--localizer", "classical"]) == 0
+    header, rows = read_tracks(sdir / "replay" / "tracks.csv")
+    assert header == TRACKS_HEADER
+    assert ",".join(header) == ("t_k,W,alpha,Q,D,C_clo,xi_bar,x_hat,y_hat,z_hat,x,y,z,vx,vy,vz,"
+                                "t_out,L_i,status,x_gt,y_gt,z_gt")
+    assert len(rows) == 99
+    assert {r["status"] for r in rows} <= STATUSES
+    err = direction_error_deg(col(rows, "x_hat", "y_hat", "z_hat"),
+                              col(rows, "x_gt", "y_gt", "z_gt"))
+    assert np.median(err) < 2.0
+    assert "Dx" in capsys.readouterr().out
+
+
+def test_rooftop_metrics_table_and_json_and_quick_confirmation(
+        sessions: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out, mj = tmp_path / "out", tmp_path / "m.json"
+    assert main(["replay", str(sessions["rooftop"]), "--policy", "fixed:1.0", "--out", str(out),
+                 "--metrics-json", str(mj)]) == 0
+    printed = capsys.readouterr().out
+    for name in ("Dx", "Dy", "Dz", "E", "P95", "SR0.3", "SR0.5", "Lw", "Li", "Lt"):
+        assert name in printed
+    m = json.loads(mj.read_text())
+    assert tuple(m) == METRIC_KEYS
+    assert m["steps"] > 90 and m["Lw"] == pytest.approx(1.0, abs=0.05) and m["Li"] > 0
+    _, rows = read_tracks(out / "tracks.csv")
+    t = col(rows, "t_k")[:, 0]
+    confirmed = [float(r["t_k"]) for r in rows if r["status"] == "confirmed"]
+    assert confirmed and confirmed[0] - t[0] <= 1.0
+    assert not (sessions["rooftop"] / "tracks.csv").exists()
+
+
+def test_no_drone_never_confirms(sessions: dict[str, Path], tmp_path: Path) -> None:
+    res = replay_session(sessions["none"], "fixed:1.0", 1.0, "classical", out_dir=tmp_path)
+    assert len(res.steps) == 599
+    statuses = {s.track.status.value for s in res.steps}
+    assert "confirmed" not in statuses and "coasting" not in statuses
+
+
+def test_replay_bad_input_exits_2(sessions: dict[str, Path], tmp_path: Path,
+                                  capsys: pytest.CaptureFixture) -> None:
+    assert main(["replay", str(tmp_path / "missing")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["replay", str(sessions["anechoic"]), "--out", str(sessions["anechoic"])]) == 2
+    assert "session directory" in capsys.readouterr().err
+    assert main(["replay", str(sessions["anechoic"]), "--policy", "bogus"]) == 2
+    assert "unknown policy" in capsys.readouterr().err

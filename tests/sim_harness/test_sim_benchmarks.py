@@ -1,0 +1,63 @@
+"""Benchmark sets: splits by whole flight, no train/val overlap, cached materialisation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from adapters.session import read_session
+from sim_harness.benchmarks import (
+    BENCHMARKS,
+    get_benchmark,
+    materialize_benchmark,
+    session_name,
+    val_start_s,
+)
+from sim_harness.trajectories import load_mmaud
+
+
+def _flights(name: str) -> set[str]:
+    return {c.trajectory for c in get_benchmark(name) if c.trajectory.startswith("mmaud:")}
+
+
+def test_splits_are_disjoint_by_flight_and_time() -> None:
+    assert _flights("rooftop-train") == {"mmaud:Mavic2", "mmaud:Mavic3", "mmaud:Phantom4"}
+    assert _flights("rooftop-test") == {"mmaud:Avata", "mmaud:M300"}
+    assert not _flights("rooftop-train") & (_flights("rooftop-test") | _flights("carpark-test"))
+    train = get_benchmark("rooftop-train")
+    val = get_benchmark("rooftop-val")
+    for cfg in train:
+        flight = cfg.trajectory.split(":")[1]
+        assert cfg.duration_s is not None
+        assert cfg.start_s + cfg.duration_s <= val_start_s(flight)
+    for cfg in val:
+        flight = cfg.trajectory.split(":")[1]
+        assert cfg.start_s == val_start_s(flight)
+        assert cfg.start_s >= 0.75 * load_mmaud(flight).duration_s
+    assert {c.seed for c in train}.isdisjoint({c.seed for c in val})
+    assert len({c.seed for c in train if c.trajectory == "mmaud:Mavic2"}) >= 2
+    assert all(c.scene == "carpark" for c in get_benchmark("carpark-test"))
+
+
+def test_names_are_deterministic_and_unique() -> None:
+    names = [session_name(c) for n in BENCHMARKS for c in get_benchmark(n)]
+    assert len(names) == len(set(names))
+    assert names == [session_name(c) for n in BENCHMARKS for c in get_benchmark(n)]
+
+
+def test_unknown_benchmark() -> None:
+    with pytest.raises(ValueError, match="rooftop-train"):
+        get_benchmark("nope")
+
+
+def test_materialize_quick_simulates_only_missing(tmp_path: Path) -> None:
+    paths = materialize_benchmark("rooftop-val", tmp_path, quick=True, progress=False)
+    assert len(paths) == 2
+    stamps = [(p / "audio.wav").stat().st_mtime_ns for p in paths]
+    for p, cfg in zip(paths, get_benchmark("rooftop-val", quick=True), strict=True):
+        s = read_session(p, load_audio=False)
+        assert s.scene["start_s"] == cfg.start_s and s.scene["duration_s"] == 20.0
+    again = materialize_benchmark("rooftop-val", tmp_path, quick=True, progress=False)
+    assert again == paths
+    assert [(p / "audio.wav").stat().st_mtime_ns for p in paths] == stamps
