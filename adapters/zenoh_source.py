@@ -6,11 +6,16 @@ orders them by `first_sample` (never by arrival time) in `ArrayStream`, and
 calls the handler with each in-order `Delivery`; the handler (the runner's
 pipeline, the recorder) therefore runs on that worker thread.
 
-`ArrayStream` counts: received, rejected by reason (the `WireError` field),
+`ArrayStream` counts: arrived (payloads the zenoh callback handed over),
+received (payloads the worker took), rejected by reason (the `WireError` field),
 gaps (and frames missing), duplicates, reordered (chunks that arrived before a
 predecessor and were put back in order), late (arrived after their range was
 given up as a gap), restarts (first_sample going back by more than
-`restart_frames`, or seq 0 at frame 0: a new stream).
+`restart_frames`, or seq 0 at frame 0: a new stream); duplicates are chunks
+whose first_sample, seq and capture time equal one already delivered. The
+source adds queue_dropped (queue full), unprocessed_at_stop (still queued at
+close: the consumer fell behind), geometry_mismatch, appeared/disappeared
+(liveliness) and handler_errors.
 
 Geometry: taken from the node's `info` queryable when the config gives none,
 and checked against the config (positions within 1e-6 m, fs) when it does.
@@ -66,6 +71,7 @@ class Delivery:
 class StreamCounters:
     """Counters of one array's stream (mutable, owned by its worker thread)."""
 
+    arrived: int = 0
     received: int = 0
     delivered: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
@@ -80,6 +86,7 @@ class StreamCounters:
     geometry_mismatch: int = 0
     appeared: int = 0
     disappeared: int = 0
+    unprocessed_at_stop: int = 0
 
     def as_dict(self) -> dict[str, Any]:
         d = dict(self.__dict__)
@@ -245,10 +252,14 @@ class _Worker:
                                   reorder_timeout_s=src.reorder_timeout_s)
         self.need_check = True
         self.next_query_s = 0.0
+        self.arrived_lock = threading.Lock()
         self.thread = threading.Thread(target=self.loop, name=f"cuas-src-{spec.array_id}",
                                        daemon=True)
 
     def put(self, kind: str, obj: Any, t: float) -> None:
+        if kind == "audio":
+            with self.arrived_lock:
+                self.stream.counters.arrived += 1
         try:
             self.q.put_nowait((kind, obj, t))
         except queue.Full:
@@ -413,3 +424,5 @@ class ZenohSource:
         for w in self._workers.values():
             if w.thread.is_alive():
                 w.thread.join(timeout_s)
+            w.stream.counters.unprocessed_at_stop = sum(
+                1 for kind, _, _ in list(w.q.queue) if kind == "audio")

@@ -108,6 +108,7 @@ class AcousticStateExtractor:
         lags = np.arange(-self.Lmax - 1, self.Lmax + 2)  # with one guard lag each side
         self._lags = lags
         self._feasible = np.abs(lags)[None, :] <= self.max_lag[:, None]  # (P, L+2)
+        self._penalty = np.where(self._feasible, 0.0, -4.0).astype(np.float32)
         pidx = {p: k for k, p in enumerate(self.pairs)}
         self._tri = np.array([(pidx[(i, j)], pidx[(j, l)], pidx[(i, l)])
                               for i, j, l in self.triplets], dtype=int).reshape(-1, 3)
@@ -130,16 +131,16 @@ class AcousticStateExtractor:
     def _peaks(self, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """G (S, P, L+2) correlation at self._lags -> tau (S, P) s, q (S, P)."""
         A = np.abs(G)
-        feas = np.where(self._feasible[None], A, -1.0)
+        feas = A + self._penalty  # infeasible lags pushed below any |G|
         k = np.argmax(feas, axis=-1)  # (S, P) index into lags
-        g1 = np.take_along_axis(A, k[..., None], axis=-1)[..., 0]
-        near = np.abs(np.arange(A.shape[-1])[None, None, :] - k[..., None]) <= self.excl
-        g2 = np.where(near, -1.0, feas).max(axis=-1)
-        g2 = np.maximum(g2, 0.0)
+        si, pi = np.indices(k.shape, sparse=True)
+        g1 = A[si, pi, k]
+        nlag = A.shape[-1]
+        for off in range(-self.excl, self.excl + 1):  # blank the main lobe N(tau_hat)
+            feas[si, pi, np.clip(k + off, 0, nlag - 1)] = -2.0
+        g2 = np.maximum(feas.max(axis=-1), 0.0)
         q = np.clip((g1 - g2) / (g1 + self.eps), 0.0, 1.0)
-        a = np.take_along_axis(A, (k - 1)[..., None], axis=-1)[..., 0]
-        c = np.take_along_axis(A, (k + 1)[..., None], axis=-1)[..., 0]
-        frac = _sinc_offset(a, g1, c)
+        frac = _sinc_offset(A[si, pi, k - 1], g1, A[si, pi, k + 1])
         tau = (self._lags[k] + frac) / self.fs
         tau = np.clip(tau, -self.tau_max, self.tau_max)
         return tau, q
@@ -180,7 +181,10 @@ class AcousticStateExtractor:
         products: |X_i X_j| = |X_i| |X_j|, so this equals eq. 1 up to where eps enters,
         and costs M normalisations instead of P.
         """
-        U = X / (np.abs(X) + math.sqrt(self.eps))
+        w = np.abs(X)
+        w += math.sqrt(self.eps)
+        np.reciprocal(w, out=w)
+        U = X * w  # complex * real: much cheaper than a complex division
         cross = np.conj(U[:, self._pi]) * U[:, self._pj]
         g = sfft.irfft(cross, n=nfft, axis=-1, workers=1)
         return g[..., self._lags % nfft]
@@ -203,9 +207,9 @@ class AcousticStateExtractor:
         halves[1] = x[:, h:]
         X = sfft.rfft(x, n=nfft, axis=-1, workers=1)
         Xh = sfft.rfft(halves, n=nfft_h, axis=-1, workers=1)
-        tau0, q0 = self._peaks(self._gcc(X[None], nfft))
-        tauh, qh = self._peaks(self._gcc(Xh, nfft_h))
-        return self._combine(np.concatenate([tau0, tauh]), np.concatenate([q0, qh]))
+        G = np.concatenate([self._gcc(X[None], nfft), self._gcc(Xh, nfft_h)])
+        tau, q = self._peaks(G)
+        return self._combine(tau, q)
 
 
 def probe_cues_reference(probe: np.ndarray, mic_positions: np.ndarray, fs: int,

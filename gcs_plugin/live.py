@@ -28,7 +28,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from adapters.types import ArrayGeometry
-from adapters.zenoh_config import ZenohSettings, open_session
+from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
 from gcs_plugin.aacs import AcousticStateExtractor
 from gcs_plugin.config import ArrayConfig, ModelsConfig, SiteConfig, load_config
@@ -226,8 +226,9 @@ class LiveRunner:
     def __init__(self, config: SiteConfig, zenoh: ZenohSettings | None = None,
                  sink: CueSink | None = None,
                  on_step: Callable[[str, StepResult, dict[str, Any]], None] | None = None,
-                 tlog: Path | None = None) -> None:
+                 tlog: Path | None = None, ready_event: str = "ready") -> None:
         self.config = config
+        self.ready_event = ready_event
         self.zenoh_settings = zenoh or config.zenoh
         self.session = open_session(self.zenoh_settings)
         try:
@@ -252,7 +253,11 @@ class LiveRunner:
     def start(self) -> None:
         self.started_s = time.monotonic()
         self.source.start()
-        _log.info("event=ready site=%s arrays=%s listen=%s connect=%s", self.config.site.name,
+        if self.ready_event == "worker_ready":  # tell the parent (run_workers) we subscribe
+            self._token = self.session.liveliness().declare_token(
+                f"cuas/{self.config.site.name}/plugin/worker/{self.config.arrays[0].array_id}")
+        _log.info("event=%s site=%s arrays=%s listen=%s connect=%s", self.ready_event,
+                  self.config.site.name,
                   ",".join(self.runners), list(self.zenoh_settings.listen),
                   list(self.zenoh_settings.connect))
 
@@ -293,9 +298,14 @@ class LiveRunner:
 
 
 def run_live(config: SiteConfig, stop: threading.Event, duration_s: float | None = None,
-             zenoh: ZenohSettings | None = None, tlog: Path | None = None) -> dict[str, Any]:
-    """Run until `stop` is set or `duration_s` passes; returns the final counters."""
-    runner = LiveRunner(config, zenoh=zenoh, tlog=tlog)
+             zenoh: ZenohSettings | None = None, tlog: Path | None = None,
+             sink: CueSink | None = None, latencies_out: Path | None = None,
+             ready_event: str = "ready") -> dict[str, Any]:
+    """Run until `stop` is set or `duration_s` passes; returns the final counters.
+
+    `latencies_out`: also write every step's added latency and overhead (s) there as JSON.
+    """
+    runner = LiveRunner(config, zenoh=zenoh, tlog=tlog, sink=sink, ready_event=ready_event)
     t0 = time.monotonic()
     reason = "stopped"
     try:
@@ -310,6 +320,11 @@ def run_live(config: SiteConfig, stop: threading.Event, duration_s: float | None
             reason = "signal"
     finally:
         counters = runner.close()
+        if latencies_out is not None:
+            latencies_out.write_text(json.dumps({
+                "latency_s": [v for r in runner.runners.values() for v in r.counters.latency_s],
+                "overhead_s": [v for r in runner.runners.values()
+                               for v in r.counters.overhead_s]}))
     return {"event": "stopped", "reason": reason,
             "duration_s": round(time.monotonic() - t0, 3)} | counters
 
@@ -320,21 +335,139 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop after this many seconds (default: until SIGINT/SIGTERM)")
     parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                         help="listen on ENDPOINT instead of [zenoh].listen (repeatable)")
+    parser.add_argument("--no-listen", action="store_true", help="listen nowhere")
     parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                         help="connect to ENDPOINT instead of [zenoh].connect (repeatable)")
+    parser.add_argument("--zenoh-mode", choices=["peer", "client", "router"], default=None,
+                        help="override [zenoh].mode")
+    parser.add_argument("--array", action="append", default=None, metavar="ID",
+                        help="run only this configured array (repeatable; default: all)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="run the arrays in this many worker processes (default 1: all in "
+                             "this process); the parent becomes a zenoh router on the listen "
+                             "endpoints and owns the MAVLink output")
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--latencies-out", type=Path, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--tlog", type=Path, default=None,
                         help="write every MAVLink message sent to this .tlog")
     parser.add_argument("--log-level", default="INFO",
                         choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
 
+def _select(cfg: SiteConfig, arrays: list[str] | None) -> SiteConfig:
+    if not arrays:
+        return cfg
+    return replace(cfg, arrays=tuple(cfg.array(a) for a in arrays))
+
+
+def _merge(parts: list[dict[str, Any]], latencies: list[float],
+           overheads: list[float]) -> dict[str, Any]:
+    arrays: dict[str, Any] = {}
+    for p in parts:
+        arrays.update(p.get("arrays", {}))
+    totals: dict[str, Any] = {}
+    for p in parts:
+        for k, v in p.get("totals", {}).items():
+            if isinstance(v, int) and not isinstance(v, bool):
+                totals[k] = totals.get(k, 0) + v
+    totals["latency_ms"] = percentiles_ms(latencies)
+    totals["overhead_ms"] = percentiles_ms(overheads)
+    return {"arrays": arrays, "totals": totals}
+
+
+def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
+                stop: threading.Event) -> dict[str, Any]:
+    """Parent of `--workers K`: a zenoh router on `zs.listen`, K `cuas run --worker` clients
+    (arrays dealt round-robin), the cue sinks fed from the workers' track messages."""
+    import subprocess
+    import tempfile
+
+    from gcs_plugin.track_publisher import TrackListener, track_from_message
+
+    k = min(int(args.workers), len(cfg.arrays))
+    listen = zs.listen or (free_loopback_endpoint(),)
+    router = replace(zs, mode="router", listen=listen)
+    session = open_session(router)
+    sink = make_sinks(cfg, args.tlog)
+
+    def on_msg(m: dict[str, Any]) -> None:
+        sink.on_track(str(m["array"]), track_from_message(m), time.time())
+
+    listener = TrackListener(session, cfg.site.name, on_message=on_msg, keep=False)
+    tmp = Path(tempfile.mkdtemp(prefix="cuas-run-workers-"))
+    procs: list[tuple[subprocess.Popen[str], Path]] = []
+    t0 = time.monotonic()
+    reason = "signal"
+    try:
+        for w in range(k):
+            ids = [a.array_id for a in cfg.arrays[w::k]]
+            lat = tmp / f"lat{w}.json"
+            cmd = [sys.executable, "-m", "gcs_plugin.cli", "run", "--config", str(args.config),
+                   "--worker", "--zenoh-mode", "client", "--no-listen", "--connect",
+                   listen[0], "--latencies-out", str(lat), "--log-level", args.log_level]
+            for i in ids:
+                cmd += ["--array", i]
+            procs.append((subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True), lat))
+        t_ready = time.monotonic() + 60.0
+        while not stop.is_set() and time.monotonic() < t_ready:
+            replies = session.liveliness().get(f"cuas/{cfg.site.name}/plugin/worker/*",
+                                               timeout=1.0)
+            if sum(1 for r in replies if r.ok is not None) >= k:
+                break
+            if any(p.poll() is not None for p, _ in procs):
+                break
+            time.sleep(0.1)
+        _log.info("event=ready site=%s workers=%d arrays=%s listen=%s", cfg.site.name, k,
+                  ",".join(a.array_id for a in cfg.arrays), list(listen))
+        while not stop.is_set():
+            if args.duration is not None and time.monotonic() - t0 >= args.duration:
+                reason = "duration"
+                break
+            if any(p.poll() is not None for p, _ in procs):
+                reason = "worker_exit"
+                _log.error("event=worker_exit codes=%s", [p.poll() for p, _ in procs])
+                break
+            stop.wait(0.1)
+            sink.tick(time.time())
+    finally:
+        parts: list[dict[str, Any]] = []
+        latencies: list[float] = []
+        overheads: list[float] = []
+        for p, _ in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p, lat in procs:
+            try:
+                out, _ = p.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                out, _ = p.communicate()
+            lines = [ln for ln in (out or "").splitlines() if ln.startswith("{")]
+            if lines:
+                parts.append(json.loads(lines[-1]))
+            if lat.is_file():
+                d = json.loads(lat.read_text())
+                latencies += d["latency_s"]
+                overheads += d["overhead_s"]
+        listener.close()
+        sink.close()
+        session.close()
+    return {"event": "stopped", "reason": reason, "workers": k,
+            "duration_s": round(time.monotonic() - t0, 3)} | _merge(parts, latencies, overheads)
+
+
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
                         format="ts=%(asctime)s level=%(levelname)s logger=%(name)s %(message)s")
-    cfg = load_config(args.config)
+    cfg = _select(load_config(args.config), args.array)
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration {args.duration}: expected a positive number of seconds")
-    zs = cfg.zenoh.with_overrides(listen=args.listen, connect=args.connect)
+    if args.workers < 1:
+        raise ValueError(f"--workers {args.workers}: expected a positive number of processes")
+    zs = cfg.zenoh.with_overrides(listen=[] if args.no_listen else args.listen,
+                                  connect=args.connect)
+    if args.zenoh_mode is not None:
+        zs = replace(zs, mode=args.zenoh_mode)
     stop = threading.Event()
 
     def _stop(signum: int, frame: FrameType | None) -> None:
@@ -342,6 +475,12 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    result = run_live(cfg, stop, args.duration, zs, args.tlog)
+    if args.workers > 1 and not args.worker:
+        result = run_workers(cfg, args, zs, stop)
+    else:
+        sink = LockedSink(LoggingCueSink()) if args.worker else None
+        result = run_live(cfg, stop, args.duration, zs, args.tlog, sink=sink,
+                          latencies_out=args.latencies_out,
+                          ready_event="worker_ready" if args.worker else "ready")
     print(json.dumps(result), flush=True)
     return 0

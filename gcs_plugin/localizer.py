@@ -26,14 +26,17 @@ Classical method (and what it cannot see):
   the calibration drones: a louder drone reads nearer, a quieter one farther;
   ambient noise in the band biases far ranges short. Range is clipped to
   [r_min, r_max].
-- Curvature refinement (`curvature=True`, default): the position is then refined by
+- Curvature refinement (`curvature=True`, off by default): the position is refined by
   a MAP fit of the spherical-wave model tau_ij(p) = (|p - m_j| - |p - m_i|) / c to the
   measured delays (std `sigma_tau_samples` / fs, weighted by q_ij), with the level
   range as a log-normal prior (std from the calibration spread). Near the array the
   wavefront curvature pins the range (mmaud-rig, 0.85 m diagonal: about 1.6 samples of
   delay change per metre at 4 m range); far away (or on a 6.5 cm board everywhere) the
-  curvature term is flat and the level prior decides: the fit then returns the level
-  range, never a range the data cannot support.
+  curvature term is flat and the level prior decides. It is off by default because
+  on the simulated `rooftop` scene (per-mic phase mismatch, roof reflection) the
+  sub-sample delays are not accurate enough: measured on a 10 s Mavic2 rooftop
+  session (1 s windows every 0.2 s), mean error E 8.9 m with it vs 3.9 m without,
+  and consecutive ranges jump by metres, which breaks the tracker's gate.
 """
 
 from __future__ import annotations
@@ -209,7 +212,7 @@ class ClassicalLocalizer(Localizer):
 
     def __init__(self, geometry: ArrayGeometry, calibration: ClassicalCalibration | None = None,
                  full_scale_pa: float = 1.0, c: float = 343.0, r_min: float = 1.0,
-                 r_max: float = 500.0, curvature: bool = True,
+                 r_max: float = 500.0, curvature: bool = False,
                  sigma_tau_samples: float = 0.25) -> None:
         self.geometry = geometry
         self.n_mics = geometry.n_mics
@@ -368,3 +371,39 @@ def make_localizer(name: str, geometry: ArrayGeometry, **kwargs: Any) -> Localiz
                                                   "localizer.onnx")
         return OnnxLocalizer(model_path, geometry)  # type: ignore[no-any-return]
     raise ValueError(f"unknown localizer {name!r} (choose from classical, onnx)")
+
+
+def calibrate_main(argv: list[str]) -> int:
+    """`cuas train classical [SESSION ...] [--benchmark NAME] [--cache DIR] [--out PATH]`.
+
+    Calibrates the source level on the given session directories, or (default) on every
+    session of the benchmark (default rooftop-train, simulated into --cache if missing),
+    and writes the JSON (default models/artifacts/classical.json).
+    """
+    import argparse
+
+    p = argparse.ArgumentParser(prog="cuas train classical",
+                                description="calibrate the classical localizer's source level")
+    p.add_argument("sessions", nargs="*", type=Path, help="session directories with truth")
+    p.add_argument("--benchmark", default="rooftop-train",
+                   help="benchmark to use when no session is given (default rooftop-train)")
+    p.add_argument("--cache", type=Path, default=Path("data_cache"),
+                   help="where benchmark sessions live / are simulated (default data_cache)")
+    p.add_argument("--quick", action="store_true", help="the benchmark's short quick sessions")
+    p.add_argument("--out", type=Path, default=DEFAULT_CALIBRATION_PATH, help="output JSON")
+    args = p.parse_args(argv)
+    sessions: list[Path] = list(args.sessions)
+    if not sessions:
+        # training-time only: the simulator lives in sim_harness (not needed at run time)
+        from sim_harness.benchmarks import materialize_benchmark
+
+        sessions = materialize_benchmark(args.benchmark, args.cache, quick=args.quick)
+    for s in sessions:
+        if not Path(s).is_dir():
+            raise FileNotFoundError(f"session directory {s} does not exist")
+    cal = calibrate_source_level([Path(s) for s in sessions])
+    cal.to_json(args.out)
+    print(f"source level {cal.source_level_db:.2f} dB SPL at 1 m in {cal.band_hz[0]:g}-"
+          f"{cal.band_hz[1]:g} Hz (spread {cal.spread_db:.2f} dB over {cal.n_steps} windows of "
+          f"{len(sessions)} sessions) -> {args.out}")
+    return 0

@@ -38,8 +38,8 @@ ACTOR_PATH = ARTIFACTS / "actor.onnx"
 IMITATION_PATH = ARTIFACTS / "imitation.onnx"
 GRID_PATH = ARTIFACTS / "grid.json"
 
-ORACLE_W: tuple[float, ...] = tuple(float(w) for w in np.round(np.geomspace(W_MIN, W_MAX, 12), 4))
-"""Oracle candidate windows, s (the grid of the training cache)."""
+ORACLE_W: tuple[float, ...] = (0.1, 0.14, 0.18, 0.22, 0.3, 0.4, 0.52, 0.68, 0.88, 1.16, 1.52, 2.0)
+"""Oracle candidate windows, s (the window grid of the training cache, models.env.GRID_W)."""
 ORACLE_ALPHA: tuple[float, ...] = (0.0, 0.5, 1.0)
 """Oracle candidate alphas."""
 

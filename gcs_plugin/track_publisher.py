@@ -6,6 +6,7 @@ Message fields (JSON object; numbers are float64 written exactly, NaN as null):
     t_k        step centre time, s on the array clock
     estimate   raw position estimate x_hat [x, y, z] ENU m, null if not localized
     x          tracked state [x, y, z, vx, vy, vz] (m, m/s), null while there is no track
+    P          its 6x6 covariance (rows), null while there is no track; t: its time, s
     status     "none" | "tentative" | "confirmed" | "coasting" | "deleted"
     W, alpha   the window used (s) and the feature weight
     Q, D, C_clo, xi, xi_bar   cues and temporal consistency
@@ -24,6 +25,7 @@ import json
 import math
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -31,6 +33,7 @@ import zenoh
 
 from adapters.zenoh_publisher import tracks_key
 from gcs_plugin.pipeline import StepResult
+from gcs_plugin.types import Track, TrackStatus
 
 
 def _num(v: float) -> float | None:
@@ -60,6 +63,8 @@ def track_message(site: str, array_id: str, step: StepResult) -> dict[str, Any]:
         "t_k": float(step.t_k),
         "estimate": _vec(est.p) if step.localized else None,
         "x": _vec(tr.x),
+        "P": None if not np.all(np.isfinite(tr.P)) else np.asarray(tr.P, float).tolist(),
+        "t": _num(tr.t),
         "status": tr.status.value,
         "W": float(est.W),
         "alpha": float(est.alpha),
@@ -74,6 +79,17 @@ def track_message(site: str, array_id: str, step: StepResult) -> dict[str, Any]:
         "L_i": float(est.L_i),
         "wall_time_ns": time.time_ns(),
     }
+
+
+def track_from_message(msg: dict[str, Any]) -> Track:
+    """Rebuild the `Track` of a message (NaN state while there is no track)."""
+    x = np.full(6, np.nan) if msg.get("x") is None else np.asarray(msg["x"], dtype=np.float64)
+    P = np.full((6, 6), np.nan) if msg.get("P") is None else np.asarray(msg["P"], dtype=np.float64)
+    t = msg.get("t")
+    return Track(track_id=int(msg["track_id"]), t=float(msg["t_k"] if t is None else t), x=x,
+                 P=P, xi=float("nan") if msg.get("xi") is None else float(msg["xi"]),
+                 xi_bar=float("nan") if msg.get("xi_bar") is None else float(msg["xi_bar"]),
+                 status=TrackStatus(msg["status"]))
 
 
 class TrackPublisher:
@@ -111,11 +127,21 @@ class TrackPublisher:
 
 
 class TrackListener:
-    """Collects every track message of a site (thread-safe list of dicts)."""
+    """Collects every track message of a site (thread-safe list of dicts).
 
-    def __init__(self, session: zenoh.Session, site: str) -> None:
+    Args:
+        session: open zenoh session. site: site name.
+        on_message: optional callback per message (runs on a zenoh thread: keep it short).
+        keep: keep the messages in `messages` (False: only call `on_message`).
+    """
+
+    def __init__(self, session: zenoh.Session, site: str,
+                 on_message: Callable[[dict[str, Any]], None] | None = None,
+                 keep: bool = True) -> None:
         self.messages: list[dict[str, Any]] = []
         self._lock = threading.Lock()
+        self._on_message = on_message
+        self._keep = keep
         self._sub = session.declare_subscriber(tracks_key(site, "**"), self._on)
 
     def _on(self, sample: zenoh.Sample) -> None:
@@ -123,8 +149,11 @@ class TrackListener:
             msg = json.loads(sample.payload.to_bytes())
         except ValueError:
             return
-        with self._lock:
-            self.messages.append(msg)
+        if self._on_message is not None:
+            self._on_message(msg)
+        if self._keep:
+            with self._lock:
+                self.messages.append(msg)
 
     def snapshot(self) -> list[dict[str, Any]]:
         with self._lock:

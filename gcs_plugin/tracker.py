@@ -31,6 +31,13 @@ Lifecycle (one step = one call of `Tracker.step`):
   Track ids count up from 1 per Tracker.
 
 When there is no track, `xi_bar` is 0 (no temporal consistency evidence).
+
+Defaults: q_min 0.3, c_min 0.7, xi_min 0.5, n_confirm 3 (0.3 s at 10 Hz),
+max_tentative_misses 2, max_coast 10 (1 s), gate_d2 16.27. Why these: on simulated
+mmaud-rig sessions (probe of 0.1 s), a 60 s `rooftop` session without drone gave
+Q median 0.10 (p90 0.16, every step < 0.3) and C_clo median 0.05 (99 % of steps < 0.7),
+while rooftop flights (Mavic2, Avata; 10-40 s) gave Q median 0.47-0.71 (p10 0.32-0.62)
+and C_clo median 0.98 (p10 >= 0.96): C_clo separates the two by far, Q adds a margin.
 """
 
 from __future__ import annotations
@@ -81,7 +88,7 @@ class Tracker:
     """
 
     def __init__(self, dt: float = 0.1, q: float = 1.0, sigma_r: float = 0.5,
-                 beta_xi: float = 0.8, q_min: float = 0.4, c_min: float = 0.7,
+                 beta_xi: float = 0.8, q_min: float = 0.3, c_min: float = 0.7,
                  xi_min: float = 0.5, n_confirm: int = 3, max_tentative_misses: int = 2,
                  max_coast: int = 10, gate_d2: float = 16.27, init_vel_std: float = 10.0,
                  xi_bar_init: float = 0.5) -> None:

@@ -27,6 +27,16 @@ is the grid W that produced it) or bilinearly (`"linear"`). Evaluation never
 uses the cache: it runs the exact window (models.train_policy evaluates
 through gcs_plugin.pipeline).
 
+Two cache builders give the same numbers: `build_cache` calls any
+gcs_plugin Localizer window by window (the classical one, or the ONNX one);
+`build_cache_torch` evaluates the Mamba localizer's torch checkpoint batched:
+its front-end and embedding are frame-wise, so they run once per session,
+and with grid windows that are multiples of two STFT hops centred on the
+10 Hz step grid every window is a contiguous run of the session's frames;
+the Mamba blocks then run on batches of windows of one length, and the
+alpha mix (which comes after them) costs nothing extra per alpha. It checks
+itself against the full per-window model (and the ONNX file if given).
+
 Glossary: K steps of a flight, G_W window grid size, G_A alpha grid size,
 M mics, N samples, P pairs.
 """
@@ -54,8 +64,10 @@ LAMBDA_W = 0.2
 LAMBDA_XI = 0.1
 """Weight of the temporal inconsistency 1 - xi_k."""
 
-GRID_W: tuple[float, ...] = tuple(float(w) for w in np.round(np.geomspace(W_MIN, W_MAX, 12), 4))
-"""Default window grid of the training cache, s: 12 values log-spaced over [W_min, W_max]."""
+GRID_W: tuple[float, ...] = (0.1, 0.14, 0.18, 0.22, 0.3, 0.4, 0.52, 0.68, 0.88, 1.16, 1.52, 2.0)
+"""Default window grid of the training cache, s: 12 values about log-spaced over
+[W_min, W_max] (np.geomspace(0.1, 2.0, 12) rounded to 0.02 s, so that every grid window
+starts on the 10 ms frame grid of the Mel front-end: see `build_cache_torch`)."""
 GRID_ALPHA: tuple[float, ...] = (0.0, 0.5, 1.0)
 """Default alpha grid of the training cache."""
 
@@ -217,6 +229,139 @@ def build_cache(session_dirs: Sequence[str | Path],
                        meta=m)
 
 
+def build_cache_torch(session_dirs: Sequence[str | Path], checkpoint: str | Path,
+                      extractor_factory: Callable[[Session], Any],
+                      grid_W: Sequence[float] = GRID_W, grid_alpha: Sequence[float] = GRID_ALPHA,
+                      step_rate_hz: float = 10.0, onnx_path: str | Path | None = None,
+                      n_check: int = 24, tol_m: float = 1e-3, batch: int = 96,
+                      progress: bool = True, meta: dict[str, Any] | None = None) -> PolicyCache:
+    """The training cache from the torch checkpoint of the Mamba localizer, batched.
+
+    Args:
+        checkpoint: a models.train_localizer checkpoint (load_checkpoint).
+        onnx_path: also check against this ONNX localizer (gcs_plugin.onnx_localizer).
+        n_check: random (step, W, alpha) per session compared with the per-window model.
+        tol_m: largest allowed difference of those checks, m.
+        batch: windows per Mamba batch.
+
+    Raises:
+        ValueError: a grid window is not a multiple of two hops, or the step period is not
+            a multiple of the hop (the frames would not line up).
+        RuntimeError: a check differs by more than tol_m.
+    """
+    import time
+
+    import torch
+
+    from models.train_localizer import load_checkpoint
+
+    t0 = time.perf_counter()
+    model, _ = load_checkpoint(checkpoint)
+    model.eval()
+    from gcs_plugin.localizer import make_localizer
+
+    flights = []
+    max_diff = 0.0
+    with torch.no_grad():
+        for d in tqdm(list(session_dirs), desc="policy cache (torch)", disable=not progress):
+            s = read_session(d)
+            onnx_loc = None if onnx_path is None else \
+                make_localizer("onnx", s.geometry, model_path=str(onnx_path))
+            f, diff = _flight_cache_torch(s, Path(d).name, model, extractor_factory(s), grid_W,
+                                          grid_alpha, step_rate_hz, batch, n_check, onnx_loc)
+            if not diff <= tol_m:
+                raise RuntimeError(f"{Path(d).name}: batched localizer differs from the per-window "
+                                   f"model by {diff:.3g} m > {tol_m} m")
+            max_diff = max(max_diff, diff)
+            flights.append(f)
+    m = dict(meta or {})
+    m.update(build_wall_s=time.perf_counter() - t0, sessions=[str(d) for d in session_dirs],
+             steps=int(sum(f.n_steps for f in flights)), builder="torch-batched",
+             checkpoint=str(checkpoint), check_max_diff_m=max_diff,
+             checked_against_onnx=onnx_path is not None)
+    return PolicyCache(flights=tuple(flights), grid_W=np.asarray(grid_W, float),
+                       grid_alpha=np.asarray(grid_alpha, float), step_rate_hz=step_rate_hz,
+                       meta=m)
+
+
+def _flight_cache_torch(session: Session, name: str, model: Any, extractor: Any,
+                        grid_W: Sequence[float], grid_alpha: Sequence[float],
+                        step_rate_hz: float, batch: int, n_check: int,
+                        onnx_loc: Any) -> tuple[FlightCache, float]:
+    import torch
+
+    if session.truth is None:
+        raise ValueError(f"session {name} has no truth.csv: the reward needs ground truth")
+    fs = session.fs
+    fc = model.cfg.features
+    hop, n_fft = int(fc.hop), int(fc.n_fft)
+    step_samples = fs / step_rate_hz
+    if abs(step_samples - round(step_samples)) > 1e-9 or round(step_samples) % hop:
+        raise ValueError(f"step period {step_samples} samples is not a multiple of hop {hop}")
+    Ns = []
+    for W in grid_W:
+        n = int(np.floor(fs * W + 1e-9))
+        if n % (2 * hop) or n < n_fft:
+            raise ValueError(f"grid window W={W} s ({n} samples) is not a multiple of two hops "
+                             f"({2 * hop} samples) of at least n_fft={n_fft}")
+        Ns.append(n)
+    audio = np.asarray(session.audio, dtype=np.float32)
+    t = step_times(session.duration_s, step_rate_hz)
+    K = t.size
+    if K == 0:
+        raise ValueError(f"session {name} ({session.duration_s:.2f} s) is shorter than W_max")
+    # frame-wise front-end + standardisation + embedding over the whole session, in pieces
+    n_frames = 1 + (audio.shape[1] - n_fft) // hop
+    piece = 2000
+    Z_parts = []
+    for f0 in range(0, n_frames, piece):
+        f1 = min(n_frames, f0 + piece)
+        seg = torch.from_numpy(audio[:, f0 * hop:(f1 - 1) * hop + n_fft])[None]
+        feats = model.frontend(seg)  # (1, f1 - f0, f)
+        Z_parts.append(model.embed((feats - model.feat_mean) / model.feat_std)[0])
+    Z_all = torch.cat(Z_parts)  # (frames, m)
+    centres = np.rint(t * fs).astype(np.int64)
+    p = np.zeros((K, len(Ns), len(grid_alpha), 3), dtype=np.float32)
+    alphas = torch.tensor(list(grid_alpha), dtype=torch.float32)
+    for i, n in enumerate(Ns):
+        T = 1 + (n - n_fft) // hop
+        f_start = (centres - n // 2) // hop  # exact: both terms are multiples of hop
+        for b0 in range(0, K, batch):
+            idx = torch.from_numpy(f_start[b0:b0 + batch, None] + np.arange(T)[None, :])
+            Z = Z_all[idx]  # (b, T, m)
+            Y = Z
+            for norm, block in zip(model.norms, model.blocks, strict=True):
+                Y = Y + block(norm(Y))
+            for j in range(len(grid_alpha)):
+                a = alphas[j]
+                pooled = model.norm_f((1.0 - a) * Z + a * Y).mean(dim=1)
+                out = model.head(pooled) * model.pos_scale + model.pos_mean
+                p[b0:b0 + batch, i, j] = out.numpy()
+    # self-check against the full per-window model (and ONNX)
+    rng = np.random.default_rng(abs(hash(name)) % (2 ** 32))
+    diff = 0.0
+    for _ in range(n_check):
+        k, i, j = int(rng.integers(K)), int(rng.integers(len(Ns))), int(rng.integers(len(alphas)))
+        win = centred_window(audio, t[k], grid_W[i], fs)
+        ref = model(torch.from_numpy(np.ascontiguousarray(win))[None], alphas[j:j + 1])[0].numpy()
+        diff = max(diff, float(np.max(np.abs(ref - p[k, i, j]))))
+        if onnx_loc is not None:
+            o = onnx_loc.localize(np.ascontiguousarray(win), float(alphas[j]))
+            diff = max(diff, float(np.max(np.abs(o - p[k, i, j]))))
+    Q, D, C = np.zeros(K), np.zeros(K), np.zeros(K)
+    taus, qs = [], []
+    for k in range(K):
+        cues = extractor.probe_cues(centred_window(audio, t[k], W_MIN, fs))
+        Q[k], D[k], C[k] = cues.Q, cues.D, cues.C_clo
+        taus.append(np.asarray(cues.tau, dtype=np.float64))
+        qs.append(np.asarray(cues.q, dtype=np.float64))
+    fcache = FlightCache(
+        name=name, t=t, Q=Q, D=D, C_clo=C, tau=np.stack(taus), q=np.stack(qs),
+        truth=session.truth.position_at(t), present=np.asarray(session.truth.present_at(t), bool),
+        p=p)
+    return fcache, diff
+
+
 _FLIGHT_ARRAYS = ("t", "Q", "D", "C_clo", "tau", "q", "truth", "present", "p")
 
 
@@ -322,6 +467,21 @@ class WindowEnv(gym.Env[np.ndarray, np.ndarray]):
         self._k_end = 0
         self._tracker: Any = None
 
+    @property
+    def segments(self) -> list[tuple[int, int, int]]:
+        """(flight index, first step, end step) of every stretch with the drone present."""
+        return list(self._segments)
+
+    @property
+    def step_index(self) -> int:
+        """k of the step the next `step` call runs, in the current flight."""
+        return self._k
+
+    @property
+    def flight(self) -> FlightCache:
+        """The flight of the current episode."""
+        return self._flight
+
     def _present_segments(self) -> list[tuple[int, int, int]]:
         segs = []
         for fi, f in enumerate(self.cache.flights):
@@ -336,7 +496,8 @@ class WindowEnv(gym.Env[np.ndarray, np.ndarray]):
     def reset(self, *, seed: int | None = None,
               options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode at a random step of a random present stretch (or `options`:
-        {"flight": index, "start": k} for a given one)."""
+        {"flight": index, "start": k, "end": k_end} for a given one; episode_steps still caps
+        its length)."""
         super().reset(seed=seed)
         if options and "flight" in options:
             fi = int(options["flight"])
@@ -344,9 +505,9 @@ class WindowEnv(gym.Env[np.ndarray, np.ndarray]):
                 raise ValueError(f"flight index {fi} outside [0, {len(self.cache.flights)})")
             f = self.cache.flights[fi]
             start = int(options.get("start", 0))
-            if not 0 <= start < f.n_steps:
-                raise ValueError(f"start step {start} outside [0, {f.n_steps})")
-            end = f.n_steps
+            end = int(options.get("end", f.n_steps))
+            if not 0 <= start < end <= f.n_steps:
+                raise ValueError(f"need 0 <= start < end <= {f.n_steps}, got {start}, {end}")
         else:
             si = int(self.np_random.choice(len(self._segments), p=self._seg_p))
             fi, a, b = self._segments[si]
@@ -414,6 +575,51 @@ class WindowEnv(gym.Env[np.ndarray, np.ndarray]):
         p_lo = (1 - wj) * pa[i] + wj * pb[i]
         p_hi = (1 - wj) * pa[i + 1] + wj * pb[i + 1]
         return ((1 - wi) * p_lo + wi * p_hi).astype(np.float64), float(W)
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """Per-step figures of a pass over every present stretch of a cache (S steps).
+
+    Attributes:
+        states: (S, 4) observations. actions: (S, 2) unit actions taken.
+        reward, E, W, alpha, xi: (S,) per step.
+    """
+
+    states: np.ndarray
+    actions: np.ndarray
+    reward: np.ndarray
+    E: np.ndarray
+    W: np.ndarray
+    alpha: np.ndarray
+    xi: np.ndarray
+
+    def summary(self) -> dict[str, float]:
+        """Means (and the std of W) over the steps."""
+        return {"reward": float(self.reward.mean()), "E": float(self.E.mean()),
+                "W": float(self.W.mean()), "W_std": float(self.W.std()),
+                "alpha": float(self.alpha.mean()), "steps": int(self.reward.size)}
+
+
+def rollout(env: WindowEnv, act: Callable[[np.ndarray, FlightCache, int], np.ndarray]) -> Rollout:
+    """Run `act(obs, flight, k) -> unit action (2,)` over every present stretch of env's cache
+    (each stretch one episode from its first to its last step, a fresh tracker each)."""
+    cols: dict[str, list[Any]] = {k: [] for k in ("s", "a", "r", "E", "W", "alpha", "xi")}
+    for fi, a, b in env.segments:
+        obs, _ = env.reset(options={"flight": fi, "start": a, "end": b})
+        done = False
+        while not done:
+            action = np.asarray(act(obs, env.flight, env.step_index), dtype=np.float64)
+            cols["s"].append(obs)
+            cols["a"].append(action)
+            obs, r, term, trunc, info = env.step(action)
+            cols["r"].append(r)
+            for key in ("E", "W", "alpha", "xi"):
+                cols[key].append(info[key])
+            done = term or trunc
+    return Rollout(states=np.array(cols["s"]), actions=np.array(cols["a"]),
+                   reward=np.array(cols["r"]), E=np.array(cols["E"]), W=np.array(cols["W"]),
+                   alpha=np.array(cols["alpha"]), xi=np.array(cols["xi"]))
 
 
 def make_toy_cache(seed: int = 0, n_flights: int = 2, n_steps: int = 400,

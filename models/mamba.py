@@ -31,7 +31,7 @@ import math
 from typing import Literal
 
 import torch
-import torch.nn.functional as F
+import torch.nn.functional as F  # noqa: N812
 from torch import nn
 from torch._higher_order_ops import scan as hop_scan
 
@@ -59,8 +59,9 @@ def selective_scan_ref(dA: torch.Tensor, dBx: torch.Tensor, C: torch.Tensor) -> 
     b, l, d, n = dA.shape
     h = dA.new_zeros((b, d, n))
     hs = []
-    for t in range(l):
-        h = dA[:, t] * h + dBx[:, t]
+    # unbind (not dA[:, t]): its backward is one stack, not l full-size scatters
+    for dA_t, dBx_t in zip(dA.unbind(1), dBx.unbind(1), strict=True):
+        h = dA_t * h + dBx_t
         hs.append(h)
     H = torch.stack(hs, dim=1)  # (b, l, d, n)
     return torch.einsum("bldn,bln->bld", H, C)

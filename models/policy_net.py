@@ -162,11 +162,19 @@ class ActorExport:
 
 def export_actor(policy: SigmoidGaussianActorCriticPolicy, out_path: str | Path,
                  n_parity: int = 4096, seed: int = 0, tol: float = 1e-5) -> ActorExport:
-    """Export the deterministic actor to ONNX (DESIGN section 7) and check parity.
+    """Export the deterministic actor of a trained policy (see `export_state_action`)."""
+    n_state = int(policy.observation_space.shape[0])  # type: ignore[index]
+    return export_state_action(DeterministicActor(policy).eval(), n_state, out_path, n_parity,
+                               seed, tol)
+
+
+def export_state_action(module: nn.Module, n_state: int, out_path: str | Path,
+                        n_parity: int = 4096, seed: int = 0, tol: float = 1e-5) -> ActorExport:
+    """Export a state -> action module to ONNX (DESIGN section 7) and check parity.
 
     The graph has input `state` float32 [B, S] (B dynamic) and output
     `action` float32 [B, A] in [0, 1]. Parity: onnxruntime vs torch on B =
-    n_parity random states in [0, 1]^S plus the corners of the cube.
+    n_parity random states in [0, 1]^S plus the 2^S corners of the cube.
 
     Raises:
         RuntimeError: parity worse than `tol` or an output outside [0, 1].
@@ -175,26 +183,25 @@ def export_actor(policy: SigmoidGaussianActorCriticPolicy, out_path: str | Path,
 
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
-    actor = DeterministicActor(policy).eval()
-    n_state = int(policy.observation_space.shape[0])  # type: ignore[index]
+    module = module.eval()
     dummy = torch.zeros(2, n_state, dtype=torch.float32)
     batch = torch.export.Dim("B", min=1)
     torch.onnx.export(
-        actor, (dummy,), str(out), input_names=["state"], output_names=["action"],
+        module, (dummy,), str(out), input_names=["state"], output_names=["action"],
         dynamic_shapes={"state": {0: batch}}, dynamo=True, external_data=False, verbose=False,
     )
     rng = np.random.default_rng(seed)
     corners = np.array(np.meshgrid(*[[0.0, 1.0]] * n_state)).reshape(n_state, -1).T
     states = np.concatenate([rng.random((n_parity, n_state)), corners]).astype(np.float32)
     with torch.no_grad():
-        ref = actor(torch.from_numpy(states)).numpy()
+        ref = module(torch.from_numpy(states)).numpy()
     sess = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
     got = sess.run(["action"], {"state": states})[0]
     diff = float(np.max(np.abs(got - ref)))
     if not diff <= tol:
-        raise RuntimeError(f"actor ONNX parity {diff:.3g} worse than tol {tol:g}")
+        raise RuntimeError(f"ONNX parity {diff:.3g} worse than tol {tol:g}")
     if not (np.all(got >= 0.0) and np.all(got <= 1.0)):
-        raise RuntimeError("actor ONNX output left [0, 1]")
+        raise RuntimeError("ONNX output left [0, 1]")
     return ActorExport(path=out, max_abs_diff=diff, n_parity=int(states.shape[0]))
 
 

@@ -81,11 +81,11 @@ class TrainArgs:
     """where checkpoints and the history go."""
     threads: int = 2
     """torch intra-op threads."""
-    d_model: int = 64
+    d_model: int = 32
     """token width."""
     n_layers: int = 2
     """Mamba blocks."""
-    d_state: int = 16
+    d_state: int = 8
     """SSM state size."""
     dropout: float = 0.1
     """dropout on the blocks' outputs."""
@@ -98,9 +98,12 @@ class TrainResult:
     """What a stage produced."""
 
     best_checkpoint: Path
-    best_val_E: float
+    best_val_err_m: float
     history: list[dict[str, float]] = field(default_factory=list)
     wall_s: float = 0.0
+    train_sessions: list[SessionFeatures] = field(default_factory=list, repr=False)
+    val_sessions: list[SessionFeatures] = field(default_factory=list, repr=False)
+    mic_positions: np.ndarray | None = field(default=None, repr=False)
 
 
 def set_determinism(seed: int, threads: int) -> None:
@@ -237,6 +240,7 @@ def train(args: TrainArgs, train_sessions: list[SessionFeatures] | None = None,
     best_E = float("inf")
     best_path = out_dir / f"stage{args.stage}_best.pt"
     meta = {"args": asdict(args), "n_params": count_parameters(model),
+            "mic_positions": np.asarray(mic_positions).tolist(),
             "train_sessions": session_summary(train_sessions),
             "val_sessions": session_summary(val_sessions)}
     bar = tqdm(range(args.steps), desc=f"stage {args.stage}", disable=not args.progress)
@@ -281,7 +285,8 @@ def train(args: TrainArgs, train_sessions: list[SessionFeatures] | None = None,
     ck["history"] = history
     torch.save(ck, best_path)
     (out_dir / f"stage{args.stage}_history.json").write_text(json.dumps(
-        {"args": asdict(args), "history": history, "wall_s": wall, "best_val_E": best_E},
+        {"args": asdict(args), "history": history, "wall_s": wall, "best_val_err_m": best_E},
         indent=2))
-    return TrainResult(best_checkpoint=best_path, best_val_E=best_E, history=history,
-                       wall_s=wall)
+    return TrainResult(best_checkpoint=best_path, best_val_err_m=best_E, history=history,
+                       wall_s=wall, train_sessions=train_sessions, val_sessions=val_sessions,
+                       mic_positions=mic_positions)

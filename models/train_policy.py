@@ -19,8 +19,11 @@ normalised by VecNormalize(norm_obs=False, norm_reward=True) (the
 observation is already in [0, 1]^4). Deterministic for a seed: PPO's seed,
 the env seeds (seed + i) and one torch thread.
 
-`--finalize RUN_DIR...` (models.policy_card) picks the run best on
-rooftop-val, exports the actor to ONNX and writes the model card.
+`--finalize RUN_DIR...` picks the run best on rooftop-val (exact windows,
+through gcs_plugin.pipeline), exports its actor to models/artifacts/actor.onnx
+and writes the model card actor.json with the rooftop-test / carpark-test
+figures of the adaptive policy and the baselines. `--baselines` writes
+grid.json and imitation.onnx (models.imitation) from the training cache.
 """
 
 from __future__ import annotations
@@ -97,6 +100,11 @@ class PolicyTrainArgs:
     """frozen localizer: onnx (models/artifacts/localizer.onnx) or classical"""
     model_path: str = str(DEFAULT_LOCALIZER)
     """the localizer ONNX file (for localizer = onnx)"""
+    grid_alpha: str = "0,0.5,1"
+    """alphas of the cache grid (comma-separated); "1" for a localizer that ignores alpha"""
+    localizer_checkpoint: str = ""
+    """torch checkpoint of the ONNX localizer: the cache is then built batched in torch
+    (models.env.build_cache_torch, checked against the ONNX file); empty: window by window"""
     cache: str = ""
     """training cache .npz (default: runs/policy/cache_<benchmark>[_quick]_<localizer>.npz)"""
     out_dir: str = ""
@@ -108,6 +116,16 @@ class PolicyTrainArgs:
         if self.n_envs < 1 or self.n_steps % self.n_envs:
             raise ValueError(f"n_steps={self.n_steps} must be a multiple of n_envs={self.n_envs}")
         return self.n_steps // self.n_envs
+
+    def alphas(self) -> tuple[float, ...]:
+        try:
+            vals = tuple(float(v) for v in self.grid_alpha.split(","))
+        except ValueError:
+            raise ValueError(f"grid_alpha {self.grid_alpha!r} is not a comma-separated list "
+                             f"of numbers") from None
+        if not vals or any(not 0.0 <= v <= 1.0 for v in vals) or list(vals) != sorted(set(vals)):
+            raise ValueError(f"grid_alpha {self.grid_alpha!r} must be increasing values in [0, 1]")
+        return vals
 
     def cache_path(self) -> Path:
         if self.cache:
@@ -334,20 +352,33 @@ def benchmark_sessions(name: str, data_dir: str | Path, quick: bool) -> list[Pat
 
 def get_or_build_cache(args: PolicyTrainArgs, progress: bool = True) -> Any:
     """Load the training cache, building it first if it does not exist."""
-    from models.env import build_cache, load_cache, save_cache
+    from models.env import load_cache, save_cache
 
     path = args.cache_path()
     if path.is_file():
         return load_cache(path)
-    sessions = benchmark_sessions(args.benchmark, args.data_dir, args.quick)
-    meta = {"benchmark": args.benchmark, "quick": args.quick, "localizer": args.localizer,
-            "model_path": args.model_path if args.localizer == "onnx" else ""}
-    cache = build_cache(sessions, localizer_factory(args), extractor_factory, progress=progress,
-                        meta=meta)
+    cache = build_benchmark_cache(args, args.benchmark, progress)
     tmp = path.with_name(path.stem + f".tmp{os.getpid()}.npz")
     save_cache(cache, tmp)
     tmp.replace(path)
     return cache
+
+
+def build_benchmark_cache(args: PolicyTrainArgs, benchmark: str, progress: bool = True) -> Any:
+    """The cache of a benchmark with the localizer of args (batched torch when a checkpoint
+    of the ONNX localizer is given, else window by window through gcs_plugin)."""
+    from models.env import build_cache, build_cache_torch
+
+    sessions = benchmark_sessions(benchmark, args.data_dir, args.quick)
+    meta = {"benchmark": benchmark, "quick": args.quick, "localizer": args.localizer,
+            "model_path": args.model_path if args.localizer == "onnx" else ""}
+    ga = args.alphas()
+    if args.localizer == "onnx" and args.localizer_checkpoint:
+        return build_cache_torch(sessions, args.localizer_checkpoint, extractor_factory,
+                                 grid_alpha=ga, onnx_path=args.model_path, progress=progress,
+                                 meta=meta)
+    return build_cache(sessions, localizer_factory(args), extractor_factory, grid_alpha=ga,
+                       progress=progress, meta=meta)
 
 
 def run_one(args: PolicyTrainArgs, progress: bool = True) -> Path:
@@ -375,6 +406,231 @@ def run_one(args: PolicyTrainArgs, progress: bool = True) -> Path:
     return out
 
 
+# -- evaluation with exact windows, selection, export, model card -----------------------
+
+def export_run_actor(run_dir: Path) -> tuple[Path, float]:
+    """Export the deterministic actor of a run to RUN/actor.onnx (+ its small card with the
+    state mask, so OnnxActorPolicy feeds the masked cues as in training). (path, parity)."""
+    from stable_baselines3 import PPO
+
+    from models.env import parse_state_mask
+    from models.policy_net import export_actor, write_card
+
+    info = json.loads((run_dir / "run.json").read_text())
+    model = PPO.load(run_dir / "model.zip", device="cpu")
+    exp = export_actor(model.policy, run_dir / "actor.onnx")  # type: ignore[arg-type]
+    a = info["args"]
+    write_card(run_dir / "actor.json", {
+        "state_mask": list(parse_state_mask(a["state_mask"])), "mask_value": a["mask_value"],
+        "feature_control": a["feature_control"]})
+    return exp.path, exp.max_abs_diff
+
+
+def evaluate_policy(benchmark: str, policy_spec: str, args: PolicyTrainArgs,
+                    out_root: Path, alpha: float = 1.0, progress: bool = False) -> dict[str, Any]:
+    """`cuas replay` (exact windows, gcs_plugin.pipeline) of a policy over a benchmark.
+
+    Returns Table I over all its steps with the drone present (sim_harness.metrics),
+    the mean reward r_k of the paper, and the mean / std of W and alpha over the steps.
+    """
+    from models.env import LAMBDA_E, LAMBDA_W, LAMBDA_XI
+    from sim_harness.metrics import compute_metrics
+    from sim_harness.replay import replay_session
+
+    est, truth, W, L_i, valid, xi, al = [], [], [], [], [], [], []
+    for d in benchmark_sessions(benchmark, args.data_dir, args.quick):
+        res = replay_session(d, policy_spec=policy_spec, alpha=alpha, localizer_name=args.localizer,
+                             model_path=args.model_path if args.localizer == "onnx" else None,
+                             out_dir=out_root / benchmark / policy_spec.replace(":", "_").replace(
+                                 "/", "_")[-60:] / d.name, sinks=[], progress=progress)
+        if res.truth is None or res.present is None:
+            raise ValueError(f"benchmark session {d} has no truth")
+        est.append(res.estimates)
+        truth.append(res.truth)
+        valid.append(res.present)
+        W.append([st.estimate.W for st in res.steps])
+        L_i.append([st.estimate.L_i for st in res.steps])
+        xi.append([st.track.xi for st in res.steps])
+        al.append([st.estimate.alpha for st in res.steps])
+    e, t = np.concatenate(est), np.concatenate(truth)
+    w, li, v = np.concatenate(W), np.concatenate(L_i), np.concatenate(valid)
+    x = np.nan_to_num(np.concatenate(xi), nan=0.0)
+    m = compute_metrics(e, t, w, li, v)
+    ok = v & np.all(np.isfinite(e), axis=1)
+    err = np.linalg.norm(e[ok] - t[ok], axis=1)
+    reward = -LAMBDA_E * err - LAMBDA_W * (w[ok] - 0.1) / 1.9 - LAMBDA_XI * (1 - x[ok])
+    return {"policy": policy_spec, "benchmark": benchmark, "metrics": m.as_dict(),
+            "reward": float(reward.mean()), "W_mean": float(w[v].mean()),
+            "W_std": float(w[v].std()), "alpha_mean": float(np.concatenate(al)[v].mean())}
+
+
+def oracle_from_cache(cache: Any) -> dict[str, Any]:
+    """Oracle figures from a cache (its grid = the oracle's candidates): per present step the
+    minimum-error candidate. Equals OraclePolicy through the pipeline except at the stream
+    edges (which a cache does not contain)."""
+    E, W = [], []
+    for f in cache.flights:
+        err = np.linalg.norm(f.p.astype(np.float64) - f.truth[:, None, None, :], axis=-1)
+        flat = err.reshape(f.n_steps, -1)
+        best = flat.argmin(axis=1)
+        pres = f.present.astype(bool)
+        E.append(flat[np.arange(f.n_steps), best][pres])
+        W.append(cache.grid_W[best // len(cache.grid_alpha)][pres])
+    e, w = np.concatenate(E), np.concatenate(W)
+    return {"E": float(e.mean()), "W_mean": float(w.mean()), "Lt_window_part": float(w.mean() / 2),
+            "steps": int(e.size)}
+
+
+def aggregate_curves(curves: list[Curve]) -> dict[str, Any]:
+    """Mean and std over runs per rollout (truncated to the shortest run)."""
+    n = min(len(c.timesteps) for c in curves)
+    out: dict[str, Any] = {"timesteps": curves[0].timesteps[:n], "runs": len(curves)}
+    for key in ("reward", "E", "W"):
+        ys = np.array([getattr(c, key)[:n] for c in curves])
+        out[f"{key}_mean"] = np.round(ys.mean(axis=0), 5).tolist()
+        out[f"{key}_std"] = np.round(ys.std(axis=0), 5).tolist()
+    return out
+
+
+def _git_commit() -> str:
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True,
+                              text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
+             progress: bool = True, eval_root: Path | None = None) -> dict[str, Any]:
+    """Select the run best on rooftop-val, ship its actor, evaluate, write actor.json.
+
+    Selection: highest mean reward r_k on rooftop-val with exact windows (`cuas replay`).
+    Figures on rooftop-test: adaptive, FixedPolicy at the adaptive mean window (rounded to
+    10 ms, alpha 1), grid, heuristic, imitation (when their artifacts exist), and the oracle
+    (from a rooftop-test cache, see `oracle_from_cache`); carpark-test: adaptive.
+    """
+    import shutil
+
+    from models.policy_net import write_card
+
+    if not run_dirs:
+        raise ValueError("--finalize needs at least one run directory")
+    for r in run_dirs:
+        if not (r / "model.zip").is_file():
+            raise FileNotFoundError(f"{r / 'model.zip'} does not exist (train that seed first)")
+    out_root = eval_root or DEFAULT_RUNS / "eval"
+    t0 = time.perf_counter()
+    runs = []
+    for r in run_dirs:
+        path, parity = export_run_actor(r)
+        val = evaluate_policy("rooftop-val", f"adaptive:{path}", args, out_root / r.name,
+                              progress=progress)
+        info = json.loads((r / "run.json").read_text())
+        runs.append({"run": str(r), "seed": info["args"]["seed"], "onnx": str(path),
+                     "parity": parity, "val": val, "train_wall_s": info["train_wall_s"],
+                     "cache_s": info["cache_load_or_build_s"], "args": info["args"]})
+        print(f"[finalize] {r.name}: val reward {val['reward']:.4f}, E "
+              f"{val['metrics']['E']:.3f} m, W {val['W_mean']:.3f} s", file=sys.stderr)
+    best = max(runs, key=lambda x: x["val"]["reward"])
+    artifacts.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(best["onnx"], artifacts / "actor.onnx")
+    best_args = best["args"]
+    curves = [Curve.read_csv(Path(x["run"]) / "curve.csv") for x in runs]
+    img = REPO / "docs" / "img" / "ppo_learning_curve.png"
+    plot_curve(curves, img, f"PPO on rooftop-train, {len(curves)} seeds (mean +- 3 std)")
+
+    def ev(bench: str, spec: str, alpha: float = 1.0) -> dict[str, Any]:
+        res = evaluate_policy(bench, spec, args, out_root / "final", alpha, progress)
+        m = res["metrics"]
+        print(f"[finalize] {bench} {spec}: E {m['E']:.3f} m, Lt {m['Lt']:.3f} s, "
+              f"W {res['W_mean']:.3f} +- {res['W_std']:.3f} s", file=sys.stderr)
+        return res
+
+    actor = str(artifacts / "actor.onnx")
+    # the shipped actor needs the card's mask fields at run time: write them first
+    card: dict[str, Any] = {
+        "model": "PPO actor (paper Sec. III-C): 2 x 64 ReLU MLP, sigmoid-bounded diagonal "
+                 "Gaussian; exported: the deterministic action sigmoid(mu)",
+        "inputs": {"state": "float32 [B, 4] = [Q, D, C_clo, xi_bar_{k-1}] in [0, 1]"},
+        "outputs": {"action": "float32 [B, 2] = [a_W, a_feat] in [0, 1]; "
+                              "W = W_min + a_W (W_max - W_min), alpha = a_feat"},
+        "W_min": 0.1, "W_max": 2.0,
+        "state_mask": _mask_list(best_args), "mask_value": best_args["mask_value"],
+        "feature_control": best_args["feature_control"],
+    }
+    write_card(artifacts / "actor.json", card)
+    test: dict[str, Any] = {"adaptive": ev("rooftop-test", f"adaptive:{actor}")}
+    w_fix = round(test["adaptive"]["W_mean"], 2)
+    w_fix = min(max(w_fix, 0.1), 2.0)
+    test[f"fixed:{w_fix:g}"] = ev("rooftop-test", f"fixed:{w_fix:g}", alpha=1.0)
+    for name, fname in (("grid", "grid.json"), ("heuristic", ""),
+                        ("imitation", "imitation.onnx")):
+        if fname and not (artifacts / fname).is_file():
+            test[name] = {"missing": str(artifacts / fname)}
+            continue
+        spec = name if not fname else f"{name}:{artifacts / fname}"
+        test[name] = ev("rooftop-test", spec)
+    test_cache = get_or_build_cache(
+        PolicyTrainArgs(**{**asdict(args), "benchmark": "rooftop-test", "cache": ""}), progress)
+    test["oracle"] = oracle_from_cache(test_cache)
+    carpark = ev("carpark-test", f"adaptive:{actor}")
+    a_m = test["adaptive"]["metrics"]
+    others = {k: v["metrics"]["E"] for k, v in test.items()
+              if k not in ("adaptive", "oracle") and "metrics" in v}
+    acceptance = {
+        "E_adaptive": a_m["E"],
+        "E_lower_than": {k: bool(a_m["E"] < e) for k, e in others.items()},
+        "Lt_adaptive_s": a_m["Lt"], "Lt_below_0.25s": bool(a_m["Lt"] < 0.25),
+        "gap_to_oracle_E_m": a_m["E"] - test["oracle"]["E"],
+        "W_std_rooftop_test_s": test["adaptive"]["W_std"],
+        "W_std_above_0.05s": bool(test["adaptive"]["W_std"] > 0.05),
+        "W_mean_rooftop_test_s": test["adaptive"]["W_mean"],
+        "W_mean_carpark_test_s": carpark["W_mean"],
+        "carpark_W_longer": bool(carpark["W_mean"] > test["adaptive"]["W_mean"]),
+    }
+    n = len(runs)
+    card.update({
+        "fs": 48000, "M": 4,
+        "hyperparameters": best_args, "hyperparameter_docs": field_docs(),
+        "seeds": [x["seed"] for x in runs],
+        "train_wall_s": {str(x["seed"]): round(x["train_wall_s"], 1) for x in runs},
+        "train_wall_s_mean": float(np.mean([x["train_wall_s"] for x in runs])),
+        "machine": f"{os.cpu_count()} CPU cores (shared), torch threads "
+                   f"{best_args['torch_threads']}",
+        "selection": {"criterion": "highest mean reward on rooftop-val (exact windows)",
+                      "best_seed": best["seed"],
+                      "per_seed": {str(x["seed"]): {"reward": x["val"]["reward"],
+                                                    "E": x["val"]["metrics"]["E"],
+                                                    "W_mean": x["val"]["W_mean"]}
+                                   for x in runs},
+                      "onnx_parity_max_abs": best["parity"]},
+        "learning_curve": aggregate_curves(curves) | {"png": str(img.relative_to(REPO)),
+                                                      "band": "mean +- 3 std over seeds"},
+        "training_cache": json.loads((Path(best["run"]) / "run.json").read_text())["cache_meta"],
+        "training_cache_note": "training reads localizer outputs cached on the grid of "
+                               "models.env.GRID_W x GRID_ALPHA (nearest grid point for a "
+                               "continuous action); every evaluation here runs the exact "
+                               "window through gcs_plugin.pipeline",
+        "localizer": {"name": args.localizer, "model_path": args.model_path},
+        "evaluation": {"rooftop-test": test, "carpark-test": {"adaptive": carpark},
+                       "note": "fixed/grid/heuristic/imitation/adaptive: cuas replay with the "
+                               "same localizer; oracle: min-error grid candidate per step "
+                               "from the rooftop-test cache"},
+        "acceptance": acceptance, "runs": n, "code_commit": _git_commit(),
+        "finalize_wall_s": time.perf_counter() - t0,
+    })
+    write_card(artifacts / "actor.json", card)
+    return card
+
+
+def _mask_list(a: dict[str, Any]) -> list[bool]:
+    from models.env import parse_state_mask
+
+    return list(parse_state_mask(a["state_mask"]))
+
+
 # -- CLI ---------------------------------------------------------------------------
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -392,7 +648,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--localizer", choices=["onnx", "classical"], default=d.localizer,
                         help="frozen localizer (default %(default)s)")
     parser.add_argument("--model", default=d.model_path, help="localizer ONNX file")
+    parser.add_argument("--localizer-checkpoint", default="",
+                        help="torch checkpoint of the ONNX localizer (fast batched cache build)")
     parser.add_argument("--cache", default="", help="training cache .npz (built if missing)")
+    parser.add_argument("--grid-alpha", default=d.grid_alpha,
+                        help="alphas of the cache grid (default %(default)s; use 1 for the "
+                             "classical localizer, which ignores alpha)")
+    parser.add_argument("--baselines", action="store_true",
+                        help="grid search + imitation on the training cache -> grid.json, "
+                             "imitation.onnx (in --artifacts)")
+    parser.add_argument("--cache-only", action="store_true",
+                        help="only build the training cache")
     parser.add_argument("--out", default="", help="run directory (default runs/policy/seed<N>)")
     parser.add_argument("--data-dir", default=d.data_dir, help="benchmark session cache")
     parser.add_argument("--quick", action="store_true", help="quick benchmark sessions (CI)")
@@ -411,8 +677,9 @@ def args_from_namespace(ns: argparse.Namespace) -> PolicyTrainArgs:
         seed=ns.seed, timesteps=ns.timesteps, state_mask=ns.state_mask,
         feature_control=not ns.no_feature_control, n_envs=ns.n_envs, localizer=ns.localizer,
         model_path=ns.model, cache=ns.cache, out_dir=ns.out, data_dir=ns.data_dir,
-        quick=ns.quick)
+        quick=ns.quick, localizer_checkpoint=ns.localizer_checkpoint, grid_alpha=ns.grid_alpha)
     a.per_env_steps()
+    a.alphas()
     return a
 
 
@@ -421,11 +688,21 @@ def run(args: argparse.Namespace) -> int:
     progress = not args.no_progress
     targs = args_from_namespace(args)
     if args.finalize:
-        from models.policy_card import finalize
-
         card = finalize([Path(p) for p in args.finalize], Path(args.artifacts), targs,
                         progress=progress)
-        print(json.dumps(card.get("selection", {}), indent=2))
+        print(json.dumps({k: card[k] for k in ("selection", "acceptance")}, indent=2))
+        return 0
+    if args.cache_only or args.baselines:
+        t0 = time.perf_counter()
+        cache = get_or_build_cache(targs, progress)
+        print(f"cache {targs.cache_path()}: {cache.meta.get('steps')} steps "
+              f"({time.perf_counter() - t0:.1f} s)")
+        if args.baselines:
+            from models.imitation import build_baselines
+
+            res = build_baselines(cache, make_tracker_factory(cache.step_rate_hz),
+                                  Path(args.artifacts))
+            print(json.dumps(res, indent=2))
         return 0
     out = run_one(targs, progress)
     info = json.loads((out / "run.json").read_text())

@@ -113,9 +113,9 @@ def fractional_read(x: np.ndarray, pos: np.ndarray) -> np.ndarray:
     seg = np.asarray(x[lo:hi], dtype=np.float32)
     n = seg.size - (int(_OFFS[-1]) - int(_OFFS[0]))
     # c_p[i] = sum_j C[j, p] seg[i + j]; row i belongs to k = i + lo - offs[0]
-    coef = np.zeros((n, _FARROW.shape[1]), dtype=np.float32)
-    for j in range(_OFFS.size):
-        coef += seg[j:j + n, None] * _FARROW32[j][None, :]
+    coef = np.empty((n, _FARROW.shape[1]), dtype=np.float32)
+    for p in range(_FARROW.shape[1]):
+        coef[:, p] = np.convolve(seg, _FARROW32[::-1, p], "valid")
     rows = np.take(coef, k - lo + int(_OFFS[0]), axis=0)  # (..., N, P+1)
     mu32 = mu.astype(np.float32)
     out = rows[..., -1].copy()
@@ -125,22 +125,30 @@ def fractional_read(x: np.ndarray, pos: np.ndarray) -> np.ndarray:
     return out
 
 
-def retarded_time(pos_fn: PositionFn, mic: np.ndarray, t: np.ndarray, c: float,
+def retarded_time(pos_fn: PositionFn, mics: np.ndarray, t: np.ndarray, c: float,
                   iters: int = 4) -> tuple[np.ndarray, np.ndarray]:
-    """Solve tau = t - |p(tau) - mic| / c by fixed-point iteration.
+    """Solve tau = t - |p(tau) - mic| / c by fixed-point iteration, for every mic at once.
 
     Args:
-        pos_fn: source position at session times. mic: (3,) m. t: (G,) receive times, s.
-        c: speed of sound, m/s. iters: iterations (error shrinks by |v|/c each).
+        pos_fn: source position at session times, (G,) -> (G, 3) m.
+        mics: (M, 3) m, or (3,) for one mic. t: (G,) receive times, s.
+        c: speed of sound, m/s. iters: iterations (the error shrinks by |v|/c each).
 
     Returns:
-        (tau (G,) s, r (G,) m): emission times and emission-time distances.
+        (tau, r), each (M, G) (or (G,) for one mic): emission times, s, and
+        emission-time distances, m.
     """
-    tau = t - np.linalg.norm(pos_fn(t) - mic, axis=-1) / c
-    for _ in range(iters):
-        r = np.linalg.norm(pos_fn(tau) - mic, axis=-1)
-        tau = t - r / c
-    return tau, np.linalg.norm(pos_fn(tau) - mic, axis=-1)
+    mic = np.atleast_2d(mics)
+    M, G = mic.shape[0], t.size
+    p0 = pos_fn(t)
+    tau = t[None, :] - np.linalg.norm(p0[None, :, :] - mic[:, None, :], axis=-1) / c
+    for _ in range(iters + 1):
+        p = pos_fn(tau.reshape(-1)).reshape(M, G, 3)
+        r = np.linalg.norm(p - mic[:, None, :], axis=-1)
+        tau = t[None, :] - r / c
+    if np.ndim(mics) == 1:
+        return tau[0], r[0]
+    return tau, r
 
 
 def _frames_gain_ola(x: np.ndarray, gains: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
@@ -249,11 +257,8 @@ def propagate(q: np.ndarray, q_t0_s: float, fs: int, paths: list[PathSpec], mics
         g0 = i0 - i0 % GRID_STEP
         grid_t = np.arange(g0, i1 + GRID_STEP, GRID_STEP) / fs
         for path, src in zip(paths, sources, strict=True):
-            tau_g = np.empty((M, grid_t.size))
-            inv_r = np.empty((M, grid_t.size))
-            for m in range(M):
-                tau_g[m], r_g = retarded_time(path.pos_fn, mics[m], grid_t, c)
-                inv_r[m] = path.gain / r_g
+            tau_g, r_g = retarded_time(path.pos_fn, mics, grid_t, c)
+            inv_r = path.gain / r_g
             tau = _lerp_grid(tau_g, GRID_STEP)[:, i0 - g0:i1 - g0]
             amp = _lerp_grid(inv_r, GRID_STEP)[:, i0 - g0:i1 - g0]
             val = fractional_read(src, (tau - q_t0_s) * fs)

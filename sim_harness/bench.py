@@ -54,6 +54,8 @@ class BenchRow:
 SUITES: dict[str, str] = {
     "core": "gcs_plugin.bench_core:bench",
     "mavlink": "gcs_plugin.mavlink_bench:bench",
+    "live": "gcs_plugin.bench_live:bench",
+    "sim": "sim_harness.bench_sim:bench",
 }
 
 
@@ -70,27 +72,62 @@ def _fmt(v: float) -> str:
     return f"{v:.4g}"
 
 
-def run(args: argparse.Namespace) -> int:
-    names = args.suite or list(SUITES)
+def format_rows(rows: list[BenchRow]) -> str:
+    """One table of every row: value, baseline measured in the same run, ratio, goal."""
+    head = ("suite", "figure", "value", "unit", "baseline", "base", "ratio", "goal")
+    body = [(r.suite, r.name, _fmt(r.value), r.unit, r.baseline_name or "-",
+             _fmt(r.baseline_value), _fmt(r.ratio),
+             r.goal + ("" if r.met is None else (" ok" if r.met else " MISSED")))
+            for r in rows]
+    widths = [max([len(h)] + [len(b[i]) for b in body]) for i, h in enumerate(head)]
+    right = {2, 5, 6}
+
+    def line(cells: tuple[str, ...]) -> str:
+        return "  ".join(c.rjust(w) if i in right else c.ljust(w)
+                         for i, (c, w) in enumerate(zip(cells, widths, strict=True))).rstrip()
+
+    out = [line(head), "-" * len(line(head))]
+    out += [line(b) for b in body]
+    return "\n".join(out)
+
+
+def run_suites(names: list[str], quick: bool) -> tuple[list[BenchRow], dict[str, str]]:
+    """Run suites by name; a suite that raises is recorded (name -> error), the rest go on."""
     rows: list[BenchRow] = []
+    failed: dict[str, str] = {}
     for name in names:
         mod_name, fn_name = SUITES[name].split(":")
         t0 = time.perf_counter()
         print(f"[bench] {name} ...", file=sys.stderr, flush=True)
-        fn = getattr(importlib.import_module(mod_name), fn_name)
-        rows.extend(fn(quick=bool(args.quick)))
-        print(f"[bench] {name} done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
-    header = f"{'suite':<8} {'figure':<52} {'value':>10} {'unit':<12} {'baseline':<34} " \
-             f"{'base':>10} {'ratio':>7}  goal"
-    print(header)
-    print("-" * len(header))
-    for r in rows:
-        met = "" if r.met is None else ("  ok" if r.met else "  MISSED")
-        print(f"{r.suite:<8} {r.name:<52} {_fmt(r.value):>10} {r.unit:<12} {r.baseline_name:<34} "
-              f"{_fmt(r.baseline_value):>10} {_fmt(r.ratio):>7}  {r.goal}{met}")
+        try:
+            fn = getattr(importlib.import_module(mod_name), fn_name)
+            got = list(fn(quick=quick))
+        except Exception as exc:  # noqa: BLE001 - one broken suite must not hide the others
+            failed[name] = f"{type(exc).__name__}: {exc}"
+            print(f"[bench] {name} FAILED after {time.perf_counter() - t0:.1f} s: "
+                  f"{failed[name]}", file=sys.stderr)
+            continue
+        rows.extend(got)
+        print(f"[bench] {name} done in {time.perf_counter() - t0:.1f} s ({len(got)} rows)",
+              file=sys.stderr)
+    return rows, failed
+
+
+def run(args: argparse.Namespace) -> int:
+    names = args.suite or list(SUITES)
+    rows, failed = run_suites(names, bool(args.quick))
+    print(format_rows(rows))
+    missed = [r for r in rows if r.met is False]
+    print(f"\n{len(rows)} figures from {len(names) - len(failed)}/{len(names)} suites; "
+          f"goals: {sum(r.met is True for r in rows)} met, {len(missed)} missed"
+          + (f"; FAILED suites: {', '.join(f'{k} ({v})' for k, v in failed.items())}"
+             if failed else ""))
     if args.json is not None:
-        args.json.write_text(json.dumps([asdict(r) | {"ratio": r.ratio} for r in rows], indent=2))
-    return 0
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"rows": [asdict(r) | {"ratio": r.ratio} for r in rows],
+                                         "failed": failed, "quick": bool(args.quick)},
+                                        indent=2, allow_nan=True) + "\n")
+    return 1 if failed else 0
 
 
 def main() -> int:

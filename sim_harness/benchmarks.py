@@ -23,11 +23,13 @@ filled once and reused: `materialize_benchmark` simulates only what is missing.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
 import shutil
 from pathlib import Path
+from typing import Any
 
 from tqdm import tqdm
 
@@ -82,13 +84,10 @@ BENCHMARKS = {
 
 def _quick(cfgs: list[SimConfig]) -> list[SimConfig]:
     picked = [cfgs[0], cfgs[-1]]
-    return [SimConfig(**{**_fields(c), "duration_s": QUICK_DURATION_S,
-                         "start_s": c.start_s + (10.0 if c.trajectory.startswith("mmaud:") else 0)})
+    return [dataclasses.replace(c, duration_s=QUICK_DURATION_S,
+                                start_s=c.start_s + (10.0 if c.trajectory.startswith("mmaud:")
+                                                     else 0.0))
             for c in picked]
-
-
-def _fields(cfg: SimConfig) -> dict[str, object]:
-    return {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
 
 
 def get_benchmark(name: str, quick: bool = False) -> list[SimConfig]:
@@ -105,8 +104,10 @@ def get_benchmark(name: str, quick: bool = False) -> list[SimConfig]:
 
 def session_name(cfg: SimConfig) -> str:
     """Deterministic directory name of a config: readable parts + a hash of everything."""
-    desc = json.dumps({k: (dict(v) if hasattr(v, "items") else v) for k, v in _fields(cfg).items()},
-                      sort_keys=True, default=str) + SIM_VERSION
+    fields: dict[str, Any] = {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
+    for key in ("scene_overrides", "drone_overrides"):
+        fields[key] = dict(fields[key])
+    desc = json.dumps(fields, sort_keys=True, default=str) + SIM_VERSION
     digest = hashlib.sha256(desc.encode()).hexdigest()[:10]
     traj = cfg.trajectory.replace(":", "-").replace("/", "_")[-40:]
     return f"{cfg.scene}_{cfg.drone}_{traj}_t{cfg.start_s:g}_s{cfg.seed}_{digest}"

@@ -12,7 +12,8 @@ The default plan (the rows of the report's tables):
   (`actor*.onnx` whose card has `state_mask` or `feature_control`), and, once
   the adaptive cell is done, *Ours-Fixed*: a fixed window at the adaptive
   cell's mean window (rounded to 0.01 s);
-- the classical localizer at the same fixed windows;
+- the classical localizer at the same fixed windows and with the heuristic policy
+  (the only adaptive policy that needs no learned artifact);
 - causal windows at 0.23, 1.0 and 2.0 s (rooftop benchmarks only, as in the paper);
 - the constant predictor (sim_harness.baselines: the mean rooftop-train position).
 
@@ -52,7 +53,7 @@ import time
 from collections.abc import Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -129,7 +130,8 @@ def cell_artifacts(cell: Cell, localizer_model: Path) -> dict[str, Path]:
         out["classical_calibration"] = ARTIFACTS / "classical.json"
     name, _, arg = cell.policy.partition(":")
     if name in ("adaptive", "imitation"):
-        out["policy"] = Path(arg) if arg else ARTIFACTS / f"{'actor' if name == 'adaptive' else name}.onnx"
+        stem = "actor" if name == "adaptive" else name
+        out["policy"] = Path(arg) if arg else ARTIFACTS / f"{stem}.onnx"
     elif name == "grid":
         out["policy"] = Path(arg) if arg else ARTIFACTS / "grid.json"
     return out
@@ -139,7 +141,9 @@ def missing_reason(cell: Cell, localizer_model: Path) -> str | None:
     """Why a cell cannot run yet (a missing artifact), or None."""
     for what, path in cell_artifacts(cell, localizer_model).items():
         if not path.is_file():
-            return f"{what} artifact {path} does not exist"
+            shown = path.resolve().relative_to(REPO) if path.resolve().is_relative_to(REPO) \
+                else path
+            return f"{what} artifact {shown} does not exist"
     if cell.localizer == "onnx":
         try:
             import gcs_plugin.onnx_localizer  # noqa: F401
@@ -217,6 +221,7 @@ def default_plan(benchmark: str, localizers: Sequence[str],
                       for p, _ in ablation_actors(artifacts)]
         else:
             cells += [Cell(fixed_spec(w), loc) for w in FIXED_WINDOWS]
+            cells += [Cell("heuristic", loc)]
     cw = (CAUSAL_WINDOWS if benchmark.startswith("rooftop") else ()) \
         if causal_windows is None else tuple(causal_windows)
     for loc in localizers:
@@ -288,7 +293,7 @@ def is_done(task: Task) -> bool:
 
 def _save_steps(out_dir: Path, arrays: dict[str, np.ndarray]) -> None:
     tmp = out_dir / f"steps.tmp{os.getpid()}.npz"
-    np.savez_compressed(tmp, **arrays)
+    np.savez_compressed(tmp, **arrays)  # type: ignore[arg-type]
     tmp.replace(out_dir / "steps.npz")
 
 
@@ -314,7 +319,7 @@ def run_task(task: Task) -> dict[str, Any]:
     if res.truth is None or res.present is None:
         raise ValueError(f"session {task.session_dir} has no truth.csv: cannot evaluate it")
     st = res.steps
-    arrays = {
+    arrays: dict[str, np.ndarray] = {
         "t_k": np.array([s.t_k for s in st], dtype=np.float64),
         "est": res.estimates.astype(np.float32),
         "truth": res.truth.astype(np.float32),
@@ -362,7 +367,7 @@ def run_constant(cell: Cell, sessions: list[Path], runs: Path, position: np.ndar
         out.mkdir(parents=True, exist_ok=True)
         truth = read_truth(sdir / TRUTH_FILE)
         K = truth.t.shape[0]
-        arrays = {"t_k": truth.t.astype(np.float64),
+        arrays: dict[str, np.ndarray] = {"t_k": truth.t.astype(np.float64),
                   "est": constant_prediction(truth.t, position).astype(np.float32),
                   "truth": truth.pos.astype(np.float32), "present": truth.present.astype(bool),
                   "W": np.zeros(K), "alpha": np.zeros(K, dtype=np.float32), "L_i": np.zeros(K),
@@ -493,8 +498,8 @@ def evaluate_benchmark(cfg: EvalConfig) -> dict[str, Any]:
     if cfg.force:
         for c in cells:
             shutil.rmtree(runs / c.cell_id, ignore_errors=True)
-    missing = {c.name: r for c in cells if c.policy != "constant"
-               and (r := missing_reason(c, cfg.localizer_model)) is not None}
+    missing = {c.name: why for c in cells if c.policy != "constant"
+               and (why := missing_reason(c, cfg.localizer_model)) is not None}
     results: dict[tuple[str, str], dict[str, Any]] = {}
     for c in cells:
         for s in sessions:
@@ -535,7 +540,7 @@ def evaluate_benchmark(cfg: EvalConfig) -> dict[str, Any]:
     _atomic_json(bdir / "metrics.json", doc)
     _write_tables(bdir, entries)
     manifest = {"benchmark": cfg.benchmark, "quick": cfg.quick, "commit": git_commit(),
-                "command": cfg.command, "created_utc": datetime.now(timezone.utc).isoformat(
+                "command": cfg.command, "created_utc": datetime.now(UTC).isoformat(
                     timespec="seconds"), "jobs": cfg.jobs, "wall_s": time.perf_counter() - t0,
                 "sessions": [s.name for s in sessions],
                 "session_dirs": [str(s) for s in sessions],

@@ -142,42 +142,52 @@ def diffuse_noise(mics: np.ndarray, n: int, fs: int, c: float, level_db: float,
     shape = np.where((freqs >= 20.0) & (freqs <= 20000.0),
                      (np.maximum(freqs, 20.0) / 1000.0) ** (tilt_db_per_oct / (20 * np.log10(2))),
                      0.0)
-    win = np.sqrt(0.5 - 0.5 * np.cos(2 * np.pi * np.arange(NOISE_NFFT) / NOISE_NFFT))
+    win = np.sqrt(0.5 - 0.5 * np.cos(2 * np.pi * np.arange(NOISE_NFFT) / NOISE_NFFT)).astype(
+        np.float32)
+    mix32 = (mix * shape[:, None, None]).astype(np.float32)  # (B, M, M), spectral shape folded in
     n_frames = n // NOISE_HOP + 2
-    out = np.zeros((M, (n_frames + 1) * NOISE_HOP))
+    out = np.zeros((M, (n_frames + 1) * NOISE_HOP), dtype=np.float32)
     step = 256
     for f0 in range(0, n_frames, step):
         f1 = min(f0 + step, n_frames)
         T = f1 - f0
-        w = (rng.standard_normal((T, freqs.size, M)) + 1j * rng.standard_normal((T, freqs.size, M)))
-        spec = np.einsum("bij,tbj->tib", mix, w) * shape[None, None, :]
-        frames = np.fft.irfft(spec, n=NOISE_NFFT, axis=-1) * win  # (T, M, NFFT)
-        first = frames[:, :, :NOISE_HOP]
-        second = frames[:, :, NOISE_HOP:]
+        w = rng.standard_normal((freqs.size, M, 2 * T), dtype=np.float32)  # re/im interleaved
+        # a real mixing matrix mixes re and im alike: mix the floats, then view as complex
+        spec = np.matmul(mix32, w).view(np.complex64)  # (B, M, T)
+        frames = np.fft.irfft(spec, n=NOISE_NFFT, axis=0).astype(np.float32, copy=False)
+        frames *= win[:, None, None]  # (NFFT, M, T)
         s0 = f0 * NOISE_HOP
-        seg = np.zeros((M, (T + 1) * NOISE_HOP))
-        seg[:, :T * NOISE_HOP] += first.transpose(1, 0, 2).reshape(M, -1)
-        seg[:, NOISE_HOP:] += second.transpose(1, 0, 2).reshape(M, -1)
-        out[:, s0:s0 + seg.shape[1]] += seg
+        out[:, s0:s0 + T * NOISE_HOP] += frames[:NOISE_HOP].transpose(1, 2, 0).reshape(M, -1)
+        out[:, s0 + NOISE_HOP:s0 + (T + 1) * NOISE_HOP] += (
+            frames[NOISE_HOP:].transpose(1, 2, 0).reshape(M, -1))
     x = out[:, NOISE_HOP:NOISE_HOP + n]
-    x *= db_to_pa(level_db) / (np.sqrt(np.mean(x**2)) + 1e-30)
-    return x.astype(np.float32)
+    power = sum(float(np.dot(row, row)) for row in x) / x.size
+    x *= np.float32(db_to_pa(level_db) / (np.sqrt(power) + 1e-30))
+    return x
 
 
 def wind_noise(M: int, n: int, fs: int, level_db: float, corner_hz: float, gust_depth: float,
-               rng: np.random.Generator) -> np.ndarray:
-    """(M, N) float32 Pa of wind noise, independent per mic, with gusts."""
-    sos = butter(2, corner_hz / (fs / 2), output="sos")
+               rng: np.random.Generator, decimation: int = 8) -> np.ndarray:
+    """(M, N) float32 Pa of wind noise, independent per mic, with gusts.
+
+    Synthesised at fs / decimation (the 2nd-order low-pass at corner_hz leaves
+    nothing above a few hundred Hz) and brought to fs by linear interpolation.
+    """
+    fs_w = fs / decimation
+    n_w = n // decimation + 2
+    sos = butter(2, corner_hz / (fs_w / 2), output="sos")
+    pad = int(fs_w)
     out = np.empty((M, n), dtype=np.float32)
     n_ctrl = int(n / fs * 10) + 4
     t_ctrl = np.arange(n_ctrl) / 10.0
-    tt = np.arange(n) / fs
+    frac = (np.arange(decimation) / decimation)[None, :]
     for m in range(M):
-        x = sosfilt(sos, rng.standard_normal(n + fs))[fs:]
+        x = sosfilt(sos, rng.standard_normal(n_w + pad))[pad:]
         g = sosfilt(butter(1, 0.5 / 5.0, output="sos"), rng.standard_normal(n_ctrl + 40))[40:]
         g = np.exp(gust_depth * g / (np.std(g) + 1e-12))
-        x = x * np.interp(tt, t_ctrl, g)
-        out[m] = x * db_to_pa(level_db) / (np.sqrt(np.mean(x**2)) + 1e-30)
+        x = x * np.interp(np.arange(n_w) / fs_w, t_ctrl, g)
+        up = (x[:-1, None] + np.diff(x)[:, None] * frac).reshape(-1)[:n]
+        out[m] = up * db_to_pa(level_db) / (np.sqrt(np.mean(up**2)) + 1e-30)
     return out
 
 

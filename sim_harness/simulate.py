@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from adapters.session import SAMPLE_FORMATS, Session, Truth
 from adapters.types import ArrayGeometry
-from sim_harness.acoustics import PathSpec, PositionFn, propagate, speed_of_sound
+from sim_harness.acoustics import PathSpec, propagate, speed_of_sound
 from sim_harness.arrays import get_array
 from sim_harness.scenes import (
     Scene,
@@ -260,8 +260,9 @@ def simulate_session(cfg: SimConfig, progress: bool = False) -> Session:
         audio += wind_noise(M, n, fs, scene.wind_db, scene.wind_corner_hz, scene.gust_depth,
                             _rng(cfg.seed, "wind"))
     rng_m = _rng(cfg.seed, "mics")
-    gains_db = rng_m.standard_normal(M) * scene.mic_gain_std_db
-    hp = None if scene.mic_highpass_hz is None else rng_m.uniform(*scene.mic_highpass_hz, size=M)
+    gains_db: np.ndarray = np.asarray(rng_m.standard_normal(M)) * scene.mic_gain_std_db
+    hp: np.ndarray | None = (None if scene.mic_highpass_hz is None
+                             else np.asarray(rng_m.uniform(*scene.mic_highpass_hz, size=M)))
     if scene.mic_gain_std_db > 0 or hp is not None:
         audio = apply_mic_mismatch(audio, fs, gains_db, hp)
     bar.update(1)

@@ -177,6 +177,12 @@ def _wavetable(profile: DroneProfile, rng: np.random.Generator) -> tuple[np.ndar
     return np.append(table, table[0]), float(np.sum(amp**2) / 2)
 
 
+def _lerp_rows(v: np.ndarray, step: int) -> np.ndarray:
+    """Linear interpolation of (R, G) values spaced `step` samples apart: (R, (G-1) step)."""
+    frac = np.arange(step) / step
+    return (v[:, :-1, None] + np.diff(v, axis=1)[:, :, None] * frac).reshape(v.shape[0], -1)
+
+
 def synthesize_source(profile: DroneProfile, ctrl_t: np.ndarray, speed_factor: np.ndarray,
                       t0_s: float, n_samples: int, fs: int, rng: np.random.Generator,
                       gain: np.ndarray | None = None) -> SourceSignal:
@@ -218,26 +224,33 @@ def synthesize_source(profile: DroneProfile, ctrl_t: np.ndarray, speed_factor: n
     scale = P_REF * 10 ** (level_db / 20) / np.sqrt(tonal_power + bb_power)
     zi = sosfilt_zi(sos) * 0.0
     cycles = rng.uniform(0, 1, size=R)
+    # control signals on a grid aligned with the samples (every `step` samples)
+    step = max(int(round(fs / CTRL_FS)), 1)
+    g_t = t0_s + np.arange(n_samples // step + 3) * step / fs
+    f_g = np.stack([np.interp(g_t, ctrl_t, shaft_hz[r]) for r in range(R)])
+    e_g = np.stack([np.interp(g_t, ctrl_t, env[r]) for r in range(R)])
+    flat = np.concatenate(tables)  # R tables of TABLE_SIZE + 1
+    dflat = np.append(np.diff(flat), 0.0)  # slope to the next entry (lerp in one gather)
+    base = (np.arange(R) * (TABLE_SIZE + 1))[:, None]
+    chunk = step * max(CHUNK // step, 1)
     out = np.empty(n_samples, dtype=np.float32)
-    for i0 in range(0, n_samples, CHUNK):
-        i1 = min(i0 + CHUNK, n_samples)
-        tt = t0_s + np.arange(i0, i1) / fs
-        sig = np.zeros(i1 - i0)
-        for r in range(R):
-            f = np.interp(tt, ctrl_t, shaft_hz[r])
-            cyc = cycles[r] + np.cumsum(f) / fs
-            cycles[r] = cyc[-1] % 1.0
-            pos = (cyc % 1.0) * TABLE_SIZE
-            k = pos.astype(np.int64)
-            frac = pos - k
-            tab = tables[r]
-            tone = tab[k] + frac * (tab[k + 1] - tab[k])
-            sig += tone * np.interp(tt, ctrl_t, env[r])
-            if r == 0:
-                blade = 1 + 0.5 * np.cos(2 * np.pi * profile.n_blades * cyc)
-                bb_env = np.interp(tt, ctrl_t, env[r])
+    for i0 in range(0, n_samples, chunk):
+        i1 = min(i0 + chunk, n_samples)
+        j0 = i0 // step
+        j1 = -(-i1 // step) + 1
+        f = _lerp_rows(f_g[:, j0:j1], step)[:, :i1 - i0]  # (R, L) Hz
+        e = _lerp_rows(e_g[:, j0:j1], step)[:, :i1 - i0]
+        cyc = cycles[:, None] + np.cumsum(f, axis=1) / fs
+        cycles = cyc[:, -1] % 1.0
+        pos = (cyc % 1.0) * TABLE_SIZE
+        k = pos.astype(np.int64)
+        frac = pos - k
+        k += base
+        tone = flat[k] + frac * dflat[k]
+        sig = np.einsum("rl,rl->l", tone, e)
+        blade = 1 + 0.5 * np.cos(2 * np.pi * profile.n_blades * cyc[0])
         bb, zi = sosfilt(sos, rng.standard_normal(i1 - i0), zi=zi)
-        sig += bb_gain * bb * blade * bb_env
+        sig += bb_gain * bb * blade * e[0]
         out[i0:i1] = scale * sig
     return SourceSignal(signal=out, t0_s=float(t0_s), fs=int(fs), ctrl_t=ctrl_t,
                         shaft_hz=shaft_hz, level_db=float(level_db))

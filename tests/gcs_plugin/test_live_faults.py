@@ -19,7 +19,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from adapters.types import ArrayGeometry, AudioChunk
+from adapters.types import AudioChunk
 from adapters.wire import encode_chunk
 from adapters.zenoh_config import loopback_pair, open_session
 from adapters.zenoh_publisher import MicNodePublisher
@@ -43,10 +43,10 @@ def _plane_wave(seconds: float, seed: int = 1) -> np.ndarray:
     """(4, N) noise source with per-mic integer delays plus a little sensor noise."""
     rng = np.random.default_rng(seed)
     n = int(seconds * FS)
-    s = rng.standard_normal(n + 64).astype(np.float32) * 0.1
+    s = rng.standard_normal(n + 64, dtype=np.float32) * 0.1
     delays = [10, 14, 19, 12]
     x = np.stack([s[d:d + n] for d in delays])
-    x += 0.005 * rng.standard_normal(x.shape).astype(np.float32)
+    x += 0.005 * rng.standard_normal(x.shape, dtype=np.float32)
     return (np.round(x * 32768) / 32768).astype(np.float32)  # int16-exact
 
 
@@ -184,7 +184,8 @@ def shared_rig() -> Iterator[Rig]:
 _state = {"next": 0}
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=15, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.lists(st.one_of(st.binary(max_size=200),
                           st.tuples(st.integers(0, 7719)).map(lambda t: ("cut", t[0]))),
                 min_size=1, max_size=5))

@@ -108,3 +108,35 @@ def test_registry_and_errors(tmp_path) -> None:
         s = make_session(np.array([10.0, 0, 5]), 1.0, np.random.default_rng(0))
         calibrate_source_level([Session(s.geometry, s.audio, s.sample_format, s.full_scale_pa,
                                         s.site)])
+
+
+def test_curvature_fit_corrects_a_wrong_level_range_near_the_array() -> None:
+    rng = np.random.default_rng(4)
+    geom = ArrayGeometry(RIG, FS, "rig1")
+    # calibration 6 dB too loud: the level alone reads twice the true range
+    wrong = ClassicalCalibration(source_level_db=80.0 + 6.0, band_hz=(100.0, 4000.0), n_steps=1,
+                                 spread_db=6.0)
+    src = np.array([2.5, 1.5, 1.0])
+    x = free_field(src, RIG, FS // 2, rng)
+    level_only = ClassicalLocalizer(geom, wrong, FULL_SCALE_PA, curvature=False).localize(x, 1.0)
+    fitted = ClassicalLocalizer(geom, wrong, FULL_SCALE_PA, curvature=True).localize(x, 1.0)
+    r = float(np.linalg.norm(src))
+    assert np.linalg.norm(level_only) > 1.6 * r
+    assert abs(np.linalg.norm(fitted) - r) < 0.1 * r
+    assert angle_deg(fitted, src) < 1.0
+
+
+def test_calibrate_main_writes_json(tmp_path, capsys) -> None:
+    from adapters.session import write_session
+    from gcs_plugin.localizer import calibrate_main
+
+    sdir = write_session(make_session(np.array([8.0, 4.0, 5.0]), 2.0, np.random.default_rng(6)),
+                         tmp_path / "s")
+    out = tmp_path / "cal.json"
+    assert calibrate_main([str(sdir), "--out", str(out)]) == 0
+    cal = ClassicalCalibration.from_json(out)
+    direct = calibrate_source_level([sdir])
+    assert cal.source_level_db == pytest.approx(direct.source_level_db)
+    assert "dB SPL" in capsys.readouterr().out
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        calibrate_main([str(tmp_path / "nope"), "--out", str(out)])

@@ -125,8 +125,8 @@ def test_policy_sees_previous_xi_bar_and_long_windows_wait() -> None:
     rest = pipe.push(AudioChunk("rig1", 1, int(1.2 * FS), 0, FS, audio[:, int(1.2 * FS):]))
     rest += pipe.flush()
     steps = first + rest
-    assert round(rest[0].t_k, 2) == 0.7 and rest[0].estimate.W == pytest.approx(1.4)
-    assert rest[4].estimate.W == pytest.approx(2.0)  # t_k = 1.1 s
+    assert round(rest[0].t_k, 2) == 0.7 and pytest.approx(1.4) == rest[0].estimate.W
+    assert pytest.approx(2.0) == rest[4].estimate.W  # t_k = 1.1 s
     assert pol.states[0].xi_bar == 0.0
     for k in range(1, len(steps)):
         assert pol.states[k].xi_bar == steps[k - 1].track.xi_bar

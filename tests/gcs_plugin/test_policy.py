@@ -24,7 +24,7 @@ def test_h_maps_unit_corners_to_window_bounds() -> None:
     assert unit_to_action(np.array([0.0, 0.0])) == Action(W=W_MIN, alpha=0.0)
     assert unit_to_action(np.array([1.0, 1.0])) == Action(W=W_MAX, alpha=1.0)
     a = unit_to_action(np.array([0.5, 0.25]))
-    assert a.W == pytest.approx(W_MIN + 0.5 * (W_MAX - W_MIN)) and a.alpha == 0.25
+    assert pytest.approx(W_MIN + 0.5 * (W_MAX - W_MIN)) == a.W and a.alpha == 0.25
 
 
 def test_h_clips_and_inverts() -> None:
@@ -63,4 +63,4 @@ def test_registry_is_extensible() -> None:
             return unit_to_action(np.array([state.Q, 0.5]))
 
     register_policy("core-test-half", lambda arg, ctx: Half())
-    assert make_policy("core-test-half").act(STATE).W == pytest.approx(W_MIN + 0.9 * 1.9)
+    assert pytest.approx(W_MIN + 0.9 * 1.9) == make_policy("core-test-half").act(STATE).W

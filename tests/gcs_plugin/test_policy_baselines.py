@@ -176,7 +176,8 @@ def test_oracle_picks_the_minimum_error_candidate(session_dir: Path, tmp_path: P
     assert res.truth is not None
     checked = 0
     for r, f, gt in zip(res.steps, fixed.steps, res.truth, strict=True):
-        if f.estimate.W < w_fix - 1.5 / s.fs:  # the fixed window was shrunk at an edge
+        w_used = f.estimate.W
+        if w_used < w_fix - 1.5 / s.fs:  # the fixed window was shrunk at an edge
             continue
         e_o = np.linalg.norm(r.estimate.p - gt)
         e_f = np.linalg.norm(f.estimate.p - gt)

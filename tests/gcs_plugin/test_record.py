@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import threading
@@ -114,3 +115,27 @@ def test_gaps_zero_filled_and_listed_restart_new_session(tmp_path: Path) -> None
     second = read_session(tmp_path / "rec" / "rig1.2")
     np.testing.assert_array_equal(second.audio[:, :960], blocks[10])
     assert result["counters"]["rig1"]["restarts"] == 1
+
+
+def test_cli_record_and_run_smoke(tmp_path: Path) -> None:
+    ep = free_loopback_endpoint()
+    cfg_path = _site_toml(tmp_path, ep, with_geometry=True)
+    rec = subprocess.run(
+        [sys.executable, "-m", "gcs_plugin.cli", "record", "--config", str(cfg_path), "--out",
+         str(tmp_path / "rec"), "--duration", "0.5", "--no-progress"],
+        cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert rec.returncode == 0, rec.stderr
+    line = json.loads(rec.stdout.strip().splitlines()[-1])
+    assert line["sessions"] == [] and line["counters"]["rig1"]["received"] == 0
+    run = subprocess.run(
+        [sys.executable, "-m", "gcs_plugin.cli", "run", "--config", str(cfg_path),
+         "--duration", "0.5"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    out = json.loads(run.stdout.strip().splitlines()[-1])
+    assert out["event"] == "stopped" and out["reason"] == "duration"
+    assert out["arrays"]["rig1"]["steps"] == 0 and "latency_ms" in out["totals"]
+    assert "event=ready" in run.stderr
+    bad = subprocess.run(
+        [sys.executable, "-m", "gcs_plugin.cli", "run", "--config", str(tmp_path / "no.toml")],
+        cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "config file not found" in bad.stderr

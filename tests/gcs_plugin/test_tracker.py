@@ -52,7 +52,7 @@ def test_xi_in_unit_interval_and_falls_on_outlier() -> None:
     assert all(0.0 < x <= 1.0 for x in xis)
     before_bar = tr.xi_bar
     out = tr.step(4.0, line(40, v, p0) + np.array([8.0, -6.0, 5.0]), GOOD)
-    assert 0.0 <= out.xi  # exp(-d2/2) may underflow to 0 for a far outlier
+    assert out.xi >= 0.0  # exp(-d2/2) may underflow to 0 for a far outlier
     assert out.xi < 0.01 < np.median(xis)
     assert out.xi_bar < before_bar
     # the outlier was gated: the state stays on the line

@@ -29,9 +29,11 @@ def _policy(seed: int = 0, log_std_init: float = 0.0) -> SigmoidGaussianActorCri
     pol = SigmoidGaussianActorCriticPolicy(obs, act, ConstantSchedule(3e-4),
                                            log_std_init=log_std_init)
     # move the mean head away from its tiny orthogonal init so outputs span (0, 1)
+    head = pol.action_net
+    assert isinstance(head, torch.nn.Linear)
     with torch.no_grad():
-        pol.action_net.weight.normal_(0.0, 2.0)
-        pol.action_net.bias.normal_(0.0, 1.0)
+        head.weight.normal_(0.0, 2.0)
+        head.bias.normal_(0.0, 1.0)
     return pol
 
 
@@ -64,10 +66,10 @@ def test_export_parity_and_bounds(tmp_path: Path) -> None:
         np.testing.assert_allclose(got, ref, atol=1e-6)
         assert np.all((got >= 0) & (got <= 1))
     # the deterministic action is sigmoid(mu) of the SB3 policy
-    s = torch.from_numpy(rng.random((5, 4)).astype(np.float32))
+    s5 = torch.from_numpy(rng.random((5, 4)).astype(np.float32))
     with torch.no_grad():
-        det = pol._predict(s, deterministic=True).numpy()
-    np.testing.assert_allclose(sess.run(["action"], {"state": s.numpy()})[0], det, atol=1e-6)
+        det = pol._predict(s5, deterministic=True).numpy()
+    np.testing.assert_allclose(sess.run(["action"], {"state": s5.numpy()})[0], det, atol=1e-6)
     # the actor does spread over the action range (not a constant)
     big = rng.random((2000, 4)).astype(np.float32)
     out = sess.run(["action"], {"state": big})[0]

@@ -116,3 +116,40 @@ def test_bad_actions_are_rejected() -> None:
     env.reset(seed=0)
     with pytest.raises(ValueError, match="finite"):
         env.step(np.array([np.nan, 0.5], np.float32))
+
+
+def test_batched_torch_cache_equals_the_per_window_model(tmp_path: Path) -> None:
+    import torch
+
+    from adapters.session import write_session
+    from gcs_plugin.aacs import AcousticStateExtractor
+    from models.env import GRID_ALPHA, GRID_W, build_cache_torch
+    from models.features import FeatureConfig
+    from models.localizer import LocalizerConfig, MambaLocalizer
+    from models.train_localizer import save_checkpoint
+    from sim_harness.simulate import SimConfig, simulate_session
+
+    torch.manual_seed(0)
+    model = MambaLocalizer(LocalizerConfig(n_mics=4, features=FeatureConfig(), d_model=16,
+                                           n_layers=1, mlp_hidden=16)).eval()
+    save_checkpoint(tmp_path / "ck.pt", model, {})
+    d = tmp_path / "sess"
+    write_session(simulate_session(SimConfig(trajectory="mmaud:Mavic3", start_s=20.0,
+                                             duration_s=3.0, seed=2)), d)
+    cache = build_cache_torch(
+        [d], tmp_path / "ck.pt",
+        lambda s: AcousticStateExtractor(s.geometry.mic_positions, s.geometry.fs),
+        n_check=4, progress=False)
+    f = cache.flights[0]
+    assert f.p.shape == (f.n_steps, len(GRID_W), len(GRID_ALPHA), 3)
+    from adapters.session import read_session
+
+    s = read_session(d)
+    with torch.no_grad():
+        for k, i, j in [(0, 11, 2), (f.n_steps - 1, 0, 0), (3, 5, 1)]:
+            win = centred_window(s.audio, f.t[k], GRID_W[i], s.fs)
+            ref = model(torch.from_numpy(np.ascontiguousarray(win))[None],
+                        torch.tensor([GRID_ALPHA[j]]))[0].numpy()
+            np.testing.assert_allclose(f.p[k, i, j], ref, atol=1e-4)
+    assert cache.meta["check_max_diff_m"] < 1e-3
+    assert f.Q.min() >= 0 and f.Q.max() <= 1

@@ -25,9 +25,9 @@ def test_known_errors() -> None:
     assert m.steps == 4
     assert m.Dx == pytest.approx(0.1) and m.Dy == pytest.approx(0.2)
     assert m.Dz == pytest.approx(0.25)
-    assert m.E == pytest.approx((0.1 + 0.4 + 1.0 + 0.5) / 4)
-    assert m.SR03 == pytest.approx(25.0) and m.SR05 == pytest.approx(75.0)
-    assert m.P95 == pytest.approx(np.percentile([0.1, 0.4, 1.0, 0.5], 95))
+    assert pytest.approx((0.1 + 0.4 + 1.0 + 0.5) / 4) == m.E
+    assert pytest.approx(25.0) == m.SR03 and pytest.approx(75.0) == m.SR05
+    assert pytest.approx(np.percentile([0.1, 0.4, 1.0, 0.5], 95)) == m.P95
     assert m.Lw == pytest.approx(0.25) and m.Li == pytest.approx(0.01)
     assert m.Lt == pytest.approx(0.135)
     assert tuple(m.as_dict()) == METRIC_KEYS
@@ -38,7 +38,7 @@ def test_invalid_and_missing_steps_are_excluded() -> None:
     est = np.array([[1.0, 0, 0], [np.nan, np.nan, np.nan], [100.0, 0, 0]])
     valid = np.array([True, True, False])
     m = compute_metrics(est, truth, np.ones(3), np.zeros(3), valid)
-    assert m.steps == 1 and m.E == pytest.approx(1.0)
+    assert m.steps == 1 and pytest.approx(1.0) == m.E
     assert coverage(est, valid) == pytest.approx(0.5)
     empty = compute_metrics(est, truth, np.ones(3), np.zeros(3), np.zeros(3, bool))
     assert empty.steps == 0 and math.isnan(empty.E)

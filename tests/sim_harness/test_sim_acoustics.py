@@ -79,3 +79,12 @@ def test_source_level_and_blade_pass_line(name: str) -> None:
     near = np.abs(freqs - f_whine) < 0.03 * f_whine
     band = (freqs > 2000) & (freqs < 8000)
     assert 20 * np.log10(spec[near].max() / np.median(spec[band])) > 15.0  # a line, not noise
+
+
+def test_farrow_read_matches_naive_lagrange_reference() -> None:
+    from sim_harness.bench_sim import fractional_read_naive
+
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal(5000).astype(np.float32)
+    pos = 10.0 + rng.uniform(0, 4900, size=(4, 3000))
+    np.testing.assert_allclose(fractional_read(x, pos), fractional_read_naive(x, pos), atol=2e-5)

@@ -18,7 +18,8 @@ def test_same_seed_same_bytes_other_seed_differs(tmp_path: Path) -> None:
         assert main([*ARGS, "--seed", seed, "--out", str(tmp_path / name)]) == 0
     for part in ("meta.toml", "audio.wav", "truth.csv"):
         assert (tmp_path / "a" / part).read_bytes() == (tmp_path / "b" / part).read_bytes()
-    assert (tmp_path / "a" / "audio.wav").read_bytes() != (tmp_path / "c" / "audio.wav").read_bytes()
+    audio = [(tmp_path / n / "audio.wav").read_bytes() for n in ("a", "c")]
+    assert audio[0] != audio[1]
     s = read_session(tmp_path / "a")
     assert s.duration_s == pytest.approx(1.5)
     assert s.scene["seed"] == 7 and s.scene["trajectory"] == "mmaud:Phantom4"
@@ -45,3 +46,14 @@ def test_unknown_choice_is_rejected_by_argparse(tmp_path: Path) -> None:
     with pytest.raises(SystemExit) as exc:
         main(["sim", "--scene", "moon", "--out", str(tmp_path / "x")])
     assert exc.value.code == 2
+
+
+def test_spectrogram_command_writes_png(tmp_path: Path) -> None:
+    from sim_harness.spectrogram import main as spec_main
+
+    assert main(["sim", "--duration", "2", "--seed", "3", "--trajectory", "synthetic:hover",
+                 "--out", str(tmp_path / "s")]) == 0
+    png = tmp_path / "spec.png"
+    assert spec_main([str(tmp_path / "s"), "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    assert spec_main([str(tmp_path / "missing"), "--out", str(png)]) == 2

@@ -34,7 +34,8 @@ def gcc_phat_lag(x: np.ndarray, y: np.ndarray, max_lag: float, up: int = 32) -> 
 
 
 def write_csv(path: Path, t: np.ndarray, pos: np.ndarray) -> str:
-    rows = ["t,x,y,z"] + [f"{a:.6f},{p[0]:.6f},{p[1]:.6f},{p[2]:.6f}" for a, p in zip(t, pos)]
+    rows = ["t,x,y,z"] + [f"{a:.6f},{p[0]:.6f},{p[1]:.6f},{p[2]:.6f}"
+                          for a, p in zip(t, pos, strict=True)]
     path.write_text("\n".join(rows) + "\n")
     return f"csv:{path}"
 

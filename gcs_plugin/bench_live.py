@@ -1,0 +1,210 @@
+"""`cuas bench --suite live`: 1, 4 and 16 arrays published concurrently in real time on loopback.
+
+16 arrays are measured twice: all in one runner process, and with `--workers 2`.
+
+For each N, `cuas run` runs as its own process (loopback-only zenoh, classical
+localizer, fixed:0.5 policy); this process publishes N arrays at once, each a
+MicNodePublisher on its own thread with real-time pacing, for 60 s (10 s with
+`quick`). Figures:
+
+- chunks lost: published - arrived at the runner's zenoh callbacks, and
+  chunks that arrived but were still queued when the runner was stopped 0.5 s
+  after the publishers (the runner falling behind real time);
+- added latency p50 / p99: last needed chunk available -> track published
+  (runner counters), against the baseline of the step's compute alone
+  (median L_i of the same pipeline fed in-process, measured in the same run);
+- CPU per array: the runner process's user+system CPU over the publishing
+  interval / wall time / N, in % of one core, against N = 1.
+
+Glossary: M microphones, N arrays.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from adapters.types import ArrayGeometry, AudioChunk
+from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
+from adapters.zenoh_publisher import MicNodePublisher
+
+REPO = Path(__file__).resolve().parent.parent
+FS = 48000
+POS = [[0.3, 0.3, 0.1], [-0.3, 0.3, -0.1], [-0.3, -0.3, 0.1], [0.3, -0.3, -0.1]]
+SITE = "bench"
+
+
+def synthetic_audio(seconds: float, seed: int = 0) -> np.ndarray:
+    """(4, N) float32, int16-exact: a noise source with per-mic integer delays + sensor noise."""
+    rng = np.random.default_rng(seed)
+    n = int(seconds * FS)
+    s = rng.standard_normal(n + 64, dtype=np.float32) * 0.1
+    x = np.stack([s[d:d + n] for d in (10, 14, 19, 12)])
+    x += 0.005 * rng.standard_normal(x.shape, dtype=np.float32)
+    return (np.round(x * 32768) / 32768).astype(np.float32)
+
+
+def _cpu_s(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as fh:
+        f = fh.read().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_tree_s(pid: int) -> float:
+    """CPU seconds of `pid` and its live children (the worker processes)."""
+    total = _cpu_s(pid)
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as fh:
+            kids = [int(c) for c in fh.read().split()]
+    except OSError:
+        kids = []
+    for k in kids:
+        try:
+            total += _cpu_s(k)
+        except OSError:
+            continue
+    return total
+
+
+def _site_toml(path: Path, endpoint: str, n: int) -> Path:
+    doc = {"site": {"name": SITE, "lat": 47.0, "lon": 8.0, "alt_amsl": 400.0},
+           "zenoh": {"mode": "peer", "listen": [endpoint], "connect": [],
+                     "multicast_scouting": False},
+           "arrays": [{"id": f"a{i}", "mic_positions": POS, "fs": FS, "full_scale_pa": 20.0}
+                      for i in range(n)],
+           "models": {"localizer": "classical", "policy": "fixed:0.5"}}
+    path.write_text(tomli_w.dumps(doc))
+    return path
+
+
+def compute_baseline_ms(audio: np.ndarray) -> float:
+    """Median L_i (ms) of the same pipeline fed in-process (no zenoh, no threads)."""
+    from gcs_plugin.config import ModelsConfig
+    from gcs_plugin.live import build_pipeline
+
+    g = ArrayGeometry(np.array(POS), FS, "a0")
+    p = build_pipeline(g, ModelsConfig(policy="fixed:0.5"), 20.0)
+    li = []
+    for i in range(audio.shape[1] // 960):
+        for s in p.push(AudioChunk("a0", i, i * 960, 0, FS, audio[:, i * 960:(i + 1) * 960])):
+            li.append(s.estimate.L_i)
+    return float(np.median(li) * 1e3)
+
+
+def measure_live(n_arrays: int, seconds: float, audio: np.ndarray,
+                 workers: int = 1) -> dict[str, Any]:
+    """Publish `n_arrays` arrays for `seconds` against a `cuas run` process (with `workers`
+    worker processes); its figures. CPU counts the runner and its workers."""
+    work = Path(tempfile.mkdtemp(prefix="cuas-bench-live-"))
+    ep = free_loopback_endpoint()
+    cfg = _site_toml(work / "site.toml", ep, n_arrays)
+    env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "gcs_plugin.cli", "run", "--config", str(cfg),
+                             "--workers", str(workers)], cwd=REPO, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ready = threading.Event()
+
+    def drain() -> None:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if "event=ready" in line:
+                ready.set()
+
+    threading.Thread(target=drain, daemon=True).start()
+    sess = None
+    try:
+        if not ready.wait(60):
+            raise RuntimeError("cuas run did not come up for the live bench")
+        sess = open_session(ZenohSettings(connect=(ep,)))
+        time.sleep(1.0)  # connected, subscriptions declared
+        pubs = [MicNodePublisher(sess, SITE, ArrayGeometry(np.array(POS), FS, f"a{i}"))
+                for i in range(n_arrays)]
+        time.sleep(0.5)
+        stop = threading.Event()
+        stats: list[Any] = [None] * n_arrays
+
+        def play(i: int) -> None:
+            stats[i] = pubs[i].play(audio, loop=True, stop=stop)
+
+        threads = [threading.Thread(target=play, args=(i,), daemon=True) for i in range(n_arrays)]
+        cpu0, w0 = _cpu_tree_s(proc.pid), time.monotonic()
+        for th in threads:
+            th.start()
+        time.sleep(seconds)
+        stop.set()
+        for th in threads:
+            th.join(10)
+        time.sleep(0.5)
+        cpu1, w1 = _cpu_tree_s(proc.pid), time.monotonic()
+        for p in pubs:
+            p.close()
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        if sess is not None:
+            sess.close()
+    line = [ln for ln in out.splitlines() if ln.startswith("{")][-1]
+    tot = json.loads(line)["totals"]
+    published = sum(s.chunks for s in stats if s is not None)
+    return {"arrays": n_arrays, "published": published, "received": tot["arrived"],
+            "delivered": tot["delivered"], "lost": published - tot["arrived"],
+            "behind": tot["unprocessed_at_stop"], "steps": tot["steps"],
+            "latency_p50_ms": tot["latency_ms"]["p50"], "latency_p99_ms": tot["latency_ms"]["p99"],
+            "cpu_pct_per_array": 100.0 * (cpu1 - cpu0) / (w1 - w0) / n_arrays,
+            "max_late_s": max(s.max_late_s for s in stats if s is not None)}
+
+
+def bench(quick: bool) -> list[Any]:
+    """BenchRows for 1, 4, 16 arrays (60 s each; 10 s when quick)."""
+    from sim_harness.bench import BenchRow
+
+    seconds = 10.0 if quick else 60.0
+    audio = synthetic_audio(10.0)
+    base_ms = compute_baseline_ms(audio)
+    rows: list[Any] = []
+    cpu1 = float("nan")
+    for n, w in ((1, 1), (4, 1), (16, 1), (16, 2)):
+        print(f"[bench live] {n} array(s), {w} process(es), {seconds:g} s ...", file=sys.stderr,
+              flush=True)
+        r = measure_live(n, seconds, audio, workers=w)
+        if n == 1:
+            cpu1 = r["cpu_pct_per_array"]
+        label = f"{n}" if w == 1 else f"{n} ({w} workers)"
+        rows += [
+            BenchRow("live", f"{label} arrays: chunks lost", float(r["lost"]), "chunks",
+                     "chunks published", float(r["published"]), "0", r["lost"] == 0),
+            BenchRow("live", f"{label} arrays: chunks not yet processed at stop",
+                     float(r["behind"]), "chunks", "chunks received", float(r["received"]), "0",
+                     r["behind"] == 0),
+            BenchRow("live", f"{label} arrays: added latency p50", float(r["latency_p50_ms"]), "ms",
+                     "step compute L_i median, in-process", base_ms),
+            BenchRow("live", f"{label} arrays: added latency p99", float(r["latency_p99_ms"]), "ms",
+                     "step compute L_i median, in-process", base_ms, "< 20 ms",
+                     r["latency_p99_ms"] < 20.0),
+            BenchRow("live", f"{label} arrays: runner CPU per array", r["cpu_pct_per_array"],
+                     "% of a core", "1 array", cpu1),
+            BenchRow("live", f"{label} arrays: publisher max lateness", r["max_late_s"] * 1e3,
+                     "ms"),
+        ]
+    return rows
+
+
+if __name__ == "__main__":
+    secs = float(sys.argv[2]) if len(sys.argv) > 2 else 10.0
+    n = int(sys.argv[1]) if len(sys.argv) > 1 else 1
+    wk = int(sys.argv[3]) if len(sys.argv) > 3 else 1
+    print(json.dumps(measure_live(n, secs, synthetic_audio(10.0), workers=wk)))

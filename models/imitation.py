@@ -1,0 +1,166 @@
+"""Baselines of the paper's Table V that need training data: grid search and imitation.
+
+Both read the stage III training cache (models.env, rooftop-train, frozen
+localizer), whose grid windows are exactly the windows the localizer ran on,
+so a fixed grid action or an oracle choice reads real localizer outputs.
+
+- Grid search (`grid_search`): every fixed (W, alpha) of the cache grid is run
+  over every present stretch of rooftop-train with a fresh tracker; the best is
+  the one with the highest mean reward r_k (the PPO objective, so it is the
+  fair fixed competitor of the learned policy). The whole table goes into
+  `models/artifacts/grid.json` (gcs_plugin.policy_baselines.GridSearchPolicy).
+- Imitation (`train_imitation`): the oracle's action per step (the grid
+  candidate with the smallest error E_k, as gcs_plugin OraclePolicy) is the
+  label; the states are those seen when the oracle drives the tracker. An MLP
+  4 -> 64 -> 64 -> 2 (ReLU, sigmoid output, the actor's architecture) is fitted
+  by mean squared error on the unit actions (Adam), and exported with the
+  actor's ONNX contract to `models/artifacts/imitation.onnx` + `.json`.
+
+Glossary: S steps, G_W x G_A grid, B batch.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs_plugin.policy import W_MAX, W_MIN
+from models.env import FlightCache, PolicyCache, Rollout, WindowEnv, rollout
+
+LONG_EPISODE = 10 ** 9
+"""episode_steps of the evaluation envs: one episode per present stretch."""
+
+
+def unit_of(W: float, alpha: float) -> np.ndarray:
+    """(2,) unit action of a window W (s) and alpha."""
+    return np.array([(W - W_MIN) / (W_MAX - W_MIN), alpha], dtype=np.float64)
+
+
+def run_fixed(cache: PolicyCache, tracker_factory: Any, W: float, alpha: float) -> Rollout:
+    """A fixed (W, alpha) over every present stretch of the cache."""
+    env = WindowEnv(cache, tracker_factory, episode_steps=LONG_EPISODE)
+    a = unit_of(W, alpha)
+    return rollout(env, lambda obs, f, k: a)
+
+
+def grid_search(cache: PolicyCache, tracker_factory: Any) -> dict[str, Any]:
+    """Every grid (W, alpha) on the cache; the best by mean reward. JSON-ready dict."""
+    table = []
+    for W in cache.grid_W:
+        for alpha in cache.grid_alpha:
+            s = run_fixed(cache, tracker_factory, float(W), float(alpha)).summary()
+            table.append({"W": float(W), "alpha": float(alpha), "reward": s["reward"],
+                          "E": s["E"], "steps": s["steps"]})
+    best = max(table, key=lambda r: r["reward"])
+    return {"best": {"W": best["W"], "alpha": best["alpha"]},
+            "criterion": "highest mean reward r_k = -E - 0.2 W~ - 0.1 (1 - xi) over the "
+                         "present steps of the training cache (the PPO objective)",
+            "best_E_min": min(table, key=lambda r: r["E"]),
+            "table": table}
+
+
+def oracle_unit_action(cache: PolicyCache, f: FlightCache, k: int) -> np.ndarray:
+    """(2,) unit action of the grid candidate with the smallest error at step k (uses truth)."""
+    E = np.linalg.norm(f.p[k].astype(np.float64) - f.truth[k], axis=-1)  # (G_W, G_A)
+    i, j = np.unravel_index(int(np.argmin(E)), E.shape)
+    return unit_of(float(cache.grid_W[i]), float(cache.grid_alpha[j]))
+
+
+def run_oracle(cache: PolicyCache, tracker_factory: Any) -> Rollout:
+    """The oracle over every present stretch (its states carry the xi_bar it produces)."""
+    env = WindowEnv(cache, tracker_factory, episode_steps=LONG_EPISODE)
+    return rollout(env, lambda obs, f, k: oracle_unit_action(cache, f, k))
+
+
+@dataclass
+class ImitationArgs:
+    """Settings of the imitation MLP (written into imitation.json)."""
+
+    seed: int = 0
+    """torch seed (init and minibatch order)"""
+    epochs: int = 60
+    """passes over the oracle dataset"""
+    batch_size: int = 256
+    """minibatch size"""
+    learning_rate: float = 1e-3
+    """Adam learning rate"""
+    hidden: int = 64
+    """units of each of the two hidden layers (as the actor)"""
+
+
+def make_mlp(hidden: int = 64) -> Any:
+    """state (B, 4) -> unit action (B, 2): Linear-ReLU-Linear-ReLU-Linear-Sigmoid."""
+    from torch import nn
+
+    return nn.Sequential(nn.Linear(4, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                         nn.Linear(hidden, 2), nn.Sigmoid())
+
+
+def train_imitation(states: np.ndarray, actions: np.ndarray,
+                    args: ImitationArgs) -> tuple[Any, list[float]]:
+    """Fit the MLP to (states (S, 4), unit actions (S, 2)) by MSE. Returns (module, loss/epoch)."""
+    import torch
+
+    if states.ndim != 2 or states.shape[1] != 4 or actions.shape != (states.shape[0], 2):
+        raise ValueError(f"need states (S, 4) and actions (S, 2), got {states.shape}, "
+                         f"{actions.shape}")
+    torch.manual_seed(args.seed)
+    net = make_mlp(args.hidden)
+    opt = torch.optim.Adam(net.parameters(), lr=args.learning_rate)
+    X = torch.from_numpy(states.astype(np.float32))
+    Y = torch.from_numpy(actions.astype(np.float32))
+    gen = torch.Generator().manual_seed(args.seed)
+    losses = []
+    for _ in range(args.epochs):
+        perm = torch.randperm(X.shape[0], generator=gen)
+        tot = 0.0
+        for b0 in range(0, X.shape[0], args.batch_size):
+            idx = perm[b0:b0 + args.batch_size]
+            loss = torch.mean((net(X[idx]) - Y[idx]) ** 2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            tot += float(loss) * idx.numel()
+        losses.append(tot / X.shape[0])
+    return net.eval(), losses
+
+
+def build_baselines(cache: PolicyCache, tracker_factory: Any, artifacts: Path,
+                    args: ImitationArgs | None = None) -> dict[str, Any]:
+    """Grid search -> grid.json; oracle dataset -> imitation MLP -> imitation.onnx + .json."""
+    from models.policy_net import export_state_action, write_card
+
+    iargs = args or ImitationArgs()
+    t0 = time.perf_counter()
+    grid = grid_search(cache, tracker_factory)
+    grid["cache_meta"] = cache.meta
+    grid["wall_s"] = time.perf_counter() - t0
+    write_card(artifacts / "grid.json", grid)
+    t1 = time.perf_counter()
+    orc = run_oracle(cache, tracker_factory)
+    net, losses = train_imitation(orc.states, orc.actions, iargs)
+    exp = export_state_action(net, 4, artifacts / "imitation.onnx")
+    import torch
+
+    with torch.no_grad():
+        fit = net(torch.from_numpy(orc.states.astype(np.float32))).numpy()
+    imitated = rollout(WindowEnv(cache, tracker_factory, episode_steps=LONG_EPISODE),
+                       lambda obs, f, k: net(torch.from_numpy(obs[None]))[0].detach().numpy())
+    card = {
+        "model": "imitation MLP 4-64-64-2 (ReLU, sigmoid output) of the oracle's actions",
+        "inputs": {"state": "float32 [B, 4] = [Q, D, C_clo, xi_bar_{k-1}] in [0, 1]"},
+        "outputs": {"action": "float32 [B, 2] = [a_W, a_feat] in [0, 1]"},
+        "state_mask": [True, True, True, True], "mask_value": 0.0, "feature_control": True,
+        "args": asdict(iargs), "loss_per_epoch": losses,
+        "train_mse": float(np.mean((fit - orc.actions) ** 2)),
+        "onnx_parity_max_abs": exp.max_abs_diff,
+        "oracle_on_train": orc.summary(), "imitation_on_train_cache": imitated.summary(),
+        "training_data": cache.meta, "wall_s": time.perf_counter() - t1,
+    }
+    write_card(artifacts / "imitation.json", card)
+    return {"grid": grid["best"], "imitation_train": imitated.summary(),
+            "oracle_train": orc.summary()}

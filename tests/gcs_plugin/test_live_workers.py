@@ -1,0 +1,73 @@
+"""`cuas run --workers 2`: a zenoh router parent, two worker processes, one JSON line."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import tomli_w
+
+from adapters.types import ArrayGeometry
+from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
+from adapters.zenoh_publisher import MicNodePublisher
+from gcs_plugin.bench_live import POS, synthetic_audio
+from gcs_plugin.track_publisher import TrackListener
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_two_workers_run_all_arrays_and_merge_counters(tmp_path: Path) -> None:
+    ep = free_loopback_endpoint()
+    doc = {"site": {"name": "lab", "lat": 47.0, "lon": 8.0, "alt_amsl": 400.0},
+           "zenoh": {"listen": [ep]},
+           "arrays": [{"id": f"a{i}", "mic_positions": POS} for i in range(3)],
+           "models": {"policy": "fixed:0.5"}}
+    cfg = tmp_path / "site.toml"
+    cfg.write_text(tomli_w.dumps(doc))
+    proc = subprocess.Popen([sys.executable, "-m", "gcs_plugin.cli", "run", "--config", str(cfg),
+                             "--workers", "2"], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if "event=ready" in line:
+                break
+        ready_logs: list[str] = []
+        threading.Thread(target=lambda: ready_logs.extend(proc.stderr or []), daemon=True).start()
+        sess = open_session(ZenohSettings(connect=(ep,)))
+        listener = TrackListener(sess, "lab")
+        pubs = [MicNodePublisher(sess, "lab", ArrayGeometry(np.array(POS), 48000, f"a{i}"))
+                for i in range(3)]
+        time.sleep(0.5)
+        audio = synthetic_audio(2.0)
+        threads = [threading.Thread(target=p.play, args=(audio,), kwargs={"speed": 2.0})
+                   for p in pubs]
+        for th in threads:
+            th.start()
+        for th in threads:
+            th.join()
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=30)
+        msgs = listener.snapshot()
+        for p in pubs:
+            p.close()
+        listener.close()
+        sess.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    assert proc.returncode == 0
+    res = json.loads(out.strip().splitlines()[-1])
+    assert res["workers"] == 2 and sorted(res["arrays"]) == ["a0", "a1", "a2"]
+    tot = res["totals"]
+    assert tot["arrived"] == tot["delivered"] == 3 * 100
+    assert tot["steps"] == 3 * 17 and tot["latency_ms"]["n"] == tot["steps"]
+    assert {m["array"] for m in msgs} == {"a0", "a1", "a2"} and len(msgs) == tot["steps"]

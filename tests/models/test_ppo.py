@@ -1,0 +1,86 @@
+"""Stage III PPO: a tiny run on the toy env improves its reward; deterministic for a seed."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gcs_plugin.tracker import Tracker
+from models.env import WindowEnv, make_toy_cache
+from models.train_policy import PolicyTrainArgs, train
+
+
+def _tracker() -> Tracker:
+    return Tracker(dt=0.1)
+
+
+def _evaluate(cache, policy) -> float:  # type: ignore[no-untyped-def]
+    """Mean reward per step of the deterministic policy over every toy flight, start to end."""
+    env = WindowEnv(cache, _tracker, episode_steps=10_000)
+    rewards = []
+    for fi in range(len(cache.flights)):
+        obs, _ = env.reset(options={"flight": fi, "start": 0})
+        done = False
+        while not done:
+            action, _ = policy.predict(obs, deterministic=True)
+            obs, r, term, trunc, _ = env.step(action)
+            rewards.append(r)
+            done = term or trunc
+    return float(np.mean(rewards))
+
+
+def test_tiny_ppo_run_improves_the_toy_reward() -> None:
+    cache = make_toy_cache(0)
+    # small rollouts and a larger step size so that a few updates show learning; the
+    # rest are the paper's hyper-parameters
+    args = PolicyTrainArgs(seed=0, timesteps=6144, n_steps=512, n_envs=4, learning_rate=1e-3)
+    res = train(args, cache, _tracker, progress=False)
+    before = train(PolicyTrainArgs(seed=0, timesteps=1, n_steps=512, n_envs=4), cache, _tracker,
+                   progress=False)  # one rollout, one update from the same init
+    r_after = _evaluate(cache, res.model.policy)
+    r_init = _evaluate(cache, before.model.policy)
+    assert r_after > r_init + 0.1, (r_init, r_after)
+    # the learned policy uses the state: a clean probe gets a shorter window than a poor one
+    clean = res.model.policy.predict(np.array([0.95, 0.1, 0.9, 0.5], np.float32), True)[0]
+    poor = res.model.policy.predict(np.array([0.45, 0.1, 0.9, 0.5], np.float32), True)[0]
+    assert clean[0] < poor[0]
+    assert len(res.curve.timesteps) == 12 and res.wall_s > 0
+
+
+def test_training_is_deterministic_for_a_seed() -> None:
+    cache = make_toy_cache(1, n_flights=1, n_steps=200)
+    args = PolicyTrainArgs(seed=5, timesteps=512, n_steps=256, n_envs=2, batch_size=64,
+                           n_epochs=2)
+    a = train(args, cache, _tracker, progress=False)
+    b = train(args, cache, _tracker, progress=False)
+    assert a.curve.reward == b.curve.reward
+    pa = [p.detach().numpy() for p in a.model.policy.parameters()]
+    pb = [p.detach().numpy() for p in b.model.policy.parameters()]
+    assert all(np.array_equal(x, y) for x, y in zip(pa, pb, strict=True))
+    c = train(PolicyTrainArgs(seed=6, timesteps=512, n_steps=256, n_envs=2, n_epochs=2), cache,
+              _tracker, progress=False)
+    assert c.curve.reward != a.curve.reward
+
+
+def test_cli_trains_one_seed_from_a_cache(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    from models.env import save_cache
+    from models.train_policy import Curve, main
+
+    cache = save_cache(make_toy_cache(2, n_flights=1, n_steps=150), tmp_path / "toy.npz")
+    out = tmp_path / "run"
+    rc = main(["--seed", "3", "--cache", str(cache), "--timesteps", "512", "--n-envs", "2",
+               "--out", str(out), "--no-progress", "--state-mask", "Q,X"])
+    assert rc == 0
+    info = json.loads((out / "run.json").read_text())
+    assert info["args"]["seed"] == 3 and info["args"]["state_mask"] == "Q,X"
+    assert info["train_wall_s"] > 0
+    curve = Curve.read_csv(out / "curve.csv")
+    assert curve.timesteps == [2048]
+    assert (out / "model.zip").stat().st_size > 1000 and (out / "curve.png").stat().st_size > 1000
+    import pytest
+
+    with pytest.raises(ValueError, match="'Y'"):
+        main(["--cache", str(cache), "--state-mask", "Q,Y", "--out", str(out)])
+    with pytest.raises(ValueError, match="multiple of n_envs"):
+        main(["--cache", str(cache), "--n-envs", "3", "--out", str(out)])

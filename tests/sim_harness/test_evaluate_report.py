@@ -1,0 +1,192 @@
+"""`cuas eval --quick` then `cuas report` on it, through the real CLI (issue 8 acceptance).
+
+One eval of a small plan on the quick rooftop-test sessions (2 x 20 s, cached in
+data_cache/) is shared by the tests: classical localizer at two fixed windows,
+the heuristic policy, a causal window, the constant predictor, and a cell whose
+artifact does not exist.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from gcs_plugin.cli import main as cuas
+from sim_harness.evaluate import concat_steps, load_steps
+from sim_harness.metrics import compute_metrics
+from sim_harness.report import DIGITS, HEAD, fmt
+
+REPO = Path(__file__).resolve().parents[2]
+CACHE = REPO / "data_cache"
+MISSING_ACTOR = "/nonexistent/actor_for_test.onnx"
+PLAN = ["--policies", "fixed:0.23", "fixed:1.0", "heuristic", f"adaptive:{MISSING_ACTOR}",
+        "constant", "--localizers", "classical", "--causal-windows", "1.0"]
+
+
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    out = tmp_path_factory.mktemp("eval")
+    t0 = time.perf_counter()
+    rc = cuas(["eval", "--benchmark", "rooftop-test", "--quick", "--jobs", "2", "--out", str(out),
+               "--cache-dir", str(CACHE), *PLAN])
+    wall = time.perf_counter() - t0
+    bdir = out / "rooftop-test-quick"
+    return {"rc": rc, "out": out, "bdir": bdir, "wall": wall,
+            "doc": json.loads((bdir / "metrics.json").read_text())}
+
+
+def test_eval_writes_pooled_metrics_of_every_cell(evaluated: dict[str, Any]) -> None:
+    assert evaluated["rc"] == 0
+    doc, bdir = evaluated["doc"], evaluated["bdir"]
+    cells = doc["cells"]
+    ok = ["fixed:0.23@classical", "fixed:1@classical", "heuristic@classical",
+          "fixed:1@classical+causal", "constant"]
+    for name in ok:
+        assert cells[name]["status"] == "ok", (name, cells[name])
+    assert len(doc["sessions"]) == 2
+    for name in ok:
+        e = cells[name]
+        parts = [load_steps(bdir / "runs" / e["cell_id"] / s) for s in doc["sessions"]]
+        allsteps = concat_steps(parts)
+        pooled = compute_metrics(allsteps["est"], allsteps["truth"], allsteps["W"],
+                                 allsteps["L_i"], allsteps["present"],
+                                 window_anchor=e["anchor"]).as_dict()
+        assert e["metrics"] == pytest.approx(pooled, nan_ok=True)
+        assert e["metrics"]["steps"] == sum(m["steps"] for m in e["sessions"].values()) > 300
+    fixed = cells["fixed:0.23@classical"]["metrics"]
+    assert fixed["Lw"] == pytest.approx(0.23, abs=0.005)
+    assert fixed["Lt"] == pytest.approx(fixed["Lw"] / 2 + fixed["Li"], rel=1e-9)
+    causal = cells["fixed:1@classical+causal"]["metrics"]
+    assert causal["Lt"] == pytest.approx(causal["Li"]) and causal["Lw"] > 0.9
+    heur = load_steps(bdir / "runs" / cells["heuristic@classical"]["cell_id"] / doc["sessions"][0])
+    assert np.ptp(heur["W"]) > 0.05  # an adaptive policy: the window changes
+    const = cells["constant"]
+    assert const["metrics"]["Lw"] == 0.0
+    assert np.allclose(load_steps(bdir / "runs" / const["cell_id"] / doc["sessions"][0])["est"],
+                       doc["constant_position_m"])
+    csv_rows = (bdir / "sessions.csv").read_text().strip().splitlines()
+    assert len(csv_rows) == 1 + 2 * len(ok)
+    assert (bdir / "metrics.csv").read_text().count("\n") == 1 + len(cells)
+
+
+def test_missing_artifact_is_reported_not_faked(evaluated: dict[str, Any]) -> None:
+    e = evaluated["doc"]["cells"][f"adaptive:{MISSING_ACTOR}@classical"]
+    assert e["status"] == "missing" and e["metrics"] is None
+    assert MISSING_ACTOR in e["reason"]
+    man = json.loads((evaluated["bdir"] / "manifest.json").read_text())
+    assert f"adaptive:{MISSING_ACTOR}@classical" in man["missing"]
+    assert man["command"].startswith("cuas eval --benchmark rooftop-test")
+
+
+def test_eval_resumes_without_recomputing(evaluated: dict[str, Any]) -> None:
+    bdir = evaluated["bdir"]
+    results = sorted(bdir.glob("runs/*/*/result.json"))
+    before = {p: p.stat().st_mtime_ns for p in results if "constant" not in str(p)}
+    t0 = time.perf_counter()
+    rc = cuas(["eval", "--benchmark", "rooftop-test", "--quick", "--out", str(evaluated["out"]),
+               "--cache-dir", str(CACHE), *PLAN])
+    assert rc == 0
+    assert time.perf_counter() - t0 < max(8.0, evaluated["wall"] / 3)
+    assert {p: p.stat().st_mtime_ns for p in before} == before
+    assert json.loads((bdir / "metrics.json").read_text())["cells"] == evaluated["doc"]["cells"]
+
+
+def _tables(md: str) -> list[list[list[str]]]:
+    """Markdown tables as lists of rows of cells (header first, separator dropped)."""
+    tables, cur = [], []
+    for line in md.splitlines():
+        if line.startswith("|"):
+            cells = [c.strip() for c in line.strip().strip("|").split("|")]
+            if not all(set(c) <= {"-"} for c in cells):
+                cur.append(cells)
+        elif cur:
+            tables.append(cur)
+            cur = []
+    if cur:
+        tables.append(cur)
+    return tables
+
+
+@pytest.fixture(scope="module")
+def reported(evaluated: dict[str, Any], tmp_path_factory: pytest.TempPathFactory
+             ) -> dict[str, Any]:
+    out = tmp_path_factory.mktemp("report")
+    rc = cuas(["report", "--eval", str(evaluated["out"]), "--out", str(out)])
+    return {"rc": rc, "out": out, "md": (out / "results.md").read_text()}
+
+
+def test_report_has_every_table_and_figure(reported: dict[str, Any]) -> None:
+    assert reported["rc"] == 0
+    md = reported["md"]
+    for title in ("Table I analog", "Table II analog", "Table III analog", "Table IV analog",
+                  "Table V analog", "Centred vs causal"):
+        assert f"## {title}" in md
+    assert "missing: no carpark-test eval" in md  # only rooftop-test was evaluated
+    for fig in ("trajectory", "windows", "learning", "tradeoff"):
+        png = reported["out"] / "img" / f"results_{fig}.png"
+        assert png.is_file() and png.stat().st_size > 10_000
+        assert f"](img/results_{fig}.png)" in md
+    assert "commit `" in md and "cuas eval --benchmark rooftop-test" in md
+    assert "↳ *paper: Ours (Table I)* | MMAUD | 0.17 | 0.18 | 0.12 | 0.30 | 0.61 | 72.6" in md
+
+
+def test_report_numbers_equal_the_json(evaluated: dict[str, Any],
+                                       reported: dict[str, Any]) -> None:
+    cells = evaluated["doc"]["cells"]
+    key_of = {v: k for k, v in HEAD.items()}
+    checked = 0
+    for table in _tables(reported["md"]):
+        head = table[0]
+        if len(head) < 2 or head[1] != "cell":
+            continue
+        for row in table[1:]:
+            name = row[1].strip("`")
+            if name not in cells or cells[name]["status"] != "ok":
+                continue
+            m = cells[name]["metrics"]
+            for col, val in zip(head, row, strict=True):
+                if col in key_of:
+                    assert val == fmt(key_of[col], m[key_of[col]]), (name, col, val)
+                    checked += 1
+            if "steps" in head:
+                assert row[head.index("steps")] == str(m["steps"])
+    assert checked >= 4 * len(DIGITS)  # 4 ok cells of Table I, every column
+    causal = next(t for t in _tables(reported["md"]) if t[0][:3] == ["localizer", "W",
+                                                                       "centred cell"])
+    row = next(r for r in causal if r[0] == "classical" and r[1] == "1 s")
+    assert row[3] == fmt("E", cells["fixed:1@classical"]["metrics"]["E"])
+    assert row[6] == fmt("E", cells["fixed:1@classical+causal"]["metrics"]["E"])
+    assert row[7] == fmt("Lt", cells["fixed:1@classical+causal"]["metrics"]["Lt"])
+    t3 = next(t for t in _tables(reported["md"]) if t[0][0] == "Method" and "0.23 s" in t[0])
+    classical = next(r for r in t3 if r[0].startswith("Classical"))
+    assert classical[2] == fmt("E", cells["fixed:0.23@classical"]["metrics"]["E"])
+    assert re.search(r"\| Ours-Adaptive \(PPO\) \| `adaptive@onnx` \|( — \|){11} not evaluated",
+                     reported["md"])
+
+
+def test_report_is_deterministic(evaluated: dict[str, Any], reported: dict[str, Any],
+                                 tmp_path: Path) -> None:
+    rc = cuas(["report", "--eval", str(evaluated["out"]), "--out", str(reported["out"])])
+    assert rc == 0
+    again = tmp_path / "again"
+    cuas(["report", "--eval", str(evaluated["out"]), "--out", str(again)])
+    assert (again / "results.md").read_text().replace(str(again), "X") == \
+        reported["md"].replace(str(reported["out"]), "X")
+    for png in sorted((reported["out"] / "img").glob("*.png")):
+        assert (again / "img" / png.name).read_bytes() == png.read_bytes(), png.name
+
+
+def test_bad_input_is_one_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert cuas(["report", "--eval", str(tmp_path / "nope"), "--out", str(tmp_path)]) == 2
+    assert "is not a directory" in capsys.readouterr().err
+    assert cuas(["report", "--eval", str(tmp_path), "--out", str(tmp_path)]) == 2
+    assert "no */metrics.json" in capsys.readouterr().err
+    assert cuas(["eval", "--benchmark", "rooftop-test", "--jobs", "0", "--out",
+                 str(tmp_path)]) == 2
+    assert "--jobs must be >= 1" in capsys.readouterr().err
