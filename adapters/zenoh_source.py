@@ -284,6 +284,10 @@ class _Worker:
             return
         self.next_query_s = now + self.src.info_retry_s
         info = self.query_info()
+        if self.geometry is not None:
+            # configured: one check per appearance of the node, so that a node without an
+            # `info` queryable never stalls the audio path with query timeouts
+            self.need_check = False
         if info is None:
             return
         self.need_check = False

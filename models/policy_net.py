@@ -188,7 +188,7 @@ def export_state_action(module: nn.Module, n_state: int, out_path: str | Path,
     batch = torch.export.Dim("B", min=1)
     torch.onnx.export(
         module, (dummy,), str(out), input_names=["state"], output_names=["action"],
-        dynamic_shapes={"state": {0: batch}}, dynamo=True, external_data=False, verbose=False,
+        dynamic_shapes=({0: batch},), dynamo=True, external_data=False, verbose=False,
     )
     rng = np.random.default_rng(seed)
     corners = np.array(np.meshgrid(*[[0.0, 1.0]] * n_state)).reshape(n_state, -1).T

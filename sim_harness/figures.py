@@ -172,7 +172,7 @@ def window_figure(path: Path, selected: dict[str, np.ndarray], fixed: dict[str, 
     ax.set_ylabel("steps, %")
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper center", fontsize=7.5, ncol=1)
+    ax.legend(loc="upper right", fontsize=7.5, ncol=1)
     _note(ax, notes)
     fig.tight_layout()
     return _save(fig, path)

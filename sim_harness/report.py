@@ -532,10 +532,11 @@ def learning_curves(be: BenchEval, runs_dir: Path = REPO / "runs" / "policy"
             continue
         with open(csv_path, newline="") as fh:
             rows = list(csv.DictReader(fh))
-        if rows and "timesteps" in rows[0] and "reward" in rows[0]:
+        col = next((c for c in ("reward_per_step", "reward") if rows and c in rows[0]), None)
+        if col is not None and "timesteps" in rows[0]:
             curves.append(Curve(csv_path.parent.name,
                                 np.array([float(r["timesteps"]) for r in rows]),
-                                np.array([float(r["reward"]) for r in rows])))
+                                np.array([float(r[col]) for r in rows])))
     if curves:
         rel = runs_dir.relative_to(REPO) if runs_dir.is_relative_to(REPO) else runs_dir
         return curves, f"from {rel}/*/curve.csv, {len(curves)} full-state runs"

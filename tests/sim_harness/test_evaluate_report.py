@@ -190,3 +190,26 @@ def test_bad_input_is_one_clear_error(tmp_path: Path, capsys: pytest.CaptureFixt
     assert cuas(["eval", "--benchmark", "rooftop-test", "--jobs", "0", "--out",
                  str(tmp_path)]) == 2
     assert "--jobs must be >= 1" in capsys.readouterr().err
+
+
+def test_learning_curves_read_the_ppo_runs(tmp_path: Path) -> None:
+    from models.train_policy import Curve as TrainCurve
+    from sim_harness.figures import learning_figure
+    from sim_harness.report import BenchEval, learning_curves
+
+    for seed, quick in ((0, False), (1, False), (2, True)):
+        run = tmp_path / f"seed{seed}"
+        run.mkdir()
+        c = TrainCurve(timesteps=[2048, 4096, 6144], reward=[-2.0 + seed * 0.1, -1.5, -1.2],
+                       E=[1.0, 0.8, 0.7], W=[1.0, 0.6, 0.4], wall_s=[1.0, 2.0, 3.0])
+        c.write_csv(run / "curve.csv")
+        (run / "run.json").write_text(json.dumps(
+            {"args": {"state_mask": "Q,D,C,X", "feature_control": True, "quick": quick}}))
+    be = BenchEval("rooftop-test", False, tmp_path, {"cells": {}, "sessions": []}, {})
+    curves, src = learning_curves(be, runs_dir=tmp_path)
+    assert [c.label for c in curves] == ["seed0", "seed1"]  # the quick run is left out
+    np.testing.assert_allclose(curves[1].reward, [-1.9, -1.5, -1.2])
+    assert "2 full-state runs" in src
+    png = learning_figure(tmp_path / "curve.png", curves, "t")
+    assert png.stat().st_size > 10_000
+    assert learning_curves(be, runs_dir=tmp_path / "none")[0] == []
