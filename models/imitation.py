@@ -124,7 +124,7 @@ def train_imitation(states: np.ndarray, actions: np.ndarray,
             opt.zero_grad()
             loss.backward()
             opt.step()
-            tot += float(loss) * idx.numel()
+            tot += loss.item() * idx.numel()
         losses.append(tot / X.shape[0])
     return net.eval(), losses
 

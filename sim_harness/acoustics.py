@@ -116,13 +116,17 @@ def fractional_read(x: np.ndarray, pos: np.ndarray) -> np.ndarray:
     coef = np.empty((n, _FARROW.shape[1]), dtype=np.float32)
     for p in range(_FARROW.shape[1]):
         coef[:, p] = np.convolve(seg, _FARROW32[::-1, p], "valid")
-    rows = np.take(coef, k - lo + int(_OFFS[0]), axis=0)  # (..., N, P+1)
-    mu32 = mu.astype(np.float32)
-    out = rows[..., -1].copy()
-    for p in range(_FARROW.shape[1] - 2, -1, -1):
-        out *= mu32
-        out += rows[..., p]
-    return out
+    idx = (k - lo + int(_OFFS[0])).reshape(-1, k.shape[-1])
+    mu32 = mu.astype(np.float32).reshape(idx.shape)
+    out = np.empty(idx.shape, dtype=np.float32)
+    for m in range(idx.shape[0]):  # one row at a time: the gathered taps stay in cache
+        rows = np.take(coef, idx[m], axis=0)  # (N, P+1)
+        acc = rows[:, -1].copy()
+        for p in range(_FARROW.shape[1] - 2, -1, -1):
+            acc *= mu32[m]
+            acc += rows[:, p]
+        out[m] = acc
+    return out.reshape(pos.shape)
 
 
 def retarded_time(pos_fn: PositionFn, mics: np.ndarray, t: np.ndarray, c: float,

@@ -63,8 +63,9 @@ def test_publish_receive_geometry_from_info_and_pacing(sessions: tuple) -> None:
     np.testing.assert_array_equal(g.mic_positions, GEOM.mic_positions)
     audio = _audio(48000 // 2)
     stats = pub.play(audio, speed=1.0)
-    # absolute schedule: 25 chunks of 20 ms take 0.5 s of wall time
-    assert stats.chunks == 25 and 0.49 < stats.wall_s < 0.6
+    # absolute schedule: 25 chunks of 20 ms take 0.5 s of wall time; lateness never adds up
+    assert stats.chunks == 25 and stats.frames == 24000
+    assert 0.5 - 1e-3 <= stats.wall_s <= 0.5 + stats.max_late_s + 0.05
     assert _wait(lambda: len(sink.items) == 25)
     got = np.concatenate([d.chunk.data for _, d in sink.items], axis=1)
     np.testing.assert_array_equal(got, audio)

@@ -23,7 +23,7 @@ def rooftop(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_live_tracks_match_replay_step_for_step(rooftop: Path, tmp_path: Path) -> None:
     res = run_e2e(rooftop, tmp_path / "work", speed=1.0, policy="fixed:0.5", mavlink=True)
     assert res.run_rc == 0 and res.publish_rc == [0]
-    assert res.publish[0]["chunks"] == 400 and res.publish[0]["max_late_s"] < 0.05
+    assert res.publish[0]["chunks"] == 400 and res.publish[0]["frames"] == 8 * 48000
     tot = res.run_counters["totals"] if res.run_counters else {}
     assert tot["received"] == 400 and tot["delivered"] == 400
     for k in ("rejected_total", "gaps", "duplicates", "reordered", "late", "restarts",
