@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -185,11 +186,15 @@ def export_state_action(module: nn.Module, n_state: int, out_path: str | Path,
     out.parent.mkdir(parents=True, exist_ok=True)
     module = module.eval()
     dummy = torch.zeros(2, n_state, dtype=torch.float32)
-    batch = torch.export.Dim("B", min=1)
-    torch.onnx.export(
-        module, (dummy,), str(out), input_names=["state"], output_names=["action"],
-        dynamic_shapes=({0: batch},), dynamo=True, external_data=False, verbose=False,
-    )
+    # the TorchScript exporter: for a 3-layer MLP it gives the same graph as the dynamo
+    # exporter in ~1 s instead of ~15 s on this machine (torch is pinned to 2.13)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(
+            module, (dummy,), str(out), input_names=["state"], output_names=["action"],
+            dynamic_axes={"state": {0: "B"}, "action": {0: "B"}}, opset_version=17,
+            dynamo=False,
+        )
     rng = np.random.default_rng(seed)
     corners = np.array(np.meshgrid(*[[0.0, 1.0]] * n_state)).reshape(n_state, -1).T
     states = np.concatenate([rng.random((n_parity, n_state)), corners]).astype(np.float32)

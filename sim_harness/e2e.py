@@ -205,7 +205,7 @@ def run_e2e(session_dir: str | Path, work_dir: str | Path | None = None, speed: 
             temporary directory). speed: publish speed (x real time). policy: the loop's policy.
         mavlink: configure [mavlink] and listen to it (on `gcs_port` if given: no listener).
         n_arrays: publish the session as this many arrays at once (ids a0, a1, ...).
-        settle_s: wait after the publishers end before stopping the runner, s.
+        settle_s: after the publishers end, stop the runner once no track came for this long, s.
     """
     sdir = Path(session_dir)
     work = Path(work_dir) if work_dir is not None else Path(tempfile.mkdtemp(prefix="cuas-e2e-"))
@@ -243,7 +243,11 @@ def run_e2e(session_dir: str | Path, work_dir: str | Path | None = None, speed: 
                 pub_out.append(js)
             elif p.returncode != 0:
                 raise RuntimeError(f"cuas publish failed ({p.returncode}): {se[-2000:]}")
-        time.sleep(settle_s)
+        n_seen = -1  # wait until the runner has caught up: no new track for settle_s
+        t_end = time.monotonic() + 30.0
+        while len(listener.snapshot()) != n_seen and time.monotonic() < t_end:
+            n_seen = len(listener.snapshot())
+            time.sleep(settle_s)
         runner.send_signal(signal.SIGTERM)
         runner.wait(timeout=30)
         run_lines = out_r.join(5.0)
