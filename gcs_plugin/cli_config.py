@@ -40,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
         "models": {"localizer": cfg.models.localizer, "policy": cfg.models.policy},
         "mavlink": None if cfg.mavlink is None else cfg.mavlink.url,
         "cameras": [c.name for c in cfg.cameras],
+        "sbs": None if cfg.sbs is None or not cfg.sbs.enabled else f"{cfg.sbs.host}:{cfg.sbs.port}",
     }
     print(json.dumps(summary))
     return 0

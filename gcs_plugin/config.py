@@ -10,6 +10,8 @@ Tables:
     [models]      localizer ("classical" | "onnx"), localizer_path, policy (spec),
                   actor_path, step_rate_hz
     [mavlink]     see gcs_plugin.mavlink_config (absent: no MAVLink output)
+    [sbs]         SBS-1 (BaseStation) TCP feed: enabled, host, port, rate_hz
+                  (absent, or enabled = false: no feed)
     [[cameras]]   see gcs_plugin.mavlink_config
 
 Every error is a ValueError whose message names the key (`[arrays][1].fs`) and
@@ -27,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from adapters.arrays import ARRAY_PRESETS
 from adapters.session import SAMPLE_FORMATS, Site
 from adapters.types import ArrayGeometry
 from adapters.zenoh_config import MODES, ZenohSettings
@@ -82,6 +85,23 @@ class ModelsConfig:
 
 
 @dataclass(frozen=True)
+class SbsConfig:
+    """The SBS-1 (BaseStation) TCP feed of `cuas run` (gcs_plugin.sbs.SbsCueSink).
+
+    Attributes:
+        enabled: serve the feed (a [sbs] table without `enabled` means true).
+        host: address to listen on (default loopback only).
+        port: TCP port (default 30003, what QGroundControl's ADSB server setting uses).
+        rate_hz: MSG,3 + MSG,4 lines per confirmed track per second.
+    """
+
+    enabled: bool = True
+    host: str = "127.0.0.1"
+    port: int = 30003
+    rate_hz: float = 2.0
+
+
+@dataclass(frozen=True)
 class SiteConfig:
     """The whole site.toml.
 
@@ -92,6 +112,7 @@ class SiteConfig:
         models: localizer and policy.
         mavlink: MAVLink output, None when [mavlink] is absent.
         cameras: pan-tilt cameras to cue.
+        sbs: the SBS-1 feed, None when [sbs] is absent.
         source: the file it came from ("" if parsed from a dict).
     """
 
@@ -101,6 +122,7 @@ class SiteConfig:
     models: ModelsConfig
     mavlink: MavlinkConfig | None = None
     cameras: tuple[CameraConfig, ...] = ()
+    sbs: SbsConfig | None = None
     source: str = ""
 
     def array(self, array_id: str) -> ArrayConfig:
@@ -184,9 +206,6 @@ def _parse_zenoh(t: dict[str, Any], where: str = "[zenoh]") -> ZenohSettings:
 
 
 def _preset(name: str, where: str) -> np.ndarray:
-    # Presets live in sim_harness.arrays (pure numpy data); imported only when a preset is named.
-    from sim_harness.arrays import ARRAY_PRESETS
-
     if name not in ARRAY_PRESETS:
         raise ValueError(f"{where}.preset = {name!r}: expected one of {sorted(ARRAY_PRESETS)}")
     return np.array(ARRAY_PRESETS[name], dtype=np.float64)
@@ -257,6 +276,20 @@ def _parse_models(t: dict[str, Any], where: str = "[models]") -> ModelsConfig:
                         step_rate_hz=_float(t, "step_rate_hz", where, 0.1, 100.0, 10.0))
 
 
+def _parse_sbs(t: dict[str, Any], where: str = "[sbs]") -> SbsConfig:
+    _unknown(t, {"enabled", "host", "port", "rate_hz"}, where)
+    host = _get(t, "host", where, (str,), "an IPv4 address or host name like \"127.0.0.1\"",
+                "127.0.0.1")
+    if not host.strip():
+        raise ValueError(f"{where}.host = {host!r}: expected an address like \"127.0.0.1\"")
+    port = _get(t, "port", where, (int,), "a TCP port (integer, 0..65535)", 30003)
+    if not 0 <= port <= 65535:
+        raise ValueError(f"{where}.port = {port!r}: expected a TCP port (0..65535)")
+    return SbsConfig(enabled=_get(t, "enabled", where, (bool,), "true or false", True),
+                     host=host, port=int(port),
+                     rate_hz=_float(t, "rate_hz", where, 0.01, 100.0, 2.0))
+
+
 def parse_config(doc: dict[str, Any], source: str = "") -> SiteConfig:
     """Validate a parsed site.toml document.
 
@@ -264,7 +297,8 @@ def parse_config(doc: dict[str, Any], source: str = "") -> SiteConfig:
         ValueError: naming the key and the expected value (prefixed by `source`).
     """
     try:
-        _unknown(doc, {"site", "zenoh", "arrays", "models", "mavlink", "cameras"}, "site.toml")
+        _unknown(doc, {"site", "zenoh", "arrays", "models", "mavlink", "cameras", "sbs"},
+                 "site.toml")
         site = _parse_site(_table(doc, "site", True))
         zenoh = _parse_zenoh(_table(doc, "zenoh", False))
         raw_arrays = doc.get("arrays")
@@ -278,10 +312,11 @@ def parse_config(doc: dict[str, Any], source: str = "") -> SiteConfig:
         models = _parse_models(_table(doc, "models", False))
         mav = parse_mavlink_config(doc["mavlink"]) if "mavlink" in doc else None
         cams = parse_cameras(doc["cameras"]) if "cameras" in doc else ()
+        sbs = _parse_sbs(_table(doc, "sbs", True)) if "sbs" in doc else None
     except ValueError as exc:
         raise ValueError(f"{source}: {exc}" if source else str(exc)) from None
     return SiteConfig(site=site, zenoh=zenoh, arrays=arrays, models=models, mavlink=mav,
-                      cameras=cams, source=source)
+                      cameras=cams, sbs=sbs, source=source)
 
 
 def load_config(path: str | Path) -> SiteConfig:
@@ -342,6 +377,15 @@ step_rate_hz = 10.0
 url = "udpout:127.0.0.1:14550"
 source_system = 200
 source_component = 191
+
+# SBS-1 (BaseStation) feed: QGroundControl shows the targets with no vehicle connected
+# (Application Settings -> ADSB Server: host 127.0.0.1, port 30003). MSG,1/3/4 lines per
+# confirmed track, altitude in feet AMSL. Listens on 127.0.0.1 only unless host says otherwise.
+[sbs]
+enabled = false           # true: serve the feed while `cuas run` runs
+host = "127.0.0.1"
+port = 30003
+rate_hz = 2.0             # MSG,3 + MSG,4 per confirmed track per second
 
 # Pan-tilt cameras to cue (optional, repeatable).
 # [[cameras]]

@@ -42,8 +42,11 @@ from gcs_plugin.aacs import AcousticStateExtractor
 from gcs_plugin.config import ArrayConfig, ModelsConfig, SiteConfig, load_config
 from gcs_plugin.cue_sink import CueSink, LoggingCueSink, MultiCueSink
 from gcs_plugin.localizer import make_localizer
+from gcs_plugin.mavlink_config import MavlinkConfig
+from gcs_plugin.mavlink_link import Transport
 from gcs_plugin.pipeline import Pipeline, StepResult
 from gcs_plugin.policy import make_policy
+from gcs_plugin.target_ids import TargetIdentities
 from gcs_plugin.track_publisher import TrackPublisher
 from gcs_plugin.tracker import Tracker
 from gcs_plugin.types import AudioChunk, Track, TrackStatus
@@ -203,15 +206,49 @@ class ArrayRunner:
                 self.on_step(aid, s, msg)
 
 
-def make_sinks(cfg: SiteConfig, tlog: Path | None = None) -> CueSink:
-    """LoggingCueSink, plus MavlinkCueSink when [mavlink] is configured; one locked sink."""
-    sinks: list[CueSink] = [LoggingCueSink()]
-    if cfg.mavlink is not None:
-        from gcs_plugin.mavlink_out import MavlinkCueSink
+def build_sinks(cfg: SiteConfig, tlog: Path | None = None,
+                mavlink_transport: Transport | None = None) -> list[CueSink]:
+    """The cue sinks of a site: LoggingCueSink, plus MavlinkCueSink when [mavlink] is
+    configured and SbsCueSink when [sbs] is enabled (both share one ICAO/callsign allocation).
 
-        sinks.append(MavlinkCueSink(cfg.mavlink, {a.array_id: a.site for a in cfg.arrays},
-                                    cameras=cfg.cameras, tlog_path=tlog))
-    return LockedSink(MultiCueSink(sinks))
+    `mavlink_transport`: send the MAVLink cues there instead of to [mavlink].url (the
+    MAVProxy module passes MAVProxy's outputs); the MAVLink sink is then made even without
+    a [mavlink] table (defaults of MavlinkConfig).
+
+    Raises:
+        ValueError: the SBS-1 feed cannot listen on its host:port (named).
+    """
+    sinks: list[CueSink] = [LoggingCueSink()]
+    sites = {a.array_id: a.site for a in cfg.arrays}
+    mav = cfg.mavlink
+    if mav is None and mavlink_transport is not None:
+        mav = MavlinkConfig()
+    identities = None
+    if mav is not None:
+        identities = TargetIdentities(mav.icao_base, mav.icao_count, mav.callsign_prefix)
+    try:
+        if cfg.sbs is not None and cfg.sbs.enabled:
+            from gcs_plugin.sbs import SbsCueSink
+
+            sbs = SbsCueSink(sites, host=cfg.sbs.host, port=cfg.sbs.port,
+                             rate_hz=cfg.sbs.rate_hz, identities=identities)
+            sinks.append(sbs)
+            _log.info("event=sbs_listen host=%s port=%d", cfg.sbs.host, sbs.port)
+        if mav is not None:
+            from gcs_plugin.mavlink_out import MavlinkCueSink
+
+            sinks.append(MavlinkCueSink(mav, sites, cameras=cfg.cameras, tlog_path=tlog,
+                                        transport=mavlink_transport, identities=identities))
+    except Exception:
+        for s in sinks:
+            s.close()
+        raise
+    return sinks
+
+
+def make_sinks(cfg: SiteConfig, tlog: Path | None = None) -> CueSink:
+    """`build_sinks(cfg, tlog)` as one locked sink (shared by the array threads)."""
+    return LockedSink(MultiCueSink(build_sinks(cfg, tlog)))
 
 
 class LiveRunner:

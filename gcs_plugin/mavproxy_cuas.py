@@ -9,37 +9,58 @@ MAVProxy tries `MAVProxy.modules.mavproxy_<NAME>` and then `<NAME>` itself,
 so the dotted name imports this file. Non-interactive:
 
     mavproxy.py --master=udpin:127.0.0.1:14550 --out=udpout:127.0.0.1:14551 --nowait \
-        --non-interactive --cmd="module load gcs_plugin.mavproxy_cuas; cuas play tracks.jsonl"
+        --non-interactive --cmd="module load gcs_plugin.mavproxy_cuas; cuas live site.toml"
 
 Commands (module name `cuas`):
 
+    cuas live CONFIG    run the live plugin (as `cuas run --config CONFIG`) inside MAVProxy
     cuas play FILE      play a track stream (gcs_plugin.track_stream JSON lines) in real time
-    cuas stop           stop playing
-    cuas status         what is playing and how many ADSB_VEHICLE were sent
+    cuas stop           stop the live plugin or the playback
+    cuas status         what runs, how many ADSB_VEHICLE were sent (live: the counters)
+
+`cuas live` reuses gcs_plugin.live: a `LiveRunner` (zenoh session, one
+`ZenohSource` worker thread per array, one `Pipeline` per array) is built and
+started on a background thread, so opening zenoh and warming the pipelines up
+never stalls MAVProxy. The runner's worker threads hand every step's track to a
+`QueuedCueSink`; `idle_task`, on MAVProxy's own thread, drains that queue into
+the real sinks (`gcs_plugin.live.make_sinks`: log, MAVLink to MAVProxy's
+outputs, the SBS-1 feed when [sbs] is enabled) and ticks them. So every
+MAVLink write happens on MAVProxy's thread (its outputs are not thread-safe)
+and idle_task only moves what is queued and returns. `cuas stop`, `module
+unload cuas` and MAVProxy's exit stop the runner, join its threads and close
+the sinks. The [mavlink] table of the config is used for ids, rates, signing
+and the interceptor cue, but its `url` is ignored: the packets go to MAVProxy's
+outputs instead.
 
 The cues (ADSB_VEHICLE, HEARTBEAT; FOLLOW_TARGET etc. when configured) are
 made by the same `MavlinkCueSink` as `cuas run`, with a transport that writes
 each packet to all of MAVProxy's outputs, so every GCS behind MAVProxy sees the
 targets. Messages from the master are fed to the sink (vehicle system id, gimbal
 manager replies). use_vehicle_sysid is on: once the vehicle's heartbeat has been
-seen the targets carry its system id, which QGroundControl needs. Nothing
-blocks: idle_task plays what is due and returns.
+seen the targets carry its system id, which QGroundControl needs.
 """
 
 from __future__ import annotations
 
+import queue
+import threading
 import time
 from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 from MAVProxy.modules.lib import mp_module
 
+from gcs_plugin.config import SiteConfig, load_config
+from gcs_plugin.cue_sink import CueSink, MultiCueSink
 from gcs_plugin.mavlink_config import MavlinkConfig
 from gcs_plugin.mavlink_link import Transport
 from gcs_plugin.mavlink_out import MavlinkCueSink
 from gcs_plugin.track_stream import TrackStream, read_track_stream
+from gcs_plugin.types import Track
 
-__all__ = ["CuasModule", "MavproxyOutputs", "init"]
+__all__ = ["CuasModule", "LivePlugin", "MavproxyOutputs", "QueuedCueSink", "init"]
 
 
 class MavproxyOutputs(Transport):
@@ -66,6 +87,108 @@ class MavproxyOutputs(Transport):
         return data
 
 
+class QueuedCueSink(CueSink):
+    """A CueSink that only queues: the runner's threads put, MAVProxy's thread drains.
+
+    Args:
+        maxsize: queued updates kept at most; beyond that an update is dropped and counted.
+    """
+
+    def __init__(self, maxsize: int = 10_000) -> None:
+        self._q: queue.Queue[tuple[str, Track, float]] = queue.Queue(maxsize)
+        self.dropped = 0
+
+    def on_track(self, array_id: str, track: Track, now_s: float) -> None:
+        try:
+            self._q.put_nowait((array_id, track, now_s))
+        except queue.Full:
+            self.dropped += 1
+
+    def drain(self, into: CueSink, max_items: int = 500) -> int:
+        """Hand at most `max_items` queued updates to `into`; returns how many. Never blocks."""
+        n = 0
+        while n < max_items:
+            try:
+                array_id, track, now_s = self._q.get_nowait()
+            except queue.Empty:
+                break
+            into.on_track(array_id, track, now_s)
+            n += 1
+        return n
+
+
+class LivePlugin:
+    """`cuas live CONFIG`: a gcs_plugin.live.LiveRunner on a background thread.
+
+    Args:
+        config: the site (its [mavlink].url is not used: cues go to `transport`).
+        transport: MAVProxy's outputs.
+        say: where status lines go (MAVProxy's console).
+    """
+
+    def __init__(self, config: SiteConfig, transport: Transport,
+                 say: Callable[[str], None] = print) -> None:
+        from gcs_plugin.live import build_sinks
+
+        mav = replace(config.mavlink or MavlinkConfig(), use_vehicle_sysid=True)
+        self.config = replace(config, mavlink=mav)
+        self._say = say
+        self.queue = QueuedCueSink()
+        sinks = build_sinks(self.config, mavlink_transport=transport)
+        self.sink = MultiCueSink(sinks)  # used on MAVProxy's thread only: no lock
+        self.mavlink = next(s for s in sinks if isinstance(s, MavlinkCueSink))
+        self._stop = threading.Event()
+        self.ready = threading.Event()
+        self.error: str | None = None
+        self.final: dict[str, Any] | None = None
+        self._runner: Any = None
+        self._thread = threading.Thread(target=self._run, name="cuas-live", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        from gcs_plugin.live import LiveRunner
+
+        try:
+            runner = LiveRunner(self.config, sink=self.queue)
+        except Exception as exc:  # noqa: BLE001 - reported on the console, MAVProxy goes on
+            self.error = f"{type(exc).__name__}: {exc}"
+            self._say(f"cuas: live plugin failed to start: {self.error}")
+            return
+        self._runner = runner
+        try:
+            runner.start()
+            self.ready.set()
+            self._say(f"cuas: live on site {self.config.site.name}, arrays "
+                      f"{', '.join(runner.runners)}, listen {list(runner.zenoh_settings.listen)}")
+            self._stop.wait()
+        finally:
+            self.final = runner.close()
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
+    def counters(self) -> dict[str, Any] | None:
+        """The runner's counters (final ones once stopped; None before it started)."""
+        if self.final is not None:
+            return self.final
+        return self._runner.counters() if self.ready.is_set() else None
+
+    def pump(self, now_s: float) -> int:
+        """On MAVProxy's thread: queued tracks -> sinks, then tick them. Never blocks."""
+        n = self.queue.drain(self.sink)
+        self.sink.tick(now_s)
+        return n
+
+    def stop(self, timeout_s: float = 15.0) -> dict[str, Any] | None:
+        """Stop the runner (joins its threads), flush what it queued, close the sinks."""
+        self._stop.set()
+        self._thread.join(timeout_s)
+        self.queue.drain(self.sink, max_items=1_000_000)
+        self.sink.close()
+        return self.final
+
+
 class CuasModule(mp_module.MPModule):
     """The `cuas` MAVProxy module (see the module docstring)."""
 
@@ -75,29 +198,51 @@ class CuasModule(mp_module.MPModule):
         self._transport = MavproxyOutputs(mpstate)
         self._sink: MavlinkCueSink | None = None
         self._stream: TrackStream | None = None
+        self._live: LivePlugin | None = None
         self._next = 0
         self._start_wall = 0.0
         self._t_first = 0.0
         self.add_command("cuas", self.cmd_cuas, "acoustic C-UAS cueing",
-                         ["play (FILENAME)", "stop", "status"])
+                         ["live (FILENAME)", "play (FILENAME)", "stop", "status"])
 
     def cmd_cuas(self, args: list[str]) -> None:
-        usage = "usage: cuas play FILE | stop | status"
+        usage = "usage: cuas live CONFIG | play FILE | stop | status"
         if not args:
             print(usage)
-        elif args[0] == "play" and len(args) == 2:
+        elif args[0] in ("live", "play") and len(args) == 2:
             try:
-                self._play(args[1])
+                if args[0] == "live":
+                    self._start_live(args[1])
+                else:
+                    self._play(args[1])
             except (OSError, ValueError) as exc:
                 print(f"cuas: {exc}")
         elif args[0] == "stop":
             self._stop()
         elif args[0] == "status":
-            n = len(self._stream.items) if self._stream else 0
-            sent = self._sink.adsb_sent if self._sink else 0
-            print(f"cuas: playing {self._next}/{n} track updates, {sent} ADSB_VEHICLE sent")
+            print(self._status())
         else:
             print(usage)
+
+    def _status(self) -> str:
+        if self._live is not None:
+            c = self._live.counters()
+            sent = self._live.mavlink.adsb_sent
+            if c is None:
+                return "cuas: live plugin starting" if self._live.running else \
+                    f"cuas: live plugin failed: {self._live.error}"
+            t = c["totals"]
+            return (f"cuas: live, {t.get('received', 0)} chunks, {t.get('steps', 0)} steps, "
+                    f"{t.get('confirmed_steps', 0)} confirmed, {sent} ADSB_VEHICLE sent")
+        n = len(self._stream.items) if self._stream else 0
+        sent = self._sink.adsb_sent if self._sink else 0
+        return f"cuas: playing {self._next}/{n} track updates, {sent} ADSB_VEHICLE sent"
+
+    def _start_live(self, path: str) -> None:
+        self._stop()
+        cfg = load_config(Path(path))
+        self._live = LivePlugin(cfg, self._transport)
+        print(f"cuas: starting the live plugin from {path}")
 
     def _play(self, path: str) -> None:
         self._stop()
@@ -111,16 +256,26 @@ class CuasModule(mp_module.MPModule):
         print(f"cuas: playing {len(stream.items)} track updates from {path}")
 
     def _stop(self) -> None:
+        if self._live is not None:
+            live, self._live = self._live, None
+            final = live.stop()
+            if final is not None:
+                t = final["totals"]
+                print(f"cuas: live plugin stopped: {t.get('received', 0)} chunks, "
+                      f"{t.get('steps', 0)} steps, {t.get('confirmed_steps', 0)} confirmed")
         if self._sink is not None:
             self._sink.close()
         self._sink = None
         self._stream = None
 
     def mavlink_packet(self, m: Any) -> None:
-        if self._sink is not None and m.get_type() != "BAD_DATA":
+        if (self._sink is not None or self._live is not None) and m.get_type() != "BAD_DATA":
             self._transport.feed(bytes(m.get_msgbuf()))
 
     def idle_task(self) -> None:
+        if self._live is not None:
+            self._live.pump(self._clock())
+            return
         if self._sink is None or self._stream is None:
             return
         now_s = self._t_first + (self._clock() - self._start_wall)

@@ -5,7 +5,7 @@
   docstring is the help. `--stage both` runs I then II (II starts from I's best).
 - `policy`: stage III PPO (`models.train_policy`, imported lazily).
 - `classical`: source-level calibration of the classical localizer
-  (`gcs_plugin.localizer.calibrate_main`, which calls `calibrate_source_level`;
+  (`sim_harness.calibrate.calibrate_main`, which calls `calibrate_source_level`;
   imported lazily).
 """
 
@@ -77,7 +77,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_policy_arguments(pol)  # its flags start with "--", which REMAINDER would not take
     cla = sub.add_parser("classical", help="calibrate the classical localizer's source level")
     cla.add_argument("rest", nargs=argparse.REMAINDER,
-                     help="arguments for gcs_plugin.localizer.calibrate_main")
+                     help="arguments for sim_harness.calibrate.calibrate_main")
 
 
 def _lazy(module: str, attr: str, what: str) -> Any:
@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
         fn = _lazy("models.train_policy", "run", "policy")
         return int(fn(args) or 0)
     if args.target == "classical":
-        fn = _lazy("gcs_plugin.localizer", "calibrate_main", "classical")
+        fn = _lazy("sim_harness.calibrate", "calibrate_main", "classical")
         return int(fn(list(args.rest)) or 0)
     raise CliError(f"unknown target {args.target!r} (choose from {', '.join(TARGETS)})")
 

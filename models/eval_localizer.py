@@ -115,6 +115,7 @@ def evaluate_artifact(model_path: Path, session_dirs: Sequence[Path],
             raise ValueError(f"session {d} has no truth; cannot evaluate on it")
         tab.sessions.append(Path(d).name)
         onnx = OnnxLocalizer(model_path, s.geometry)
+        cal: ClassicalCalibration | None
         if calibration_path is not None:
             cal = ClassicalCalibration.from_json(calibration_path)
         else:

@@ -115,7 +115,7 @@ def build_card(model: MambaLocalizer, ck: dict[str, Any], onnx_path: Path,
     fcfg = model.cfg.features
     fs = fcfg.fs
     args = ck.get("args", {})
-    stages = []
+    stages: list[dict[str, Any]] = []
     for name, c in (("stage I", stage1), ("stage II" if args.get("stage") == 2 else "stage I",
                                           ck)):
         if c is None:

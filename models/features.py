@@ -163,6 +163,13 @@ class FrontEnd(nn.Module):
     Fixed (non-trainable) buffers only.
     """
 
+    dft_basis: torch.Tensor
+    mel_fb: torch.Tensor
+    pair_i: torch.Tensor
+    pair_j: torch.Tensor
+    gcc_cos: torch.Tensor
+    gcc_sin: torch.Tensor
+
     def __init__(self, cfg: FeatureConfig, n_mics: int) -> None:
         super().__init__()
         if n_mics < 2:

@@ -74,6 +74,11 @@ class LocalizerConfig:
 class MambaLocalizer(nn.Module):
     """Audio window + alpha -> position. See the module docstring for the equations."""
 
+    feat_mean: torch.Tensor
+    feat_std: torch.Tensor
+    pos_mean: torch.Tensor
+    pos_scale: torch.Tensor
+
     def __init__(self, cfg: LocalizerConfig) -> None:
         super().__init__()
         self.cfg = cfg

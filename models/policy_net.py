@@ -230,3 +230,68 @@ def _clean(x: Any) -> Any:
     if isinstance(x, Path):
         return str(x)
     return x
+
+
+def bench(quick: bool) -> list[Any]:
+    """`cuas bench --suite ppo`: per-step cost of the window policy at run time.
+
+    Rows: median latency of one decision (state -> Action) of the shipped actor through
+    gcs_plugin.policy_baselines.OnnxActorPolicy (onnxruntime, 1 thread), baseline the same
+    actor in torch (1 thread); and of the HeuristicPolicy (numpy), same baseline. If
+    models/artifacts/actor.onnx is missing, a freshly initialised actor of the same
+    architecture is timed (the row name says so).
+    """
+    import tempfile
+    import time
+
+    from stable_baselines3.common.utils import ConstantSchedule
+
+    from gcs_plugin.policy_baselines import ACTOR_PATH, HeuristicPolicy, OnnxActorPolicy
+    from gcs_plugin.types import AcousticState
+    from sim_harness.bench import BenchRow
+
+    torch.set_num_threads(1)
+    obs = spaces.Box(0.0, 1.0, (4,), np.float32)
+    act = spaces.Box(0.0, 1.0, (2,), np.float32)
+    torch.manual_seed(0)
+    fresh = SigmoidGaussianActorCriticPolicy(obs, act, ConstantSchedule(3e-4))
+    torch_actor = DeterministicActor(fresh)
+    tmp = None
+    path = ACTOR_PATH
+    label = "shipped actor.onnx"
+    if not path.is_file():
+        tmp = tempfile.TemporaryDirectory()
+        path = export_actor(fresh, Path(tmp.name) / "actor.onnx", n_parity=64).path
+        label = "fresh actor (no shipped actor.onnx)"
+    pol = OnnxActorPolicy(path)
+    heur = HeuristicPolicy()
+    rng = np.random.default_rng(0)
+    states = [AcousticState(*rng.random(4).tolist()) for _ in range(64)]
+    reps = 300 if quick else 3000
+
+    def median_us(fn: Any) -> float:
+        for s in states[:8]:
+            fn(s)
+        ts = []
+        for i in range(reps):
+            s = states[i % len(states)]
+            t0 = time.perf_counter()
+            fn(s)
+            ts.append(time.perf_counter() - t0)
+        return float(np.median(ts) * 1e6)
+
+    def torch_step(s: AcousticState) -> Any:
+        with torch.no_grad():
+            return torch_actor(torch.from_numpy(s.as_vector()[None]))
+
+    t_torch = median_us(torch_step)
+    t_onnx = median_us(pol.act)
+    t_heur = median_us(heur.act)
+    if tmp is not None:
+        tmp.cleanup()
+    return [
+        BenchRow("ppo", f"policy decision, {label}, onnxruntime 1 thread", t_onnx, "us",
+                 "same actor in torch, 1 thread", t_torch, "< 100 us", t_onnx < 100.0),
+        BenchRow("ppo", "policy decision, heuristic (numpy)", t_heur, "us",
+                 "actor in torch, 1 thread", t_torch, "< 100 us", t_heur < 100.0),
+    ]

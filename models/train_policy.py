@@ -80,6 +80,12 @@ class PolicyTrainArgs:
     """reward normalisation by a running return std (VecNormalize)"""
     log_std_init: float = 0.0
     """initial log sigma of the pre-sigmoid Gaussian"""
+    lambda_e: float = 1.0
+    """reward weight of the error E_k, per m (paper)"""
+    lambda_w: float = 0.2
+    """reward weight of the normalised window W~_k (paper)"""
+    lambda_xi: float = 0.1
+    """reward weight of 1 - xi_k (paper)"""
     episode_steps: int = 200
     """steps per episode (20 s at 10 Hz), a contiguous stretch of one flight"""
     state_mask: str = "Q,D,C,X"
@@ -193,7 +199,8 @@ def make_vec_env(cache: Any, args: PolicyTrainArgs, tracker_factory: Any) -> Any
             env = WindowEnv(cache, tracker_factory, episode_steps=args.episode_steps,
                             state_mask=mask, mask_value=args.mask_value,
                             feature_control=args.feature_control,
-                            interpolation=args.interpolation)
+                            interpolation=args.interpolation,
+                            lambdas=(args.lambda_e, args.lambda_w, args.lambda_xi))
             env.reset(seed=args.seed * 1000 + i)
             env.action_space.seed(args.seed * 1000 + i)
             return env
@@ -431,13 +438,14 @@ def evaluate_policy(benchmark: str, policy_spec: str, args: PolicyTrainArgs,
     """`cuas replay` (exact windows, gcs_plugin.pipeline) of a policy over a benchmark.
 
     Returns Table I over all its steps with the drone present (sim_harness.metrics),
-    the mean reward r_k of the paper, and the mean / std of W and alpha over the steps.
+    the mean reward r_k of the paper, the mean / std of the W used (W, shrunk at the
+    stream edges) and of the W the policy chose (W_policy), and the mean alpha.
     """
     from models.env import LAMBDA_E, LAMBDA_W, LAMBDA_XI
     from sim_harness.metrics import compute_metrics
     from sim_harness.replay import replay_session
 
-    est, truth, W, L_i, valid, xi, al = [], [], [], [], [], [], []
+    est, truth, W, L_i, valid, xi, al, Wp = [], [], [], [], [], [], [], []
     for d in benchmark_sessions(benchmark, args.data_dir, args.quick):
         res = replay_session(d, policy_spec=policy_spec, alpha=alpha, localizer_name=args.localizer,
                              model_path=args.model_path if args.localizer == "onnx" else None,
@@ -452,6 +460,7 @@ def evaluate_policy(benchmark: str, policy_spec: str, args: PolicyTrainArgs,
         L_i.append([st.estimate.L_i for st in res.steps])
         xi.append([st.track.xi for st in res.steps])
         al.append([st.estimate.alpha for st in res.steps])
+        Wp.append([st.action.W for st in res.steps])
     e, t = np.concatenate(est), np.concatenate(truth)
     w, li, v = np.concatenate(W), np.concatenate(L_i), np.concatenate(valid)
     x = np.nan_to_num(np.concatenate(xi), nan=0.0)
@@ -461,7 +470,10 @@ def evaluate_policy(benchmark: str, policy_spec: str, args: PolicyTrainArgs,
     reward = -LAMBDA_E * err - LAMBDA_W * (w[ok] - 0.1) / 1.9 - LAMBDA_XI * (1 - x[ok])
     return {"policy": policy_spec, "benchmark": benchmark, "metrics": m.as_dict(),
             "reward": float(reward.mean()), "W_mean": float(w[v].mean()),
-            "W_std": float(w[v].std()), "alpha_mean": float(np.concatenate(al)[v].mean())}
+            "W_std": float(w[v].std()), "alpha_mean": float(np.concatenate(al)[v].mean()),
+            "W_policy_mean": float(np.concatenate(Wp)[v].mean()),
+            "W_policy_std": float(np.concatenate(Wp)[v].std()),
+            "steps_total": int(v.size), "steps_present": int(v.sum())}
 
 
 def oracle_from_cache(cache: Any) -> dict[str, Any]:
@@ -545,7 +557,8 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
         res = evaluate_policy(bench, spec, args, out_root / "final", alpha, progress)
         m = res["metrics"]
         print(f"[finalize] {bench} {spec}: E {m['E']:.3f} m, Lt {m['Lt']:.3f} s, "
-              f"W {res['W_mean']:.3f} +- {res['W_std']:.3f} s", file=sys.stderr)
+              f"W chosen {res['W_policy_mean']:.3f} +- {res['W_policy_std']:.3f} s, "
+              f"alpha {res['alpha_mean']:.2f}", file=sys.stderr)
         return res
 
     actor = str(artifacts / "actor.onnx")
@@ -562,7 +575,7 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
     }
     write_card(artifacts / "actor.json", card)
     test: dict[str, Any] = {"adaptive": ev("rooftop-test", f"adaptive:{actor}")}
-    w_fix = round(test["adaptive"]["W_mean"], 2)
+    w_fix = round(test["adaptive"]["W_policy_mean"], 2)
     w_fix = min(max(w_fix, 0.1), 2.0)
     test[f"fixed:{w_fix:g}"] = ev("rooftop-test", f"fixed:{w_fix:g}", alpha=1.0)
     for name, fname in (("grid", "grid.json"), ("heuristic", ""),
@@ -584,11 +597,13 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
         "E_lower_than": {k: bool(a_m["E"] < e) for k, e in others.items()},
         "Lt_adaptive_s": a_m["Lt"], "Lt_below_0.25s": bool(a_m["Lt"] < 0.25),
         "gap_to_oracle_E_m": a_m["E"] - test["oracle"]["E"],
-        "W_std_rooftop_test_s": test["adaptive"]["W_std"],
-        "W_std_above_0.05s": bool(test["adaptive"]["W_std"] > 0.05),
-        "W_mean_rooftop_test_s": test["adaptive"]["W_mean"],
-        "W_mean_carpark_test_s": carpark["W_mean"],
-        "carpark_W_longer": bool(carpark["W_mean"] > test["adaptive"]["W_mean"]),
+        "W_std_rooftop_test_s": test["adaptive"]["W_policy_std"],
+        "W_std_above_0.05s": bool(test["adaptive"]["W_policy_std"] > 0.05),
+        "W_mean_rooftop_test_s": test["adaptive"]["W_policy_mean"],
+        "W_mean_carpark_test_s": carpark["W_policy_mean"],
+        "carpark_W_longer": bool(carpark["W_policy_mean"] > test["adaptive"]["W_policy_mean"]),
+        "W_note": "W chosen by the policy (StepResult.action.W) over the steps with the drone "
+                  "present; the W used can be shorter at the stream edges",
     }
     n = len(runs)
     card.update({
@@ -643,6 +658,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="cues the agent sees, subset of Q,D,C,X (default %(default)s)")
     parser.add_argument("--no-feature-control", action="store_true",
                         help="fix alpha = 1 (ablation)")
+    parser.add_argument("--lambda-w", type=float, default=d.lambda_w,
+                        help="reward weight of the window length (default %(default)s, paper)")
     parser.add_argument("--n-envs", type=int, default=d.n_envs,
                         help="lock-step environments (default %(default)s)")
     parser.add_argument("--localizer", choices=["onnx", "classical"], default=d.localizer,
@@ -662,6 +679,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="", help="run directory (default runs/policy/seed<N>)")
     parser.add_argument("--data-dir", default=d.data_dir, help="benchmark session cache")
     parser.add_argument("--quick", action="store_true", help="quick benchmark sessions (CI)")
+    parser.add_argument("--benchmark", default=d.benchmark,
+                        help="benchmark of the cache / training (default %(default)s)")
     parser.add_argument("--finalize", nargs="+", metavar="RUN_DIR", default=None,
                         help="pick the run best on rooftop-val, export actor.onnx, write the card")
     parser.add_argument("--artifacts", default=str(REPO / "models" / "artifacts"),
@@ -677,7 +696,8 @@ def args_from_namespace(ns: argparse.Namespace) -> PolicyTrainArgs:
         seed=ns.seed, timesteps=ns.timesteps, state_mask=ns.state_mask,
         feature_control=not ns.no_feature_control, n_envs=ns.n_envs, localizer=ns.localizer,
         model_path=ns.model, cache=ns.cache, out_dir=ns.out, data_dir=ns.data_dir,
-        quick=ns.quick, localizer_checkpoint=ns.localizer_checkpoint, grid_alpha=ns.grid_alpha)
+        quick=ns.quick, localizer_checkpoint=ns.localizer_checkpoint, grid_alpha=ns.grid_alpha,
+        benchmark=ns.benchmark, lambda_w=ns.lambda_w)
     a.per_env_steps()
     a.alphas()
     return a

@@ -52,10 +52,12 @@ class BenchRow:
 
 # suite name -> "module:function"; each function takes `quick: bool` and returns list[BenchRow]
 SUITES: dict[str, str] = {
-    "core": "gcs_plugin.bench_core:bench",
-    "mavlink": "gcs_plugin.mavlink_bench:bench",
-    "live": "gcs_plugin.bench_live:bench",
+    "core": "sim_harness.bench_core:bench",
+    "mavlink": "sim_harness.bench_mavlink:bench",
+    "live": "sim_harness.bench_live:bench",
     "sim": "sim_harness.bench_sim:bench",
+    "ppo": "models.policy_net:bench",
+    "models": "models.bench_models:bench",
 }
 
 

@@ -1,19 +1,20 @@
 """End-to-end harness: `cuas publish` and `cuas run` as separate processes on loopback zenoh.
 
     python -m sim_harness.e2e SESSION [--speed 1] [--policy fixed:0.5] [--mavlink]
-        [--compare] [--work DIR] [--gcs-port 14550]
+        [--sbs] [--compare] [--work DIR] [--gcs-port 14550]
 
 What it does:
 
 1. writes a loopback-only site.toml into the work directory (one free tcp
    port on 127.0.0.1 where `cuas run` listens; multicast scouting off; the
    session's array geometry, fs and full_scale_pa; with `--mavlink` a
-   [mavlink] table sending to a UDP port on 127.0.0.1);
+   [mavlink] table sending to a UDP port on 127.0.0.1; with `--sbs` an [sbs]
+   table whose TCP port, 0 = any free one, the runner logs as `event=sbs_listen`);
 2. starts `python -m gcs_plugin.cli run --config site.toml` and waits for its
    `event=ready` log line;
 3. opens its own zenoh session (connecting to the runner) with a track
-   listener on `cuas/<site>/tracks/**`, and (with `--mavlink`) a pymavlink UDP
-   listener;
+   listener on `cuas/<site>/tracks/**`, (with `--mavlink`) a pymavlink UDP
+   listener, and (with `--sbs`) a TCP client of the runner's SBS-1 feed;
 4. starts `python -m gcs_plugin.cli publish SESSION --config site.toml` and
    waits for it to finish (real time at `--speed 1`);
 5. stops the runner with SIGTERM and reads its one JSON line of counters.
@@ -62,8 +63,10 @@ def free_udp_port() -> int:
 
 
 def write_site_toml(session_dir: Path, out: Path, endpoint: str, policy: str = "fixed:0.5",
-                    mavlink_port: int | None = None, n_arrays: int = 1) -> Path:
-    """A loopback-only site.toml for `session_dir`'s array (ids `<id>`, or `a0..` if several)."""
+                    mavlink_port: int | None = None, n_arrays: int = 1,
+                    sbs_port: int | None = None) -> Path:
+    """A loopback-only site.toml for `session_dir`'s array (ids `<id>`, or `a0..` if several);
+    [mavlink] to udpout 127.0.0.1:`mavlink_port`, [sbs] on 127.0.0.1:`sbs_port` when given."""
     s = read_session(session_dir, load_audio=False)
     g = s.geometry
     ids = [g.array_id] if n_arrays == 1 else [f"a{i}" for i in range(n_arrays)]
@@ -79,6 +82,8 @@ def write_site_toml(session_dir: Path, out: Path, endpoint: str, policy: str = "
     }
     if mavlink_port is not None:
         doc["mavlink"] = {"url": f"udpout:127.0.0.1:{mavlink_port}", "simulated": True}
+    if sbs_port is not None:
+        doc["sbs"] = {"enabled": True, "host": "127.0.0.1", "port": sbs_port, "rate_hz": 2.0}
     out.write_text(tomli_w.dumps(doc))
     return out
 
@@ -148,6 +153,41 @@ class MavlinkListener:
         self.conn.close()
 
 
+class SbsClient:
+    """A TCP client of an SBS-1 feed on 127.0.0.1 (what QGroundControl's ADSB server setting
+    does); keeps every line, parsed."""
+
+    def __init__(self, port: int, timeout_s: float = 5.0) -> None:
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=timeout_s)
+        self.sock.settimeout(0.2)
+        self.lines: list[dict[str, str]] = []
+        self._stop = threading.Event()
+        self._th = threading.Thread(target=self._run, daemon=True)
+        self._th.start()
+
+    def _run(self) -> None:
+        from gcs_plugin.sbs import parse_sbs_line
+
+        buf = b""
+        while not self._stop.is_set():
+            try:
+                data = self.sock.recv(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            if not data:
+                return
+            buf += data
+            *done, buf = buf.split(b"\r\n")
+            self.lines += [parse_sbs_line(ln.decode("ascii")) for ln in done if ln]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._th.join(2.0)
+        self.sock.close()
+
+
 @dataclass
 class E2EResult:
     """What came out of one end-to-end run.
@@ -158,6 +198,7 @@ class E2EResult:
         publish: the publisher's final JSON line(s).
         mavlink_types: MAVLink message type -> count seen by the listener.
         adsb: the ADSB_VEHICLE messages seen (dicts).
+        sbs: the SBS-1 lines the feed's client read (parsed dicts), with `sbs`.
         run_rc, publish_rc: exit codes. run_log: the runner's stderr lines.
         site_toml: the configuration used.
     """
@@ -167,6 +208,7 @@ class E2EResult:
     publish: list[dict[str, Any]]
     mavlink_types: dict[str, int] = field(default_factory=dict)
     adsb: list[dict[str, Any]] = field(default_factory=list)
+    sbs: list[dict[str, str]] = field(default_factory=list)
     run_rc: int | None = None
     publish_rc: list[int] = field(default_factory=list)
     run_log: list[str] = field(default_factory=list)
@@ -197,7 +239,8 @@ def _last_json(lines: list[str]) -> dict[str, Any] | None:
 
 def run_e2e(session_dir: str | Path, work_dir: str | Path | None = None, speed: float = 1.0,
             policy: str = "fixed:0.5", mavlink: bool = False, gcs_port: int | None = None,
-            n_arrays: int = 1, settle_s: float = 1.0, timeout_s: float = 300.0) -> E2EResult:
+            n_arrays: int = 1, settle_s: float = 1.0, timeout_s: float = 300.0,
+            sbs: bool = False) -> E2EResult:
     """Run publish -> run over loopback zenoh as separate processes; see the module docstring.
 
     Args:
@@ -205,6 +248,7 @@ def run_e2e(session_dir: str | Path, work_dir: str | Path | None = None, speed: 
             temporary directory). speed: publish speed (x real time). policy: the loop's policy.
         mavlink: configure [mavlink] and listen to it (on `gcs_port` if given: no listener).
         n_arrays: publish the session as this many arrays at once (ids a0, a1, ...).
+        sbs: configure [sbs] (a free port on 127.0.0.1) and read the feed with a TCP client.
         settle_s: after the publishers end, stop the runner once no track came for this long, s.
     """
     sdir = Path(session_dir)
@@ -214,7 +258,8 @@ def run_e2e(session_dir: str | Path, work_dir: str | Path | None = None, speed: 
     mav_port = None
     if mavlink:
         mav_port = gcs_port if gcs_port is not None else free_udp_port()
-    cfg = write_site_toml(sdir, work / "site.toml", endpoint, policy, mav_port, n_arrays)
+    cfg = write_site_toml(sdir, work / "site.toml", endpoint, policy, mav_port, n_arrays,
+                          sbs_port=0 if sbs else None)
     mav = MavlinkListener(mav_port) if (mavlink and gcs_port is None and mav_port) else None
     runner = subprocess.Popen(_cli("run", "--config", str(cfg)), cwd=REPO, env=_env(),
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -222,9 +267,13 @@ def run_e2e(session_dir: str | Path, work_dir: str | Path | None = None, speed: 
     pubs: list[subprocess.Popen[str]] = []
     zs = None
     listener = None
+    sbs_client = None
     try:
         if not err_r.wait_for("event=ready", 60.0):
             raise RuntimeError("cuas run did not become ready:\n" + "\n".join(err_r.lines[-20:]))
+        if sbs:
+            line = next(ln for ln in err_r.lines if "event=sbs_listen" in ln)
+            sbs_client = SbsClient(int(line.rsplit("port=", 1)[1].split()[0]))
         zs = open_session(ZenohSettings(connect=(endpoint,)))
         listener = TrackListener(zs, SITE)
         time.sleep(0.3)
@@ -267,6 +316,10 @@ def run_e2e(session_dir: str | Path, work_dir: str | Path | None = None, speed: 
             zs.close()
         if mav is not None:
             mav.close()
+        if sbs_client is not None:
+            sbs_client.close()
+    if sbs_client is not None:
+        res.sbs = list(sbs_client.lines)
     if mav is not None:
         res.mavlink_types = dict(mav.types)
         res.adsb = list(mav.adsb)
@@ -314,6 +367,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mavlink", action="store_true", help="configure and listen to MAVLink out")
     ap.add_argument("--gcs-port", type=int, default=None,
                     help="send MAVLink to this UDP port on 127.0.0.1 (e.g. 14550 for a GCS)")
+    ap.add_argument("--sbs", action="store_true", help="serve the SBS-1 feed and read it")
     ap.add_argument("--arrays", type=int, default=1, help="publish as this many arrays at once")
     ap.add_argument("--compare", action="store_true", help="compare with replay_session")
     ap.add_argument("--work", type=Path, default=None, help="work directory (site.toml)")
@@ -323,9 +377,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     res = run_e2e(args.session, args.work, speed=args.speed, policy=args.policy,
                   mavlink=args.mavlink or args.gcs_port is not None, gcs_port=args.gcs_port,
-                  n_arrays=args.arrays)
+                  n_arrays=args.arrays, sbs=args.sbs)
     summary: dict[str, Any] = {"tracks": len(res.tracks), "run_rc": res.run_rc,
                                "publish_rc": res.publish_rc, "mavlink": res.mavlink_types,
+                               "sbs_lines": len(res.sbs),
                                "totals": (res.run_counters or {}).get("totals")}
     if args.compare:
         from sim_harness.replay import replay_session

@@ -16,7 +16,7 @@ import tomli_w
 from adapters.types import ArrayGeometry
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from adapters.zenoh_publisher import MicNodePublisher
-from gcs_plugin.bench_live import POS, synthetic_audio
+from sim_harness.bench_live import POS, synthetic_audio
 from gcs_plugin.track_publisher import TrackListener
 
 REPO = Path(__file__).resolve().parents[2]

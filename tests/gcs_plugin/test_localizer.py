@@ -128,7 +128,7 @@ def test_curvature_fit_corrects_a_wrong_level_range_near_the_array() -> None:
 
 def test_calibrate_main_writes_json(tmp_path, capsys) -> None:
     from adapters.session import write_session
-    from gcs_plugin.localizer import calibrate_main
+    from sim_harness.calibrate import calibrate_main
 
     sdir = write_session(make_session(np.array([8.0, 4.0, 5.0]), 2.0, np.random.default_rng(6)),
                          tmp_path / "s")

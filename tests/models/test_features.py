@@ -78,8 +78,9 @@ def test_stft_power_matches_numpy_rfft() -> None:
 
 def test_gcc_peak_at_the_physical_lag() -> None:
     pos = np.array([[0.0, 0, 0], [0.3, 0, 0], [0, 0.3, 0]])
-    K = gcc_half_lags_for(pos, 48000)
-    assert K == math.ceil(0.3 * math.sqrt(2) * 48000 / 343.0)
+    half_lags = gcc_half_lags_for(pos, 48000)
+    assert half_lags == math.ceil(0.3 * math.sqrt(2) * 48000 / 343.0)
+    K = half_lags
     cfg = FeatureConfig(feature_set="mel+gcc", gcc_half_lags=K, n_mels=16)
     front = FrontEnd(cfg, 3)
     rng = np.random.default_rng(2)

@@ -49,9 +49,9 @@ def test_tiny_training_lowers_the_error_and_is_deterministic(tmp_path: Path) -> 
     mean_pos = np.concatenate([s.truth_pos for s in tr]).mean(0)
     const_E = float(np.linalg.norm(bt.target.numpy() - mean_pos, axis=-1).mean())
     model, ck = load_checkpoint(r1.best_checkpoint)
-    E, n = evaluate_windows(model, sampler, 0.5, 1.0, stride=10)
+    err, n = evaluate_windows(model, sampler, 0.5, 1.0, stride=10)
     assert n == len(rows)
-    assert E < 0.6 * const_E, (E, const_E)
+    assert err < 0.6 * const_E, (err, const_E)
     assert r1.history[-1]["val_E"] <= r1.history[0]["val_E"] * 1.05
     r2 = train(_args(tmp_path / "b"), tr, va, POS)
     assert [h["val_E"] for h in r1.history] == [h["val_E"] for h in r2.history]

@@ -38,6 +38,7 @@ import tomli_w
 from adapters.types import ArrayGeometry, AudioChunk
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from adapters.zenoh_publisher import MicNodePublisher
+from sim_harness.bench import BenchRow
 
 REPO = Path(__file__).resolve().parent.parent
 FS = 48000
@@ -168,14 +169,12 @@ def measure_live(n_arrays: int, seconds: float, audio: np.ndarray,
             "max_late_s": max(s.max_late_s for s in stats if s is not None)}
 
 
-def bench(quick: bool) -> list[Any]:
+def bench(quick: bool) -> list[BenchRow]:
     """BenchRows for 1, 4, 16 arrays (60 s each; 10 s when quick)."""
-    from sim_harness.bench import BenchRow
-
     seconds = 10.0 if quick else 60.0
     audio = synthetic_audio(10.0)
     base_ms = compute_baseline_ms(audio)
-    rows: list[Any] = []
+    rows: list[BenchRow] = []
     cpu1 = float("nan")
     for n, w in ((1, 1), (4, 1), (16, 1), (16, 2)):
         print(f"[bench live] {n} array(s), {w} process(es), {seconds:g} s ...", file=sys.stderr,
