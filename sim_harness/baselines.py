@@ -39,6 +39,8 @@ def config_truth(cfg: SimConfig) -> Truth:
         raise ValueError(f"config with trajectory {cfg.trajectory!r} has no drone, no truth")
     if cfg.range_scale != 1.0:
         traj = traj.scaled(cfg.range_scale)
+    if cfg.rotate_deg != 0.0:
+        traj = traj.rotated(cfg.rotate_deg)
     if cfg.duration_s is not None:
         dur = float(cfg.duration_s)
     else:

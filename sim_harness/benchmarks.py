@@ -54,6 +54,28 @@ def _rooftop_train() -> list[SimConfig]:
                       seed=s) for f, d in TRAIN_FLIGHTS for s in (0, 1)]
 
 
+AUG_ROTATIONS_DEG = (72.0, 144.0, 216.0, 288.0)
+AUG_SYNTHETIC = (("mavic2", "orbit", 20), ("mavic3", "pass", 21), ("phantom4", "approach", 22),
+                 ("mavic2", "pass", 23), ("mavic3", "orbit", 24), ("phantom4", "hover", 25))
+
+
+def _rooftop_train_aug() -> list[SimConfig]:
+    """rooftop-train plus augmented copies of the same training flights (training only).
+
+    Each training flight's training span is flown again rotated about the array's z axis by
+    72, 144, 216 and 288 deg (the same pilot's motion heard from other directions), plus six
+    60 s synthetic flights by the training drones. Nothing here touches the validation span
+    or the test flights, so `rooftop-val` and `rooftop-test` stay honest.
+    """
+    out = _rooftop_train()
+    out += [SimConfig(drone=d, trajectory=f"mmaud:{f}", start_s=0.0, duration_s=val_start_s(f),
+                      seed=10 + i * 3 + j, rotate_deg=rot)
+            for i, (f, d) in enumerate(TRAIN_FLIGHTS) for j, rot in enumerate(AUG_ROTATIONS_DEG)]
+    out += [SimConfig(drone=d, trajectory=f"synthetic:{k}", duration_s=60.0, seed=s)
+            for d, k, s in AUG_SYNTHETIC]
+    return out
+
+
 def _rooftop_val() -> list[SimConfig]:
     return [SimConfig(drone=d, trajectory=f"mmaud:{f}", start_s=val_start_s(f), duration_s=None,
                       seed=s) for f, d in TRAIN_FLIGHTS for s in (100, 101)]
@@ -76,6 +98,7 @@ def _carpark_test() -> list[SimConfig]:
 
 BENCHMARKS = {
     "rooftop-train": _rooftop_train,
+    "rooftop-train-aug": _rooftop_train_aug,
     "rooftop-val": _rooftop_val,
     "rooftop-test": _rooftop_test,
     "carpark-test": _carpark_test,
@@ -107,6 +130,8 @@ def session_name(cfg: SimConfig) -> str:
     fields: dict[str, Any] = {k: getattr(cfg, k) for k in cfg.__dataclass_fields__}
     for key in ("scene_overrides", "drone_overrides"):
         fields[key] = dict(fields[key])
+    if fields.get("rotate_deg") == 0.0:
+        del fields["rotate_deg"]  # keeps the names of sessions made before the field existed
     desc = json.dumps(fields, sort_keys=True, default=str) + SIM_VERSION
     digest = hashlib.sha256(desc.encode()).hexdigest()[:10]
     traj = cfg.trajectory.replace(":", "-").replace("/", "_")[-40:]

@@ -78,6 +78,8 @@ class SimConfig:
         fs: sample rate, Hz.
         sample_format: how audio.wav stores samples (`int16`, `float32`, `int32`).
         range_scale: scale the trajectory's positions about the array origin.
+        rotate_deg: rotate the trajectory counter-clockwise about the array's z axis, deg
+            (after scaling); used for training augmentation.
         absent: (start, end) session-time intervals in which the drone is silent
             (present = 0 in truth.csv on the closed interval), s.
         scene_overrides: Scene fields to replace (e.g. {"reflection_coeff": 0.9}).
@@ -95,6 +97,7 @@ class SimConfig:
     fs: int = 48000
     sample_format: str = "int16"
     range_scale: float = 1.0
+    rotate_deg: float = 0.0
     absent: tuple[tuple[float, float], ...] = ()
     scene_overrides: Mapping[str, Any] = field(default_factory=dict)
     drone_overrides: Mapping[str, Any] = field(default_factory=dict)
@@ -183,6 +186,8 @@ def simulate_session(cfg: SimConfig, progress: bool = False) -> Session:
     traj = load_trajectory(cfg.trajectory, cfg.seed, cfg.duration_s, scene.max_range_m)
     if traj is not None and cfg.range_scale != 1.0:
         traj = traj.scaled(cfg.range_scale)
+    if traj is not None and cfg.rotate_deg != 0.0:
+        traj = traj.rotated(cfg.rotate_deg)
     dur = _session_duration(cfg, traj)
     n = int(round(dur * fs))
     absorption = ((scene.temp_c, scene.humidity_pct, scene.pressure_kpa)
@@ -314,4 +319,6 @@ def _scene_meta(cfg: SimConfig, scene: Scene, profile: DroneProfile, dur: float,
         "scene_params": sc,
         "drone_profile": dr,
     }
+    if cfg.rotate_deg != 0.0:
+        out["rotate_deg"] = float(cfg.rotate_deg)
     return dict(_toml_value(out))

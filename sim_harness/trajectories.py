@@ -99,6 +99,17 @@ class Trajectory:
             raise ValueError(f"range scale must be > 0, got {factor!r}")
         return Trajectory(t=self.t, pos=self.pos * factor, name=self.name)
 
+    def rotated(self, deg: float) -> Trajectory:
+        """The same flight rotated by `deg` degrees counter-clockwise about the array's z axis.
+
+        Heights, speeds, turns and the roof reflection geometry are unchanged; only the
+        directions from which the array hears the drone change (used to augment training).
+        """
+        a = np.radians(float(deg))
+        rot = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0],
+                        [0.0, 0.0, 1.0]])
+        return Trajectory(t=self.t, pos=self.pos @ rot.T, name=self.name)
+
 
 def _read_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if not path.is_file():
