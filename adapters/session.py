@@ -276,7 +276,8 @@ def read_session(session_dir: str | Path, *, load_audio: bool = True) -> Session
             f"{apath}: has {info.channels} channels, meta.toml lists {geometry.n_mics} mics"
         )
     if info.samplerate != geometry.fs:
-        raise SessionError(f"{apath}: sample rate {info.samplerate} Hz, meta.toml says {geometry.fs}")
+        raise SessionError(f"{apath}: sample rate {info.samplerate} Hz, "
+                           f"meta.toml says {geometry.fs}")
     if load_audio:
         try:
             data, _ = sf.read(str(apath), dtype="float32", always_2d=True)

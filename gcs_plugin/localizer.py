@@ -153,13 +153,25 @@ class BandLevel:
         self.fs = int(fs)
         self.band_hz = (float(lo), float(hi))
         self.full_scale_pa = float(full_scale_pa)
+        self._bins: dict[tuple[int, int], tuple[int, int]] = {}
+
+    def band_bins(self, n_bins: int, nfft: int) -> tuple[int, int]:
+        """[lo, hi) rfft bin range of the band for an nfft-point rfft with n_bins bins."""
+        key = (n_bins, nfft)
+        r = self._bins.get(key)
+        if r is None:
+            f = np.arange(n_bins) * (self.fs / nfft)
+            idx = np.flatnonzero((f >= self.band_hz[0]) & (f < self.band_hz[1]))
+            r = self._bins[key] = (int(idx[0]), int(idx[-1]) + 1) if idx.size else (0, 0)
+        return r
 
     def level_from_spectrum(self, X: np.ndarray, nfft: int, n: int) -> float:
         """X (M, F) rfft of n samples zero-padded to nfft -> band level, dB SPL."""
-        f = np.arange(X.shape[-1]) * (self.fs / nfft)
-        band = (f >= self.band_hz[0]) & (f < self.band_hz[1])
-        e = np.abs(X[:, band]) ** 2
-        p2 = 2.0 * float(e.sum()) / X.shape[0] / nfft / n * self.full_scale_pa ** 2
+        lo, hi = self.band_bins(X.shape[-1], nfft)
+        e = 0.0
+        for row in X[:, lo:hi]:  # M BLAS dot products, no |X|^2 temporary
+            e += float(np.vdot(row, row).real)
+        p2 = 2.0 * e / X.shape[0] / nfft / n * self.full_scale_pa ** 2
         return 10.0 * math.log10(p2 / P_REF ** 2 + 1e-30)
 
     def level_db(self, window: np.ndarray) -> float:
@@ -289,9 +301,9 @@ class ClassicalLocalizer(Localizer):
         """window (M, N) -> (3,) ENU m; alpha is ignored (no temporal features here)."""
         w = self._check_window(window)
         X, nfft = self._gcc.spectrum(w)
-        tau, q = self._gcc.tdoa_from_spectrum(X, nfft)
-        u = plane_wave_direction(tau, q, self._pair_vec, self.c, self._planar)
         r = self._range_from_level(self._level.level_from_spectrum(X, nfft, w.shape[1]))
+        tau, q = self._gcc.tdoa_from_spectrum(X, nfft, overwrite=True)  # X is ours
+        u = plane_wave_direction(tau, q, self._pair_vec, self.c, self._planar)
         p0 = self._centre + u * r
         if not self.curvature:
             return p0

@@ -35,8 +35,15 @@ class RingBuffer:
         """Oldest absolute index still held (samples before it were evicted)."""
         return max(self.end - self.capacity, 0 if self.start is None else self.start)
 
-    def _slots(self, a: int, b: int) -> np.ndarray:
-        return np.arange(a, b) % self.capacity
+    def _segments(self, a: int, b: int) -> list[tuple[int, int, int]]:
+        """Absolute range [a, b) (b - a <= C) as at most two contiguous slot runs:
+        [(slot_start, slot_stop, offset into the range), ...]."""
+        s0 = a % self.capacity
+        n = b - a
+        if s0 + n <= self.capacity:
+            return [(s0, s0 + n, 0)]
+        first = self.capacity - s0
+        return [(s0, self.capacity, 0), (0, n - first, first)]
 
     def write(self, first_sample: int, data: np.ndarray) -> None:
         """Write frames (M, n) starting at absolute index first_sample (>= 0)."""
@@ -56,16 +63,17 @@ class RingBuffer:
             return  # entirely older than what we hold
         if a > self.end:  # gap: mark the skipped samples missing
             ga = max(self.end, a - self.capacity)
-            self._valid[self._slots(ga, a)] = False
+            for s0, s1, _ in self._segments(ga, a):
+                self._valid[s0:s1] = False
         if a < self.end - self.capacity:
             x = x[:, self.end - self.capacity - a:]
             a = self.end - self.capacity
         if b - a > self.capacity:
             x = x[:, -self.capacity:]
             a = b - self.capacity
-        slots = self._slots(a, b)
-        self._data[:, slots] = x
-        self._valid[slots] = True
+        for s0, s1, off in self._segments(a, b):
+            self._data[:, s0:s1] = x[:, off:off + s1 - s0]
+            self._valid[s0:s1] = True
         self.end = max(self.end, b)
         if self.start is not None and a < self.start:
             self.start = a
@@ -86,14 +94,16 @@ class RingBuffer:
             raise ValueError(f"read range [{a}, {b}) is reversed")
         if b > self.end:
             raise ValueError(f"read range [{a}, {b}) runs past the newest sample {self.end}")
-        out = np.zeros((self.n_channels, b - a), dtype=np.float32)
         lo = max(a, self.oldest)
         complete = lo == a
-        if lo < b:
-            slots = self._slots(lo, b)
-            out[:, lo - a:] = self._data[:, slots]
-            valid = self._valid[slots]
+        lo = min(lo, b)
+        out = np.empty((self.n_channels, b - a), dtype=np.float32)
+        out[:, :lo - a] = 0.0
+        for s0, s1, off in self._segments(lo, b) if lo < b else []:
+            dst = out[:, lo - a + off:lo - a + off + s1 - s0]
+            dst[...] = self._data[:, s0:s1]
+            valid = self._valid[s0:s1]
             if not valid.all():
                 complete = False
-                out[:, lo - a:][:, ~valid] = 0.0
+                dst[:, ~valid] = 0.0
         return out, complete

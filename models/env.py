@@ -362,6 +362,33 @@ def _flight_cache_torch(session: Session, name: str, model: Any, extractor: Any,
     return fcache, diff
 
 
+def verify_cache(cache: PolicyCache, localizer_factory: Callable[[Session], Any],
+                 n: int = 30, seed: int = 0) -> float:
+    """Largest |localizer(exact window) - cached output| (m) over n random (flight, step,
+    grid W, grid alpha): that the cache holds what the shipped localizer computes."""
+    rng = np.random.default_rng(seed)
+    worst = 0.0
+    sessions = cache.meta.get("sessions", [])
+    if len(sessions) != len(cache.flights):
+        raise ValueError("cache meta does not list one session per flight")
+    loaded: dict[int, tuple[Session, Any]] = {}
+    for _ in range(n):
+        fi = int(rng.integers(len(cache.flights)))
+        if fi not in loaded:
+            sess = read_session(sessions[fi])
+            loaded[fi] = (sess, localizer_factory(sess))
+        sess, loc = loaded[fi]
+        f = cache.flights[fi]
+        k = int(rng.integers(f.n_steps))
+        i = int(rng.integers(len(cache.grid_W)))
+        j = int(rng.integers(len(cache.grid_alpha)))
+        win = np.ascontiguousarray(centred_window(np.asarray(sess.audio, np.float32), f.t[k],
+                                                  float(cache.grid_W[i]), sess.fs))
+        p = np.asarray(loc.localize(win, float(cache.grid_alpha[j])), dtype=np.float64)
+        worst = max(worst, float(np.max(np.abs(p - f.p[k, i, j]))))
+    return worst
+
+
 _FLIGHT_ARRAYS = ("t", "Q", "D", "C_clo", "tau", "q", "truth", "present", "p")
 
 

@@ -120,9 +120,16 @@ def build_card(model: MambaLocalizer, ck: dict[str, Any], onnx_path: Path,
                                           ck)):
         if c is None:
             continue
+        hist = c.get("history") or []
+        wall_s = c.get("wall_s")
+        completed = wall_s is not None
+        if wall_s is None and hist:  # stopped before the end: time of its last validation
+            wall_s = hist[-1].get("wall_s")
         stages.append({"stage": name, "args": c.get("args"), "best_step": c.get("step"),
-                       "best_val_E_m": c.get("val_E"), "wall_s": c.get("wall_s"),
-                       "history": c.get("history")})
+                       "best_val_E_m": c.get("val_E"), "wall_s": wall_s,
+                       "ran_to_completion": completed,
+                       "last_validated_step": hist[-1].get("step") if hist else None,
+                       "history": hist})
     wall = sum(float(s["wall_s"]) for s in stages if s.get("wall_s") is not None)
     return {
         "name": "mamba-localizer",

@@ -67,6 +67,10 @@ class TrainArgs:
     """AdamW weight decay."""
     grad_clip: float = 1.0
     """gradient-norm clip."""
+    gain_aug_db: float = 0.0
+    """half-width (dB) of a uniform random gain per training window, applied to its log-Mel
+    features (the same as scaling its audio; GCC-PHAT is gain-free), so that range cannot be
+    read from the absolute level alone (drones differ in source level); 0: off."""
     w_min: float = W_MIN
     """shortest window, s (stage II)."""
     w_max: float = W_MAX
@@ -254,6 +258,11 @@ def train(args: TrainArgs, train_sessions: list[SessionFeatures] | None = None,
             W = rng.uniform(args.w_min, args.w_max, args.batch_size)
             alpha = rng.uniform(0.0, 1.0, args.batch_size).astype(np.float32)
         bt = tr.batch(rng, args.batch_size, W, alpha)
+        if args.gain_aug_db > 0:
+            n_mel = model.cfg.n_mics * model.cfg.features.n_mels
+            g = rng.uniform(-args.gain_aug_db, args.gain_aug_db, args.batch_size)
+            bt.feats[:, :, :n_mel] += torch.from_numpy(
+                (g * math.log(10.0) / 10.0).astype(np.float32))[:, None, None]
         for g in opt.param_groups:
             g["lr"] = _lr_at(step, args)
         p = model.forward_features(bt.feats, bt.alpha, bt.n_valid)

@@ -281,7 +281,11 @@ def train(args: PolicyTrainArgs, cache: Any, tracker_factory: Any | None = None,
         batch_size=args.batch_size, n_epochs=args.n_epochs, gamma=args.gamma,
         gae_lambda=args.gae_lambda, clip_range=args.clip_range, ent_coef=args.ent_coef,
         vf_coef=args.vf_coef, max_grad_norm=args.max_grad_norm,
-        policy_kwargs={"log_std_init": args.log_std_init}, seed=args.seed, device="cpu",
+        # Adam as SB3 sets it up (eps 1e-5), with the multi-tensor ("foreach") update:
+        # the same arithmetic, ~1.5x faster for these tiny MLPs on CPU
+        policy_kwargs={"log_std_init": args.log_std_init,
+                       "optimizer_kwargs": {"eps": 1e-5, "foreach": True}},
+        seed=args.seed, device="cpu",
         verbose=0,
     )
     curve = Curve()
@@ -381,9 +385,9 @@ def build_benchmark_cache(args: PolicyTrainArgs, benchmark: str, progress: bool 
             "model_path": args.model_path if args.localizer == "onnx" else ""}
     ga = args.alphas()
     if args.localizer == "onnx" and args.localizer_checkpoint:
+        onnx = args.model_path if Path(args.model_path).is_file() else None
         return build_cache_torch(sessions, args.localizer_checkpoint, extractor_factory,
-                                 grid_alpha=ga, onnx_path=args.model_path, progress=progress,
-                                 meta=meta)
+                                 grid_alpha=ga, onnx_path=onnx, progress=progress, meta=meta)
     return build_cache(sessions, localizer_factory(args), extractor_factory, grid_alpha=ga,
                        progress=progress, meta=meta)
 
@@ -515,10 +519,12 @@ def _git_commit() -> str:
 
 
 def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
-             progress: bool = True, eval_root: Path | None = None) -> dict[str, Any]:
+             progress: bool = True, eval_root: Path | None = None,
+             workers: int = 2) -> dict[str, Any]:
     """Select the run best on rooftop-val, ship its actor, evaluate, write actor.json.
 
     Selection: highest mean reward r_k on rooftop-val with exact windows (`cuas replay`).
+    The replays of the test policies run in `workers` processes.
     Figures on rooftop-test: adaptive, FixedPolicy at the adaptive mean window (rounded to
     10 ms, alpha 1), grid, heuristic, imitation (when their artifacts exist), and the oracle
     (from a rooftop-test cache, see `oracle_from_cache`); carpark-test: adaptive.
@@ -534,11 +540,26 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
             raise FileNotFoundError(f"{r / 'model.zip'} does not exist (train that seed first)")
     out_root = eval_root or DEFAULT_RUNS / "eval"
     t0 = time.perf_counter()
+    from models.env import load_cache, verify_cache
+
+    train_cache_path = Path(json.loads((run_dirs[0] / "run.json").read_text())["cache"])
+    cache_check_m = verify_cache(load_cache(train_cache_path), localizer_factory(args))
+    print(f"[finalize] training cache vs the shipped localizer (exact windows): max "
+          f"{cache_check_m:.2e} m", file=sys.stderr)
+    if not cache_check_m < 1e-3:  # trained against another localizer: say so in the card
+        print(f"[finalize] WARNING: training cache {train_cache_path} differs from the "
+              f"localizer {args.model_path} by {cache_check_m:.3g} m: the policy was trained "
+              f"with another localizer than the one it is evaluated with", file=sys.stderr)
+    from concurrent.futures import ProcessPoolExecutor
+
+    pool = ProcessPoolExecutor(max_workers=max(1, workers))
+    exported = [export_run_actor(r) for r in run_dirs]
+    vals = [pool.submit(evaluate_policy, "rooftop-val", f"adaptive:{path}", args,
+                        out_root / r.name, 1.0, False)
+            for r, (path, _) in zip(run_dirs, exported, strict=True)]
     runs = []
-    for r in run_dirs:
-        path, parity = export_run_actor(r)
-        val = evaluate_policy("rooftop-val", f"adaptive:{path}", args, out_root / r.name,
-                              progress=progress)
+    for r, (path, parity), fut in zip(run_dirs, exported, vals, strict=True):
+        val = fut.result()
         info = json.loads((r / "run.json").read_text())
         runs.append({"run": str(r), "seed": info["args"]["seed"], "onnx": str(path),
                      "parity": parity, "val": val, "train_wall_s": info["train_wall_s"],
@@ -553,13 +574,19 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
     img = REPO / "docs" / "img" / "ppo_learning_curve.png"
     plot_curve(curves, img, f"PPO on rooftop-train, {len(curves)} seeds (mean +- 3 std)")
 
-    def ev(bench: str, spec: str, alpha: float = 1.0) -> dict[str, Any]:
-        res = evaluate_policy(bench, spec, args, out_root / "final", alpha, progress)
-        m = res["metrics"]
-        print(f"[finalize] {bench} {spec}: E {m['E']:.3f} m, Lt {m['Lt']:.3f} s, "
-              f"W chosen {res['W_policy_mean']:.3f} +- {res['W_policy_std']:.3f} s, "
-              f"alpha {res['alpha_mean']:.2f}", file=sys.stderr)
-        return res
+    def ev_many(jobs: list[tuple[str, str, float]]) -> list[dict[str, Any]]:
+        """evaluate_policy of (benchmark, spec, alpha) jobs, `workers` at a time."""
+        futs = [pool.submit(evaluate_policy, b, sp, args, out_root / "final", al, False)
+                for b, sp, al in jobs]
+        out = []
+        for (b, sp, _), fut in zip(jobs, futs, strict=True):
+            res = fut.result()
+            m = res["metrics"]
+            print(f"[finalize] {b} {sp}: E {m['E']:.3f} m, Lt {m['Lt']:.3f} s, "
+                  f"W chosen {res['W_policy_mean']:.3f} +- {res['W_policy_std']:.3f} s, "
+                  f"alpha {res['alpha_mean']:.2f}", file=sys.stderr)
+            out.append(res)
+        return out
 
     actor = str(artifacts / "actor.onnx")
     # the shipped actor needs the card's mask fields at run time: write them first
@@ -574,21 +601,26 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
         "feature_control": best_args["feature_control"],
     }
     write_card(artifacts / "actor.json", card)
-    test: dict[str, Any] = {"adaptive": ev("rooftop-test", f"adaptive:{actor}")}
+    test: dict[str, Any] = {}
+    test["adaptive"], carpark = ev_many([("rooftop-test", f"adaptive:{actor}", 1.0),
+                                         ("carpark-test", f"adaptive:{actor}", 1.0)])
     w_fix = round(test["adaptive"]["W_policy_mean"], 2)
     w_fix = min(max(w_fix, 0.1), 2.0)
-    test[f"fixed:{w_fix:g}"] = ev("rooftop-test", f"fixed:{w_fix:g}", alpha=1.0)
+    jobs = [("rooftop-test", f"fixed:{w_fix:g}", 1.0)]
+    names = [f"fixed:{w_fix:g}"]
     for name, fname in (("grid", "grid.json"), ("heuristic", ""),
                         ("imitation", "imitation.onnx")):
         if fname and not (artifacts / fname).is_file():
             test[name] = {"missing": str(artifacts / fname)}
             continue
-        spec = name if not fname else f"{name}:{artifacts / fname}"
-        test[name] = ev("rooftop-test", spec)
+        jobs.append(("rooftop-test", name if not fname else f"{name}:{artifacts / fname}", 1.0))
+        names.append(name)
+    for name, res in zip(names, ev_many(jobs), strict=True):
+        test[name] = res
+    pool.shutdown()
     test_cache = get_or_build_cache(
         PolicyTrainArgs(**{**asdict(args), "benchmark": "rooftop-test", "cache": ""}), progress)
     test["oracle"] = oracle_from_cache(test_cache)
-    carpark = ev("carpark-test", f"adaptive:{actor}")
     a_m = test["adaptive"]["metrics"]
     others = {k: v["metrics"]["E"] for k, v in test.items()
               if k not in ("adaptive", "oracle") and "metrics" in v}
@@ -624,6 +656,7 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
         "learning_curve": aggregate_curves(curves) | {"png": str(img.relative_to(REPO)),
                                                       "band": "mean +- 3 std over seeds"},
         "training_cache": json.loads((Path(best["run"]) / "run.json").read_text())["cache_meta"],
+        "training_cache_check_max_abs_m": cache_check_m,
         "training_cache_note": "training reads localizer outputs cached on the grid of "
                                "models.env.GRID_W x GRID_ALPHA (nearest grid point for a "
                                "continuous action); every evaluation here runs the exact "

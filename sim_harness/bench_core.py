@@ -1,32 +1,50 @@
-"""`cuas bench --suite core`: probe cues and one full fixed-window step.
+"""`cuas bench --suite core`: probe cues and one full fixed-window step, against the code
+before the performance pass (sim_harness.core_previous) measured in the same run.
 
-Figures (medians over repetitions, single thread, measured in the same run):
-- probe_cues of a 4-channel 0.1 s probe at 48 kHz (mmaud-rig), against the plain
-  per-pair reference `probe_cues_reference` as baseline (goal < 0.3 ms);
-- one full pipeline step with fixed:1.0 and the classical localizer (probe cues +
-  policy + localizer + tracker), against the probe cues alone as baseline.
+Figures (medians over repetitions, single thread; old and new interleaved call by call so
+that both see the same load on a shared machine):
 
-The input is broadband noise from a point source (fractional delays), seeded.
+- probe_cues of a 4-channel 0.1 s probe at 48 kHz (mmaud-rig): wall clock (goal < 0.3 ms)
+  and CPU time of the calling thread (`time.thread_time`: what the call costs on one core,
+  without the time the OS gave other processes), against the previous vectorised
+  extractor, and the plain per-pair reference `probe_cues_reference` (wall);
+- one full pipeline step with fixed:1.0 (and fixed:0.5, the live bench's policy) and the
+  classical localizer (probe read + cues + policy + window read + localizer + tracker),
+  L_i median and p99, wall and CPU time, against the previous code's step at the same t_k;
+- the same step with the ONNX localizer when models/artifacts/localizer.onnx exists.
+
+The input is broadband noise from a point source (fractional delays), seeded. The load
+average when the suite ran is in every row's name, as the figures depend on it.
 """
 
 from __future__ import annotations
 
 import itertools
+import os
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
 from gcs_plugin.aacs import AcousticStateExtractor, probe_cues_reference
-from gcs_plugin.localizer import ClassicalLocalizer
+from gcs_plugin.localizer import ClassicalLocalizer, Localizer
 from gcs_plugin.pipeline import Pipeline
 from gcs_plugin.policy import FixedPolicy
+from gcs_plugin.ring_buffer import RingBuffer
 from gcs_plugin.tracker import Tracker
 from gcs_plugin.types import ArrayGeometry, AudioChunk
 from sim_harness.bench import BenchRow
+from sim_harness.core_previous import (
+    PreviousAcousticStateExtractor,
+    PreviousClassicalLocalizer,
+    previous_step,
+)
 
 FS = 48_000
 RIG = np.array([[0.3, 0.3, 0.1], [-0.3, 0.3, -0.1], [-0.3, -0.3, 0.1], [0.3, -0.3, -0.1]])
+ONNX_PATH = Path(__file__).resolve().parent.parent / "models" / "artifacts" / "localizer.onnx"
 
 
 def _source(seconds: float, src: np.ndarray, seed: int = 0) -> np.ndarray:
@@ -42,38 +60,116 @@ def _source(seconds: float, src: np.ndarray, seed: int = 0) -> np.ndarray:
     return (0.3 * x / np.abs(x).max()).astype(np.float32)
 
 
-def _median_s(fn: Callable[[], object], reps: int) -> float:
+def _timed(fn: Callable[[], object], clock: Callable[[], float]) -> float:
+    t0 = clock()
     fn()
-    ts = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
+    return clock() - t0
+
+
+def interleaved_medians(fns: list[Callable[[], object]], reps: int,
+                        clock: Callable[[], float] = time.perf_counter) -> list[float]:
+    """Median seconds of each fn, called in turn (fn0, fn1, ..., fn0, ...) `reps` times."""
+    for fn in fns:
         fn()
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
+    ts: list[list[float]] = [[] for _ in fns]
+    for _ in range(reps):
+        for i, fn in enumerate(fns):
+            ts[i].append(_timed(fn, clock))
+    return [float(np.median(t)) for t in ts]
+
+
+def load_average() -> float:
+    """1-minute load average of the machine (the benchmark shares it)."""
+    return float(os.getloadavg()[0])
+
+
+def step_times(audio: np.ndarray, localizer: Localizer, clock: Callable[[], float],
+               previous: bool, W: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """L_i (s) of the full fixed:W steps of the current pipeline, and (when `previous`)
+    of the previous code's step at the same t_k, run right after it on the same samples;
+    (K,) each (the previous one empty when not asked for)."""
+    geom = ArrayGeometry(RIG, FS, "bench")
+    ex = AcousticStateExtractor(RIG, FS)
+    pipe = Pipeline(geom, ex, FixedPolicy(W, 1.0), localizer, Tracker(), clock=clock)
+    old_ex = PreviousAcousticStateExtractor(RIG, FS)
+    old_loc = PreviousClassicalLocalizer(geom)
+    old_tr, old_pol = Tracker(), FixedPolicy(W, 1.0)
+    old_buf = RingBuffer(4, pipe.buffer.capacity)
+    new, old = [], []
+    for seq, a in zip(itertools.count(), range(0, audio.shape[1], 960), strict=False):
+        piece = audio[:, a:a + 960]
+        steps = pipe.push(AudioChunk("bench", seq, a, 0, FS, piece))
+        old_buf.write(a, piece)
+        for s in steps:
+            if s.estimate.W != W:
+                continue
+            new.append(s.estimate.L_i)
+            if previous:
+                c = int(round(s.t_k * FS))
+                if c + int(FS * W) // 2 <= old_buf.end:
+                    t0 = clock()
+                    previous_step(old_buf, old_ex, old_pol, old_loc, old_tr, s.t_k, c,
+                                  pipe.n_probe)
+                    old.append(clock() - t0)
+    return np.asarray(new), np.asarray(old)
 
 
 def bench(quick: bool) -> list[BenchRow]:
-    """Rows: probe_cues (ms) vs the per-pair reference; one full fixed-window step (ms)."""
-    reps = 30 if quick else 300
+    """Rows: probe_cues (ms, wall and CPU) vs the previous code and the per-pair reference;
+    one full fixed:1.0 step (ms, median and p99, wall and CPU) vs the previous code."""
+    reps = 100 if quick else 1000
     src = np.array([12.0, 9.0, 6.0])
     probe = _source(0.1, src)
     ex = AcousticStateExtractor(RIG, FS)
-    t_fast = _median_s(lambda: ex.probe_cues(probe), reps)
-    t_ref = _median_s(lambda: probe_cues_reference(probe, RIG, FS), max(5, reps // 10))
-    rows = [BenchRow(suite="core", name="probe_cues 4 ch x 0.1 s @ 48 kHz", value=t_fast * 1e3,
-                     unit="ms", baseline_name="per-pair reference", baseline_value=t_ref * 1e3,
-                     goal="< 0.3 ms", met=t_fast * 1e3 < 0.3)]
-
+    old = PreviousAcousticStateExtractor(RIG, FS)
+    la = load_average()
+    t_new, t_old = interleaved_medians([lambda: ex.probe_cues(probe),
+                                        lambda: old.probe_cues(probe)], reps)
+    c_new, c_old = interleaved_medians([lambda: ex.probe_cues(probe),
+                                        lambda: old.probe_cues(probe)], reps, time.thread_time)
+    t_ref = interleaved_medians([lambda: probe_cues_reference(probe, RIG, FS)],
+                                max(5, reps // 20))[0]
+    tag = f"(load {la:.1f})"
+    rows = [
+        BenchRow("core", f"probe_cues 4 ch x 0.1 s @ 48 kHz, wall {tag}", t_new * 1e3, "ms",
+                 "previous vectorised code", t_old * 1e3, "< 0.3 ms", t_new * 1e3 < 0.3),
+        BenchRow("core", f"probe_cues 4 ch x 0.1 s @ 48 kHz, thread CPU {tag}", c_new * 1e3,
+                 "ms", "previous vectorised code", c_old * 1e3, "< 0.3 ms", c_new * 1e3 < 0.3),
+        BenchRow("core", f"probe_cues, wall {tag}", t_new * 1e3, "ms", "per-pair reference",
+                 t_ref * 1e3),
+    ]
+    audio = _source(4.0 if quick else 12.0, src, seed=1)
     geom = ArrayGeometry(RIG, FS, "bench")
-    audio = _source(4.0 if quick else 8.0, src, seed=1)
-    pipe = Pipeline(geom, ex, FixedPolicy(1.0, 1.0), ClassicalLocalizer(geom), Tracker())
-    steps = []
-    for seq, a in zip(itertools.count(), range(0, audio.shape[1], 960), strict=False):
-        steps += pipe.push(AudioChunk("bench", seq, a, 0, FS, audio[:, a:a + 960]))
-    full = [s.estimate.L_i for s in steps if s.estimate.W == 1.0]
-    rows.append(BenchRow(suite="core", name="full step fixed:1.0 classical (L_i)",
-                         value=float(np.median(full)) * 1e3, unit="ms",
-                         baseline_name="probe_cues alone", baseline_value=t_fast * 1e3,
-                         goal="< 100 ms (one step at 10 Hz)",
-                         met=float(np.median(full)) < 0.1))
+    for W in (1.0, 0.5):
+        for clock, what in ((time.perf_counter, "wall"), (time.thread_time, "thread CPU")):
+            la = load_average()
+            new, prev = step_times(audio, ClassicalLocalizer(geom), clock, previous=True, W=W)
+            tag = f"fixed:{W:g} classical L_i {{}}, {what} (load {la:.1f})"
+            rows += [
+                BenchRow("core", "full step " + tag.format("median"),
+                         float(np.median(new)) * 1e3, "ms", "previous code, same steps",
+                         float(np.median(prev)) * 1e3, "< 5 ms (issue 8)",
+                         float(np.median(new)) < 0.005),
+                BenchRow("core", "full step " + tag.format("p99"),
+                         float(np.percentile(new, 99)) * 1e3, "ms", "previous code, same steps",
+                         float(np.percentile(prev, 99)) * 1e3, "< 15 ms (issue 8)",
+                         float(np.percentile(new, 99)) < 0.015),
+            ]
+    if ONNX_PATH.is_file():
+        from gcs_plugin.localizer import make_localizer
+
+        for clock, what in ((time.perf_counter, "wall"), (time.thread_time, "thread CPU")):
+            la = load_average()
+            new, _ = step_times(audio, make_localizer("onnx", geom, model_path=ONNX_PATH),
+                                clock, previous=False)
+            rows += [
+                BenchRow("core", f"full step fixed:1.0 onnx L_i median, {what} (load {la:.1f})",
+                         float(np.median(new)) * 1e3, "ms", "", float("nan"),
+                         "< 5 ms (issue 8)", float(np.median(new)) < 0.005),
+                BenchRow("core", f"full step fixed:1.0 onnx L_i p99, {what} (load {la:.1f})",
+                         float(np.percentile(new, 99)) * 1e3, "ms", "", float("nan"),
+                         "< 15 ms (issue 8)", float(np.percentile(new, 99)) < 0.015),
+            ]
+    else:
+        print(f"[bench core] {ONNX_PATH} not found: no ONNX-localizer step row", file=sys.stderr)
     return rows

@@ -398,6 +398,7 @@ class EvalConfig:
     force: bool = False
     progress: bool = True
     command: str = ""
+    exclude: tuple[str, ...] = ()
 
 
 def bench_dir(out: Path, benchmark: str, quick: bool) -> Path:
@@ -495,6 +496,7 @@ def evaluate_benchmark(cfg: EvalConfig) -> dict[str, Any]:
         cells = default_plan(cfg.benchmark, cfg.localizers, cfg.causal_windows)
     else:
         cells = explicit_plan(cfg.policies, cfg.localizers, cfg.causal_windows)
+    cells = [c for c in cells if c.policy.partition(":")[0] not in cfg.exclude]
     if cfg.force:
         for c in cells:
             shutil.rmtree(runs / c.cell_id, ignore_errors=True)
@@ -562,6 +564,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policies", nargs="+", default=None,
                         help="policy specs (e.g. adaptive fixed:0.5 constant); default: the plan "
                              "of the report's tables")
+    parser.add_argument("--exclude", nargs="+", default=[], metavar="POLICY",
+                        help="policy names to drop from the plan (e.g. oracle: it localizes "
+                             "36 candidate windows per step)")
     parser.add_argument("--localizers", nargs="+", choices=["onnx", "classical"],
                         default=["onnx", "classical"], help="localizers (default: both)")
     parser.add_argument("--causal-windows", nargs="*", type=float, default=None,
@@ -584,6 +589,8 @@ def _command(args: argparse.Namespace) -> str:
     if args.policies is not None:
         parts += ["--policies", *args.policies]
     parts += ["--localizers", *args.localizers]
+    if args.exclude:
+        parts += ["--exclude", *args.exclude]
     if args.causal_windows is not None:
         parts += ["--causal-windows", *[f"{w:g}" for w in args.causal_windows]]
     if args.quick:
@@ -606,7 +613,7 @@ def run(args: argparse.Namespace) -> int:
                          causal_windows=None if args.causal_windows is None
                          else tuple(args.causal_windows),
                          localizer_model=args.localizer_model, force=args.force,
-                         command=_command(args))
+                         command=_command(args), exclude=tuple(args.exclude))
         doc = evaluate_benchmark(cfg)
         print(summary_table(doc))
         bdir = bench_dir(args.out, b, args.quick)

@@ -64,46 +64,55 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
-def _note(ax: plt.Axes, lines: Sequence[str]) -> None:
-    if lines:
-        ax.text(0.01, 0.01, "\n".join(lines), transform=ax.transAxes, fontsize=7,
-                va="bottom", ha="left", color="0.3",
-                bbox={"facecolor": "white", "edgecolor": "0.7", "alpha": 0.9})
+def _note(fig: Figure, lines: Sequence[str]) -> float:
+    """Write note lines under the axes; returns the figure fraction they take (for layout)."""
+    if not lines:
+        return 0.0
+    fig.text(0.01, 0.01, "\n".join(lines), fontsize=7.5, va="bottom", ha="left", color="0.25")
+    return min(0.4, (0.15 * len(lines) + 0.1) / fig.get_figheight())
 
 
-def turn_time(t: np.ndarray, pos: np.ndarray, smooth_s: float = 1.0) -> float:
+def turn_time(t: np.ndarray, pos: np.ndarray, half_s: float = 1.5,
+              min_speed: float = 1.5) -> float:
     """Time (s) of the sharpest horizontal turn of a truth track t (K,), pos (K, 3):
-    the largest heading change over +- smooth_s, among steps moving faster than 0.5 m/s."""
+    the largest angle between the mean horizontal velocity of the half_s before and after a
+    step, among steps where both exceed min_speed (m/s); the middle step if none does."""
     dt = float(np.median(np.diff(t))) if t.size > 1 else 0.1
-    h = max(1, int(round(smooth_s / dt)))
-    if t.size < 2 * h + 3:
-        return float(t[t.size // 2])
-    v = np.gradient(pos[:, :2], t, axis=0)
-    speed = np.linalg.norm(v, axis=1)
-    head = np.unwrap(np.arctan2(v[:, 1], v[:, 0]))
-    change = np.zeros_like(head)
-    change[h:-h] = np.abs(head[2 * h:] - head[:-2 * h])
-    change[speed < 0.5] = 0.0
-    change[:h] = change[-h:] = 0.0
-    return float(t[int(np.argmax(change))])
+    h = max(1, int(round(half_s / dt)))
+    n_rows = t.size
+    if n_rows < 2 * h + 3:
+        return float(t[n_rows // 2])
+    xy = pos[:, :2]
+    before = (xy[h:n_rows - h] - xy[:n_rows - 2 * h]) / (h * dt)
+    after = (xy[2 * h:] - xy[h:n_rows - h]) / (h * dt)
+    nb, na = np.linalg.norm(before, axis=1), np.linalg.norm(after, axis=1)
+    ok = (nb > min_speed) & (na > min_speed)
+    if not ok.any():
+        return float(t[n_rows // 2])
+    cosang = np.sum(before * after, axis=1) / np.maximum(nb * na, 1e-12)
+    ang = np.where(ok, np.arccos(np.clip(cosang, -1.0, 1.0)), -1.0)
+    return float(t[h + int(np.argmax(ang))])
 
 
 def trajectory_figure(path: Path, truth_t: np.ndarray, truth_p: np.ndarray,
                       series: Sequence[Series], title: str, notes: Sequence[str] = (),
-                      zoom_half_s: float = 3.0) -> Path:
+                      zoom_half_s: float = 3.0, span_half_s: float = 30.0) -> Path:
     """Top view (x-y, m) of a flight with estimate series, and a zoom on its sharpest turn.
 
     Args:
         truth_t: (K,) s. truth_p: (K, 3) m. series: estimate series (same session).
         notes: text lines drawn on the figure (e.g. which series are missing).
         zoom_half_s: the zoom shows truth within +- this of the turn, s.
+        span_half_s: the left panel shows +- this of the turn, s.
     """
     fig, (ax, az) = plt.subplots(1, 2, figsize=(12, 5.6), width_ratios=[1.25, 1])
     colors = ["C1", "C2", "C3", "C4", "C5"]
-    ax.plot(truth_p[:, 0], truth_p[:, 1], color="k", lw=1.6, label="truth", zorder=3)
-    for s, c in zip(series, colors, strict=False):
-        ax.plot(s.p[:, 0], s.p[:, 1], ".", color=c, ms=2.5, alpha=0.6, label=s.label)
     tt = turn_time(truth_t, truth_p)
+    span = np.abs(truth_t - tt) <= span_half_s
+    ax.plot(truth_p[span, 0], truth_p[span, 1], color="k", lw=1.6, label="truth", zorder=3)
+    for s, c in zip(series, colors, strict=False):
+        m = np.abs(s.t - tt) <= span_half_s
+        ax.plot(s.p[m, 0], s.p[m, 1], ".", color=c, ms=3, alpha=0.6, label=s.label)
     sel = np.abs(truth_t - tt) <= zoom_half_s
     zx, zy = truth_p[sel, 0], truth_p[sel, 1]
     pad = max(1.0, 0.25 * max(np.ptp(zx), np.ptp(zy)))
@@ -112,11 +121,12 @@ def trajectory_figure(path: Path, truth_t: np.ndarray, truth_p: np.ndarray,
                                ec="0.4", ls="--", lw=1, zorder=4))
     ax.set_xlabel("x (east), m")
     ax.set_ylabel("y (north), m")
-    ax.set_title(title, fontsize=10)
+    t_lo, t_hi = max(tt - span_half_s, float(truth_t[0])), min(tt + span_half_s,
+                                                                float(truth_t[-1]))
+    ax.set_title(f"{title}\nT = {t_lo:.0f} to {t_hi:.0f} s", fontsize=10)
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
-    ax.legend(loc="upper right", fontsize=8, markerscale=4)
-    _note(ax, notes)
+    ax.legend(loc="best", fontsize=8, markerscale=4)
     az.plot(zx, zy, color="k", lw=1.6, label="truth")
     k_turn = int(np.argmin(np.abs(truth_t - tt)))
     az.plot(truth_p[k_turn, 0], truth_p[k_turn, 1], "o", color="k", ms=7, mfc="white",
@@ -136,7 +146,8 @@ def trajectory_figure(path: Path, truth_t: np.ndarray, truth_p: np.ndarray,
                  " (circles: step at T)", fontsize=10)
     az.grid(alpha=0.3)
     az.legend(loc="best", fontsize=8)
-    fig.tight_layout()
+    bottom = _note(fig, notes)
+    fig.tight_layout(rect=(0, bottom, 1, 1))
     return _save(fig, path)
 
 
@@ -173,8 +184,8 @@ def window_figure(path: Path, selected: dict[str, np.ndarray], fixed: dict[str, 
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(loc="upper right", fontsize=7.5, ncol=1)
-    _note(ax, notes)
-    fig.tight_layout()
+    bottom = _note(fig, notes)
+    fig.tight_layout(rect=(0, bottom, 1, 1))
     return _save(fig, path)
 
 
@@ -201,8 +212,8 @@ def learning_figure(path: Path, curves: Sequence[Curve], title: str,
     ax.set_ylabel("mean reward per step (raw)")
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
-    _note(ax, notes)
-    fig.tight_layout()
+    bottom = _note(fig, notes)
+    fig.tight_layout(rect=(0, bottom, 1, 1))
     return _save(fig, path)
 
 
@@ -233,6 +244,6 @@ def tradeoff_figure(path: Path, points: Sequence[Point], title: str,
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3, which="both")
     ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=7.5, ncol=1)
-    _note(ax, notes)
-    fig.tight_layout()
+    bottom = _note(fig, notes)
+    fig.tight_layout(rect=(0, bottom, 1, 1))
     return _save(fig, path)

@@ -16,8 +16,8 @@ import tomli_w
 from adapters.types import ArrayGeometry
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from adapters.zenoh_publisher import MicNodePublisher
-from sim_harness.bench_live import POS, synthetic_audio
 from gcs_plugin.track_publisher import TrackListener
+from sim_harness.bench_live import POS, synthetic_audio
 
 REPO = Path(__file__).resolve().parents[2]
 

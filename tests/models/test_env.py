@@ -153,3 +153,21 @@ def test_batched_torch_cache_equals_the_per_window_model(tmp_path: Path) -> None
             np.testing.assert_allclose(f.p[k, i, j], ref, atol=1e-4)
     assert cache.meta["check_max_diff_m"] < 1e-3
     assert f.Q.min() >= 0 and f.Q.max() <= 1
+
+
+def test_per_window_cache_with_the_classical_localizer_verifies(tmp_path: Path) -> None:
+    from adapters.session import write_session
+    from models.env import build_cache, verify_cache
+    from models.train_policy import extractor_factory, make_localizer_factory
+    from sim_harness.simulate import SimConfig, simulate_session
+
+    d = tmp_path / "sess"
+    write_session(simulate_session(SimConfig(trajectory="mmaud:Phantom4", start_s=30.0,
+                                             duration_s=2.6, seed=4)), d)
+    loc = make_localizer_factory("classical")
+    cache = build_cache([d], loc, extractor_factory, grid_alpha=(1.0,), progress=False)
+    f = cache.flights[0]
+    assert f.n_steps == 7 and f.p.shape == (7, 12, 1, 3)
+    assert verify_cache(cache, loc, n=5) < 1e-5  # the cache stores float32
+    env = WindowEnv(cache, _tracker, episode_steps=5)
+    check_env(env, skip_render_check=True)

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from gcs_plugin.cli import main as cli_main
-from models.export import PARITY_TOL_M, export_onnx, parity
+from models.export import PARITY_TOL_M, parity
 from models.features import FeatureConfig, gcc_half_lags_for
 from models.localizer import LocalizerConfig, MambaLocalizer
 from models.train_localizer import save_checkpoint
@@ -23,6 +23,7 @@ POS = np.array([[0.3, 0.3, 0.1], [-0.3, 0.3, -0.1], [-0.3, -0.3, 0.1], [0.3, -0.
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[MambaLocalizer, Path]:
+    """A tiny random model exported by `cuas export localizer` (one export for all tests)."""
     torch.manual_seed(0)
     fcfg = FeatureConfig(feature_set="mel+gcc", gcc_half_lags=gcc_half_lags_for(POS, 48000))
     m = MambaLocalizer(LocalizerConfig(n_mics=4, features=fcfg, d_model=16, n_layers=2,
@@ -31,8 +32,15 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[MambaLocalizer, Path
     m.set_normalisation(rng.normal(-5, 1, m.frontend.n_features),
                         rng.uniform(0.5, 2, m.frontend.n_features),
                         np.array([3.0, -2.0, 8.0]), np.array([4.0, 4.0, 2.0]))
-    out = tmp_path_factory.mktemp("onnx") / "tiny.onnx"
-    export_onnx(m, out)
+    tmp = tmp_path_factory.mktemp("onnx")
+    ck = tmp / "stage2_best.pt"
+    save_checkpoint(ck, m, {"args": {"stage": 2, "seed": 3, "train_benchmark": "x"},
+                            "mic_positions": POS.tolist(), "step": 10, "val_E": 1.5,
+                            "wall_s": 12.0})
+    out = tmp / "art" / "localizer.onnx"
+    rc = cli_main(["export", "localizer", "--checkpoint", str(ck), "--out", str(out),
+                   "--eval-benchmark", ""])
+    assert rc == 0
     return m, out
 
 
@@ -64,16 +72,8 @@ def test_sample_axis_is_dynamic_and_scan_is_one_node(tiny: tuple[MambaLocalizer,
     assert len({tuple(np.round(o[0], 6)) for o in outs}) >= 4  # the length matters
 
 
-def test_cli_export_writes_card(tiny: tuple[MambaLocalizer, Path], tmp_path: Path) -> None:
-    m, _ = tiny
-    ck = tmp_path / "stage2_best.pt"
-    save_checkpoint(ck, m, {"args": {"stage": 2, "seed": 3, "train_benchmark": "x"},
-                            "mic_positions": POS.tolist(), "step": 10, "val_E": 1.5,
-                            "wall_s": 12.0})
-    out = tmp_path / "art" / "localizer.onnx"
-    rc = cli_main(["export", "localizer", "--checkpoint", str(ck), "--out", str(out),
-                   "--eval-benchmark", ""])
-    assert rc == 0
+def test_cli_export_writes_card(tiny: tuple[MambaLocalizer, Path]) -> None:
+    _, out = tiny
     card = json.loads(out.with_suffix(".json").read_text())
     assert card["fs"] == 48000 and card["n_mics"] == 4
     assert card["W_min"] == 0.1 and card["W_max"] == 2.0

@@ -1,0 +1,47 @@
+"""The performance pass changed no result: the current AACS extractor and classical
+localizer against the code before it (sim_harness.core_previous), on probes of even and
+odd length and on windows long enough for the pair-by-pair correlation path."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gcs_plugin.aacs import AcousticStateExtractor
+from gcs_plugin.localizer import ClassicalLocalizer
+from gcs_plugin.types import ArrayGeometry
+from sim_harness.bench_core import _source
+from sim_harness.core_previous import PreviousAcousticStateExtractor, PreviousClassicalLocalizer
+
+FS = 48_000
+RIG = np.array([[0.3, 0.3, 0.1], [-0.3, 0.3, -0.1], [-0.3, -0.3, 0.1], [0.3, -0.3, -0.1]])
+
+
+@pytest.mark.parametrize("n", [4800, 4801, 7203])
+def test_probe_cues_equal_the_previous_code(n: int) -> None:
+    rng = np.random.default_rng(n)
+    new, old = AcousticStateExtractor(RIG, FS), PreviousAcousticStateExtractor(RIG, FS)
+    for seed in range(3):
+        x = _source(0.2, rng.uniform(-20, 20, 3) + [0, 0, 10], seed=seed)[:, :n]
+        x[:, n // 3:] += 0.2 * rng.standard_normal((4, n - n // 3)).astype(np.float32)
+        a, b = new.probe_cues(x), old.probe_cues(x)
+        np.testing.assert_array_equal(a.tau, b.tau)
+        np.testing.assert_array_equal(a.q, b.q)
+        assert a.Q == b.Q  # D and C_clo: same terms, summed in another order
+        assert pytest.approx(b.D, rel=1e-6, abs=1e-12) == a.D
+        assert a.C_clo == pytest.approx(b.C_clo, rel=1e-9)
+
+
+@pytest.mark.parametrize("W", [0.1, 0.5, 1.0, 2.0])
+def test_classical_localizer_equals_the_previous_code(W: float) -> None:
+    geom = ArrayGeometry(RIG, FS, "t")
+    new, old = ClassicalLocalizer(geom, full_scale_pa=20.0), \
+        PreviousClassicalLocalizer(geom, full_scale_pa=20.0)
+    assert (int(W * FS) // 2 + 1 >= AcousticStateExtractor.STREAM_BINS) == (W >= 0.5)
+    for seed in range(2):
+        w = _source(W, np.array([15.0, -6.0, 8.0]) + seed, seed=seed)
+        np.testing.assert_allclose(new.localize(w, 1.0), old.localize(w, 1.0), atol=1e-6)
+        ta, qa = new._gcc.gcc_tdoa(w)
+        tb, qb = old._prev.gcc_tdoa(w)
+        np.testing.assert_array_equal(ta, tb)
+        np.testing.assert_array_equal(qa, qb)
