@@ -75,7 +75,7 @@ class AcousticStateExtractor:
         bandwidth_hz: analysis bandwidth B, Hz; default fs/2.
     """
 
-    STREAM_BINS = 8192
+    STREAM_BINS = 16384
 
     def __init__(self, mic_positions: np.ndarray, fs: int, c: float = 343.0,
                  eta_c: float = DEFAULT_ETA_C, peak_exclusion_s: float | None = None,
@@ -196,9 +196,11 @@ class AcousticStateExtractor:
         PHAT weighting is applied per channel (X / (|X| + sqrt(eps))) before the pair
         products: |X_i X_j| = |X_i| |X_j|, so this equals eq. 1 up to where eps enters,
         and costs M normalisations instead of P. Only the L+2 lags are kept of each irfft.
-        Long blocks (F >= STREAM_BINS, a 2-D X) go pair by pair: one cross-spectrum row
-        and its irfft at a time, which stays in cache (measured 20 % faster for 1 s at
-        48 kHz on a loaded machine); short ones in one batched irfft (fewer calls).
+        Long blocks (F >= STREAM_BINS, a 2-D X; windows from about 0.7 s at 48 kHz) go
+        pair by pair: one cross-spectrum row and its irfft at a time, which stays in cache
+        (thread CPU on the loaded 2-core machine: 2 s windows 5.3-7.3 ms against 7.7-11.3
+        ms batched); shorter ones in one batched irfft (0.5 s: 0.93-1.23 ms against
+        1.19-1.64 ms pair by pair; 1 s is a draw).
         `overwrite`: whiten X in place (the caller does not need it afterwards).
         """
         w = np.abs(X)

@@ -233,7 +233,8 @@ class CuasModule(mp_module.MPModule):
                     f"cuas: live plugin failed: {self._live.error}"
             t = c["totals"]
             return (f"cuas: live, {t.get('received', 0)} chunks, {t.get('steps', 0)} steps, "
-                    f"{t.get('confirmed_steps', 0)} confirmed, {sent} ADSB_VEHICLE sent")
+                    f"{t.get('confirmed_steps', 0)} confirmed, {sent} ADSB_VEHICLE sent, "
+                    f"{self._live.queue.dropped} track updates dropped (queue full)")
         n = len(self._stream.items) if self._stream else 0
         sent = self._sink.adsb_sent if self._sink else 0
         return f"cuas: playing {self._next}/{n} track updates, {sent} ADSB_VEHICLE sent"

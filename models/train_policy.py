@@ -618,9 +618,13 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
     for name, res in zip(names, ev_many(jobs), strict=True):
         test[name] = res
     pool.shutdown()
-    test_cache = get_or_build_cache(
-        PolicyTrainArgs(**{**asdict(args), "benchmark": "rooftop-test", "cache": ""}), progress)
-    test["oracle"] = oracle_from_cache(test_cache)
+    test_args = PolicyTrainArgs(**{**asdict(args), "benchmark": "rooftop-test", "cache": ""})
+    if test_args.cache_path().is_file() or args.localizer_checkpoint:
+        test["oracle"] = oracle_from_cache(get_or_build_cache(test_args, progress))
+    else:  # a window-by-window build would take hours: say so instead
+        test["oracle"] = {"missing": f"{test_args.cache_path()} (build it with cuas train policy "
+                                     f"--cache-only --benchmark rooftop-test "
+                                     f"--localizer-checkpoint CK, then --oracle-into-card)"}
     a_m = test["adaptive"]["metrics"]
     others = {k: v["metrics"]["E"] for k, v in test.items()
               if k not in ("adaptive", "oracle") and "metrics" in v}
@@ -628,7 +632,7 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
         "E_adaptive": a_m["E"],
         "E_lower_than": {k: bool(a_m["E"] < e) for k, e in others.items()},
         "Lt_adaptive_s": a_m["Lt"], "Lt_below_0.25s": bool(a_m["Lt"] < 0.25),
-        "gap_to_oracle_E_m": a_m["E"] - test["oracle"]["E"],
+        "gap_to_oracle_E_m": a_m["E"] - test["oracle"]["E"] if "E" in test["oracle"] else None,
         "W_std_rooftop_test_s": test["adaptive"]["W_policy_std"],
         "W_std_above_0.05s": bool(test["adaptive"]["W_policy_std"] > 0.05),
         "W_mean_rooftop_test_s": test["adaptive"]["W_policy_mean"],
@@ -709,6 +713,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "imitation.onnx (in --artifacts)")
     parser.add_argument("--cache-only", action="store_true",
                         help="only build the training cache")
+    parser.add_argument("--oracle-into-card", action="store_true",
+                        help="put the oracle figures of the --benchmark cache (rooftop-test) "
+                             "into --artifacts/actor.json")
     parser.add_argument("--out", default="", help="run directory (default runs/policy/seed<N>)")
     parser.add_argument("--data-dir", default=d.data_dir, help="benchmark session cache")
     parser.add_argument("--quick", action="store_true", help="quick benchmark sessions (CI)")
@@ -744,6 +751,19 @@ def run(args: argparse.Namespace) -> int:
         card = finalize([Path(p) for p in args.finalize], Path(args.artifacts), targs,
                         progress=progress)
         print(json.dumps({k: card[k] for k in ("selection", "acceptance")}, indent=2))
+        return 0
+    if args.oracle_into_card:
+        from models.env import load_cache
+        from models.policy_net import write_card
+
+        card_path = Path(args.artifacts) / "actor.json"
+        card = json.loads(card_path.read_text())
+        orc = oracle_from_cache(load_cache(targs.cache_path()))
+        card["evaluation"]["rooftop-test"]["oracle"] = orc
+        e_a = card["evaluation"]["rooftop-test"]["adaptive"]["metrics"]["E"]
+        card["acceptance"]["gap_to_oracle_E_m"] = e_a - orc["E"]
+        write_card(card_path, card)
+        print(json.dumps(orc))
         return 0
     if args.cache_only or args.baselines:
         t0 = time.perf_counter()

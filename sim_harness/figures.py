@@ -239,7 +239,7 @@ def tradeoff_figure(path: Path, points: Sequence[Point], title: str,
     es = [p.E for p in points if np.isfinite(p.E) and p.E > 0]
     if es and max(es) / min(es) > 20:
         ax.set_yscale("log")
-    ax.set_xlabel("temporal correspondence latency L_t = W/2 + L_i, s")
+    ax.set_xlabel("temporal correspondence latency L_t = W/2 + L_i (causal: L_i), s")
     ax.set_ylabel("mean 3D error E, m" + (" (log scale)" if ax.get_yscale() == "log" else ""))
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3, which="both")

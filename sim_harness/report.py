@@ -395,8 +395,11 @@ def provenance(be: BenchEval) -> str:
     for name, c in sorted(cards.items()):
         card = c.get("card") or {}
         commit = card.get("code_commit") or card.get("commit") or "?"
-        sha = (c.get("artifact_sha256") or "")[:12] or "no artifact"
-        card_txt.append(f"`{name}` (artifact sha256 {sha}, code commit {str(commit)[:12]})")
+        sha = (c.get("artifact_sha256") or "")[:12]
+        card_txt.append(f"`{name}` (" + (f"{c.get('artifact')} sha256 {sha}, " if sha else
+                                         "no .onnx beside it, ")
+                        + f"code commit {str(commit)[:12]})")
+    replay_s = sum(float(e.get("replay_wall_s", 0.0)) for e in be.doc["cells"].values())
     rel = be.directory.resolve() / "metrics.json"
     if rel.is_relative_to(REPO):
         rel = rel.relative_to(REPO)
@@ -404,7 +407,8 @@ def provenance(be: BenchEval) -> str:
              f"{len(be.doc['sessions'])} sessions of `{be.benchmark}`"
              f"{' (--quick)' if be.quick else ''}; commit `{man.get('commit', '?')}`; "
              f"made by `{man.get('command', '?')}` "
-             f"({man.get('jobs', '?')} jobs, {man.get('wall_s', float('nan')):.0f} s wall, "
+             f"({man.get('jobs', '?')} jobs; replays took {replay_s:.0f} process-s in all, "
+             f"this invocation {man.get('wall_s', float('nan')):.0f} s wall; "
              f"{man.get('created_utc', '?')}).",
              "Model cards: " + (", ".join(card_txt) if card_txt else
                                 "none in models/artifacts at eval time") + "."]
@@ -458,7 +462,8 @@ def make_figures(evals: dict[str, BenchEval], img: Path) -> dict[str, tuple[Path
                             + (" Missing: " + "; ".join(notes) + "." if notes else ""))
     # 2. windows
     selected, wnotes = {}, []
-    for cell, label in (("adaptive@onnx", "Ours-Adaptive (PPO)"), ("heuristic@onnx", "heuristic"),
+    for cell, label in (("adaptive@onnx", "Ours-Adaptive (PPO)"),
+                        ("heuristic@onnx", "heuristic (our model)"),
                         ("imitation@onnx", "MLP imitation"), ("oracle@onnx", "oracle"),
                         ("heuristic@classical", "heuristic (classical localizer)")):
         parts = [s for s in (_steps(be, cell, x) for x in be.doc["sessions"]) if s is not None]

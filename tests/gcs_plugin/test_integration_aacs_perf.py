@@ -37,7 +37,7 @@ def test_classical_localizer_equals_the_previous_code(W: float) -> None:
     geom = ArrayGeometry(RIG, FS, "t")
     new, old = ClassicalLocalizer(geom, full_scale_pa=20.0), \
         PreviousClassicalLocalizer(geom, full_scale_pa=20.0)
-    assert (int(W * FS) // 2 + 1 >= AcousticStateExtractor.STREAM_BINS) == (W >= 0.5)
+    assert (int(W * FS) // 2 + 1 >= AcousticStateExtractor.STREAM_BINS) == (W >= 1.0)
     for seed in range(2):
         w = _source(W, np.array([15.0, -6.0, 8.0]) + seed, seed=seed)
         np.testing.assert_allclose(new.localize(w, 1.0), old.localize(w, 1.0), atol=1e-6)
