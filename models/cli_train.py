@@ -75,6 +75,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from models.train_policy import add_arguments as add_policy_arguments
 
     add_policy_arguments(pol)  # its flags start with "--", which REMAINDER would not take
+    # its own options follow `--` when the first one starts with a dash:
+    # `cuas train classical -- --help`
     cla = sub.add_parser("classical", help="calibrate the classical localizer's source level")
     cla.add_argument("rest", nargs=argparse.REMAINDER,
                      help="arguments for sim_harness.calibrate.calibrate_main")
@@ -91,6 +93,10 @@ def _lazy(module: str, attr: str, what: str) -> Any:
     return getattr(mod, attr)
 
 
+def _rest(rest: list[str]) -> list[str]:
+    return rest[1:] if rest[:1] == ["--"] else list(rest)
+
+
 def run(args: argparse.Namespace) -> int:
     if args.target == "localizer":
         return _run_localizer(args)
@@ -99,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
         return int(fn(args) or 0)
     if args.target == "classical":
         fn = _lazy("sim_harness.calibrate", "calibrate_main", "classical")
-        return int(fn(list(args.rest)) or 0)
+        return int(fn(_rest(args.rest)) or 0)
     raise CliError(f"unknown target {args.target!r} (choose from {', '.join(TARGETS)})")
 
 

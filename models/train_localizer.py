@@ -260,9 +260,9 @@ def train(args: TrainArgs, train_sessions: list[SessionFeatures] | None = None,
         bt = tr.batch(rng, args.batch_size, W, alpha)
         if args.gain_aug_db > 0:
             n_mel = model.cfg.n_mics * model.cfg.features.n_mels
-            g = rng.uniform(-args.gain_aug_db, args.gain_aug_db, args.batch_size)
+            gain_db = rng.uniform(-args.gain_aug_db, args.gain_aug_db, args.batch_size)
             bt.feats[:, :, :n_mel] += torch.from_numpy(
-                (g * math.log(10.0) / 10.0).astype(np.float32))[:, None, None]
+                (gain_db * math.log(10.0) / 10.0).astype(np.float32))[:, None, None]
         for g in opt.param_groups:
             g["lr"] = _lr_at(step, args)
         p = model.forward_features(bt.feats, bt.alpha, bt.n_valid)
