@@ -243,7 +243,8 @@ def run(args: argparse.Namespace) -> int:
 
             other = read_card(args.extra_eval)
             tab2 = evaluate_artifact(args.extra_eval, dirs, stride=args.eval_stride)
-            card["evaluation"][other["feature_set"]] = tab2.to_json_dict()
+            card["evaluation"][f"{other['feature_set']} ({args.extra_eval})"] = \
+                tab2.to_json_dict()
             print(tab2.markdown(f"{args.eval_benchmark}, features {other['feature_set']}"))
         write_card(card, args.out)
     print(f"card: {card_path}")
