@@ -41,9 +41,29 @@ def test_splits_are_disjoint_by_flight_and_time() -> None:
 
 
 def test_names_are_deterministic_and_unique() -> None:
+    by_name: dict[str, object] = {}
+    for n in BENCHMARKS:
+        cfgs = get_benchmark(n)
+        names = [session_name(c) for c in cfgs]
+        assert len(names) == len(set(names)), n
+        for name, cfg in zip(names, cfgs, strict=True):
+            # a name shared by two sets (rooftop-train-aug contains rooftop-train) is one config
+            assert by_name.setdefault(name, cfg) == cfg
     names = [session_name(c) for n in BENCHMARKS for c in get_benchmark(n)]
-    assert len(names) == len(set(names))
     assert names == [session_name(c) for n in BENCHMARKS for c in get_benchmark(n)]
+
+
+def test_training_augmentation_stays_on_training_flights() -> None:
+    train = get_benchmark("rooftop-train")
+    aug = get_benchmark("rooftop-train-aug")
+    assert set(map(session_name, train)) <= set(map(session_name, aug))
+    test_traj = {c.trajectory for c in get_benchmark("rooftop-test")}
+    for c in aug:
+        assert c.trajectory not in test_traj
+        if c.trajectory.startswith("mmaud:"):
+            flight = c.trajectory.split(":", 1)[1]
+            assert c.start_s + (c.duration_s or 0.0) <= val_start_s(flight) + 1e-9
+    assert {c.rotate_deg for c in aug} >= {0.0, 72.0, 144.0, 216.0, 288.0}
 
 
 def test_unknown_benchmark() -> None:
@@ -61,3 +81,15 @@ def test_materialize_quick_simulates_only_missing(tmp_path: Path) -> None:
     again = materialize_benchmark("rooftop-val", tmp_path, quick=True, progress=False)
     assert again == paths
     assert [(p / "audio.wav").stat().st_mtime_ns for p in paths] == stamps
+
+
+def test_rotated_trajectory_keeps_height_range_and_speed() -> None:
+    import numpy as np
+
+    traj = load_mmaud("Mavic2")
+    rot = traj.rotated(72.0)
+    np.testing.assert_allclose(rot.pos[:, 2], traj.pos[:, 2])
+    np.testing.assert_allclose(np.linalg.norm(rot.pos, axis=1), np.linalg.norm(traj.pos, axis=1))
+    az0 = np.arctan2(traj.pos[:, 1], traj.pos[:, 0])
+    az1 = np.arctan2(rot.pos[:, 1], rot.pos[:, 0])
+    np.testing.assert_allclose(np.angle(np.exp(1j * (az1 - az0))), np.radians(72.0), atol=1e-9)
