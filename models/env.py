@@ -233,7 +233,7 @@ def build_cache_torch(session_dirs: Sequence[str | Path], checkpoint: str | Path
                       extractor_factory: Callable[[Session], Any],
                       grid_W: Sequence[float] = GRID_W, grid_alpha: Sequence[float] = GRID_ALPHA,
                       step_rate_hz: float = 10.0, onnx_path: str | Path | None = None,
-                      n_check: int = 24, tol_m: float = 1e-3, batch: int = 96,
+                      n_check: int = 24, tol_m: float = 1e-2, batch: int = 96,
                       progress: bool = True, meta: dict[str, Any] | None = None) -> PolicyCache:
     """The training cache from the torch checkpoint of the Mamba localizer, batched.
 

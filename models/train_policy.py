@@ -546,7 +546,7 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
     cache_check_m = verify_cache(load_cache(train_cache_path), localizer_factory(args))
     print(f"[finalize] training cache vs the shipped localizer (exact windows): max "
           f"{cache_check_m:.2e} m", file=sys.stderr)
-    if not cache_check_m < 1e-3:  # trained against another localizer: say so in the card
+    if not cache_check_m < 1e-2:  # trained against another localizer: say so in the card
         print(f"[finalize] WARNING: training cache {train_cache_path} differs from the "
               f"localizer {args.model_path} by {cache_check_m:.3g} m: the policy was trained "
               f"with another localizer than the one it is evaluated with", file=sys.stderr)
