@@ -16,8 +16,9 @@ that records the learning curve, and the outputs of one run:
 Rollouts: `n_steps` = 2048 environment steps per update in total, collected
 by `n_envs` environments in lock-step (2048 / n_envs each). Rewards are
 normalised by VecNormalize(norm_obs=False, norm_reward=True) (the
-observation is already in [0, 1]^4). Deterministic for a seed: PPO's seed,
-the env seeds (seed + i) and one torch thread.
+observation is already in [0, 1]^4). Deterministic for a seed: PPO and torch
+are seeded with 1000 seed, environment i with 1000 seed + i (so runs of
+different seeds never share an episode stream), one torch thread.
 
 `--finalize RUN_DIR...` picks the run best on rooftop-val (exact windows,
 through gcs_plugin.pipeline), exports its actor to models/artifacts/actor.onnx
@@ -51,7 +52,7 @@ class PolicyTrainArgs:
     """Every setting of one stage III run (written into run.json and the model card)."""
 
     seed: int = 0
-    """seed of PPO, of the environments (seed + i) and of torch"""
+    """run seed: PPO and torch get 1000 seed, environment i gets 1000 seed + i"""
     timesteps: int = 300_000
     """total environment steps"""
     learning_rate: float = 3e-4
@@ -285,7 +286,9 @@ def train(args: PolicyTrainArgs, cache: Any, tracker_factory: Any | None = None,
         # the same arithmetic, ~1.5x faster for these tiny MLPs on CPU
         policy_kwargs={"log_std_init": args.log_std_init,
                        "optimizer_kwargs": {"eps": 1e-5, "foreach": True}},
-        seed=args.seed, device="cpu",
+        # SB3 seeds env i with (seed + i): spread the seeds so that two runs never share
+        # an environment stream (seed 0 -> envs 0..7, seed 1 -> envs 1000..1007)
+        seed=args.seed * 1000, device="cpu",
         verbose=0,
     )
     curve = Curve()
