@@ -7,7 +7,7 @@ P = M(M-1)/2 microphone pairs (i < j, lexicographic order).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
@@ -87,7 +87,7 @@ class Estimate:
     L_i: float
 
 
-class TrackStatus(str, Enum):
+class TrackStatus(StrEnum):
     """Track lifecycle (see gcs_plugin.tracker for the thresholds)."""
 
     TENTATIVE = "tentative"

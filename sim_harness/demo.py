@@ -27,7 +27,8 @@ ARTIFACTS = Path(__file__).resolve().parent.parent / "models" / "artifacts"
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sim_harness.demo", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog="python -m sim_harness.demo",
+                                description=(__doc__ or "").split("\n")[0])
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory")
     p.add_argument("--duration", type=float, default=40.0, help="session length, s")
     p.add_argument("--start", type=float, default=60.0, help="flight time to start at, s")
