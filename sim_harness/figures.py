@@ -10,6 +10,7 @@ saying what is missing and why.
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -224,7 +225,7 @@ def tradeoff_figure(path: Path, points: Sequence[Point], title: str,
     Ours are filled markers, the paper's (MMAUD-V1) hollow; labels are in the legend
     (one marker shape and colour per entry), so no text overlaps the points.
     """
-    fig, ax = plt.subplots(figsize=(10, 5.6))
+    fig, ax = plt.subplots(figsize=(11, 6))
     markers = ["o", "s", "^", "D", "v", "P", "X", "<", ">", "h", "*", "p"]
     ours = [p for p in points if not p.paper]
     theirs = [p for p in points if p.paper]
@@ -241,9 +242,15 @@ def tradeoff_figure(path: Path, points: Sequence[Point], title: str,
         ax.set_yscale("log")
     ax.set_xlabel("temporal correspondence latency L_t = W/2 + L_i (causal: L_i), s")
     ax.set_ylabel("mean 3D error E, m" + (" (log scale)" if ax.get_yscale() == "log" else ""))
-    ax.set_title(title, fontsize=10)
+    ax.set_title(textwrap.fill(title, 70), fontsize=10)
     ax.grid(alpha=0.3, which="both")
-    ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=7.5, ncol=1)
+    legend = ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), fontsize=7.5,
+                       ncol=4, frameon=False)
     bottom = _note(fig, notes)
     fig.tight_layout(rect=(0, bottom, 1, 1))
-    return _save(fig, path)
+    # the legend sits under the axes; the saved area grows to hold it
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI, metadata=PNG_META, bbox_inches="tight",
+                bbox_extra_artists=[legend])
+    plt.close(fig)
+    return path
