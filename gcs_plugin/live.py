@@ -38,17 +38,13 @@ import numpy as np
 from adapters.types import ArrayGeometry
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
-from gcs_plugin.aacs import AcousticStateExtractor
 from gcs_plugin.config import ArrayConfig, ModelsConfig, SiteConfig, load_config
 from gcs_plugin.cue_sink import CueSink, LoggingCueSink, MultiCueSink
-from gcs_plugin.localizer import make_localizer
 from gcs_plugin.mavlink_config import MavlinkConfig
 from gcs_plugin.mavlink_link import Transport
-from gcs_plugin.pipeline import Pipeline, StepResult
-from gcs_plugin.policy import make_policy
+from gcs_plugin.pipeline import Pipeline, StepResult, make_pipeline
 from gcs_plugin.target_ids import TargetIdentities
 from gcs_plugin.track_publisher import TrackPublisher
-from gcs_plugin.tracker import Tracker
 from gcs_plugin.types import AudioChunk, Track, TrackStatus
 
 _log = logging.getLogger("cuas.live")
@@ -59,22 +55,13 @@ MAX_GAP_S = 10.0
 
 def build_pipeline(geometry: ArrayGeometry, models: ModelsConfig, full_scale_pa: float,
                    clock: Callable[[], float] = time.perf_counter) -> Pipeline:
-    """The loop of one array, built as `cuas replay` builds it (same components, same defaults)."""
-    kwargs: dict[str, Any] = {}
-    if models.localizer == "classical":
-        kwargs = {"full_scale_pa": full_scale_pa, "calibration_path": models.localizer_path}
-    elif models.localizer_path is not None:
-        kwargs = {"model_path": models.localizer_path}
-    localizer = make_localizer(models.localizer, geometry, **kwargs)
-    extractor = AcousticStateExtractor(geometry.mic_positions, geometry.fs)
-    context: dict[str, Any] = {"localizer": localizer, "geometry": geometry,
-                               "extractor": extractor, "fs": geometry.fs}
+    """The loop of one array from the [models] table, built as `cuas replay` builds it."""
+    context: dict[str, Any] = {}
     if models.actor_path is not None:
         context["policy_model"] = models.actor_path
-    policy = make_policy(models.policy, **context)
-    tracker = Tracker(dt=1.0 / models.step_rate_hz)
-    return Pipeline(geometry, extractor, policy, localizer, tracker,
-                    step_rate_hz=models.step_rate_hz, clock=clock)
+    return make_pipeline(geometry, models.localizer, models.policy,
+                         full_scale_pa=full_scale_pa, localizer_path=models.localizer_path,
+                         policy_context=context, step_rate_hz=models.step_rate_hz, clock=clock)
 
 
 class LockedSink(CueSink):

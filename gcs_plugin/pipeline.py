@@ -46,14 +46,16 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from gcs_plugin.aacs import AcousticStateExtractor
-from gcs_plugin.localizer import Localizer
-from gcs_plugin.policy import W_MAX, W_MIN, Policy
+from gcs_plugin.localizer import Localizer, make_localizer
+from gcs_plugin.policy import W_MAX, W_MIN, Policy, make_policy
 from gcs_plugin.ring_buffer import RingBuffer
 from gcs_plugin.tracker import Tracker
 from gcs_plugin.types import (
@@ -230,9 +232,7 @@ class Pipeline:
         probe, complete = self.buffer.read(pa, pb)
         cues = self.extractor.probe_cues(probe)
         state = AcousticState(Q=cues.Q, D=cues.D, C_clo=cues.C_clo, xi_bar=self.tracker.xi_bar)
-        begin_step = getattr(self.policy, "begin_step", None)  # evaluation-only policies
-        if begin_step is not None:  # (OraclePolicy) learn t_k before act
-            begin_step(self._t(k))
+        self.policy.begin_step(self._t(k))
         action = self.policy.act(state)
         if not self.w_min - 1e-9 <= action.W <= self.w_max + 1e-9:
             raise ValueError(f"policy {self.policy.name} chose W={action.W} s outside "
@@ -255,3 +255,38 @@ class Pipeline:
                        t_out=pend.t_k + (0.0 if self.causal else W / 2) + L_i, L_i=L_i)
         return StepResult(t_k=pend.t_k, cues=pend.cues, state=pend.state, action=pend.action,
                           estimate=est, track=track, localized=p is not None, gap=gap)
+
+
+def make_pipeline(geometry: ArrayGeometry, localizer_name: str, policy_spec: str, *,
+                  full_scale_pa: float, localizer_path: str | Path | None = None,
+                  policy_context: Mapping[str, Any] | None = None, step_rate_hz: float = 10.0,
+                  window_anchor: str = "centre",
+                  clock: Callable[[], float] = time.perf_counter) -> Pipeline:
+    """The loop of one array, built the one way `cuas replay` and `cuas run` both use.
+
+    Args:
+        geometry: the array.
+        localizer_name: "classical" or "onnx" (gcs_plugin.localizer.make_localizer).
+        policy_spec: a `--policy` spec (gcs_plugin.policy.make_policy).
+        full_scale_pa: pascals at digital full scale (the classical level range needs it).
+        localizer_path: the classical calibration JSON or the ONNX model (None: default).
+        policy_context: extra context for the policy factory (e.g. `alpha`, `session`,
+            `policy_model`); the localizer, geometry, extractor and fs are always given.
+        step_rate_hz: decision rate, Hz (the tracker's dt is its inverse).
+        window_anchor: "centre" or "causal" (see Pipeline).
+        clock: seconds, monotonic (for L_i).
+    """
+    kwargs: dict[str, Any] = {}
+    if localizer_name == "classical":
+        kwargs = {"full_scale_pa": full_scale_pa, "calibration_path": localizer_path}
+    elif localizer_path is not None:
+        kwargs = {"model_path": localizer_path}
+    localizer = make_localizer(localizer_name, geometry, **kwargs)
+    extractor = AcousticStateExtractor(geometry.mic_positions, geometry.fs)
+    context: dict[str, Any] = {"localizer": localizer, "geometry": geometry,
+                               "extractor": extractor, "fs": geometry.fs,
+                               **(policy_context or {})}
+    policy = make_policy(policy_spec, **context)
+    tracker = Tracker(dt=1.0 / step_rate_hz)
+    return Pipeline(geometry, extractor, policy, localizer, tracker, step_rate_hz=step_rate_hz,
+                    clock=clock, window_anchor=window_anchor)

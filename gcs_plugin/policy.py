@@ -45,6 +45,13 @@ class Policy(abc.ABC):
     def reset(self) -> None:  # noqa: B027 - stateless policies need nothing
         """Forget any per-stream state (start of a new session/stream)."""
 
+    def begin_step(self, t_k: float) -> None:  # noqa: B027 - only evaluation policies use it
+        """Called by the pipeline before `act` with the step's centre time t_k (s).
+
+        Label-free policies ignore it; OraclePolicy (evaluation only) uses it to look up
+        the truth and the audio of the step.
+        """
+
 
 def unit_to_action(a: np.ndarray, w_min: float = W_MIN, w_max: float = W_MAX) -> Action:
     """h(.): unit action (2,) [a_W, a_feat] in [0, 1] -> Action(W seconds, alpha).

@@ -190,8 +190,8 @@ class OraclePolicy(Policy):
     """Evaluation only: per step, the candidate (W, alpha) whose estimate is nearest the truth.
 
     The oracle cannot decide from the state alone: before each `act`, the loop
-    calls `begin_step(t_k)` (gcs_plugin.pipeline does so for any policy that
-    has it); the oracle then runs the localizer on every candidate window
+    calls `begin_step(t_k)` (gcs_plugin.pipeline calls it for every policy; the
+    label-free ones ignore it); the oracle then runs the localizer on every candidate window
     centred on t_k in the session audio and keeps the minimum-error one.
     `act` without a preceding `begin_step` raises RuntimeError (never a
     silently stale choice).

@@ -21,19 +21,14 @@ import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from tqdm import tqdm
 
 from adapters.session import Session, read_session
-from gcs_plugin.aacs import AcousticStateExtractor
 from gcs_plugin.cli import CliError
 from gcs_plugin.cue_sink import CueSink, LoggingCueSink
-from gcs_plugin.localizer import make_localizer
-from gcs_plugin.pipeline import Pipeline, StepResult
-from gcs_plugin.policy import make_policy
-from gcs_plugin.tracker import Tracker
+from gcs_plugin.pipeline import StepResult, make_pipeline
 from gcs_plugin.types import AudioChunk, TrackStatus
 from sim_harness.metrics import Metrics, compute_metrics, format_table
 
@@ -134,18 +129,12 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
         raise CliError(f"--out {out} is the session directory; outputs go beside it")
     out.mkdir(parents=True, exist_ok=True)
     geom = session.geometry
-    kwargs: dict[str, Any] = {}
-    if localizer_name == "classical":
-        kwargs = {"full_scale_pa": session.full_scale_pa, "calibration_path": calibration_path}
-    elif model_path is not None:
-        kwargs = {"model_path": model_path}
-    localizer = make_localizer(localizer_name, geom, **kwargs)
-    extractor = AcousticStateExtractor(geom.mic_positions, geom.fs)
-    policy = make_policy(policy_spec, alpha=alpha, truth=session.truth, localizer=localizer,
-                         geometry=geom, extractor=extractor, session=session)
-    tracker = Tracker(dt=1.0 / STEP_RATE_HZ)
-    pipe = Pipeline(geom, extractor, policy, localizer, tracker, step_rate_hz=STEP_RATE_HZ,
-                    window_anchor=window_anchor)
+    pipe = make_pipeline(geom, localizer_name, policy_spec, full_scale_pa=session.full_scale_pa,
+                         localizer_path=calibration_path if localizer_name == "classical"
+                         else model_path,
+                         policy_context={"alpha": alpha, "truth": session.truth,
+                                         "session": session},
+                         step_rate_hz=STEP_RATE_HZ, window_anchor=window_anchor)
     sink_list = build_sinks(out, session) if sinks is None else sinks
     steps: list[StepResult] = []
 

@@ -42,12 +42,15 @@ def test_replay_writes_cues_tlog_with_adsb_of_confirmed_states(replayed):
     # every ADSB position is one confirmed step's tracked state in WGS84 (degE7, mm)
     states = np.array([[float(r[k]) for k in ("x", "y", "z")] for r in confirmed])
     lat, lon, alt = enu_to_geodetic(states, site)
-    table = {(round(a * 1e7), round(b * 1e7)): c for a, b, c in zip(lat, lon, alt, strict=True)}
+    # (lat degE7, lon degE7, alt mm) of every confirmed state; two states may share a
+    # horizontal position, so an ADSB fix is matched to the nearest state in all three
+    table = np.column_stack([np.round(lat * 1e7), np.round(lon * 1e7), alt * 1000])
     for m in adsb:
         # tracks.csv keeps 6 significant digits: allow its rounding (< 1 cm at < 100 m)
-        near = min(table, key=lambda k: abs(k[0] - m.lat) + abs(k[1] - m.lon))
+        d = table - np.array([m.lat, m.lon, m.altitude], dtype=np.float64)
+        near = table[np.argmin(np.abs(d[:, 0]) + np.abs(d[:, 1]) + np.abs(d[:, 2]) / 10)]
         assert abs(near[0] - m.lat) <= 2 and abs(near[1] - m.lon) <= 2
-        assert abs(table[near] * 1000 - m.altitude) <= 10
+        assert abs(near[2] - m.altitude) <= 10
         assert m.flags & mavlink2.ADSB_FLAGS_SIMULATED  # the session is simulated
 
 
