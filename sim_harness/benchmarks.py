@@ -8,6 +8,11 @@ Sets (physics defaults: `mmaud-rig` array, `rooftop` scene, int16 at 48 kHz):
 - `rooftop-val`: the last 20 % of the same three flights (from 80 % of the
   flight to its end), with other seeds (100, 101). Audio of train and val never
   overlaps in flight time; use it to choose hyper-parameters.
+- `rooftop-train-aug`: rooftop-train plus the training spans rotated about z and
+  six synthetic flights by the training drones (`_rooftop_train_aug`).
+- `rooftop-train-lvl`, `rooftop-val-lvl`: rooftop-train-aug and rooftop-val with
+  every drone's source level drawn in +-8 dB instead of +-3 dB (`_level_unknown`):
+  for a localizer that must range drones of unknown loudness.
 - `rooftop-test`: the Avata and M300 flights (avata / m300 profiles), whole,
   2 seeds each. Never used for training.
 - `carpark-test`: the `carpark` scene (louder ambient, machinery, asphalt):
@@ -76,6 +81,23 @@ def _rooftop_train_aug() -> list[SimConfig]:
     return out
 
 
+UNKNOWN_LEVEL_JITTER_DB = 8.0
+
+
+def _level_unknown(cfgs: list[SimConfig]) -> list[SimConfig]:
+    """The same sessions with each drone's source level drawn in +-UNKNOWN_LEVEL_JITTER_DB.
+
+    A drone of a type never heard before has an unknown source level (the profiles
+    here span 75-80 dB SPL at 1 m; real small multirotors span more), so range read
+    from level does not transfer across types. Training (and choosing checkpoints) on
+    sessions whose level is this uncertain makes a learned localizer take range from
+    cues other than the absolute level, and from the geometry of its training flights.
+    """
+    return [dataclasses.replace(c, drone_overrides={**c.drone_overrides,
+                                                    "level_jitter_db": UNKNOWN_LEVEL_JITTER_DB})
+            for c in cfgs]
+
+
 def _rooftop_val() -> list[SimConfig]:
     return [SimConfig(drone=d, trajectory=f"mmaud:{f}", start_s=val_start_s(f), duration_s=None,
                       seed=s) for f, d in TRAIN_FLIGHTS for s in (100, 101)]
@@ -100,6 +122,8 @@ BENCHMARKS = {
     "rooftop-train": _rooftop_train,
     "rooftop-train-aug": _rooftop_train_aug,
     "rooftop-val": _rooftop_val,
+    "rooftop-train-lvl": lambda: _level_unknown(_rooftop_train_aug()),
+    "rooftop-val-lvl": lambda: _level_unknown(_rooftop_val()),
     "rooftop-test": _rooftop_test,
     "carpark-test": _carpark_test,
 }

@@ -66,6 +66,20 @@ def test_training_augmentation_stays_on_training_flights() -> None:
     assert {c.rotate_deg for c in aug} >= {0.0, 72.0, 144.0, 216.0, 288.0}
 
 
+def test_unknown_level_sets_only_widen_the_level_jitter() -> None:
+    from sim_harness.benchmarks import UNKNOWN_LEVEL_JITTER_DB
+
+    for base, lvl in (("rooftop-train-aug", "rooftop-train-lvl"), ("rooftop-val", "rooftop-val-lvl")):
+        a, b = get_benchmark(base), get_benchmark(lvl)
+        assert len(a) == len(b)
+        for ca, cb in zip(a, b, strict=True):
+            assert cb.resolved_drone().level_jitter_db == UNKNOWN_LEVEL_JITTER_DB
+            assert ca.resolved_drone().level_jitter_db < UNKNOWN_LEVEL_JITTER_DB
+            assert (ca.trajectory, ca.start_s, ca.duration_s, ca.seed, ca.rotate_deg) == \
+                (cb.trajectory, cb.start_s, cb.duration_s, cb.seed, cb.rotate_deg)
+            assert session_name(ca) != session_name(cb)
+
+
 def test_unknown_benchmark() -> None:
     with pytest.raises(ValueError, match="rooftop-train"):
         get_benchmark("nope")
