@@ -13,6 +13,11 @@ Sets (physics defaults: `mmaud-rig` array, `rooftop` scene, int16 at 48 kHz):
 - `rooftop-train-lvl`, `rooftop-val-lvl`: rooftop-train-aug and rooftop-val with
   every drone's source level drawn in +-8 dB instead of +-3 dB (`_level_unknown`):
   for a localizer that must range drones of unknown loudness.
+- `rooftop-train-lodo`, `rooftop-val-lodo`: a cross-drone validation split carved
+  from the training flights (leave one drone out): rooftop-train without the
+  phantom4 flight, and the phantom4 validation span only. For choosing between
+  recipes by how well they transfer to a drone type never trained on, which
+  rooftop-val (the same drones, later) cannot tell.
 - `rooftop-test`: the Avata and M300 flights (avata / m300 profiles), whole,
   2 seeds each. Never used for training.
 - `carpark-test`: the `carpark` scene (louder ambient, machinery, asphalt):
@@ -118,12 +123,25 @@ def _carpark_test() -> list[SimConfig]:
     return out
 
 
+LODO_DRONE = "phantom4"
+
+
+def _without_drone(cfgs: list[SimConfig], drone: str) -> list[SimConfig]:
+    return [c for c in cfgs if c.drone != drone]
+
+
+def _only_drone(cfgs: list[SimConfig], drone: str) -> list[SimConfig]:
+    return [c for c in cfgs if c.drone == drone]
+
+
 BENCHMARKS = {
     "rooftop-train": _rooftop_train,
     "rooftop-train-aug": _rooftop_train_aug,
     "rooftop-val": _rooftop_val,
     "rooftop-train-lvl": lambda: _level_unknown(_rooftop_train_aug()),
     "rooftop-val-lvl": lambda: _level_unknown(_rooftop_val()),
+    "rooftop-train-lodo": lambda: _without_drone(_rooftop_train(), LODO_DRONE),
+    "rooftop-val-lodo": lambda: _only_drone(_rooftop_val(), LODO_DRONE),
     "rooftop-test": _rooftop_test,
     "carpark-test": _carpark_test,
 }

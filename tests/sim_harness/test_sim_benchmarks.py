@@ -80,6 +80,17 @@ def test_unknown_level_sets_only_widen_the_level_jitter() -> None:
             assert session_name(ca) != session_name(cb)
 
 
+def test_leave_one_drone_out_split() -> None:
+    from sim_harness.benchmarks import LODO_DRONE
+
+    train, val = get_benchmark("rooftop-train-lodo"), get_benchmark("rooftop-val-lodo")
+    assert train and val
+    assert LODO_DRONE not in {c.drone for c in train}
+    assert {c.drone for c in val} == {LODO_DRONE}
+    assert set(map(session_name, train)) < set(map(session_name, get_benchmark("rooftop-train")))
+    assert set(map(session_name, val)) < set(map(session_name, get_benchmark("rooftop-val")))
+
+
 def test_unknown_benchmark() -> None:
     with pytest.raises(ValueError, match="rooftop-train"):
         get_benchmark("nope")
