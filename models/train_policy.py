@@ -25,6 +25,16 @@ through gcs_plugin.pipeline), exports its actor to models/artifacts/actor.onnx
 and writes the model card actor.json with the rooftop-test / carpark-test
 figures of the adaptive policy and the baselines. `--baselines` writes
 grid.json and imitation.onnx (models.imitation) from the training cache.
+
+Cross-fitting (`--cross-fit CK,CK,CK`): a localizer scores much better on the
+windows it was trained on than on new audio (the shipped one: 0.54 m at
+W = 2 s on its rooftop-train cache, 2.7 m on rooftop-val), so a policy trained
+on its in-sample outputs learns the in-sample trade-off (long windows look
+cheap). With cross-fitting each training drone's flights are cached with a
+localizer trained on the other drones only (rooftop-train-no-D), so the
+environment shows the errors the frozen localizer makes on a drone type it
+never heard, as on rooftop-test; the trained policy then runs with the shipped
+localizer. Ground truth still enters only through the reward.
 """
 
 from __future__ import annotations
@@ -112,8 +122,12 @@ class PolicyTrainArgs:
     localizer_checkpoint: str = ""
     """torch checkpoint of the ONNX localizer: the cache is then built batched in torch
     (models.env.build_cache_torch, checked against the ONNX file); empty: window by window"""
+    cross_fit: str = ""
+    """comma-separated localizer checkpoints, each trained on rooftop-train-no-D for one
+    training drone D: the cache of drone D's flights is then built with the localizer that
+    never heard D (cross-fitting; module docstring); empty: one localizer for all flights"""
     cache: str = ""
-    """training cache .npz (default: runs/policy/cache_<benchmark>[_quick]_<localizer>.npz)"""
+    """training cache .npz (default: runs/policy/cache_<benchmark>[_quick]_<localizer>[_crossfit].npz)"""
     out_dir: str = ""
     """run directory (default: runs/policy/seed<seed>)"""
     data_dir: str = str(DEFAULT_DATA)
@@ -138,7 +152,8 @@ class PolicyTrainArgs:
         if self.cache:
             return Path(self.cache)
         q = "_quick" if self.quick else ""
-        return DEFAULT_RUNS / f"cache_{self.benchmark}{q}_{self.localizer}.npz"
+        x = "_crossfit" if self.cross_fit else ""
+        return DEFAULT_RUNS / f"cache_{self.benchmark}{q}_{self.localizer}{x}.npz"
 
     def run_dir(self) -> Path:
         return Path(self.out_dir) if self.out_dir else DEFAULT_RUNS / f"seed{self.seed}"
@@ -383,6 +398,8 @@ def build_benchmark_cache(args: PolicyTrainArgs, benchmark: str, progress: bool 
     of the ONNX localizer is given, else window by window through gcs_plugin)."""
     from models.env import build_cache, build_cache_torch
 
+    if args.cross_fit:
+        return build_cross_fit_cache(args, benchmark, progress)
     sessions = benchmark_sessions(benchmark, args.data_dir, args.quick)
     meta = {"benchmark": benchmark, "quick": args.quick, "localizer": args.localizer,
             "model_path": args.model_path if args.localizer == "onnx" else ""}
@@ -393,6 +410,82 @@ def build_benchmark_cache(args: PolicyTrainArgs, benchmark: str, progress: bool 
                                  grid_alpha=ga, onnx_path=onnx, progress=progress, meta=meta)
     return build_cache(sessions, localizer_factory(args), extractor_factory, grid_alpha=ga,
                        progress=progress, meta=meta)
+
+
+def cross_fit_folds(checkpoints: str) -> dict[str, str]:
+    """`--cross-fit CK1,CK2,...` -> {held-out drone: checkpoint}: the one rooftop-train drone
+    missing from each checkpoint's training benchmark (e.g. rooftop-train-no-D).
+
+    Raises:
+        ValueError: a checkpoint is missing, its training benchmark does not leave out exactly
+            one rooftop-train drone (or adds others), or two checkpoints hold out the same drone.
+    """
+    import torch
+
+    from sim_harness.benchmarks import get_benchmark, session_name
+
+    base = get_benchmark("rooftop-train")
+    drones = {c.drone for c in base}
+    base_names = {session_name(c) for c in base}
+    folds: dict[str, str] = {}
+    for ck in (c.strip() for c in checkpoints.split(",") if c.strip()):
+        if not Path(ck).is_file():
+            raise ValueError(f"cross-fit checkpoint {ck} does not exist")
+        bench = str(torch.load(ck, map_location="cpu", weights_only=False).get("args", {}).get(
+            "train_benchmark", ""))
+        cfgs = get_benchmark(bench)
+        left_out = sorted(drones - {c.drone for c in cfgs})
+        if len(left_out) != 1 or not {session_name(c) for c in cfgs} <= base_names:
+            raise ValueError(f"cross-fit checkpoint {ck} was trained on {bench!r}, which is not "
+                             f"rooftop-train without exactly one drone (left out: {left_out})")
+        drone = left_out[0]
+        if drone in folds:
+            raise ValueError(f"two cross-fit checkpoints hold out {drone}: {folds[drone]}, {ck}")
+        folds[drone] = ck
+    if not folds:
+        raise ValueError(f"--cross-fit {checkpoints!r} names no checkpoint")
+    return folds
+
+
+def build_cross_fit_cache(args: PolicyTrainArgs, benchmark: str, progress: bool = True) -> Any:
+    """The cache of `benchmark` (rooftop-train) with each flight's localizer outputs from the
+    fold localizer that never heard its drone (batched torch, models.env.build_cache_torch).
+
+    Raises:
+        ValueError: a flight's drone has no fold, or the benchmark is not rooftop-train.
+    """
+    from models.env import PolicyCache, build_cache_torch
+    from sim_harness.benchmarks import get_benchmark, session_name
+
+    if benchmark != "rooftop-train" or args.quick:
+        raise ValueError(f"cross-fitting is defined for the full rooftop-train benchmark, "
+                         f"not {benchmark!r} (quick={args.quick})")
+    folds = cross_fit_folds(args.cross_fit)
+    cfgs = get_benchmark(benchmark)
+    missing = sorted({c.drone for c in cfgs} - set(folds))
+    if missing:
+        raise ValueError(f"no cross-fit checkpoint holds out {missing} (got {sorted(folds)})")
+    sessions = {p.name: p for p in benchmark_sessions(benchmark, args.data_dir, False)}
+    parts: dict[str, Any] = {}
+    for drone, ck in folds.items():
+        dirs = [sessions[session_name(c)] for c in cfgs if c.drone == drone]
+        parts[drone] = build_cache_torch(dirs, ck, extractor_factory, grid_alpha=args.alphas(),
+                                         onnx_path=None, progress=progress,
+                                         meta={"benchmark": benchmark, "drone": drone})
+    by_name = {f.name: f for part in parts.values() for f in part.flights}
+    first = next(iter(parts.values()))
+    for drone, part in parts.items():
+        if not (np.array_equal(part.grid_W, first.grid_W)
+                and np.array_equal(part.grid_alpha, first.grid_alpha)):
+            raise ValueError(f"cross-fit fold {drone} was cached on another grid")
+    flights = tuple(by_name[session_name(c)] for c in cfgs)
+    meta = {"benchmark": benchmark, "quick": False, "localizer": args.localizer,
+            "model_path": "", "cross_fit": folds,
+            "steps": int(sum(f.n_steps for f in flights)),
+            "build_wall_s": float(sum(p.meta.get("build_wall_s", 0.0) for p in parts.values())),
+            "folds": {d: p.meta for d, p in parts.items()}}
+    return PolicyCache(flights=flights, grid_W=first.grid_W, grid_alpha=first.grid_alpha,
+                       step_rate_hz=first.step_rate_hz, meta=meta)
 
 
 def run_one(args: PolicyTrainArgs, progress: bool = True) -> Path:
@@ -707,6 +800,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", default=d.model_path, help="localizer ONNX file")
     parser.add_argument("--localizer-checkpoint", default="",
                         help="torch checkpoint of the ONNX localizer (fast batched cache build)")
+    parser.add_argument("--cross-fit", default="", metavar="CK,CK,CK",
+                        help="build the rooftop-train cache cross-fitted: one localizer "
+                             "checkpoint per training drone D, trained on rooftop-train-no-D "
+                             "(`cuas train localizer --train-benchmark rooftop-train-no-D`)")
     parser.add_argument("--cache", default="", help="training cache .npz (built if missing)")
     parser.add_argument("--grid-alpha", default=d.grid_alpha,
                         help="alphas of the cache grid (default %(default)s; use 1 for the "
@@ -740,7 +837,7 @@ def args_from_namespace(ns: argparse.Namespace) -> PolicyTrainArgs:
         feature_control=not ns.no_feature_control, n_envs=ns.n_envs, localizer=ns.localizer,
         model_path=ns.model, cache=ns.cache, out_dir=ns.out, data_dir=ns.data_dir,
         quick=ns.quick, localizer_checkpoint=ns.localizer_checkpoint, grid_alpha=ns.grid_alpha,
-        benchmark=ns.benchmark, lambda_w=ns.lambda_w)
+        benchmark=ns.benchmark, lambda_w=ns.lambda_w, cross_fit=ns.cross_fit)
     a.per_env_steps()
     a.alphas()
     return a

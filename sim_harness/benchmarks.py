@@ -18,6 +18,11 @@ Sets (physics defaults: `mmaud-rig` array, `rooftop` scene, int16 at 48 kHz):
   phantom4 flight, and the phantom4 validation span only. For choosing between
   recipes by how well they transfer to a drone type never trained on, which
   rooftop-val (the same drones, later) cannot tell.
+- `rooftop-train-no-D`, `rooftop-train-only-D`, `rooftop-val-only-D` for each
+  training drone D: the leave-one-drone-out folds (rooftop-train-lodo is
+  rooftop-train-no-phantom4). Used to cross-fit the PPO training cache: each
+  training flight's localizer outputs come from a localizer that never heard
+  that drone type (docs/ppo.md).
 - `rooftop-test`: the Avata and M300 flights (avata / m300 profiles), whole,
   2 seeds each. Never used for training.
 - `carpark-test`: the `carpark` scene (louder ambient, machinery, asphalt):
@@ -145,6 +150,12 @@ BENCHMARKS = {
     "rooftop-test": _rooftop_test,
     "carpark-test": _carpark_test,
 }
+# leave-one-drone-out folds over the training drones (cross-fitting, model selection):
+# rooftop-train-no-D (train without drone D), rooftop-train-only-D, rooftop-val-only-D
+for _f, _d in TRAIN_FLIGHTS:
+    BENCHMARKS[f"rooftop-train-no-{_d}"] = lambda d=_d: _without_drone(_rooftop_train(), d)
+    BENCHMARKS[f"rooftop-train-only-{_d}"] = lambda d=_d: _only_drone(_rooftop_train(), d)
+    BENCHMARKS[f"rooftop-val-only-{_d}"] = lambda d=_d: _only_drone(_rooftop_val(), d)
 
 
 def _quick(cfgs: list[SimConfig]) -> list[SimConfig]:
