@@ -127,7 +127,8 @@ class PolicyTrainArgs:
     training drone D: the cache of drone D's flights is then built with the localizer that
     never heard D (cross-fitting; module docstring); empty: one localizer for all flights"""
     cache: str = ""
-    """training cache .npz (default: runs/policy/cache_<benchmark>[_quick]_<localizer>[_crossfit].npz)"""
+    """training cache .npz
+    (default: runs/policy/cache_<benchmark>[_quick]_<localizer>[_crossfit].npz)"""
     out_dir: str = ""
     """run directory (default: runs/policy/seed<seed>)"""
     data_dir: str = str(DEFAULT_DATA)

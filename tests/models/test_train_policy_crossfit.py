@@ -23,7 +23,8 @@ def test_folds_name_the_held_out_drone(tmp_path: Path) -> None:
                                              "phantom4": cks[2]}
 
 
-@pytest.mark.parametrize("bench", ["rooftop-train", "rooftop-train-aug", "rooftop-train-only-mavic2"])
+@pytest.mark.parametrize("bench", ["rooftop-train", "rooftop-train-aug",
+                                   "rooftop-train-only-mavic2"])
 def test_folds_refuse_a_localizer_that_heard_every_drone_or_other_data(tmp_path: Path,
                                                                        bench: str) -> None:
     with pytest.raises(ValueError, match="not rooftop-train without exactly one drone"):
@@ -42,7 +43,8 @@ def test_folds_refuse_duplicates_and_missing_files(tmp_path: Path) -> None:
 def test_cross_fit_cache_needs_a_fold_for_every_drone(tmp_path: Path) -> None:
     a = _ck(tmp_path, "a", "rooftop-train-no-mavic2")
     args = PolicyTrainArgs(cross_fit=a, data_dir=str(tmp_path / "data"))
-    with pytest.raises(ValueError, match=r"no cross-fit checkpoint holds out \['mavic3', 'phantom4'\]"):
+    with pytest.raises(ValueError,
+                       match=r"no cross-fit checkpoint holds out \['mavic3', 'phantom4'\]"):
         build_cross_fit_cache(args, "rooftop-train", progress=False)
     with pytest.raises(ValueError, match="full rooftop-train"):
         build_cross_fit_cache(args, "rooftop-val", progress=False)
