@@ -11,11 +11,51 @@ Glossary of dimension letters:
     L  GCC lags kept, -K .. K, L = 2 K + 1
     f  features per frame: M * B (set "mel") or M * B + P * L (set "mel+gcc")
 
-The STFT is a strided `conv1d` with a fixed Hann-windowed DFT basis, so the
-ONNX graph is Conv + MatMul only and the sample axis N stays dynamic. Every
-frame depends only on its own n_fft samples: the features of a window whose
-first sample lies on the hop grid of a longer signal are exactly a slice of
-the features of that signal (training uses this to pre-compute them once).
+The STFT is computed from the framed signal by two matrix products with a
+fixed basis, so the ONNX graph is Gather + MatMul + elementwise only and the
+sample axis N stays dynamic. Every frame depends only on its own n_fft
+samples: the features of a window whose first sample lies on the hop grid of
+a longer signal are exactly a slice of the features of that signal (training
+uses this to pre-compute them once).
+
+Why not conv1d or an FFT: this front-end dominates the localizer's latency in
+onnxruntime (one thread), and there the plain DFT-basis Conv (im2col + GEMM,
+2F x n_fft MACs per frame) cost 7-9 ms at W = 2 s, while the ONNX DFT and
+STFT kernels (what `torch.fft.rfft` / `torch.stft` export to) were slower
+still (18-23 ms) and framing by an element-wise Gather cost 4 ms alone. What
+is done instead, with the same numbers up to float32 round-off:
+
+- Framing by whole chunks: g = gcd(hop, n_fft / 2) samples (even n_fft; 32
+  for the defaults) divide the hop and the half frame, so a half frame is a
+  Gather of n_fft / (2 g) contiguous chunks (fast copies) of the signal viewed
+  as (N / g, g); no frame tensor is materialised.
+- Symmetric folding: the periodic Hann window satisfies w[n] = w[n_fft - n],
+  so with a[n] = y[n] and r[n] = y[n_fft - n] (n = 1 .. n_fft / 2)
+  Re Y[k] = sum_n w[n] cos(2 pi k n / n_fft) (a + r)[n] and
+  Im Y[k] = -sum_n w[n] sin(2 pi k n / n_fft) (a - r)[n] (w[0] = 0): two GEMMs
+  of n_fft / 2 x F, half the MACs of the full basis. r is the second half
+  frame reversed: its chunks are gathered in reverse order and each chunk is
+  reversed by a (g, g) exchange-matrix MatMul (onnxruntime's negative-step
+  Slice is several times slower); a is gathered from the signal delayed by
+  one sample.
+- GCC-PHAT: |X_i conj X_j| = |X_i| |X_j| is taken from the per-microphone
+  power, and because the lag basis is even (cos) / odd (sin) in the lag, lags
+  0..K are computed and mirrored: half the MACs of the -K..K projection, as
+  plain (P T, F) x (F, K + 1) GEMMs in a (.., T, F) layout (the einsum over
+  (F, T) cost 3x more).
+
+The reference (the former strided `conv1d` with the 2F x n_fft windowed DFT
+basis) is kept in tests/models/test_features.py: the same function to 1e-12
+in float64, ~1e-6 of the feature scale in float32. Checkpoints saved with
+that basis as buffer `dft_basis` still load (it is checked and dropped).
+
+The floors log_eps and phat_eps are not written as `x + eps`: the optimiser
+of torch.onnx.export (onnxscript's "x + 0 -> x" rule, which treats |c| <= 1e-8
+as 0) deleted them, so the exported graph computed log(mel) and PHAT without
+a floor (NaN for a silent microphone). log(mel + eps) is computed as
+log1p(mel / eps) + log(eps), and 1 / (|X_i| |X_j| + eps) with magnitudes in
+units of sqrt(eps); tests/models/test_export.py runs silent and quiet audio
+through the exported graph.
 
 Defaults (fs 48 kHz): n_fft 1024 (46.9 Hz bins, resolves the blade-pass
 harmonics of small multirotors), hop 480 (10 ms) -> 8 frames at W_min = 0.1 s
@@ -155,36 +195,68 @@ def mic_pairs(n_mics: int) -> list[tuple[int, int]]:
     return list(combinations(range(n_mics), 2))
 
 
+def _periodic_hann(n_fft: int) -> np.ndarray:
+    """(n_fft,) float64 periodic Hann window; symmetric: w[n] = w[n_fft - n], w[0] = 0."""
+    return 0.5 - 0.5 * np.cos(2 * np.pi * np.arange(n_fft) / n_fft)
+
+
+def _legacy_dft_basis(cfg: FeatureConfig) -> np.ndarray:
+    """(2F, 1, n_fft) float64: the Hann-windowed [cos; -sin] basis of the former conv1d STFT
+    (checkpoints saved before the folded STFT carry it as buffer `dft_basis`)."""
+    n = np.arange(cfg.n_fft)
+    ang = 2 * np.pi * np.outer(np.arange(cfg.n_bins), n) / cfg.n_fft  # (F, n_fft)
+    win = _periodic_hann(cfg.n_fft)
+    return np.concatenate([np.cos(ang) * win, -np.sin(ang) * win], axis=0)[:, None, :]
+
+
 class FrontEnd(nn.Module):
     """Audio (b, M, N) float32 full-scale -> features (b, T, f) float32.
 
     Log-Mel per microphone (natural log of Mel power + log_eps), then for
     "mel+gcc" the GCC-PHAT of every pair at lags -K..K, normalised to [-1, 1].
-    Fixed (non-trainable) buffers only.
+    Fixed (non-trainable) buffers only, built in `dtype` (float64 to check the
+    algebra without float32 round-off); the STFT bases are not saved in the
+    state dict (they follow from cfg). See the module docstring for the folded
+    STFT.
     """
 
-    dft_basis: torch.Tensor
     mel_fb: torch.Tensor
     pair_i: torch.Tensor
     pair_j: torch.Tensor
     gcc_cos: torch.Tensor
     gcc_sin: torch.Tensor
+    fold_cos: torch.Tensor
+    fold_sin: torch.Tensor
+    chunk_flip: torch.Tensor
 
-    def __init__(self, cfg: FeatureConfig, n_mics: int) -> None:
+    def __init__(self, cfg: FeatureConfig, n_mics: int,
+                 dtype: torch.dtype = torch.float32) -> None:
         super().__init__()
         if n_mics < 2:
             raise ValueError(f"n_mics must be >= 2, got {n_mics}")
         self.cfg = cfg
         self.n_mics = n_mics
         Fb = cfg.n_bins
-        n = np.arange(cfg.n_fft)
         k = np.arange(Fb)
-        win = 0.5 - 0.5 * np.cos(2 * np.pi * n / cfg.n_fft)  # periodic Hann
-        ang = 2 * np.pi * np.outer(k, n) / cfg.n_fft  # (F, n_fft)
-        basis = np.concatenate([np.cos(ang) * win, -np.sin(ang) * win], axis=0)  # (2F, n_fft)
-        self.register_buffer("dft_basis", torch.tensor(basis[:, None, :], dtype=torch.float32))
+        # folded STFT: rows n = 1 .. h of the windowed basis (w[0] = 0 drops n = 0); for even
+        # n_fft, n = h is its own mirror (a = r = y[h]), so its cos row is halved
+        h = cfg.n_fft // 2
+        n = np.arange(1, h + 1)
+        win = _periodic_hann(cfg.n_fft)[n, None]
+        ang = 2 * np.pi * np.outer(n, k) / cfg.n_fft  # (h, F)
+        fold_cos = win * np.cos(ang)
+        if cfg.n_fft % 2 == 0:
+            fold_cos[-1] *= 0.5
+        self.register_buffer("fold_cos", torch.tensor(fold_cos, dtype=dtype),
+                             persistent=False)  # (h, F)
+        self.register_buffer("fold_sin", torch.tensor(-win * np.sin(ang), dtype=dtype),
+                             persistent=False)  # (h, F)
+        # chunk length: divides the hop (frame starts), h (a) and n_fft - h (start of r)
+        self.chunk = math.gcd(cfg.hop, h, cfg.n_fft - h)
+        self.register_buffer("chunk_flip", torch.eye(self.chunk, dtype=dtype).flip(0).contiguous(),
+                             persistent=False)  # (g, g) exchange matrix
         fb = mel_filterbank(cfg.fs, cfg.n_fft, Fb, cfg.n_mels, cfg.f_min, cfg.f_max)
-        self.register_buffer("mel_fb", torch.tensor(fb, dtype=torch.float32))  # (F, B)
+        self.register_buffer("mel_fb", torch.tensor(fb, dtype=dtype))  # (F, B)
         pairs = mic_pairs(n_mics)
         self.register_buffer("pair_i", torch.tensor([p[0] for p in pairs], dtype=torch.long))
         self.register_buffer("pair_j", torch.tensor([p[1] for p in pairs], dtype=torch.long))
@@ -192,36 +264,79 @@ class FrontEnd(nn.Module):
         lags = np.arange(-K, K + 1)  # (L,)
         wk = np.where((k == 0) | (2 * k == cfg.n_fft), 1.0, 2.0) / (2.0 * (Fb - 1) + 1.0)
         ang_l = 2 * np.pi * np.outer(k, lags) / cfg.n_fft  # (F, L)
-        self.register_buffer("gcc_cos", torch.tensor(wk[:, None] * np.cos(ang_l),
-                                                     dtype=torch.float32))
-        self.register_buffer("gcc_sin", torch.tensor(wk[:, None] * np.sin(ang_l),
-                                                     dtype=torch.float32))
+        self.register_buffer("gcc_cos", torch.tensor(wk[:, None] * np.cos(ang_l), dtype=dtype))
+        self.register_buffer("gcc_sin", torch.tensor(wk[:, None] * np.sin(ang_l), dtype=dtype))
 
     @property
     def n_features(self) -> int:
         return self.cfg.n_features(self.n_mics)
 
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any,
+                              **kwargs: Any) -> None:
+        # checkpoints from the conv1d STFT carry its basis: check it is the same function, drop it
+        key = prefix + "dft_basis"
+        if key in state_dict:
+            old = state_dict.pop(key)
+            ref = torch.tensor(_legacy_dft_basis(self.cfg), dtype=old.dtype)
+            if old.shape != ref.shape or not torch.allclose(old, ref, rtol=0.0, atol=1e-6):
+                raise ValueError(f"{key}: the checkpoint's STFT basis {tuple(old.shape)} is not "
+                                 f"the Hann DFT basis of {self.cfg}")
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def stft(self, audio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """audio (b, M, N), N >= n_fft -> (re, im), each (b, M, T, F): the Hann-windowed
+        one-sided DFT of frames y_t[n] = audio[..., t hop + n], bins 0 .. F-1."""
+        b, M, N = audio.shape
+        cfg = self.cfg
+        if cfg.n_fft > N:
+            raise ValueError(f"need N >= n_fft = {cfg.n_fft} samples, got {N}")
+        T = 1 + (N - cfg.n_fft) // cfg.hop
+        g, h = self.chunk, cfg.n_fft // 2
+        dev = audio.device
+        starts = (torch.arange(T, device=dev) * (cfg.hop // g))[:, None]  # (T, 1) chunk index
+        # a[n] = y_t[n], n = 1 .. h: h / g chunks of the signal delayed by one sample
+        n1 = (N - 1) // g
+        x1 = audio[..., 1: 1 + n1 * g].reshape(b, M, n1, g)
+        ia = (starts + torch.arange(h // g, device=dev)).reshape(-1)  # (T h / g,)
+        a = torch.index_select(x1, 2, ia).reshape(b, M, T, h)
+        # r[n] = y_t[n_fft - n], n = 1 .. h: the chunks of y_t[n_fft - h:] last to first,
+        # each reversed by the exchange matrix
+        n0 = N // g
+        x0 = audio[..., : n0 * g].reshape(b, M, n0, g)
+        ir = (starts + torch.arange(cfg.n_fft // g - 1, (cfg.n_fft - h) // g - 1, -1,
+                                    device=dev)).reshape(-1)
+        r = (torch.index_select(x0, 2, ir) @ self.chunk_flip).reshape(b, M, T, h)
+        return (a + r) @ self.fold_cos, (a - r) @ self.fold_sin
+
     def forward(self, audio: torch.Tensor) -> torch.Tensor:
         """audio (b, M, N) -> (b, T, f)."""
-        b, M, N = audio.shape
-        Fb = self.cfg.n_bins
-        spec = torch.nn.functional.conv1d(audio.reshape(b * M, 1, N), self.dft_basis,
-                                          stride=self.cfg.hop)  # (bM, 2F, T)
-        T = spec.shape[-1]
-        spec = spec.reshape(b, M, 2 * Fb, T)
-        re, im = spec[:, :, :Fb], spec[:, :, Fb:]  # (b, M, F, T)
+        b, M, _ = audio.shape
+        re, im = self.stft(audio)  # (b, M, T, F)
+        T = re.shape[2]
         power = re * re + im * im
-        mel = torch.einsum("bmft,fk->btmk", power, self.mel_fb)  # (b, T, M, B)
-        feats = torch.log(mel + self.cfg.log_eps).reshape(b, T, M * self.cfg.n_mels)
+        mel = (power @ self.mel_fb).transpose(1, 2)  # (b, T, M, B)
+        # log(mel + eps) written as log1p(mel / eps) + log(eps): no tiny additive constant,
+        # which the ONNX export's optimizer deletes ("x + 0" rule, |c| <= 1e-8), see module doc
+        eps = self.cfg.log_eps
+        feats = (torch.log1p(mel / eps) + math.log(eps)).reshape(b, T, M * self.cfg.n_mels)
         if self.cfg.feature_set == "mel":
             return feats
-        ri, ii = re[:, self.pair_i], im[:, self.pair_i]  # (b, P, F, T)
-        rj, ij = re[:, self.pair_j], im[:, self.pair_j]
+        pi, pj = self.pair_i, self.pair_j
+        ri, ii = torch.index_select(re, 1, pi), torch.index_select(im, 1, pi)  # (b, P, T, F)
+        rj, ij = torch.index_select(re, 1, pj), torch.index_select(im, 1, pj)
         cr = ri * rj + ii * ij  # Re(X_i conj X_j)
         ci = ii * rj - ri * ij  # Im(X_i conj X_j)
-        mag = torch.sqrt(cr * cr + ci * ci) + self.cfg.phat_eps
-        cr, ci = cr / mag, ci / mag
-        gcc = (torch.einsum("bpft,fl->btpl", cr, self.gcc_cos)
-               - torch.einsum("bpft,fl->btpl", ci, self.gcc_sin))  # (b, T, P, L)
-        P, L = gcc.shape[2], gcc.shape[3]
-        return torch.cat([feats, gcc.reshape(b, T, P * L)], dim=-1)
+        # 1 / (|X_i conj X_j| + eps) with |X_i conj X_j| = |X_i| |X_j|, in units of eps so that
+        # the floor is 1 (not a tiny constant the export would delete)
+        eps = self.cfg.phat_eps
+        mag = torch.sqrt(power * (1.0 / eps))  # |X| / sqrt(eps)
+        inv = (1.0 / eps) / (torch.index_select(mag, 1, pi) * torch.index_select(mag, 1, pj)
+                             + 1.0)
+        # cos is even and sin odd in the lag: project on lags 0..K and mirror
+        K = self.cfg.gcc_half_lags
+        even = (cr * inv) @ self.gcc_cos[:, K:]  # (b, P, T, K + 1), lags 0..K
+        odd = (ci * inv) @ self.gcc_sin[:, K + 1:]  # (b, P, T, K), lags 1..K
+        gcc = torch.cat([torch.flip(even[..., 1:] + odd, dims=[-1]), even[..., :1],
+                         even[..., 1:] - odd], dim=-1)  # (b, P, T, L), lags -K..K
+        P, L = gcc.shape[1], gcc.shape[3]
+        return torch.cat([feats, gcc.transpose(1, 2).reshape(b, T, P * L)], dim=-1)

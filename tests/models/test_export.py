@@ -72,6 +72,23 @@ def test_sample_axis_is_dynamic_and_scan_is_one_node(tiny: tuple[MambaLocalizer,
     assert len({tuple(np.round(o[0], 6)) for o in outs}) >= 4  # the length matters
 
 
+def test_silent_and_quiet_audio_match_torch(tiny: tuple[MambaLocalizer, Path]) -> None:
+    """The log-Mel and PHAT floors (1e-10, 1e-8) survive the export: an optimiser rule that
+    deletes "x + c" for |c| <= 1e-8 once made a silent microphone give NaN in onnxruntime."""
+    m, path = tiny
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(7)
+    quiet = (1e-6 * rng.standard_normal((1, 4, 11040))).astype(np.float32)  # Mel power ~ eps
+    one_silent = (0.01 * rng.standard_normal((1, 4, 11040))).astype(np.float32)
+    one_silent[:, 2] = 0.0
+    for x in (np.zeros((1, 4, 11040), np.float32), quiet, one_silent):
+        got = sess.run(None, {"audio": x, "alpha": np.array([1.0], np.float32)})[0]
+        with torch.no_grad():
+            ref = m(torch.from_numpy(x), torch.tensor([1.0])).numpy()
+        assert np.all(np.isfinite(got)), got
+        np.testing.assert_allclose(got, ref, atol=PARITY_TOL_M)
+
+
 def test_cli_export_writes_card(tiny: tuple[MambaLocalizer, Path]) -> None:
     _, out = tiny
     card = json.loads(out.with_suffix(".json").read_text())
