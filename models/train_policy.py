@@ -640,10 +640,15 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
     from models.env import load_cache, verify_cache
 
     train_cache_path = Path(json.loads((run_dirs[0] / "run.json").read_text())["cache"])
-    cache_check_m = verify_cache(load_cache(train_cache_path), localizer_factory(args))
+    train_cache = load_cache(train_cache_path)
+    cross_fit = train_cache.meta.get("cross_fit")
+    cache_check_m = verify_cache(train_cache, localizer_factory(args))
     print(f"[finalize] training cache vs the shipped localizer (exact windows): max "
           f"{cache_check_m:.2e} m", file=sys.stderr)
-    if not cache_check_m < 1e-2:  # trained against another localizer: say so in the card
+    if cross_fit:
+        print(f"[finalize] the training cache is cross-fitted ({cross_fit}): it differs from "
+              f"the shipped localizer by design", file=sys.stderr)
+    elif not cache_check_m < 1e-2:  # trained against another localizer: say so in the card
         print(f"[finalize] WARNING: training cache {train_cache_path} differs from the "
               f"localizer {args.model_path} by {cache_check_m:.3g} m: the policy was trained "
               f"with another localizer than the one it is evaluated with", file=sys.stderr)
@@ -715,7 +720,9 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
     for name, res in zip(names, ev_many(jobs), strict=True):
         test[name] = res
     pool.shutdown()
-    test_args = PolicyTrainArgs(**{**asdict(args), "benchmark": "rooftop-test", "cache": ""})
+    # the oracle runs on the shipped localizer's rooftop-test cache (never cross-fitted)
+    test_args = PolicyTrainArgs(**{**asdict(args), "benchmark": "rooftop-test", "cache": "",
+                                   "cross_fit": ""})
     if test_args.cache_path().is_file() or args.localizer_checkpoint:
         test["oracle"] = oracle_from_cache(get_or_build_cache(test_args, progress))
     else:  # a window-by-window build would take hours: say so instead
@@ -758,6 +765,7 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
                                                       "band": "mean +- 3 std over seeds"},
         "training_cache": json.loads((Path(best["run"]) / "run.json").read_text())["cache_meta"],
         "training_cache_check_max_abs_m": cache_check_m,
+        "training_cache_cross_fit": cross_fit or None,
         "training_cache_note": "training reads localizer outputs cached on the grid of "
                                "models.env.GRID_W x GRID_ALPHA (nearest grid point for a "
                                "continuous action); every evaluation here runs the exact "
