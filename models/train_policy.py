@@ -482,6 +482,7 @@ def build_cross_fit_cache(args: PolicyTrainArgs, benchmark: str, progress: bool 
     flights = tuple(by_name[session_name(c)] for c in cfgs)
     meta = {"benchmark": benchmark, "quick": False, "localizer": args.localizer,
             "model_path": "", "cross_fit": folds,
+            "sessions": [str(sessions[session_name(c)]) for c in cfgs],
             "steps": int(sum(f.n_steps for f in flights)),
             "build_wall_s": float(sum(p.meta.get("build_wall_s", 0.0) for p in parts.values())),
             "folds": {d: p.meta for d, p in parts.items()}}
