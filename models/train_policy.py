@@ -535,6 +535,48 @@ def export_run_actor(run_dir: Path) -> tuple[Path, float]:
     return exp.path, exp.max_abs_diff
 
 
+def ablation_tag(state_mask: list[bool], feature_control: bool) -> str:
+    """File tag of an ablation actor: the hidden cues and/or 'nofc', e.g. 'noQ', 'noX_nofc'."""
+    hidden = "".join(n for n, keep in zip("QDCX", state_mask, strict=True) if not keep)
+    parts = ([f"no{hidden}"] if hidden else []) + ([] if feature_control else ["nofc"])
+    if not parts:
+        raise ValueError("not an ablation: every cue is seen and alpha is controlled")
+    return "_".join(parts)
+
+
+def export_ablation(run_dir: Path, artifacts: Path) -> Path:
+    """Export one ablation run (a --state-mask or --no-feature-control policy) as
+    artifacts/actor_<tag>.onnx with its card; `cuas eval` then adds it to Table IV.
+
+    Raises:
+        ValueError: the run sees every cue with feature control (use --finalize for that).
+    """
+    import shutil
+
+    from models.policy_net import write_card
+
+    info = json.loads((run_dir / "run.json").read_text())
+    a = info["args"]
+    mask = _mask_list(a)
+    tag = ablation_tag(mask, bool(a["feature_control"]))
+    path, parity = export_run_actor(run_dir)
+    out = artifacts / f"actor_{tag}.onnx"
+    shutil.copyfile(path, out)
+    write_card(out.with_suffix(".json"), {
+        "name": f"ppo-actor-{tag}", "file": out.name,
+        "what": "state / feature-control ablation of the PPO actor (paper Table IV): the "
+                "hidden cues are fed mask_value, as in training; not the shipped policy",
+        "state_mask": mask, "mask_value": a["mask_value"],
+        "feature_control": a["feature_control"], "seed": a["seed"],
+        "timesteps": a["timesteps"], "train_wall_s": info.get("train_wall_s"),
+        "final_reward_per_step": info.get("final_reward_per_step"),
+        "final_E_m": info.get("final_E_m"), "final_W_s": info.get("final_W_s"),
+        "onnx_parity_max_abs": parity, "training_cache": info.get("cache"),
+        "run_dir": str(run_dir), "code_commit": _git_commit(),
+    })
+    return out
+
+
 def evaluate_policy(benchmark: str, policy_spec: str, args: PolicyTrainArgs,
                     out_root: Path, alpha: float = 1.0, progress: bool = False) -> dict[str, Any]:
     """`cuas replay` (exact windows, gcs_plugin.pipeline) of a policy over a benchmark.
@@ -833,6 +875,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="benchmark of the cache / training (default %(default)s)")
     parser.add_argument("--finalize", nargs="+", metavar="RUN_DIR", default=None,
                         help="pick the run best on rooftop-val, export actor.onnx, write the card")
+    parser.add_argument("--export-ablation", nargs="+", metavar="RUN_DIR", default=None,
+                        help="export state/feature-control ablation runs as "
+                             "--artifacts/actor_<tag>.onnx (+ card) for the report's Table IV")
     parser.add_argument("--artifacts", default=str(REPO / "models" / "artifacts"),
                         help="where --finalize writes actor.onnx / actor.json")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -857,6 +902,10 @@ def run(args: argparse.Namespace) -> int:
     """Entry of `cuas train policy`."""
     progress = not args.no_progress
     targs = args_from_namespace(args)
+    if args.export_ablation:
+        for rd in args.export_ablation:
+            print(f"exported {export_ablation(Path(rd), Path(args.artifacts))}")
+        return 0
     if args.finalize:
         card = finalize([Path(p) for p in args.finalize], Path(args.artifacts), targs,
                         progress=progress)

@@ -84,3 +84,42 @@ def test_cli_trains_one_seed_from_a_cache(tmp_path) -> None:  # type: ignore[no-
         main(["--cache", str(cache), "--state-mask", "Q,Y", "--out", str(out)])
     with pytest.raises(ValueError, match="multiple of n_envs"):
         main(["--cache", str(cache), "--n-envs", "3", "--out", str(out)])
+
+
+def test_ablation_runs_export_as_table_iv_actors(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    import pytest
+
+    from models.env import save_cache
+    from models.train_policy import ablation_tag, main
+    from sim_harness.evaluate import ablation_actors
+
+    assert ablation_tag([True, False, False, True], True) == "noDC"
+    assert ablation_tag([True] * 4, False) == "nofc"
+    assert ablation_tag([True, True, True, False], False) == "noX_nofc"
+    with pytest.raises(ValueError, match="not an ablation"):
+        ablation_tag([True] * 4, True)
+    cache = save_cache(make_toy_cache(2, n_flights=1, n_steps=150), tmp_path / "toy.npz")
+    run = tmp_path / "run"
+    assert main(["--seed", "1", "--cache", str(cache), "--timesteps", "512", "--n-envs", "2",
+                 "--out", str(run), "--no-progress", "--state-mask", "Q,X"]) == 0
+    arts = tmp_path / "artifacts"
+    arts.mkdir()
+    assert main(["--export-ablation", str(run), "--artifacts", str(arts)]) == 0
+    card = json.loads((arts / "actor_noDC.json").read_text())
+    assert card["state_mask"] == [True, False, False, True] and card["feature_control"] is True
+    found = ablation_actors(arts)
+    assert [p.name for p, _ in found] == ["actor_noDC.onnx"]
+    from gcs_plugin.policy_baselines import OnnxActorPolicy
+
+    # the runtime policy reads the card: the hidden cues D and C_clo cannot move the action
+    pol = OnnxActorPolicy(arts / "actor_noDC.onnx")
+    rng = np.random.default_rng(0)
+    s = rng.random((64, 4)).astype(np.float32)
+    s2 = s.copy()
+    s2[:, 1:3] = rng.random((64, 2))
+    np.testing.assert_array_equal(pol.unit_action(s), pol.unit_action(s2))
+    s3 = s.copy()
+    s3[:, 0] = 1.0 - s3[:, 0]
+    assert not np.array_equal(pol.unit_action(s), pol.unit_action(s3))
