@@ -39,6 +39,7 @@ filled once and reused: `materialize_benchmark` simulates only what is missing.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -153,9 +154,12 @@ BENCHMARKS = {
 # leave-one-drone-out folds over the training drones (cross-fitting, model selection):
 # rooftop-train-no-D (train without drone D), rooftop-train-only-D, rooftop-val-only-D
 for _f, _d in TRAIN_FLIGHTS:
-    BENCHMARKS[f"rooftop-train-no-{_d}"] = lambda d=_d: _without_drone(_rooftop_train(), d)
-    BENCHMARKS[f"rooftop-train-only-{_d}"] = lambda d=_d: _only_drone(_rooftop_train(), d)
-    BENCHMARKS[f"rooftop-val-only-{_d}"] = lambda d=_d: _only_drone(_rooftop_val(), d)
+    BENCHMARKS[f"rooftop-train-no-{_d}"] = functools.partial(
+        lambda d: _without_drone(_rooftop_train(), d), _d)
+    BENCHMARKS[f"rooftop-train-only-{_d}"] = functools.partial(
+        lambda d: _only_drone(_rooftop_train(), d), _d)
+    BENCHMARKS[f"rooftop-val-only-{_d}"] = functools.partial(
+        lambda d: _only_drone(_rooftop_val(), d), _d)
 
 
 def _quick(cfgs: list[SimConfig]) -> list[SimConfig]:

@@ -69,7 +69,8 @@ def test_training_augmentation_stays_on_training_flights() -> None:
 def test_unknown_level_sets_only_widen_the_level_jitter() -> None:
     from sim_harness.benchmarks import UNKNOWN_LEVEL_JITTER_DB
 
-    for base, lvl in (("rooftop-train-aug", "rooftop-train-lvl"), ("rooftop-val", "rooftop-val-lvl")):
+    for base, lvl in (("rooftop-train-aug", "rooftop-train-lvl"),
+                      ("rooftop-val", "rooftop-val-lvl")):
         a, b = get_benchmark(base), get_benchmark(lvl)
         assert len(a) == len(b)
         for ca, cb in zip(a, b, strict=True):
