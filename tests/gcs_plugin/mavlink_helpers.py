@@ -104,3 +104,22 @@ def flight_truth(t: float) -> np.ndarray:
 
 P0 = np.array([-50.0, 20.0, 30.0])
 V0 = np.array([5.0, 1.0, 0.5])
+
+
+def subscribe_transponder(gcs: Any, tick: Any, t0: float, tries: int, got: list[Any]) -> Any:
+    """Heartbeats (tick(t0 + 0.05 k), 20 ms apart) until the MAVSDK `gcs` knows our system,
+    which must be the single system 200; then subscribe its Transponder so that every
+    AdsbVehicle MAVSDK reads is appended to `got`. Returns the Transponder (keep it alive)."""
+    from mavsdk.plugins.transponder import Transponder
+
+    for k in range(tries):
+        tick(t0 + k * 0.05)
+        time.sleep(0.02)
+        if gcs.get_systems():
+            break
+    systems = gcs.get_systems()
+    assert [s.get_system_id() for s in systems] == [200]
+    tp = Transponder(systems[0])
+    tp.subscribe_transponder(lambda v, _ud: got.append(v))
+    time.sleep(0.1)
+    return tp

@@ -34,8 +34,7 @@ from typing import Any
 import mavsdk
 import numpy as np
 import pymap3d
-from mavlink_helpers import free_udp_port
-from mavsdk.plugins.transponder import Transponder
+from mavlink_helpers import free_udp_port, subscribe_transponder
 
 from adapters.session import Site, read_session, write_session
 from gcs_plugin.cue_sink import CueSink
@@ -112,16 +111,8 @@ def test_mavsdk_reads_adsb_of_a_replayed_session_and_it_lies_near_the_truth(tmp_
                              site)
         sink = _PacedSpySink(mav, PACE_S)
         # heartbeats (caller time before the session) until MAVSDK knows the system
-        for k in range(60):
-            mav.tick(-3.0 + k * 0.05)
-            time.sleep(0.02)
-            if gcs.get_systems():
-                break
-        systems = gcs.get_systems()
-        assert [s.get_system_id() for s in systems] == [200]
-        tp = Transponder(systems[0])
-        tp.subscribe_transponder(lambda v, _ud: got.append(v))
-        time.sleep(0.1)
+        _tp = subscribe_transponder(  # kept alive: it holds the subscription
+            gcs, mav.tick, -3.0, 60, got)
         res = replay_session(sess, policy_spec="fixed:1.0", localizer_name="classical",
                              out_dir=tmp_path / "replay", sinks=[sink])
         _wait(lambda: len(got) >= len(sink.sent), 3.0)

@@ -7,8 +7,16 @@ import time
 import mavsdk
 import numpy as np
 import pytest
-from mavlink_helpers import P0, SITE, V0, UdpPeer, flight_truth, settle, vehicle_heartbeat
-from mavsdk.plugins.transponder import Transponder
+from mavlink_helpers import (
+    P0,
+    SITE,
+    V0,
+    UdpPeer,
+    flight_truth,
+    settle,
+    subscribe_transponder,
+    vehicle_heartbeat,
+)
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_plugin.geo import enu_to_geodetic, geodetic_to_enu
@@ -43,21 +51,12 @@ def test_mavsdk_transponder_reads_back_what_was_sent_and_it_matches_truth():
     sink = MavlinkCueSink(MavlinkConfig(url=f"udpout:127.0.0.1:{peer_port}", simulated=True),
                           SITE)
     got = []
-    tp = None
     stream = straight_flight(SITE, P0, V0, duration_s=4.0, sigma_m=SIGMA, noise_seed=3)
     sent = []
     try:
         # heartbeats first so that MAVSDK discovers the system, then subscribe
-        for k in range(40):
-            sink.tick(-2.0 + k * 0.05)
-            time.sleep(0.02)
-            if gcs.get_systems():
-                break
-        systems = gcs.get_systems()
-        assert [s.get_system_id() for s in systems] == [200]
-        tp = Transponder(systems[0])
-        tp.subscribe_transponder(lambda v, _ud: got.append(v))
-        time.sleep(0.1)
+        _tp = subscribe_transponder(  # kept alive: it holds the subscription
+            gcs, sink.tick, -2.0, 40, got)
         orig_send = sink.link.send
 
         def spy(msg, *a, **kw):
