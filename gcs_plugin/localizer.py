@@ -24,8 +24,11 @@ Classical method (and what it cannot see):
   (`calibrate_source_level`, stored as JSON in models/artifacts/classical.json).
   Range is therefore only as good as the assumption that every drone is as loud as
   the calibration drones: a louder drone reads nearer, a quieter one farther;
-  ambient noise in the band biases far ranges short. Range is clipped to
-  [r_min, r_max].
+  ambient noise in the band biases far ranges short. With a range calibration in
+  the JSON (`gcs_plugin.range_calibration`, fitted on validation by `cuas train
+  classical`), log r is pulled towards log r0 of the training flights:
+  log r' = w log r + (1 - w) log r0, which errs less for a drone of unknown
+  loudness. Range is clipped to [r_min, r_max].
 - Curvature refinement (`curvature=True`, off by default): the position is refined by
   a MAP fit of the spherical-wave model tau_ij(p) = (|p - m_j| - |p - m_i|) / c to the
   measured delays (std `sigma_tau_samples` / fs, weighted by q_ij), with the level
@@ -44,7 +47,7 @@ from __future__ import annotations
 import abc
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +56,7 @@ import scipy.optimize as so
 
 from adapters.types import ArrayGeometry
 from gcs_plugin.aacs import AcousticStateExtractor
+from gcs_plugin.range_calibration import RangeCalibration
 
 DEFAULT_CALIBRATION_PATH = Path(__file__).resolve().parent.parent / "models" / "artifacts" / \
     "classical.json"
@@ -93,6 +97,9 @@ class ClassicalCalibration:
         n_steps: steps the calibration used.
         spread_db: standard deviation of the per-step levels, dB (range error ~ this).
         sessions: the session directories it came from.
+        range_calibration: the range calibration for drones of unknown loudness
+            (`gcs_plugin.range_calibration`, fitted on validation), or None (off).
+        range_calibration_fit: how it was fitted (benchmark, objective, E by weight).
     """
 
     source_level_db: float
@@ -100,6 +107,8 @@ class ClassicalCalibration:
     n_steps: int
     spread_db: float
     sessions: tuple[str, ...] = ()
+    range_calibration: RangeCalibration | None = None
+    range_calibration_fit: dict[str, Any] | None = field(default=None, compare=False)
 
     def to_json(self, path: str | Path) -> Path:
         p = Path(path)
@@ -107,6 +116,12 @@ class ClassicalCalibration:
         d = asdict(self)
         d["band_hz"] = list(self.band_hz)
         d["sessions"] = list(self.sessions)
+        if self.range_calibration is None:
+            del d["range_calibration"], d["range_calibration_fit"]
+        else:
+            d["range_calibration"] = {**self.range_calibration.to_json_dict(),
+                                      **(self.range_calibration_fit or {})}
+            del d["range_calibration_fit"]
         p.write_text(json.dumps(d, indent=2) + "\n")
         return p
 
@@ -118,10 +133,16 @@ class ClassicalCalibration:
                                     "(run `cuas train classical`)")
         try:
             d = json.loads(p.read_text())
+            rc = d.get("range_calibration")
             return cls(source_level_db=float(d["source_level_db"]),
                        band_hz=(float(d["band_hz"][0]), float(d["band_hz"][1])),
                        n_steps=int(d["n_steps"]), spread_db=float(d["spread_db"]),
-                       sessions=tuple(str(s) for s in d.get("sessions", [])))
+                       sessions=tuple(str(s) for s in d.get("sessions", [])),
+                       range_calibration=(None if rc is None
+                                          else RangeCalibration.from_json_dict(rc)),
+                       range_calibration_fit=(None if rc is None else {
+                           k: v for k, v in rc.items()
+                           if k not in ("weight", "prior_range_m")}))
         except (KeyError, ValueError, TypeError, IndexError) as exc:
             raise ValueError(f"{p}: not a classical calibration ({exc})") from exc
 
@@ -261,6 +282,9 @@ class ClassicalLocalizer(Localizer):
 
     def _range_from_level(self, level_db: float) -> float:
         r = 10.0 ** ((self.calibration.source_level_db - level_db) / 20.0)
+        rc = self.calibration.range_calibration
+        if rc is not None:
+            r = rc.range_m(r)
         return float(min(max(r, self.r_min), self.r_max))
 
     def refine(self, p0: np.ndarray, tau: np.ndarray, q: np.ndarray, r_level: float,

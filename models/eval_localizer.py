@@ -17,7 +17,7 @@ Glossary: M microphones, N samples of a window, K windows evaluated.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from adapters.session import read_session
+from adapters.session import Session, read_session
 from gcs_plugin.localizer import ClassicalCalibration, ClassicalLocalizer, Localizer
 from gcs_plugin.onnx_localizer import OnnxLocalizer
 
@@ -86,6 +86,140 @@ class EvalTable:
         return "\n".join(lines)
 
 
+@dataclass
+class Predictions:
+    """Positions of every method at the windows of an evaluation.
+
+    Attributes:
+        windows: W values, s. alphas: alpha values of the learned model.
+        truth: {W: (K_W, 3)} m, the truth at each window's centre.
+        learned: {alpha: {W: (K_W, 3)}} m, the artifact's positions.
+        classical: {W: (K_W, 3)} m.
+        constant: (3,) m, the mean training position (the card's pos_mean).
+        sessions: session names.
+        stride: every stride-th truth row with the drone present was used.
+    """
+
+    windows: tuple[float, ...]
+    alphas: tuple[float, ...]
+    truth: dict[float, np.ndarray]
+    learned: dict[float, dict[float, np.ndarray]]
+    classical: dict[float, np.ndarray]
+    constant: np.ndarray
+    sessions: list[str]
+    stride: int = 1
+
+    def table(self, learned_transform: Callable[[np.ndarray], np.ndarray] | None = None,
+              classical_transform: Callable[[np.ndarray], np.ndarray] | None = None
+              ) -> EvalTable:
+        """E by window and method; a transform maps (K, 3) positions before scoring."""
+        lt = learned_transform or (lambda p: p)
+        ct = classical_transform or (lambda p: p)
+        tab = EvalTable(windows=self.windows, alphas=self.alphas, sessions=list(self.sessions))
+
+        def err(p: np.ndarray, W: float) -> float:
+            return float(np.linalg.norm(p - self.truth[W], axis=-1).mean())
+
+        for W in self.windows:
+            tab.n_windows[W] = int(len(self.truth[W]))
+            tab.classical[W] = err(ct(self.classical[W]), W)
+            tab.constant[W] = err(np.broadcast_to(self.constant, self.truth[W].shape), W)
+        for a in self.alphas:
+            tab.learned[a] = {W: err(lt(self.learned[a][W]), W) for W in self.windows}
+        return tab
+
+
+def eval_windows(session: Session, windows: Sequence[float], stride: int, progress: bool = False
+                 ) -> Iterator[tuple[float, np.ndarray, np.ndarray]]:
+    """(W, window (M, N) float32, truth (3,) m) for every `stride`-th truth row with the drone
+    present and every W, N = floor(W fs) samples centred on the row's time; windows that do
+    not fit inside the recording are skipped."""
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
+    if session.truth is None:
+        raise ValueError("session has no truth; cannot evaluate on it")
+    truth = session.truth
+    t_rows = truth.t[np.asarray(truth.present, dtype=bool)][::stride]
+    audio = np.asarray(session.audio, dtype=np.float32)
+    total = audio.shape[1]
+    for W in windows:
+        N = int(np.floor(W * session.fs))
+        for t_k in tqdm(t_rows, desc=f"W={W:g}", disable=not progress, leave=False):
+            a0 = int(round(t_k * session.fs - N / 2))
+            if a0 >= 0 and a0 + N <= total:
+                yield W, audio[:, a0:a0 + N], truth.position_at(float(t_k))
+
+
+def classical_predictions(session_dirs: Sequence[Path], windows: Sequence[float], stride: int,
+                          calibration: ClassicalCalibration | None
+                          ) -> tuple[dict[float, np.ndarray], dict[float, np.ndarray]]:
+    """({W: truth (K_W, 3) m}, {W: classical positions (K_W, 3) m}) at the windows of
+    `eval_windows`, the classical localizer built with `calibration`."""
+    gt: dict[float, list[np.ndarray]] = {w: [] for w in windows}
+    pc: dict[float, list[np.ndarray]] = {w: [] for w in windows}
+    for d in session_dirs:
+        s = read_session(d)
+        loc = ClassicalLocalizer(s.geometry, calibration=calibration,
+                                 full_scale_pa=s.full_scale_pa)
+        for W, win, g in eval_windows(s, windows, stride):
+            gt[W].append(g)
+            pc[W].append(loc.localize(win, 1.0))
+    return ({w: _stack(gt[w]) for w in windows}, {w: _stack(pc[w]) for w in windows})
+
+
+def _stack(v: list[np.ndarray]) -> np.ndarray:
+    return np.asarray(v, dtype=np.float64).reshape(-1, 3)
+
+
+def collect_predictions(model_path: Path, session_dirs: Sequence[Path],
+                        windows: Sequence[float] = DEFAULT_WINDOWS,
+                        alphas: Sequence[float] = DEFAULT_ALPHAS, stride: int = 10,
+                        calibration_path: Path | None = None, progress: bool = True
+                        ) -> Predictions:
+    """Positions of the artifact (every alpha), the classical localizer and the constant
+    predictor at every window (arguments as `evaluate_artifact`)."""
+    if stride < 1:
+        raise ValueError(f"stride must be >= 1, got {stride}")
+    from gcs_plugin.onnx_localizer import read_card
+
+    card = read_card(model_path)
+    const = np.asarray(card["normalisation"]["pos_mean"], dtype=np.float64)
+    gt_l: dict[float, list[np.ndarray]] = {w: [] for w in windows}
+    p_l: dict[float, dict[float, list[np.ndarray]]] = {a: {w: [] for w in windows}
+                                                      for a in alphas}
+    p_c: dict[float, list[np.ndarray]] = {w: [] for w in windows}
+    names: list[str] = []
+    cal: ClassicalCalibration | None
+    if calibration_path is not None:
+        cal = ClassicalCalibration.from_json(calibration_path)
+    else:
+        from gcs_plugin.localizer import DEFAULT_CALIBRATION_PATH
+
+        cal = (ClassicalCalibration.from_json(DEFAULT_CALIBRATION_PATH)
+               if DEFAULT_CALIBRATION_PATH.is_file() else None)
+    for d in tqdm(list(session_dirs), desc="sessions", disable=not progress):
+        s = read_session(d)
+        if s.truth is None:
+            raise ValueError(f"session {d} has no truth; cannot evaluate on it")
+        names.append(Path(d).name)
+        onnx = OnnxLocalizer(model_path, s.geometry)
+        classical: Localizer = ClassicalLocalizer(s.geometry, calibration=cal,
+                                                  full_scale_pa=s.full_scale_pa)
+        for W, win, g in eval_windows(s, windows, stride):
+            gt_l[W].append(g)
+            for a in alphas:
+                p_l[a][W].append(onnx.localize(win, a))
+            p_c[W].append(classical.localize(win, 1.0))
+    for W in windows:
+        if not gt_l[W]:
+            raise ValueError(f"no window of {W} s fits inside the sessions")
+    return Predictions(windows=tuple(windows), alphas=tuple(alphas),
+                       truth={w: _stack(gt_l[w]) for w in windows},
+                       learned={a: {w: _stack(p_l[a][w]) for w in windows} for a in alphas},
+                       classical={w: _stack(p_c[w]) for w in windows}, constant=const,
+                       sessions=names, stride=stride)
+
+
 def evaluate_artifact(model_path: Path, session_dirs: Sequence[Path],
                       windows: Sequence[float] = DEFAULT_WINDOWS,
                       alphas: Sequence[float] = DEFAULT_ALPHAS, stride: int = 10,
@@ -99,55 +233,5 @@ def evaluate_artifact(model_path: Path, session_dirs: Sequence[Path],
         stride: use every stride-th truth row with the drone present.
         calibration_path: the classical localizer's calibration JSON (None: its default).
     """
-    if stride < 1:
-        raise ValueError(f"stride must be >= 1, got {stride}")
-    from gcs_plugin.onnx_localizer import read_card
-
-    card = read_card(model_path)
-    const = np.asarray(card["normalisation"]["pos_mean"], dtype=np.float64)
-    tab = EvalTable(windows=tuple(windows), alphas=tuple(alphas))
-    err_l: dict[float, dict[float, list[float]]] = {a: {w: [] for w in windows} for a in alphas}
-    err_c: dict[float, list[float]] = {w: [] for w in windows}
-    err_k: dict[float, list[float]] = {w: [] for w in windows}
-    for d in session_dirs:
-        s = read_session(d)
-        if s.truth is None:
-            raise ValueError(f"session {d} has no truth; cannot evaluate on it")
-        tab.sessions.append(Path(d).name)
-        onnx = OnnxLocalizer(model_path, s.geometry)
-        cal: ClassicalCalibration | None
-        if calibration_path is not None:
-            cal = ClassicalCalibration.from_json(calibration_path)
-        else:
-            from gcs_plugin.localizer import DEFAULT_CALIBRATION_PATH
-
-            cal = (ClassicalCalibration.from_json(DEFAULT_CALIBRATION_PATH)
-                   if DEFAULT_CALIBRATION_PATH.is_file() else None)
-        classical: Localizer = ClassicalLocalizer(s.geometry, calibration=cal,
-                                                  full_scale_pa=s.full_scale_pa)
-        pres = np.asarray(s.truth.present, dtype=bool)
-        t_rows = s.truth.t[pres][::stride]
-        audio = np.asarray(s.audio, dtype=np.float32)
-        total = audio.shape[1]
-        for W in windows:
-            N = int(np.floor(W * s.fs))
-            for t_k in tqdm(t_rows, desc=f"{Path(d).name[:28]} W={W:g}", disable=not progress,
-                            leave=False):
-                a0 = int(round(t_k * s.fs - N / 2))
-                if a0 < 0 or a0 + N > total:
-                    continue
-                win = audio[:, a0:a0 + N]
-                gt = s.truth.position_at(float(t_k))
-                for a in alphas:
-                    err_l[a][W].append(float(np.linalg.norm(onnx.localize(win, a) - gt)))
-                err_c[W].append(float(np.linalg.norm(classical.localize(win, 1.0) - gt)))
-                err_k[W].append(float(np.linalg.norm(const - gt)))
-    for W in windows:
-        if not err_k[W]:
-            raise ValueError(f"no window of {W} s fits inside the sessions")
-        tab.n_windows[W] = len(err_k[W])
-        tab.classical[W] = float(np.mean(err_c[W]))
-        tab.constant[W] = float(np.mean(err_k[W]))
-    for a in alphas:
-        tab.learned[a] = {W: float(np.mean(err_l[a][W])) for W in windows}
-    return tab
+    return collect_predictions(model_path, session_dirs, windows, alphas, stride,
+                               calibration_path, progress).table()

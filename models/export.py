@@ -187,7 +187,10 @@ def write_card(card: dict[str, Any], onnx_path: Path) -> Path:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("target", choices=("localizer",), help="what to export")
+    parser.add_argument("target", choices=("localizer", "range-calibration"),
+                        help="localizer: checkpoint -> ONNX + card; range-calibration: fit "
+                             "the range calibration on validation and append it to the ONNX "
+                             "(models/export_range.py)")
     parser.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT,
                         help=f"stage II checkpoint (default {DEFAULT_CHECKPOINT})")
     parser.add_argument("--stage1-checkpoint", type=Path, default=None,
@@ -204,9 +207,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--extra-eval", type=Path, default=None,
                         help="another artifact (.onnx) to evaluate on the same windows and "
                              "add to the card (e.g. the other feature set)")
+    from models.export_range import add_arguments as add_range_arguments
+
+    add_range_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.target == "range-calibration":
+        from models.export_range import run as run_range
+
+        return run_range(args)
     if not args.checkpoint.is_file():
         raise FileNotFoundError(f"checkpoint {args.checkpoint} does not exist "
                                 "(train with `cuas train localizer`)")

@@ -9,7 +9,8 @@ Glossary of dimension letters:
     F  one-sided DFT bins kept, 0 .. f_max
     B  Mel bands (n_mels)
     L  GCC lags kept, -K .. K, L = 2 K + 1
-    f  features per frame: M * B (set "mel") or M * B + P * L (set "mel+gcc")
+    f  features per frame: M * B (set "mel"), M * B + P * L (set "mel+gcc") or
+       P * L (set "gcc": no level at all, so range can only come from geometry)
 
 The STFT is computed from the framed signal by two matrix products with a
 fixed basis, so the ONNX graph is Gather + MatMul + elementwise only and the
@@ -78,7 +79,7 @@ import numpy as np
 import torch
 from torch import nn
 
-FEATURE_SETS = ("mel", "mel+gcc")
+FEATURE_SETS = ("mel", "mel+gcc", "gcc")
 SPEED_OF_SOUND = 343.0
 
 
@@ -87,7 +88,8 @@ class FeatureConfig:
     """Front-end parameters (written into the model card).
 
     Attributes:
-        feature_set: "mel" (the paper) or "mel+gcc" (log-Mel + per-pair GCC-PHAT).
+        feature_set: "mel" (the paper), "mel+gcc" (log-Mel + per-pair GCC-PHAT) or "gcc"
+            (GCC-PHAT only: level-free).
         fs: sample rate, Hz.
         n_fft: STFT frame length, samples.
         hop: STFT hop, samples.
@@ -119,8 +121,8 @@ class FeatureConfig:
         if not 0.0 <= self.f_min < self.f_max <= self.fs / 2:
             raise ValueError(f"need 0 <= f_min < f_max <= fs/2, got f_min={self.f_min}, "
                              f"f_max={self.f_max}, fs={self.fs}")
-        if self.feature_set == "mel+gcc" and self.gcc_half_lags <= 0:
-            raise ValueError(f"feature_set 'mel+gcc' needs gcc_half_lags > 0, "
+        if "gcc" in self.feature_set and self.gcc_half_lags <= 0:
+            raise ValueError(f"feature_set {self.feature_set!r} needs gcc_half_lags > 0, "
                              f"got {self.gcc_half_lags}")
 
     @property
@@ -134,8 +136,8 @@ class FeatureConfig:
 
     def n_features(self, n_mics: int) -> int:
         """f, features per frame for M microphones."""
-        f = n_mics * self.n_mels
-        if self.feature_set == "mel+gcc":
+        f = n_mics * self.n_mels if "mel" in self.feature_set else 0
+        if "gcc" in self.feature_set:
             f += n_mics * (n_mics - 1) // 2 * (2 * self.gcc_half_lags + 1)
         return f
 
@@ -314,13 +316,16 @@ class FrontEnd(nn.Module):
         re, im = self.stft(audio)  # (b, M, T, F)
         T = re.shape[2]
         power = re * re + im * im
-        mel = (power @ self.mel_fb).transpose(1, 2)  # (b, T, M, B)
-        # log(mel + eps) written as log1p(mel / eps) + log(eps): no tiny additive constant,
-        # which the ONNX export's optimizer deletes ("x + 0" rule, |c| <= 1e-8), see module doc
-        eps = self.cfg.log_eps
-        feats = (torch.log1p(mel / eps) + math.log(eps)).reshape(b, T, M * self.cfg.n_mels)
-        if self.cfg.feature_set == "mel":
-            return feats
+        feats: torch.Tensor | None = None
+        if "mel" in self.cfg.feature_set:
+            mel = (power @ self.mel_fb).transpose(1, 2)  # (b, T, M, B)
+            # log(mel + eps) written as log1p(mel / eps) + log(eps): no tiny additive constant,
+            # which the ONNX export's optimizer deletes ("x + 0" rule, |c| <= 1e-8), see the
+            # module doc
+            eps = self.cfg.log_eps
+            feats = (torch.log1p(mel / eps) + math.log(eps)).reshape(b, T, M * self.cfg.n_mels)
+            if self.cfg.feature_set == "mel":
+                return feats
         pi, pj = self.pair_i, self.pair_j
         ri, ii = torch.index_select(re, 1, pi), torch.index_select(im, 1, pi)  # (b, P, T, F)
         rj, ij = torch.index_select(re, 1, pj), torch.index_select(im, 1, pj)
@@ -339,4 +344,7 @@ class FrontEnd(nn.Module):
         gcc = torch.cat([torch.flip(even[..., 1:] + odd, dims=[-1]), even[..., :1],
                          even[..., 1:] - odd], dim=-1)  # (b, P, T, L), lags -K..K
         P, L = gcc.shape[1], gcc.shape[3]
-        return torch.cat([feats, gcc.transpose(1, 2).reshape(b, T, P * L)], dim=-1)
+        gcc_feats = gcc.transpose(1, 2).reshape(b, T, P * L)
+        if feats is None:
+            return gcc_feats
+        return torch.cat([feats, gcc_feats], dim=-1)

@@ -46,7 +46,8 @@ class TrainArgs:
     seed: int = 0
     """seeds torch, numpy and Python; with a fixed thread count the run is deterministic."""
     features: str = "mel+gcc"
-    """feature set: "mel" (the paper) or "mel+gcc" (log-Mel + per-pair GCC-PHAT)."""
+    """feature set: "mel" (the paper), "mel+gcc" (log-Mel + per-pair GCC-PHAT) or "gcc"
+    (GCC-PHAT only, level-free)."""
     train_benchmark: str = "rooftop-train"
     """benchmark whose sessions are fitted."""
     val_benchmark: str = "rooftop-val"
@@ -121,7 +122,7 @@ def set_determinism(seed: int, threads: int) -> None:
 
 def build_model(args: TrainArgs, mic_positions: np.ndarray, fs: int) -> MambaLocalizer:
     """A fresh model for the array (the GCC lag crop follows its largest mic distance)."""
-    K = gcc_half_lags_for(mic_positions, fs) if args.features == "mel+gcc" else 0
+    K = gcc_half_lags_for(mic_positions, fs) if "gcc" in args.features else 0
     fcfg = FeatureConfig(feature_set=args.features, fs=fs, gcc_half_lags=K)
     cfg = LocalizerConfig(n_mics=int(mic_positions.shape[0]), features=fcfg,
                           d_model=args.d_model, n_layers=args.n_layers, d_state=args.d_state,
@@ -258,7 +259,7 @@ def train(args: TrainArgs, train_sessions: list[SessionFeatures] | None = None,
             W = rng.uniform(args.w_min, args.w_max, args.batch_size)
             alpha = rng.uniform(0.0, 1.0, args.batch_size).astype(np.float32)
         bt = tr.batch(rng, args.batch_size, W, alpha)
-        if args.gain_aug_db > 0:
+        if args.gain_aug_db > 0 and "mel" in args.features:
             n_mel = model.cfg.n_mics * model.cfg.features.n_mels
             gain_db = rng.uniform(-args.gain_aug_db, args.gain_aug_db, args.batch_size)
             bt.feats[:, :, :n_mel] += torch.from_numpy(

@@ -13,6 +13,10 @@ Sets (physics defaults: `mmaud-rig` array, `rooftop` scene, int16 at 48 kHz):
 - `rooftop-train-lvl`, `rooftop-val-lvl`: rooftop-train-aug and rooftop-val with
   every drone's source level drawn in +-8 dB instead of +-3 dB (`_level_unknown`):
   for a localizer that must range drones of unknown loudness.
+- `rooftop-train-levels`, `rooftop-val-levels`: rooftop-train and rooftop-val with
+  every session also flown at source levels -8, -4, +4 and +8 dB from its drone's
+  (`_level_sweep`, 5 copies): to fit and choose a localizer for drones of unknown
+  loudness on the same flights.
 - `rooftop-train-lodo`, `rooftop-val-lodo`: a cross-drone validation split carved
   from the training flights (leave one drone out): rooftop-train without the
   phantom4 flight, and the phantom4 validation span only. For choosing between
@@ -109,6 +113,23 @@ def _level_unknown(cfgs: list[SimConfig]) -> list[SimConfig]:
             for c in cfgs]
 
 
+LEVEL_SWEEP_DB = (-8.0, -4.0, 0.0, 4.0, 8.0)
+
+
+def _level_sweep(cfgs: list[SimConfig]) -> list[SimConfig]:
+    """Each session flown again with its drone's source level offset by LEVEL_SWEEP_DB.
+
+    The same flight, seed and noise heard at five levels 4 dB apart (the per-session
+    +-3 dB jitter still applies on top): a localizer fitted on these cannot take range
+    from the absolute level without paying for it on the other four copies, so it has to
+    weigh level against the other cues as it would for a drone type of unknown loudness.
+    """
+    return [c if off == 0.0 else dataclasses.replace(c, drone_overrides={
+                **c.drone_overrides,
+                "source_level_db": c.resolved_drone().source_level_db + off})
+            for c in cfgs for off in LEVEL_SWEEP_DB]
+
+
 def _rooftop_val() -> list[SimConfig]:
     return [SimConfig(drone=d, trajectory=f"mmaud:{f}", start_s=val_start_s(f), duration_s=None,
                       seed=s) for f, d in TRAIN_FLIGHTS for s in (100, 101)]
@@ -146,6 +167,8 @@ BENCHMARKS = {
     "rooftop-val": _rooftop_val,
     "rooftop-train-lvl": lambda: _level_unknown(_rooftop_train_aug()),
     "rooftop-val-lvl": lambda: _level_unknown(_rooftop_val()),
+    "rooftop-train-levels": lambda: _level_sweep(_rooftop_train()),
+    "rooftop-val-levels": lambda: _level_sweep(_rooftop_val()),
     "rooftop-train-lodo": lambda: _without_drone(_rooftop_train(), LODO_DRONE),
     "rooftop-val-lodo": lambda: _only_drone(_rooftop_val(), LODO_DRONE),
     "rooftop-test": _rooftop_test,

@@ -1,17 +1,66 @@
-"""`cuas train classical`: calibrate the classical localizer's band source level.
+"""`cuas train classical`: calibrate the classical localizer's band source level and range.
+
+1. The band source level at 1 m on the training sessions
+   (`gcs_plugin.localizer.calibrate_source_level`, default benchmark rooftop-train).
+2. The range calibration for drones of unknown loudness
+   (`gcs_plugin.range_calibration`): r0 = the geometric-mean range (about the array
+   centroid) of the training sessions' truth, w fitted on a validation benchmark
+   (default rooftop-val-levels: the validation spans heard at -8..+8 dB), over windows
+   of FIT_WINDOWS_S, every `--range-fit-stride`-th truth row. `--range-fit-benchmark ''`
+   skips it. A test benchmark is refused.
 
 It lives in sim_harness (not gcs_plugin) because its default input is a simulated
 benchmark (`sim_harness.benchmarks.materialize_benchmark`), and gcs_plugin never
-imports the simulator. The fit itself is `gcs_plugin.localizer.calibrate_source_level`.
+imports the simulator.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import time
 from pathlib import Path
+from typing import Any
 
-from gcs_plugin.localizer import DEFAULT_CALIBRATION_PATH, calibrate_source_level
+import numpy as np
+
+from adapters.session import read_session
+from gcs_plugin.localizer import (
+    DEFAULT_CALIBRATION_PATH,
+    ClassicalCalibration,
+    calibrate_source_level,
+)
+from gcs_plugin.range_calibration import RangeCalibration, fit_weight, prior_range
 from sim_harness.benchmarks import materialize_benchmark
+
+FIT_WINDOWS_S = (0.23, 0.5, 1.0, 2.0)
+
+
+def fit_range_calibration(cal: ClassicalCalibration, prior_dirs: list[Path],
+                          fit_dirs: list[Path], stride: int = 10
+                          ) -> tuple[RangeCalibration, dict[str, Any]]:
+    """The classical localizer's range calibration: r0 from the truth of prior_dirs (range
+    about each session's array centroid), w fitted on fit_dirs. Returns it and the fit's
+    record (for the JSON)."""
+    from models.eval_localizer import classical_predictions
+
+    ranges = []
+    for d in prior_dirs:
+        s = read_session(d, load_audio=False)
+        if s.truth is None:
+            raise ValueError(f"session {d} has no truth")
+        c = np.asarray(s.geometry.mic_positions).mean(axis=0)
+        ranges.append(np.linalg.norm(s.truth.pos[np.asarray(s.truth.present, bool)] - c, axis=1))
+    r0 = prior_range(np.concatenate(ranges))
+    raw = dataclasses.replace(cal, range_calibration=None, range_calibration_fit=None)
+    truth, pred = classical_predictions(fit_dirs, FIT_WINDOWS_S, stride, raw)
+    c = np.asarray(read_session(fit_dirs[0], load_audio=False).geometry.mic_positions).mean(0)
+    w, table = fit_weight([(pred[W] - c, truth[W] - c) for W in FIT_WINDOWS_S], r0)
+    return RangeCalibration(w, r0), {
+        "fit_windows": {f"W={W:g}": int(len(truth[W])) for W in FIT_WINDOWS_S},
+        "objective": "mean over W of E, m; grid of w step 0.05",
+        "E_by_weight": {f"{k:g}": v for k, v in table.items()},
+    }
 
 
 def calibrate_main(argv: list[str]) -> int:
@@ -30,7 +79,17 @@ def calibrate_main(argv: list[str]) -> int:
                    help="where benchmark sessions live / are simulated (default data_cache)")
     p.add_argument("--quick", action="store_true", help="the benchmark's short quick sessions")
     p.add_argument("--out", type=Path, default=DEFAULT_CALIBRATION_PATH, help="output JSON")
+    p.add_argument("--range-fit-benchmark", default="rooftop-val-levels",
+                   help="validation benchmark the range calibration's weight is fitted on "
+                        "(default rooftop-val-levels; '' to skip; never a test benchmark)")
+    p.add_argument("--range-fit-stride", type=int, default=10,
+                   help="every n-th truth row of the range-fit benchmark (default 10)")
     args = p.parse_args(argv)
+    if "test" in args.range_fit_benchmark:
+        raise ValueError(f"refusing to fit on test benchmark {args.range_fit_benchmark!r}: "
+                         "test sets are for reporting only")
+    if args.range_fit_stride < 1:
+        raise ValueError(f"--range-fit-stride must be >= 1, got {args.range_fit_stride}")
     sessions: list[Path] = list(args.sessions)
     if not sessions:
         sessions = materialize_benchmark(args.benchmark, args.cache, quick=args.quick)
@@ -38,8 +97,23 @@ def calibrate_main(argv: list[str]) -> int:
         if not Path(s).is_dir():
             raise FileNotFoundError(f"session directory {s} does not exist")
     cal = calibrate_source_level([Path(s) for s in sessions])
-    cal.to_json(args.out)
     print(f"source level {cal.source_level_db:.2f} dB SPL at 1 m in {cal.band_hz[0]:g}-"
           f"{cal.band_hz[1]:g} Hz (spread {cal.spread_db:.2f} dB over {cal.n_steps} windows of "
-          f"{len(sessions)} sessions) -> {args.out}")
+          f"{len(sessions)} sessions)")
+    if args.range_fit_benchmark:
+        t0 = time.perf_counter()
+        fit_dirs = materialize_benchmark(args.range_fit_benchmark, args.cache, quick=args.quick)
+        rc, info = fit_range_calibration(cal, [Path(s) for s in sessions],
+                                         [Path(d) for d in fit_dirs], args.range_fit_stride)
+        info = {"fitted_on": args.range_fit_benchmark, "fit_stride": args.range_fit_stride,
+                "prior_range_from": "geometric mean of the calibration sessions' truth ranges "
+                                    "about the array centroid", **info,
+                "wall_s": round(time.perf_counter() - t0, 1)}
+        cal = dataclasses.replace(cal, range_calibration=rc, range_calibration_fit=info)
+        e = info["E_by_weight"]
+        print(f"range calibration: w = {rc.weight:g}, r0 = {rc.prior_range_m:.2f} m (E "
+              f"{e[f'{rc.weight:g}']:.3f} m vs {e['1']:.3f} m without, on "
+              f"{args.range_fit_benchmark})")
+    cal.to_json(args.out)
+    print(f"-> {args.out}")
     return 0

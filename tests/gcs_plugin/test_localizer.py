@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -133,10 +134,41 @@ def test_calibrate_main_writes_json(tmp_path, capsys) -> None:
     sdir = write_session(make_session(np.array([8.0, 4.0, 5.0]), 2.0, np.random.default_rng(6)),
                          tmp_path / "s")
     out = tmp_path / "cal.json"
-    assert calibrate_main([str(sdir), "--out", str(out)]) == 0
+    assert calibrate_main([str(sdir), "--out", str(out), "--range-fit-benchmark", ""]) == 0
     cal = ClassicalCalibration.from_json(out)
     direct = calibrate_source_level([sdir])
     assert cal.source_level_db == pytest.approx(direct.source_level_db)
+    assert cal.range_calibration is None
     assert "dB SPL" in capsys.readouterr().out
     with pytest.raises(FileNotFoundError, match="does not exist"):
         calibrate_main([str(tmp_path / "nope"), "--out", str(out)])
+    with pytest.raises(ValueError, match="test"):
+        calibrate_main([str(sdir), "--out", str(out), "--range-fit-benchmark", "rooftop-test"])
+
+
+def test_range_calibration_is_fitted_on_validation_and_applied(tmp_path) -> None:
+    from adapters.session import write_session
+    from gcs_plugin.range_calibration import RangeCalibration
+    from sim_harness.calibrate import calibrate_main
+
+    sdir = write_session(make_session(np.array([8.0, 4.0, 5.0]), 2.0, np.random.default_rng(6)),
+                         tmp_path / "s")
+    out = tmp_path / "cal.json"
+    assert calibrate_main([str(sdir), "--out", str(out), "--quick", "--cache",
+                           str(tmp_path / "cache"), "--range-fit-stride", "20"]) == 0
+    cal = ClassicalCalibration.from_json(out)
+    rc = cal.range_calibration
+    assert rc is not None and 0.0 <= rc.weight <= 1.0
+    assert rc.prior_range_m == pytest.approx(float(np.linalg.norm(
+        np.array([8.0, 4.0, 5.0]) - RIG.mean(axis=0))), rel=1e-6)  # a hovering truth
+    e = cal.range_calibration_fit["E_by_weight"]
+    assert e[f"{rc.weight:g}"] == min(e.values())
+    assert ClassicalCalibration.from_json(cal.to_json(tmp_path / "again.json")) == cal
+    # the localizer's range is the calibrated map of the level range
+    geom = ArrayGeometry(RIG, FS, "rig1")
+    x = free_field(np.array([12.0, 3.0, 4.0]), RIG, FS // 2, np.random.default_rng(7))
+    shrink = dataclasses.replace(cal, range_calibration=RangeCalibration(0.5, 20.0))
+    raw = dataclasses.replace(cal, range_calibration=None)
+    r_raw = ClassicalLocalizer(geom, raw, FULL_SCALE_PA).range_m(x)
+    r_cal = ClassicalLocalizer(geom, shrink, FULL_SCALE_PA).range_m(x)
+    assert r_cal == pytest.approx(math.sqrt(r_raw * 20.0), rel=1e-9)

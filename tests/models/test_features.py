@@ -211,3 +211,18 @@ def test_window_shorter_than_a_frame_is_rejected() -> None:
     front = FrontEnd(FeatureConfig(), 2)
     with pytest.raises(ValueError, match="n_fft"):
         front(torch.zeros(1, 2, 1023))
+
+
+def test_gcc_set_is_the_level_free_half_of_mel_gcc() -> None:
+    pos = np.array([[0.0, 0, 0], [0.3, 0, 0], [0, 0.3, 0], [0.2, 0.2, 0.1]])
+    K = gcc_half_lags_for(pos, 48000)
+    both = FrontEnd(FeatureConfig(feature_set="mel+gcc", gcc_half_lags=K, n_mels=16), 4)
+    gcc = FrontEnd(FeatureConfig(feature_set="gcc", gcc_half_lags=K, n_mels=16), 4)
+    assert gcc.n_features == 6 * (2 * K + 1) == both.n_features - 4 * 16
+    x = torch.from_numpy(np.random.default_rng(5).standard_normal((1, 4, 9000)).astype(np.float32))
+    f_both, f_gcc = both(x), gcc(x)
+    assert torch.allclose(f_gcc, f_both[..., 4 * 16:], atol=1e-6)
+    # no level in it: 20 dB louder audio gives the same features
+    assert torch.allclose(gcc(10.0 * x), f_gcc, atol=1e-4)
+    with pytest.raises(ValueError, match="gcc_half_lags"):
+        FeatureConfig(feature_set="gcc")

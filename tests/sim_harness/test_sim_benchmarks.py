@@ -119,3 +119,21 @@ def test_rotated_trajectory_keeps_height_range_and_speed() -> None:
     az0 = np.arctan2(traj.pos[:, 1], traj.pos[:, 0])
     az1 = np.arctan2(rot.pos[:, 1], rot.pos[:, 0])
     np.testing.assert_allclose(np.angle(np.exp(1j * (az1 - az0))), np.radians(72.0), atol=1e-9)
+
+
+def test_level_sweep_sets_are_the_same_flights_at_five_levels() -> None:
+    from sim_harness.benchmarks import LEVEL_SWEEP_DB
+
+    for base, swept in (("rooftop-train", "rooftop-train-levels"),
+                        ("rooftop-val", "rooftop-val-levels")):
+        a, b = get_benchmark(base), get_benchmark(swept)
+        assert len(b) == len(LEVEL_SWEEP_DB) * len(a)
+        for i, ca in enumerate(a):
+            copies = b[i * len(LEVEL_SWEEP_DB):(i + 1) * len(LEVEL_SWEEP_DB)]
+            levels = [c.resolved_drone().source_level_db - ca.resolved_drone().source_level_db
+                      for c in copies]
+            assert levels == pytest.approx(list(LEVEL_SWEEP_DB))
+            assert {(c.trajectory, c.start_s, c.duration_s, c.seed) for c in copies} == \
+                {(ca.trajectory, ca.start_s, ca.duration_s, ca.seed)}
+            assert session_name(copies[LEVEL_SWEEP_DB.index(0.0)]) == session_name(ca)
+        assert len(set(map(session_name, b))) == len(b)
