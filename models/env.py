@@ -234,12 +234,16 @@ def build_cache_torch(session_dirs: Sequence[str | Path], checkpoint: str | Path
                       grid_W: Sequence[float] = GRID_W, grid_alpha: Sequence[float] = GRID_ALPHA,
                       step_rate_hz: float = 10.0, onnx_path: str | Path | None = None,
                       n_check: int = 24, tol_m: float = 1e-2, batch: int = 96,
-                      progress: bool = True, meta: dict[str, Any] | None = None) -> PolicyCache:
+                      progress: bool = True, meta: dict[str, Any] | None = None,
+                      range_calibration: Any = None) -> PolicyCache:
     """The training cache from the torch checkpoint of the Mamba localizer, batched.
 
     Args:
         checkpoint: a models.train_localizer checkpoint (load_checkpoint).
         onnx_path: also check against this ONNX localizer (gcs_plugin.onnx_localizer).
+        range_calibration: the `gcs_plugin.range_calibration.RangeCalibration` the ONNX
+            artifact appends to the network (its card's `range_calibration`), applied to the
+            network's positions; None: none.
         n_check: random (step, W, alpha) per session compared with the per-window model.
         tol_m: largest allowed difference of those checks, m.
         batch: windows per Mamba batch.
@@ -268,7 +272,8 @@ def build_cache_torch(session_dirs: Sequence[str | Path], checkpoint: str | Path
             onnx_loc = None if onnx_path is None else \
                 make_localizer("onnx", s.geometry, model_path=str(onnx_path))
             f, diff = _flight_cache_torch(s, Path(d).name, model, extractor_factory(s), grid_W,
-                                          grid_alpha, step_rate_hz, batch, n_check, onnx_loc)
+                                          grid_alpha, step_rate_hz, batch, n_check, onnx_loc,
+                                          range_calibration)
             if not diff <= tol_m:
                 raise RuntimeError(f"{Path(d).name}: batched localizer differs from the per-window "
                                    f"model by {diff:.3g} m > {tol_m} m")
@@ -278,7 +283,9 @@ def build_cache_torch(session_dirs: Sequence[str | Path], checkpoint: str | Path
     m.update(build_wall_s=time.perf_counter() - t0, sessions=[str(d) for d in session_dirs],
              steps=int(sum(f.n_steps for f in flights)), builder="torch-batched",
              checkpoint=str(checkpoint), check_max_diff_m=max_diff,
-             checked_against_onnx=onnx_path is not None)
+             checked_against_onnx=onnx_path is not None,
+             range_calibration=(None if range_calibration is None
+                                else range_calibration.to_json_dict()))
     return PolicyCache(flights=tuple(flights), grid_W=np.asarray(grid_W, float),
                        grid_alpha=np.asarray(grid_alpha, float), step_rate_hz=step_rate_hz,
                        meta=m)
@@ -287,7 +294,8 @@ def build_cache_torch(session_dirs: Sequence[str | Path], checkpoint: str | Path
 def _flight_cache_torch(session: Session, name: str, model: Any, extractor: Any,
                         grid_W: Sequence[float], grid_alpha: Sequence[float],
                         step_rate_hz: float, batch: int, n_check: int,
-                        onnx_loc: Any) -> tuple[FlightCache, float]:
+                        onnx_loc: Any, range_calibration: Any = None
+                        ) -> tuple[FlightCache, float]:
     import torch
 
     if session.truth is None:
@@ -337,6 +345,8 @@ def _flight_cache_torch(session: Session, name: str, model: Any, extractor: Any,
                 pooled = model.norm_f((1.0 - a) * Z + a * Y).mean(dim=1)
                 out = model.head(pooled) * model.pos_scale + model.pos_mean
                 p[b0:b0 + batch, i, j] = out.numpy()
+    if range_calibration is not None:
+        p = range_calibration.apply(p).astype(np.float32)
     # self-check against the full per-window model (and ONNX)
     rng = np.random.default_rng(abs(hash(name)) % (2 ** 32))
     diff = 0.0
@@ -344,6 +354,8 @@ def _flight_cache_torch(session: Session, name: str, model: Any, extractor: Any,
         k, i, j = int(rng.integers(K)), int(rng.integers(len(Ns))), int(rng.integers(len(alphas)))
         win = centred_window(audio, t[k], grid_W[i], fs)
         ref = model(torch.from_numpy(np.ascontiguousarray(win))[None], alphas[j:j + 1])[0].numpy()
+        if range_calibration is not None:
+            ref = range_calibration.apply(ref)
         diff = max(diff, float(np.max(np.abs(ref - p[k, i, j]))))
         if onnx_loc is not None:
             o = onnx_loc.localize(np.ascontiguousarray(win), float(alphas[j]))

@@ -408,7 +408,8 @@ def build_benchmark_cache(args: PolicyTrainArgs, benchmark: str, progress: bool 
     if args.localizer == "onnx" and args.localizer_checkpoint:
         onnx = args.model_path if Path(args.model_path).is_file() else None
         return build_cache_torch(sessions, args.localizer_checkpoint, extractor_factory,
-                                 grid_alpha=ga, onnx_path=onnx, progress=progress, meta=meta)
+                                 grid_alpha=ga, onnx_path=onnx, progress=progress, meta=meta,
+                                 range_calibration=_range_calibration_of(onnx))
     return build_cache(sessions, localizer_factory(args), extractor_factory, grid_alpha=ga,
                        progress=progress, meta=meta)
 
@@ -446,6 +447,17 @@ def cross_fit_folds(checkpoints: str) -> dict[str, str]:
     if not folds:
         raise ValueError(f"--cross-fit {checkpoints!r} names no checkpoint")
     return folds
+
+
+def _range_calibration_of(onnx_path: str | None) -> Any:
+    """The range calibration in the card of an ONNX localizer (None if none or no file)."""
+    if onnx_path is None:
+        return None
+    from gcs_plugin.onnx_localizer import read_card
+    from gcs_plugin.range_calibration import RangeCalibration
+
+    rc = read_card(onnx_path).get("range_calibration")
+    return None if rc is None else RangeCalibration.from_json_dict(rc)
 
 
 def build_cross_fit_cache(args: PolicyTrainArgs, benchmark: str, progress: bool = True) -> Any:
