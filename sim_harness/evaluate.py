@@ -230,6 +230,13 @@ def default_plan(benchmark: str, localizers: Sequence[str],
     return cells
 
 
+def exclude_cells(cells: Sequence[Cell], exclude: Sequence[str]) -> list[Cell]:
+    """The cells whose policy name (before ':') is not in `exclude`; 'ablation' in it also
+    drops the Table IV ablation actors (role "ablation")."""
+    return [c for c in cells if c.policy.partition(":")[0] not in exclude
+            and not (c.role == "ablation" and "ablation" in exclude)]
+
+
 def explicit_plan(policies: Sequence[str], localizers: Sequence[str],
                   causal_windows: Sequence[float] | None) -> list[Cell]:
     """Cross product of --policies and --localizers (+ causal cells, + constant)."""
@@ -496,7 +503,7 @@ def evaluate_benchmark(cfg: EvalConfig) -> dict[str, Any]:
         cells = default_plan(cfg.benchmark, cfg.localizers, cfg.causal_windows)
     else:
         cells = explicit_plan(cfg.policies, cfg.localizers, cfg.causal_windows)
-    cells = [c for c in cells if c.policy.partition(":")[0] not in cfg.exclude]
+    cells = exclude_cells(cells, cfg.exclude)
     if cfg.force:
         for c in cells:
             shutil.rmtree(runs / c.cell_id, ignore_errors=True)
@@ -566,7 +573,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "of the report's tables")
     parser.add_argument("--exclude", nargs="+", default=[], metavar="POLICY",
                         help="policy names to drop from the plan (e.g. oracle: it localizes "
-                             "36 candidate windows per step)")
+                             "36 candidate windows per step); 'ablation' drops the Table IV "
+                             "ablation actors")
     parser.add_argument("--localizers", nargs="+", choices=["onnx", "classical"],
                         default=["onnx", "classical"], help="localizers (default: both)")
     parser.add_argument("--causal-windows", nargs="*", type=float, default=None,

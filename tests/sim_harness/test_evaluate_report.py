@@ -213,3 +213,14 @@ def test_learning_curves_read_the_ppo_runs(tmp_path: Path) -> None:
     png = learning_figure(tmp_path / "curve.png", curves, "t")
     assert png.stat().st_size > 10_000
     assert learning_curves(be, runs_dir=tmp_path / "none")[0] == []
+
+
+def test_exclude_drops_policies_by_name_and_the_ablation_actors_by_role() -> None:
+    from sim_harness.evaluate import default_plan, exclude_cells
+
+    plan = default_plan("rooftop-test", ["onnx", "classical"], None)
+    assert any(c.role == "ablation" for c in plan)  # the shipped Table IV actors
+    kept = exclude_cells(plan, ["oracle", "ablation"])
+    assert not any(c.role == "ablation" or c.policy == "oracle" for c in kept)
+    assert [c for c in plan if c.role != "ablation" and c.policy != "oracle"] == kept
+    assert any(c.policy == "adaptive" for c in kept)  # the main actor stays
