@@ -58,14 +58,17 @@ def _conditions(pred: Predictions, learned: bool) -> list[tuple[np.ndarray, np.n
 def _classical_without_range_calibration(dirs: list[Path], pred: Predictions
                                          ) -> dict[str, float]:
     """E by window of the classical localizer with the range calibration of its JSON removed,
-    on the same windows as `pred` (the card's baseline before calibration)."""
+    on the same windows as `pred` (the card's baseline before calibration); uncalibrated
+    defaults if there is no JSON."""
     import dataclasses
 
     from gcs_plugin.localizer import DEFAULT_CALIBRATION_PATH, ClassicalCalibration
     from models.eval_localizer import classical_predictions
 
-    cal = ClassicalCalibration.from_json(DEFAULT_CALIBRATION_PATH)
-    raw = dataclasses.replace(cal, range_calibration=None, range_calibration_fit=None)
+    raw: ClassicalCalibration | None = None
+    if DEFAULT_CALIBRATION_PATH.is_file():
+        cal = ClassicalCalibration.from_json(DEFAULT_CALIBRATION_PATH)
+        raw = dataclasses.replace(cal, range_calibration=None, range_calibration_fit=None)
     truth, p = classical_predictions(dirs, pred.windows, pred.stride, raw)
     return {f"W={W:g}": float(np.linalg.norm(p[W] - truth[W], axis=-1).mean())
             for W in pred.windows}
@@ -134,6 +137,9 @@ def run(args: argparse.Namespace) -> int:
     if "test" in args.fit_benchmark or "test" in args.prior_benchmark:
         raise CliError(f"refusing to fit on a test benchmark ({args.fit_benchmark!r}, "
                        f"{args.prior_benchmark!r}): test sets are for reporting only")
+    def dirs_of(name: str) -> list[Path]:
+        return [Path(p) for p in materialize_benchmark(name, args.cache_dir, quick=args.quick)]
+
     t0 = time.perf_counter()
     card = read_card(src)
     model = onnx.load(str(src))
@@ -142,9 +148,6 @@ def run(args: argparse.Namespace) -> int:
         raw_path = Path(tmp) / src.name
         onnx.save(strip(model), str(raw_path))
         shutil.copy(src.with_suffix(".json"), raw_path.with_suffix(".json"))
-        def dirs_of(name: str) -> list[Path]:
-            return [Path(p) for p in materialize_benchmark(name, args.cache_dir, quick=args.quick)]
-
         r0 = prior_range(_session_ranges(dirs_of(args.prior_benchmark)))
         fit_dirs = dirs_of(args.fit_benchmark)
         print(f"r0 = {r0:.3f} m from {args.prior_benchmark}; raw positions on "
