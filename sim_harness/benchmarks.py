@@ -17,6 +17,10 @@ Sets (physics defaults: `mmaud-rig` array, `rooftop` scene, int16 at 48 kHz):
   every session also flown at source levels -8, -4, +4 and +8 dB from its drone's
   (`_level_sweep`, 5 copies): to fit and choose a localizer for drones of unknown
   loudness on the same flights.
+- `rooftop-val-rot`: the rooftop-val spans flown rotated by 72, 144, 216 and 288 deg
+  about z (24 sessions): whether a localizer's direction holds in sectors its
+  training flights never crossed (rooftop-val continues the same flights, in the
+  same sectors).
 - `rooftop-train-lodo`, `rooftop-val-lodo`: a cross-drone validation split carved
   from the training flights (leave one drone out): rooftop-train without the
   phantom4 flight, and the phantom4 validation span only. For choosing between
@@ -135,6 +139,12 @@ def _rooftop_val() -> list[SimConfig]:
                       seed=s) for f, d in TRAIN_FLIGHTS for s in (100, 101)]
 
 
+def _rotated(cfgs: list[SimConfig]) -> list[SimConfig]:
+    """Each session flown again rotated about the array's z axis by AUG_ROTATIONS_DEG (the
+    unrotated originals are not included): the same motion heard from other directions."""
+    return [dataclasses.replace(c, rotate_deg=rot) for c in cfgs for rot in AUG_ROTATIONS_DEG]
+
+
 def _rooftop_test() -> list[SimConfig]:
     return [SimConfig(drone=d, trajectory=f"mmaud:{f}", seed=s)
             for f, d in TEST_FLIGHTS for s in (200, 201)]
@@ -169,6 +179,7 @@ BENCHMARKS = {
     "rooftop-val-lvl": lambda: _level_unknown(_rooftop_val()),
     "rooftop-train-levels": lambda: _level_sweep(_rooftop_train()),
     "rooftop-val-levels": lambda: _level_sweep(_rooftop_val()),
+    "rooftop-val-rot": lambda: _rotated(_rooftop_val()),
     "rooftop-train-lodo": lambda: _without_drone(_rooftop_train(), LODO_DRONE),
     "rooftop-val-lodo": lambda: _only_drone(_rooftop_val(), LODO_DRONE),
     "rooftop-test": _rooftop_test,

@@ -137,3 +137,14 @@ def test_level_sweep_sets_are_the_same_flights_at_five_levels() -> None:
                 {(ca.trajectory, ca.start_s, ca.duration_s, ca.seed)}
             assert session_name(copies[LEVEL_SWEEP_DB.index(0.0)]) == session_name(ca)
         assert len(set(map(session_name, b))) == len(b)
+
+
+def test_rotated_validation_is_the_validation_spans_turned_about_z() -> None:
+    from sim_harness.benchmarks import AUG_ROTATIONS_DEG
+
+    val, rot = get_benchmark("rooftop-val"), get_benchmark("rooftop-val-rot")
+    assert len(rot) == len(AUG_ROTATIONS_DEG) * len(val)
+    assert {c.rotate_deg for c in rot} == set(AUG_ROTATIONS_DEG)
+    spans = {(c.trajectory, c.start_s, c.duration_s, c.seed) for c in val}
+    assert {(c.trajectory, c.start_s, c.duration_s, c.seed) for c in rot} == spans
+    assert len(set(map(session_name, rot))) == len(rot)
