@@ -55,6 +55,7 @@ from tqdm import tqdm
 
 from adapters.session import Session, read_session
 from gcs_plugin.policy import W_MAX, W_MIN
+from gcs_plugin.range_calibration import RangeCalibration
 from gcs_plugin.types import ProbeCues
 
 LAMBDA_E = 1.0
@@ -235,7 +236,7 @@ def build_cache_torch(session_dirs: Sequence[str | Path], checkpoint: str | Path
                       step_rate_hz: float = 10.0, onnx_path: str | Path | None = None,
                       n_check: int = 24, tol_m: float = 1e-2, batch: int = 96,
                       progress: bool = True, meta: dict[str, Any] | None = None,
-                      range_calibration: Any = None) -> PolicyCache:
+                      range_calibration: RangeCalibration | None = None) -> PolicyCache:
     """The training cache from the torch checkpoint of the Mamba localizer, batched.
 
     Args:
@@ -294,7 +295,7 @@ def build_cache_torch(session_dirs: Sequence[str | Path], checkpoint: str | Path
 def _flight_cache_torch(session: Session, name: str, model: Any, extractor: Any,
                         grid_W: Sequence[float], grid_alpha: Sequence[float],
                         step_rate_hz: float, batch: int, n_check: int,
-                        onnx_loc: Any, range_calibration: Any = None
+                        onnx_loc: Any, range_calibration: RangeCalibration | None = None
                         ) -> tuple[FlightCache, float]:
     import torch
 

@@ -150,6 +150,20 @@ def eval_windows(session: Session, windows: Sequence[float], stride: int, progre
                 yield W, audio[:, a0:a0 + N], truth.position_at(float(t_k))
 
 
+def truth_ranges(session_dirs: Sequence[Path], about_centroid: bool = False) -> np.ndarray:
+    """(K,) truth ranges, m, of every truth row with the drone present in the sessions: from
+    the array frame's origin, or from each session's array centroid. ValueError naming a
+    session without truth."""
+    out = []
+    for d in session_dirs:
+        s = read_session(d, load_audio=False)
+        if s.truth is None:
+            raise ValueError(f"session {d} has no truth")
+        c = np.asarray(s.geometry.mic_positions).mean(axis=0) if about_centroid else 0.0
+        out.append(np.linalg.norm(s.truth.pos[np.asarray(s.truth.present, bool)] - c, axis=1))
+    return np.concatenate(out)
+
+
 def classical_predictions(session_dirs: Sequence[Path], windows: Sequence[float], stride: int,
                           calibration: ClassicalCalibration | None
                           ) -> tuple[dict[float, np.ndarray], dict[float, np.ndarray]]:

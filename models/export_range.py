@@ -33,7 +33,7 @@ import onnxruntime as ort
 
 from gcs_plugin.cli import CliError
 from gcs_plugin.onnx_localizer import read_card
-from models.eval_localizer import Predictions, collect_predictions
+from models.eval_localizer import Predictions, collect_predictions, truth_ranges
 from models.range_calibration import (
     RangeCalibration,
     append,
@@ -93,18 +93,6 @@ def _surgery_parity(raw_path: Path, cal_path: Path, cal: RangeCalibration, n_mic
     return worst
 
 
-def _session_ranges(dirs: list[Path]) -> np.ndarray:
-    from adapters.session import read_session
-
-    out = []
-    for d in dirs:
-        t = read_session(d, load_audio=False).truth
-        if t is None:
-            raise ValueError(f"session {d} has no truth; cannot take the prior range from it")
-        out.append(np.linalg.norm(t.pos[np.asarray(t.present, bool)], axis=1))
-    return np.concatenate(out)
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of the `range-calibration` target (the shared ones are in models.export)."""
     parser.add_argument("--model", type=Path, default=None,
@@ -148,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
         raw_path = Path(tmp) / src.name
         onnx.save(strip(model), str(raw_path))
         shutil.copy(src.with_suffix(".json"), raw_path.with_suffix(".json"))
-        r0 = prior_range(_session_ranges(dirs_of(args.prior_benchmark)))
+        r0 = prior_range(truth_ranges(dirs_of(args.prior_benchmark)))
         fit_dirs = dirs_of(args.fit_benchmark)
         print(f"r0 = {r0:.3f} m from {args.prior_benchmark}; raw positions on "
               f"{len(fit_dirs)} sessions of {args.fit_benchmark} ...", file=sys.stderr)
@@ -194,7 +182,7 @@ def run(args: argparse.Namespace) -> int:
     card["range_calibration"] = {
         **cal.to_json_dict(),
         "method": "log r' = w log r + (1 - w) log r0, direction kept "
-                  "(models/range_calibration.py)",
+                  "(gcs_plugin/range_calibration.py; graph nodes: models/range_calibration.py)",
         "prior_range_from": f"geometric mean of the truth ranges of {args.prior_benchmark}",
         "fitted_on": args.fit_benchmark, "fit_stride": args.fit_stride,
         "fit_windows_s": list(FIT_WINDOWS), "fit_alphas": list(FIT_ALPHAS),

@@ -214,8 +214,9 @@ def _legacy_dft_basis(cfg: FeatureConfig) -> np.ndarray:
 class FrontEnd(nn.Module):
     """Audio (b, M, N) float32 full-scale -> features (b, T, f) float32.
 
-    Log-Mel per microphone (natural log of Mel power + log_eps), then for
-    "mel+gcc" the GCC-PHAT of every pair at lags -K..K, normalised to [-1, 1].
+    Log-Mel per microphone (natural log of Mel power + log_eps) for "mel" and
+    "mel+gcc", then for "mel+gcc" and "gcc" the GCC-PHAT of every pair at lags
+    -K..K, normalised to [-1, 1] ("gcc": that alone, no Mel branch computed).
     Fixed (non-trainable) buffers only, built in `dtype` (float64 to check the
     algebra without float32 round-off); the STFT bases are not saved in the
     state dict (they follow from cfg). See the module docstring for the folded

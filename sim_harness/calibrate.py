@@ -42,16 +42,9 @@ def fit_range_calibration(cal: ClassicalCalibration, prior_dirs: list[Path],
     """The classical localizer's range calibration: r0 from the truth of prior_dirs (range
     about each session's array centroid), w fitted on fit_dirs. Returns it and the fit's
     record (for the JSON)."""
-    from models.eval_localizer import classical_predictions
+    from models.eval_localizer import classical_predictions, truth_ranges
 
-    ranges = []
-    for d in prior_dirs:
-        s = read_session(d, load_audio=False)
-        if s.truth is None:
-            raise ValueError(f"session {d} has no truth")
-        c = np.asarray(s.geometry.mic_positions).mean(axis=0)
-        ranges.append(np.linalg.norm(s.truth.pos[np.asarray(s.truth.present, bool)] - c, axis=1))
-    r0 = prior_range(np.concatenate(ranges))
+    r0 = prior_range(truth_ranges(prior_dirs, about_centroid=True))
     raw = dataclasses.replace(cal, range_calibration=None, range_calibration_fit=None)
     truth, pred = classical_predictions(fit_dirs, FIT_WINDOWS_S, stride, raw)
     c = np.asarray(read_session(fit_dirs[0], load_audio=False).geometry.mic_positions).mean(0)
