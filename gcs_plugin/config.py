@@ -6,7 +6,9 @@ Tables:
     [zenoh]       mode, listen, connect (endpoint lists), multicast_scouting
     [[arrays]]    id; preset or mic_positions (or neither: geometry from the node's
                   `info` queryable); fs, full_scale_pa, sample_format; optional
-                  lat/lon/alt_amsl/yaw_deg where the array stands apart from the site
+                  lat/lon/alt_amsl/yaw_deg where the array stands apart from the site;
+                  optional reflector_z_m + air_temp_c (range from the ground reflection,
+                  classical localizer; gcs_plugin.reflection_ranging)
     [models]      localizer ("classical" | "onnx"), localizer_path, policy (spec),
                   actor_path, step_rate_hz
     [mavlink]     see gcs_plugin.mavlink_config (absent: no MAVLink output)
@@ -40,6 +42,7 @@ from gcs_plugin.mavlink_config import (
     parse_cameras,
     parse_mavlink_config,
 )
+from gcs_plugin.reflection_ranging import ReflectorSite, speed_of_sound
 
 LOCALIZERS = ("classical", "onnx")
 
@@ -55,6 +58,8 @@ class ArrayConfig:
         full_scale_pa: pascals at digital full scale (classical localizer, recorder).
         sample_format: how the recorder stores its audio and the publisher sends it.
         site: where the array stands (the site's position unless the array gives its own).
+        reflector: the reflecting plane below the array and the air's speed of sound
+            (range from the ground reflection), or None.
     """
 
     array_id: str
@@ -63,6 +68,7 @@ class ArrayConfig:
     full_scale_pa: float
     sample_format: str
     site: Site
+    reflector: ReflectorSite | None = None
 
 
 @dataclass(frozen=True)
@@ -212,7 +218,7 @@ def _preset(name: str, where: str) -> np.ndarray:
 
 
 _ARRAY_KEYS = {"id", "preset", "mic_positions", "fs", "full_scale_pa", "sample_format",
-               "lat", "lon", "alt_amsl", "yaw_deg"}
+               "lat", "lon", "alt_amsl", "yaw_deg", "reflector_z_m", "air_temp_c"}
 
 
 def _parse_array(t: Any, where: str, site: Site) -> ArrayConfig:
@@ -255,9 +261,16 @@ def _parse_array(t: Any, where: str, site: Site) -> ArrayConfig:
         merged = {"name": site.name, "lat": site.lat, "lon": site.lon,
                   "alt_amsl": site.alt_amsl, "yaw_deg": site.yaw_deg} | own
         site = _parse_site(merged, where)
+    reflector = None
+    if ("reflector_z_m" in t) != ("air_temp_c" in t):
+        raise ValueError(f"{where}: reflector_z_m and air_temp_c go together (the reflection "
+                         "delay is read with the speed of sound)")
+    if "reflector_z_m" in t:
+        reflector = ReflectorSite(_float(t, "reflector_z_m", where, -100.0, -0.05),
+                                  speed_of_sound(_float(t, "air_temp_c", where, -60.0, 60.0)))
     return ArrayConfig(array_id=aid, geometry=geometry, fs=fs_v,
                        full_scale_pa=_float(t, "full_scale_pa", where, 1e-6, 1e9, 20.0),
-                       sample_format=fmt, site=site)
+                       sample_format=fmt, site=site, reflector=reflector)
 
 
 def _parse_models(t: dict[str, Any], where: str = "[models]") -> ModelsConfig:
@@ -365,6 +378,8 @@ fs = 48000                # Hz; chunks at another rate are rejected
 full_scale_pa = 20.0      # pascals at digital full scale
 sample_format = "int16"   # what `cuas record` writes and `cuas publish` sends
 # lat/lon/alt_amsl/yaw_deg here place this array apart from [site]
+# reflector_z_m = -1.5    # the roof/ground 1.5 m below the array: range from its reflection
+# air_temp_c = 30.0       # (classical localizer; both or neither)
 
 [models]
 localizer = "classical"   # or "onnx" (models/artifacts/localizer.onnx)

@@ -43,6 +43,7 @@ from gcs_plugin.cue_sink import CueSink, LoggingCueSink, MultiCueSink
 from gcs_plugin.mavlink_config import MavlinkConfig
 from gcs_plugin.mavlink_link import Transport
 from gcs_plugin.pipeline import Pipeline, StepResult, make_pipeline
+from gcs_plugin.reflection_ranging import ReflectorSite
 from gcs_plugin.target_ids import TargetIdentities
 from gcs_plugin.track_publisher import TrackPublisher
 from gcs_plugin.types import AudioChunk, Track, TrackStatus
@@ -54,14 +55,17 @@ MAX_GAP_S = 10.0
 
 
 def build_pipeline(geometry: ArrayGeometry, models: ModelsConfig, full_scale_pa: float,
-                   clock: Callable[[], float] = time.perf_counter) -> Pipeline:
-    """The loop of one array from the [models] table, built as `cuas replay` builds it."""
+                   clock: Callable[[], float] = time.perf_counter,
+                   reflector: ReflectorSite | None = None) -> Pipeline:
+    """The loop of one array from the [models] table, built as `cuas replay` builds it
+    (`reflector`: the array's reflecting plane, used by the classical localizer only)."""
     context: dict[str, Any] = {}
     if models.actor_path is not None:
         context["policy_model"] = models.actor_path
     return make_pipeline(geometry, models.localizer, models.policy,
                          full_scale_pa=full_scale_pa, localizer_path=models.localizer_path,
-                         policy_context=context, step_rate_hz=models.step_rate_hz, clock=clock)
+                         policy_context=context, step_rate_hz=models.step_rate_hz, clock=clock,
+                         reflector=reflector if models.localizer == "classical" else None)
 
 
 class LockedSink(CueSink):
@@ -149,11 +153,13 @@ class ArrayRunner:
     def _build(self, geometry: ArrayGeometry) -> Pipeline:
         """Build the loop, after warming a throw-away copy up on W_max of silence (so the
         first live steps do not pay for first-call costs)."""
-        warm = build_pipeline(geometry, self.models, self.config.full_scale_pa)
+        warm = build_pipeline(geometry, self.models, self.config.full_scale_pa,
+                              reflector=self.config.reflector)
         n = int(warm.w_max * geometry.fs) + warm.n_probe
         warm.push(AudioChunk(geometry.array_id, 0, 0, 0, geometry.fs,
                              np.zeros((geometry.n_mics, n), dtype=np.float32)))
-        return build_pipeline(geometry, self.models, self.config.full_scale_pa)
+        return build_pipeline(geometry, self.models, self.config.full_scale_pa,
+                              reflector=self.config.reflector)
 
     def on_delivery(self, geometry: ArrayGeometry, d: Delivery) -> None:
         """Source handler: push the chunk, publish what it completed."""

@@ -57,6 +57,7 @@ import scipy.optimize as so
 from adapters.types import ArrayGeometry
 from gcs_plugin.aacs import AcousticStateExtractor
 from gcs_plugin.range_calibration import RangeCalibration
+from gcs_plugin.reflection_ranging import ReflectionFusion, ReflectionRanger, ReflectorSite
 
 DEFAULT_CALIBRATION_PATH = Path(__file__).resolve().parent.parent / "models" / "artifacts" / \
     "classical.json"
@@ -100,6 +101,10 @@ class ClassicalCalibration:
         range_calibration: the range calibration for drones of unknown loudness
             (`gcs_plugin.range_calibration`, fitted on validation), or None (off).
         range_calibration_fit: how it was fitted (benchmark, objective, E by weight).
+        reflection: how a reflection range fix is weighed against the level range
+            (`gcs_plugin.reflection_ranging`, fitted on validation), or None (the
+            reflection ranging then uses `DEFAULT_REFLECTION_FUSION`).
+        reflection_fit: how it was fitted.
     """
 
     source_level_db: float
@@ -109,6 +114,8 @@ class ClassicalCalibration:
     sessions: tuple[str, ...] = ()
     range_calibration: RangeCalibration | None = None
     range_calibration_fit: dict[str, Any] | None = field(default=None, compare=False)
+    reflection: ReflectionFusion | None = None
+    reflection_fit: dict[str, Any] | None = field(default=None, compare=False)
 
     def to_json(self, path: str | Path) -> Path:
         p = Path(path)
@@ -122,6 +129,11 @@ class ClassicalCalibration:
             d["range_calibration"] = {**self.range_calibration.to_json_dict(),
                                       **(self.range_calibration_fit or {})}
             del d["range_calibration_fit"]
+        if self.reflection is None:
+            del d["reflection"], d["reflection_fit"]
+        else:
+            d["reflection"] = {**asdict(self.reflection), **(self.reflection_fit or {})}
+            del d["reflection_fit"]
         p.write_text(json.dumps(d, indent=2) + "\n")
         return p
 
@@ -134,6 +146,7 @@ class ClassicalCalibration:
         try:
             d = json.loads(p.read_text())
             rc = d.get("range_calibration")
+            rf = d.get("reflection")
             return cls(source_level_db=float(d["source_level_db"]),
                        band_hz=(float(d["band_hz"][0]), float(d["band_hz"][1])),
                        n_steps=int(d["n_steps"]), spread_db=float(d["spread_db"]),
@@ -142,7 +155,13 @@ class ClassicalCalibration:
                                           else RangeCalibration.from_json_dict(rc)),
                        range_calibration_fit=(None if rc is None else {
                            k: v for k, v in rc.items()
-                           if k not in ("weight", "prior_range_m")}))
+                           if k not in ("weight", "prior_range_m")}),
+                       reflection=(None if rf is None else ReflectionFusion(
+                           width_scale=float(rf["width_scale"]),
+                           delay_sigma_m=float(rf.get("delay_sigma_m", 0.0)))),
+                       reflection_fit=(None if rf is None else {
+                           k: v for k, v in rf.items()
+                           if k not in ("width_scale", "delay_sigma_m")}))
         except (KeyError, ValueError, TypeError, IndexError) as exc:
             raise ValueError(f"{p}: not a classical calibration ({exc})") from exc
 
@@ -152,6 +171,9 @@ UNCALIBRATED = ClassicalCalibration(source_level_db=80.0, band_hz=DEFAULT_BAND_H
                                     spread_db=float("nan"))
 """Used when no calibration file exists: 80 dB SPL at 1 m in 100-4000 Hz, a typical
 small multirotor; ranges from it are rough (say so wherever it is used)."""
+DEFAULT_REFLECTION_FUSION = ReflectionFusion(width_scale=0.25, delay_sigma_m=0.01)
+"""Used when the calibration has no fitted reflection fusion (the values `cuas train
+classical` chose on rooftop-val-levels on 2026-12-16)."""
 
 
 class BandLevel:
@@ -239,6 +261,9 @@ class ClassicalLocalizer(Localizer):
         c: m/s. r_min, r_max: range clip, m.
         curvature: refine by the spherical-wave MAP fit (module docstring).
         sigma_tau_samples: delay std of that fit, samples.
+        reflector: the reflecting plane and speed of sound of the site: range from the
+            ground reflection fused with the level range (module docstring); None: off.
+            Give `c` = its speed of sound too (make_localizer does).
     """
 
     name = "classical"
@@ -246,7 +271,8 @@ class ClassicalLocalizer(Localizer):
     def __init__(self, geometry: ArrayGeometry, calibration: ClassicalCalibration | None = None,
                  full_scale_pa: float = 1.0, c: float = 343.0, r_min: float = 1.0,
                  r_max: float = 500.0, curvature: bool = False,
-                 sigma_tau_samples: float = 0.25) -> None:
+                 sigma_tau_samples: float = 0.25, reflector: ReflectorSite | None = None,
+                 ) -> None:
         self.geometry = geometry
         self.n_mics = geometry.n_mics
         self.fs = geometry.fs
@@ -270,6 +296,11 @@ class ClassicalLocalizer(Localizer):
         self._centre = pos.mean(axis=0)
         self._pi = np.array([i for i, _ in self._gcc.pairs])
         self._pj = np.array([j for _, j in self._gcc.pairs])
+        self.reflector = reflector
+        self._ranger = (None if reflector is None else
+                        ReflectionRanger(pos, self.fs, reflector, ranges_m=(
+                            max(self.r_min, 1.5), min(self.r_max, 200.0), 300)))
+        self._fusion = self.calibration.reflection or DEFAULT_REFLECTION_FUSION
 
     def direction(self, window: np.ndarray) -> np.ndarray:
         """(M, N) -> (3,) unit vector towards the source."""
@@ -329,6 +360,8 @@ class ClassicalLocalizer(Localizer):
         tau, q = self._gcc.tdoa_from_spectrum(X, nfft, overwrite=True)  # X is ours
         u = plane_wave_direction(tau, q, self._pair_vec, self.c, self._planar)
         p0 = self._centre + u * r
+        if self._ranger is not None:
+            return self._ranger.fuse(w, u, r, self.sigma_logr, self._fusion).position
         if not self.curvature:
             return p0
         return self.refine(p0, tau, q, r)
@@ -385,11 +418,16 @@ def make_localizer(name: str, geometry: ArrayGeometry, **kwargs: Any) -> Localiz
         geometry: the array.
         kwargs: classical: `calibration_path` (default models/artifacts/classical.json,
             uncalibrated default level if that file is missing), `full_scale_pa`, `c`,
-            `r_min`, `r_max`; onnx: `model_path` (default models/artifacts/localizer.onnx).
+            `r_min`, `r_max`, `reflector` (a `ReflectorSite`: range from the ground
+            reflection, and c = its speed of sound unless `c` is given); onnx:
+            `model_path` (default models/artifacts/localizer.onnx).
 
     Raises:
-        ValueError: unknown name. FileNotFoundError: a named file is missing.
+        ValueError: unknown name, or a reflector for the onnx localizer (the reflection
+            search needs the classical direction). FileNotFoundError: a named file is
+            missing.
     """
+    reflector = kwargs.pop("reflector", None)
     if name == "classical":
         cal_path = kwargs.pop("calibration_path", None)
         kwargs.pop("model_path", None)
@@ -399,8 +437,13 @@ def make_localizer(name: str, geometry: ArrayGeometry, **kwargs: Any) -> Localiz
             cal = ClassicalCalibration.from_json(DEFAULT_CALIBRATION_PATH)
         else:
             cal = None
-        return ClassicalLocalizer(geometry, calibration=cal, **kwargs)
+        if reflector is not None:
+            kwargs.setdefault("c", reflector.speed_of_sound_m_s)
+        return ClassicalLocalizer(geometry, calibration=cal, reflector=reflector, **kwargs)
     if name == "onnx":
+        if reflector is not None:
+            raise ValueError("reflection ranging runs with the classical localizer only "
+                             "(its search needs a direction good to about 1 deg)")
         from gcs_plugin.onnx_localizer import OnnxLocalizer
 
         model_path = kwargs.get("model_path") or (DEFAULT_CALIBRATION_PATH.parent /

@@ -56,6 +56,7 @@ import numpy as np
 from gcs_plugin.aacs import AcousticStateExtractor
 from gcs_plugin.localizer import Localizer, make_localizer
 from gcs_plugin.policy import W_MAX, W_MIN, Policy, make_policy
+from gcs_plugin.reflection_ranging import ReflectorSite
 from gcs_plugin.ring_buffer import RingBuffer
 from gcs_plugin.tracker import Tracker
 from gcs_plugin.types import (
@@ -261,7 +262,8 @@ def make_pipeline(geometry: ArrayGeometry, localizer_name: str, policy_spec: str
                   full_scale_pa: float, localizer_path: str | Path | None = None,
                   policy_context: Mapping[str, Any] | None = None, step_rate_hz: float = 10.0,
                   window_anchor: str = "centre",
-                  clock: Callable[[], float] = time.perf_counter) -> Pipeline:
+                  clock: Callable[[], float] = time.perf_counter,
+                  reflector: ReflectorSite | None = None) -> Pipeline:
     """The loop of one array, built the one way `cuas replay` and `cuas run` both use.
 
     Args:
@@ -275,12 +277,16 @@ def make_pipeline(geometry: ArrayGeometry, localizer_name: str, policy_spec: str
         step_rate_hz: decision rate, Hz (the tracker's dt is its inverse).
         window_anchor: "centre" or "causal" (see Pipeline).
         clock: seconds, monotonic (for L_i).
+        reflector: the site's reflecting plane and speed of sound: the classical localizer
+            adds range from the ground reflection (gcs_plugin.reflection_ranging); None: off.
     """
     kwargs: dict[str, Any] = {}
+    if reflector is not None:
+        kwargs["reflector"] = reflector
     if localizer_name == "classical":
-        kwargs = {"full_scale_pa": full_scale_pa, "calibration_path": localizer_path}
+        kwargs.update({"full_scale_pa": full_scale_pa, "calibration_path": localizer_path})
     elif localizer_path is not None:
-        kwargs = {"model_path": localizer_path}
+        kwargs["model_path"] = localizer_path
     localizer = make_localizer(localizer_name, geometry, **kwargs)
     extractor = AcousticStateExtractor(geometry.mic_positions, geometry.fs)
     context: dict[str, Any] = {"localizer": localizer, "geometry": geometry,

@@ -8,6 +8,11 @@
    (default rooftop-val-levels: the validation spans heard at -8..+8 dB), over windows
    of FIT_WINDOWS_S, every `--range-fit-stride`-th truth row. `--range-fit-benchmark ''`
    skips it. A test benchmark is refused.
+3. The reflection fusion (`gcs_plugin.reflection_ranging`): how the range fix from the
+   ground reflection is weighed against the (range-calibrated) level range, chosen on a
+   grid of (width_scale, delay_sigma_m) on the same validation benchmark
+   (`--reflection-fit-benchmark`, default rooftop-val-levels; '' skips it), each
+   session's reflecting plane and temperature from its meta.toml.
 
 It lives in sim_harness (not gcs_plugin) because its default input is a simulated
 benchmark (`sim_harness.benchmarks.materialize_benchmark`), and gcs_plugin never
@@ -31,9 +36,12 @@ from gcs_plugin.localizer import (
     calibrate_source_level,
 )
 from gcs_plugin.range_calibration import RangeCalibration, fit_weight, prior_range
+from gcs_plugin.reflection_ranging import ReflectionFusion, ReflectionRanger, site_from_scene
 from sim_harness.benchmarks import materialize_benchmark
 
 FIT_WINDOWS_S = (0.23, 0.5, 1.0, 2.0)
+WIDTH_SCALES = (0.1, 0.25, 0.5, 1.0)
+DELAY_SIGMAS_M = (0.0, 0.005, 0.01, 0.02, 0.05)
 
 
 def fit_range_calibration(cal: ClassicalCalibration, prior_dirs: list[Path],
@@ -53,6 +61,51 @@ def fit_range_calibration(cal: ClassicalCalibration, prior_dirs: list[Path],
         "fit_windows": {f"W={W:g}": int(len(truth[W])) for W in FIT_WINDOWS_S},
         "objective": "mean over W of E, m; grid of w step 0.05",
         "E_by_weight": {f"{k:g}": v for k, v in table.items()},
+    }
+
+
+def fit_reflection_fusion(cal: ClassicalCalibration, fit_dirs: list[Path], stride: int = 10,
+                          progress: bool = True) -> tuple[ReflectionFusion, dict[str, Any]]:
+    """The reflection fusion with the lowest mean over FIT_WINDOWS_S of E (m) on fit_dirs
+    (sessions with truth and a reflecting plane in their meta), the grid WIDTH_SCALES x
+    DELAY_SIGMAS_M, the level range from `cal`. Returns it and the fit's record.
+
+    Raises:
+        ValueError: a session records no reflecting plane or has no truth.
+    """
+    from tqdm import tqdm
+
+    from gcs_plugin.localizer import ClassicalLocalizer
+    from models.eval_localizer import eval_windows
+
+    grid = [ReflectionFusion(ws, ds) for ws in WIDTH_SCALES for ds in DELAY_SIGMAS_M]
+    err: dict[float, list[list[float]]] = {W: [] for W in FIT_WINDOWS_S}
+    level: dict[float, list[float]] = {W: [] for W in FIT_WINDOWS_S}
+    for d in tqdm(fit_dirs, desc="reflection fit", disable=not progress):
+        s = read_session(d)
+        site = site_from_scene(s.scene)
+        if site is None or s.truth is None:
+            raise ValueError(f"session {d} has no reflecting plane or no truth in its meta; "
+                             "cannot fit the reflection fusion on it")
+        loc = ClassicalLocalizer(s.geometry, calibration=cal, full_scale_pa=s.full_scale_pa,
+                                 c=site.speed_of_sound_m_s)
+        ranger = ReflectionRanger(s.geometry.mic_positions, s.fs, site,
+                                  ranges_m=(1.5, 200.0, 300))
+        for W, win, g in eval_windows(s, FIT_WINDOWS_S, stride):
+            p0 = loc.localize(win, 1.0) - ranger.centre
+            r0 = float(np.linalg.norm(p0))
+            level[W].append(float(np.linalg.norm(p0 + ranger.centre - g)))
+            prof = ranger.profile(win, p0 / r0)
+            err[W].append([float(np.linalg.norm(
+                ranger.fuse_profile(prof, r0, loc.sigma_logr, f).position - g)) for f in grid])
+    table = np.mean([np.mean(err[W], axis=0) for W in FIT_WINDOWS_S], axis=0)
+    best = grid[int(np.argmin(table))]
+    return best, {
+        "fit_windows": {f"W={W:g}": len(err[W]) for W in FIT_WINDOWS_S},
+        "objective": "mean over W of E, m; grid width_scale x delay_sigma_m",
+        "E_level_only": float(np.mean([np.mean(level[W]) for W in FIT_WINDOWS_S])),
+        "E_by_fusion": {f"ws={f.width_scale:g},ds={f.delay_sigma_m:g}": float(v)
+                        for f, v in zip(grid, table, strict=True)},
     }
 
 
@@ -77,7 +130,19 @@ def calibrate_main(argv: list[str]) -> int:
                         "(default rooftop-val-levels; '' to skip; never a test benchmark)")
     p.add_argument("--range-fit-stride", type=int, default=10,
                    help="every n-th truth row of the range-fit benchmark (default 10)")
+    p.add_argument("--reflection-fit-benchmark", default="rooftop-val-levels",
+                   help="validation benchmark the reflection fusion is chosen on (default "
+                        "rooftop-val-levels; '' to skip; never a test benchmark)")
+    p.add_argument("--reflection-fit-stride", type=int, default=10,
+                   help="every n-th truth row of the reflection-fit benchmark (default 10)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
+    if "test" in args.reflection_fit_benchmark:
+        raise ValueError(f"refusing to fit on test benchmark {args.reflection_fit_benchmark!r}"
+                         ": test sets are for reporting only")
+    if args.reflection_fit_stride < 1:
+        raise ValueError(f"--reflection-fit-stride must be >= 1, got "
+                         f"{args.reflection_fit_stride}")
     if "test" in args.range_fit_benchmark:
         raise ValueError(f"refusing to fit on test benchmark {args.range_fit_benchmark!r}: "
                          "test sets are for reporting only")
@@ -107,6 +172,22 @@ def calibrate_main(argv: list[str]) -> int:
         print(f"range calibration: w = {rc.weight:g}, r0 = {rc.prior_range_m:.2f} m (E "
               f"{e[f'{rc.weight:g}']:.3f} m vs {e['1']:.3f} m without, on "
               f"{args.range_fit_benchmark})")
+    if args.reflection_fit_benchmark:
+        t0 = time.perf_counter()
+        fit_dirs = materialize_benchmark(args.reflection_fit_benchmark, args.cache,
+                                         quick=args.quick)
+        fusion, info = fit_reflection_fusion(cal, [Path(d) for d in fit_dirs],
+                                             args.reflection_fit_stride,
+                                             progress=not args.no_progress)
+        info = {"fitted_on": args.reflection_fit_benchmark,
+                "fit_stride": args.reflection_fit_stride, **info,
+                "wall_s": round(time.perf_counter() - t0, 1)}
+        cal = dataclasses.replace(cal, reflection=fusion, reflection_fit=info)
+        key = f"ws={fusion.width_scale:g},ds={fusion.delay_sigma_m:g}"
+        print(f"reflection fusion: width_scale {fusion.width_scale:g}, delay_sigma "
+              f"{fusion.delay_sigma_m:g} m (E {info['E_by_fusion'][key]:.3f} m vs "
+              f"{info['E_level_only']:.3f} m with the level range only, on "
+              f"{args.reflection_fit_benchmark})")
     cal.to_json(args.out)
     print(f"-> {args.out}")
     return 0

@@ -13,6 +13,8 @@ The default plan (the rows of the report's tables):
   the adaptive cell is done, *Ours-Fixed*: a fixed window at the adaptive
   cell's mean window (rounded to 0.01 s);
 - the classical localizer at the same fixed windows and with the heuristic policy
+- the classical localizer with range from the ground reflection (`classical+refl`) at the
+  same fixed windows
   (the only adaptive policy that needs no learned artifact);
 - causal windows at 0.23, 1.0 and 2.0 s (rooftop benchmarks only, as in the paper);
 - the constant predictor (sim_harness.baselines: the mean rooftop-train position).
@@ -107,6 +109,11 @@ class Cell:
         return safe + "_" + hashlib.sha256(self.name.encode()).hexdigest()[:6]
 
 
+REFLECTION_LOCALIZER = "classical+refl"
+"""The classical localizer with range from the ground reflection (the plane and temperature
+each session's meta.toml records: gcs_plugin.reflection_ranging)."""
+
+
 def fixed_spec(W: float) -> str:
     """Canonical `fixed:W` spec (W in s, shortest decimal)."""
     return f"fixed:{float(W):g}"
@@ -126,7 +133,8 @@ def cell_artifacts(cell: Cell, localizer_model: Path) -> dict[str, Path]:
     out: dict[str, Path] = {}
     if cell.localizer == "onnx":
         out["localizer"] = localizer_model
-    elif cell.localizer == "classical" and (ARTIFACTS / "classical.json").is_file():
+    elif cell.localizer in ("classical", REFLECTION_LOCALIZER) and \
+            (ARTIFACTS / "classical.json").is_file():
         out["classical_calibration"] = ARTIFACTS / "classical.json"
     name, _, arg = cell.policy.partition(":")
     if name in ("adaptive", "imitation"):
@@ -219,12 +227,14 @@ def default_plan(benchmark: str, localizers: Sequence[str],
             cells += [Cell(p, loc) for p in LEARNED_POLICIES if p != "adaptive"]
             cells += [Cell(f"adaptive:{p}", loc, label=p.stem, role="ablation")
                       for p, _ in ablation_actors(artifacts)]
+        elif loc == REFLECTION_LOCALIZER:
+            cells += [Cell(fixed_spec(w), loc) for w in FIXED_WINDOWS]
         else:
             cells += [Cell(fixed_spec(w), loc) for w in FIXED_WINDOWS]
             cells += [Cell("heuristic", loc)]
     cw = (CAUSAL_WINDOWS if benchmark.startswith("rooftop") else ()) \
         if causal_windows is None else tuple(causal_windows)
-    for loc in localizers:
+    for loc in [v for v in localizers if v != REFLECTION_LOCALIZER]:
         cells += [Cell(fixed_spec(w), loc, anchor="causal", role="causal") for w in cw]
     cells.append(Cell("constant", "", role="constant"))
     return cells
@@ -315,10 +325,12 @@ def run_task(task: Task) -> dict[str, Any]:
     task.out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     try:
+        refl = cell.localizer == REFLECTION_LOCALIZER
         res = replay_session(task.session_dir, policy_spec=cell.policy, alpha=1.0,
-                             localizer_name=cell.localizer, out_dir=task.out_dir, sinks=[],
+                             localizer_name="classical" if refl else cell.localizer,
+                             out_dir=task.out_dir, sinks=[],
                              model_path=task.localizer_model if cell.localizer == "onnx" else None,
-                             window_anchor=cell.anchor)
+                             window_anchor=cell.anchor, reflector="auto" if refl else None)
     except FileNotFoundError as exc:
         return {"status": "missing", "reason": str(exc), "cell": cell.name,
                 "session": task.session_dir.name}
@@ -398,7 +410,7 @@ class EvalConfig:
     cache_dir: Path = DEFAULT_CACHE
     quick: bool = False
     jobs: int = 2
-    localizers: tuple[str, ...] = ("onnx", "classical")
+    localizers: tuple[str, ...] = ("onnx", "classical", REFLECTION_LOCALIZER)
     policies: tuple[str, ...] | None = None
     causal_windows: tuple[float, ...] | None = None
     localizer_model: Path = ARTIFACTS / "localizer.onnx"
@@ -575,8 +587,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="policy names to drop from the plan (e.g. oracle: it localizes "
                              "36 candidate windows per step); 'ablation' drops the Table IV "
                              "ablation actors")
-    parser.add_argument("--localizers", nargs="+", choices=["onnx", "classical"],
-                        default=["onnx", "classical"], help="localizers (default: both)")
+    parser.add_argument("--localizers", nargs="+",
+                        choices=["onnx", "classical", REFLECTION_LOCALIZER],
+                        default=["onnx", "classical", REFLECTION_LOCALIZER],
+                        help="localizers (default: all three; classical+refl = classical with "
+                             "range from the ground reflection)")
     parser.add_argument("--causal-windows", nargs="*", type=float, default=None,
                         help="causal fixed windows, s (default 0.23 1.0 2.0 on rooftop "
                              "benchmarks; give none to skip)")

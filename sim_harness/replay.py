@@ -29,6 +29,7 @@ from adapters.session import Session, read_session
 from gcs_plugin.cli import CliError
 from gcs_plugin.cue_sink import CueSink, LoggingCueSink
 from gcs_plugin.pipeline import StepResult, make_pipeline
+from gcs_plugin.reflection_ranging import ReflectorSite, site_from_scene, speed_of_sound
 from gcs_plugin.types import AudioChunk, TrackStatus
 from sim_harness.metrics import Metrics, compute_metrics, format_table
 
@@ -106,7 +107,8 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
                    localizer_name: str = "classical", out_dir: str | Path | None = None,
                    sinks: list[CueSink] | None = None, model_path: str | Path | None = None,
                    calibration_path: str | Path | None = None, progress: bool = False,
-                   chunk_s: float = CHUNK_S, window_anchor: str = "centre") -> ReplayResult:
+                   chunk_s: float = CHUNK_S, window_anchor: str = "centre",
+                   reflector: str | ReflectorSite | None = None) -> ReplayResult:
     """Run the loop over a session and write tracks.csv.
 
     Args:
@@ -118,9 +120,14 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
         sinks: cue sinks (default `build_sinks(out_dir, session)`); closed at the end.
         progress: tqdm bar on stderr. chunk_s: chunk length fed to the pipeline, s.
         window_anchor: "centre" (default) or "causal" windows (gcs_plugin.pipeline).
+        reflector: range from the ground reflection (classical only,
+            gcs_plugin.reflection_ranging): a `ReflectorSite`, "auto" (the plane and
+            temperature the session's meta.toml records, off when it records none) or
+            None / "off".
 
     Raises:
-        CliError: out_dir is the session directory. SessionError: bad session.
+        CliError: out_dir is the session directory, or a reflector with the onnx
+            localizer. SessionError: bad session.
     """
     sdir = Path(session_dir)
     session = read_session(sdir)
@@ -129,12 +136,17 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
         raise CliError(f"--out {out} is the session directory; outputs go beside it")
     out.mkdir(parents=True, exist_ok=True)
     geom = session.geometry
+    site = resolve_reflector(reflector, session)
+    if site is not None and localizer_name != "classical":
+        raise CliError(f"reflection ranging runs with the classical localizer only, not "
+                       f"{localizer_name!r}")
     pipe = make_pipeline(geom, localizer_name, policy_spec, full_scale_pa=session.full_scale_pa,
                          localizer_path=calibration_path if localizer_name == "classical"
                          else model_path,
                          policy_context={"alpha": alpha, "truth": session.truth,
                                          "session": session},
-                         step_rate_hz=STEP_RATE_HZ, window_anchor=window_anchor)
+                         step_rate_hz=STEP_RATE_HZ, window_anchor=window_anchor,
+                         reflector=site)
     sink_list = build_sinks(out, session) if sinks is None else sinks
     steps: list[StepResult] = []
 
@@ -173,6 +185,22 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
                         present=present, metrics=metrics)
 
 
+def resolve_reflector(spec: str | ReflectorSite | None, session: Session
+                      ) -> ReflectorSite | None:
+    """A `reflector` argument of `replay_session` -> the site or None.
+
+    Raises:
+        CliError: an unknown spec string.
+    """
+    if spec is None or isinstance(spec, ReflectorSite):
+        return spec
+    if spec == "off":
+        return None
+    if spec == "auto":
+        return site_from_scene(session.scene)
+    raise CliError(f"reflector must be 'auto', 'off' or a ReflectorSite, got {spec!r}")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("session", type=Path, help="session directory")
     parser.add_argument("--policy", default="fixed:1.0",
@@ -182,6 +210,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", type=Path, default=None, help="ONNX localizer model path")
     parser.add_argument("--calibration", type=Path, default=None,
                         help="classical calibration JSON (default models/artifacts/classical.json)")
+    parser.add_argument("--reflector", choices=["auto", "off"], default="auto",
+                        help="classical: range from the ground reflection; auto (default) "
+                             "takes the plane and air temperature from the session's "
+                             "meta.toml (off when it records none); see --reflector-z")
+    parser.add_argument("--reflector-z", type=float, default=None, metavar="Z",
+                        help="height of the reflecting plane in the array frame, m (e.g. -1.5 "
+                             "for an array 1.5 m above the roof); needs --air-temp")
+    parser.add_argument("--air-temp", type=float, default=None, metavar="DEGC",
+                        help="air temperature at the site, degC (speed of sound)")
     parser.add_argument("--out", type=Path, default=None,
                         help="output directory (default SESSION/replay)")
     parser.add_argument("--metrics-json", type=Path, default=None,
@@ -191,9 +228,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if not Path(args.session).is_dir():
         raise FileNotFoundError(f"session directory {args.session} does not exist")
+    reflector: str | ReflectorSite = args.reflector
+    if (args.reflector_z is None) != (args.air_temp is None):
+        raise CliError("--reflector-z and --air-temp go together")
+    if args.reflector_z is not None:
+        try:
+            reflector = ReflectorSite(args.reflector_z, speed_of_sound(args.air_temp))
+        except ValueError as exc:
+            raise CliError(str(exc)) from exc
+    elif args.localizer != "classical":
+        reflector = "off"  # auto: the reflection search runs with the classical localizer only
     res = replay_session(args.session, policy_spec=args.policy, alpha=args.alpha,
                          localizer_name=args.localizer, out_dir=args.out, model_path=args.model,
-                         calibration_path=args.calibration, progress=True)
+                         calibration_path=args.calibration, progress=True,
+                         reflector=reflector)
     print(f"wrote {res.tracks_csv} ({len(res.steps)} steps)")
     if res.metrics is None:
         print("session has no truth: metrics not computed")

@@ -238,6 +238,9 @@ def main_rows(be: BenchEval, in_domain: bool) -> list[Row]:
     for W in FIXED_WINDOWS:
         rows.append(Row(f"Classical (GCC-PHAT), fixed {W:g} s", f"fixed:{W:g}@classical"))
     rows.append(Row("Classical (GCC-PHAT), heuristic policy", "heuristic@classical"))
+    for W in FIXED_WINDOWS:
+        rows.append(Row(f"Classical + ground reflection, fixed {W:g} s",
+                        f"fixed:{W:g}@classical+refl"))
     rows.append(Row("Constant (mean rooftop-train position)", "constant"))
     return rows
 
@@ -285,7 +288,9 @@ def table_iii(be: BenchEval) -> str:
     ad = be.metrics("adaptive@onnx")
     ad_txt = f"{fmt('E', ad['E'])} ({ad['Lw']:.2f} s)" if ad else "—"
     for label, loc in (("Ours-Fixed (`fixed:W@onnx`)", "onnx"),
-                       ("Classical (`fixed:W@classical`)", "classical")):
+                       ("Classical (`fixed:W@classical`)", "classical"),
+                       ("Classical + ground reflection (`fixed:W@classical+refl`)",
+                        "classical+refl")):
         vals, notes = [], []
         for w in FIXED_WINDOWS:
             name = f"fixed:{w:g}@{loc}"

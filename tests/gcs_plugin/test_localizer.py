@@ -134,7 +134,8 @@ def test_calibrate_main_writes_json(tmp_path, capsys) -> None:
     sdir = write_session(make_session(np.array([8.0, 4.0, 5.0]), 2.0, np.random.default_rng(6)),
                          tmp_path / "s")
     out = tmp_path / "cal.json"
-    assert calibrate_main([str(sdir), "--out", str(out), "--range-fit-benchmark", ""]) == 0
+    assert calibrate_main([str(sdir), "--out", str(out), "--range-fit-benchmark", "",
+                           "--reflection-fit-benchmark", ""]) == 0
     cal = ClassicalCalibration.from_json(out)
     direct = calibrate_source_level([sdir])
     assert cal.source_level_db == pytest.approx(direct.source_level_db)
@@ -144,6 +145,9 @@ def test_calibrate_main_writes_json(tmp_path, capsys) -> None:
         calibrate_main([str(tmp_path / "nope"), "--out", str(out)])
     with pytest.raises(ValueError, match="test"):
         calibrate_main([str(sdir), "--out", str(out), "--range-fit-benchmark", "rooftop-test"])
+    with pytest.raises(ValueError, match="test"):
+        calibrate_main([str(sdir), "--out", str(out), "--reflection-fit-benchmark",
+                        "carpark-test"])
 
 
 def test_range_calibration_is_fitted_on_validation_and_applied(tmp_path) -> None:
@@ -163,6 +167,10 @@ def test_range_calibration_is_fitted_on_validation_and_applied(tmp_path) -> None
         np.array([8.0, 4.0, 5.0]) - RIG.mean(axis=0))), rel=1e-6)  # a hovering truth
     e = cal.range_calibration_fit["E_by_weight"]
     assert e[f"{rc.weight:g}"] == min(e.values())
+    fu = cal.reflection  # chosen on the quick rooftop-val-levels, the lowest E of its grid
+    assert fu is not None and cal.reflection_fit["fitted_on"] == "rooftop-val-levels"
+    e = cal.reflection_fit["E_by_fusion"]
+    assert e[f"ws={fu.width_scale:g},ds={fu.delay_sigma_m:g}"] == min(e.values())
     assert ClassicalCalibration.from_json(cal.to_json(tmp_path / "again.json")) == cal
     # the localizer's range is the calibrated map of the level range
     geom = ArrayGeometry(RIG, FS, "rig1")

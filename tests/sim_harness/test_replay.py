@@ -93,3 +93,32 @@ def test_replay_bad_input_exits_2(sessions: dict[str, Path], tmp_path: Path,
     assert "session directory" in capsys.readouterr().err
     assert main(["replay", str(sessions["anechoic"]), "--policy", "bogus"]) == 2
     assert "unknown policy" in capsys.readouterr().err
+
+
+def test_reflector_auto_reads_the_session_and_ranges_better(sessions: dict[str, Path],
+                                                            tmp_path: Path) -> None:
+    off = replay_session(sessions["rooftop"], "fixed:1.0", 1.0, "classical",
+                         out_dir=tmp_path / "off", reflector="off")
+    on = replay_session(sessions["rooftop"], "fixed:1.0", 1.0, "classical",
+                        out_dir=tmp_path / "on", reflector="auto")
+    assert on.metrics is not None and off.metrics is not None
+    assert on.metrics.E < off.metrics.E  # the roof 1.5 m below the rig, in meta.toml
+    # the anechoic scene records no reflecting plane: auto is off there
+    a = replay_session(sessions["anechoic"], "fixed:1.0", 1.0, "classical",
+                       out_dir=tmp_path / "a_auto", reflector="auto")
+    b = replay_session(sessions["anechoic"], "fixed:1.0", 1.0, "classical",
+                       out_dir=tmp_path / "a_off", reflector="off")
+    assert np.array_equal(a.estimates, b.estimates)
+
+
+def test_reflector_flags_bad_input_exits_2(sessions: dict[str, Path], tmp_path: Path,
+                                           capsys: pytest.CaptureFixture) -> None:
+    s = str(sessions["rooftop"])
+    assert main(["replay", s, "--reflector-z", "-1.5", "--out", str(tmp_path / "o")]) == 2
+    assert "go together" in capsys.readouterr().err
+    assert main(["replay", s, "--reflector-z", "3", "--air-temp", "20",
+                 "--out", str(tmp_path / "o")]) == 2
+    assert "below the array" in capsys.readouterr().err
+    assert main(["replay", s, "--localizer", "onnx", "--reflector-z", "-1.5", "--air-temp",
+                 "20", "--out", str(tmp_path / "o")]) == 2
+    assert "classical localizer only" in capsys.readouterr().err
