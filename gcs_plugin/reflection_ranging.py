@@ -25,10 +25,12 @@ the width of its peak and from the geometry, so that the fix decides near the ar
 the prior far away or overhead. Autocorrelations (i = j) are not used: PHAT whitens an
 auto-spectrum to a constant.
 
-Speed of sound matters: the delays are read in seconds and turned into metres with c. On
-one M300 rooftop-test session (1 s windows every 3 s, the fix alone) the median relative
-range error was 0.07 with the true c and 0.15-0.16 with c off by 1 m/s (about 1.7 degC):
-give the site's air temperature (`speed_of_sound`).
+Speed of sound: the delays are read in seconds and turned into metres with c. The fix
+alone is sensitive to it (one M300 rooftop-test session, 1 s windows every 3 s: median
+relative range error 0.07 with the true c, 0.15-0.16 with c off by 1 m/s); the fused
+estimate much less (rooftop-test, 1 s windows, `docs/experiments/reflection_eval.py`: mean
+E 3.02 m with the true temperature, 3.03 / 3.04 m with it off by -1.7 / +1.7 degC).
+Give the site's air temperature (`speed_of_sound`).
 
 Glossary: M mics, P = M (M - 1) ordered pairs, G grid positions, L upsampled lags.
 """

@@ -155,6 +155,20 @@ def bench(quick: bool) -> list[BenchRow]:
                          float(np.percentile(prev, 99)) * 1e3, "< 15 ms (issue 8)",
                          float(np.percentile(new, 99)) < 0.015),
             ]
+    from gcs_plugin.reflection_ranging import ReflectorSite
+
+    site = ReflectorSite(plane_z_m=-1.5, speed_of_sound_m_s=343.0)
+    for W in (1.0, 0.23):
+        la = load_average()
+        refl, _ = step_times(audio, ClassicalLocalizer(geom, reflector=site), time.perf_counter,
+                             previous=False, W=W)
+        plain, _ = step_times(audio, ClassicalLocalizer(geom), time.perf_counter,
+                              previous=False, W=W)
+        rows.append(BenchRow("core", f"full step fixed:{W:g} classical + ground reflection "
+                             f"L_i median, wall (load {la:.1f})", float(np.median(refl)) * 1e3,
+                             "ms", "classical without it, same steps",
+                             float(np.median(plain)) * 1e3, "< 100 ms (one 10 Hz step)",
+                             float(np.median(refl)) < 0.1))
     if ONNX_PATH.is_file():
         from gcs_plugin.localizer import make_localizer
 

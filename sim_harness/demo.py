@@ -3,7 +3,8 @@
 Steps (each printed as it runs):
 1. simulate 40 s of the Avata flight (a `rooftop-test` flight, never trained on)
    heard by the `mmaud-rig` array on the `rooftop` scene, into out/demo/session;
-2. replay it with the classical localizer at a fixed 1.0 s window;
+2. replay it with the classical localizer at a fixed 1.0 s window, with and without
+   range from the roof reflection (the roof 1.5 m below the array, from meta.toml);
 3. replay it with the shipped ONNX models: the adaptive PPO policy and the
    Mamba localizer at a fixed 1.0 s window, when `models/artifacts/` has them;
 4. print the paper's metrics (Table I columns) of every run side by side.
@@ -44,19 +45,21 @@ def main(argv: list[str] | None = None) -> int:
           f"{cfg.scene}, {cfg.array}) -> {sdir}", flush=True)
     write_session(simulate_session(cfg, progress=True), sdir)
     print(f"[demo] simulated in {time.perf_counter() - t0:.1f} s", flush=True)
-    runs: list[tuple[str, str, str]] = [("classical fixed 1.0 s", "classical", "fixed:1.0")]
+    runs: list[tuple[str, str, str, str]] = [
+        ("classical fixed 1.0 s", "classical", "fixed:1.0", "off"),
+        ("classical+refl 1.0 s", "classical", "fixed:1.0", "auto")]
     have_loc = (ARTIFACTS / "localizer.onnx").is_file()
     have_actor = (ARTIFACTS / "actor.onnx").is_file()
     if have_loc:
-        runs.append(("mamba fixed 1.0 s", "onnx", "fixed:1.0"))
+        runs.append(("mamba fixed 1.0 s", "onnx", "fixed:1.0", "off"))
         if have_actor:
-            runs.insert(0, ("mamba adaptive (PPO)", "onnx", "adaptive"))
+            runs.insert(0, ("mamba adaptive (PPO)", "onnx", "adaptive", "off"))
     rows: dict[str, Metrics] = {}
-    for name, loc, pol in runs:
+    for name, loc, pol, refl in runs:
         t1 = time.perf_counter()
-        out = args.out / name.replace(" ", "_").replace("(", "").replace(")", "")
+        out = args.out / "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in name)
         res = replay_session(sdir, policy_spec=pol, alpha=1.0, localizer_name=loc, out_dir=out,
-                             progress=True)
+                             progress=True, reflector=refl)
         if res.metrics is not None:
             rows[name] = res.metrics
         first = res.first_confirmed_t()
