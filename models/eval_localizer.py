@@ -165,16 +165,24 @@ def truth_ranges(session_dirs: Sequence[Path], about_centroid: bool = False) -> 
 
 
 def classical_predictions(session_dirs: Sequence[Path], windows: Sequence[float], stride: int,
-                          calibration: ClassicalCalibration | None
+                          calibration: ClassicalCalibration | None, reflection: bool = False
                           ) -> tuple[dict[float, np.ndarray], dict[float, np.ndarray]]:
     """({W: truth (K_W, 3) m}, {W: classical positions (K_W, 3) m}) at the windows of
-    `eval_windows`, the classical localizer built with `calibration`."""
+    `eval_windows`, the classical localizer built with `calibration`; with `reflection`,
+    with range from the ground reflection too (plane and temperature from each session's
+    meta.toml; ValueError for a session that records none)."""
+    from gcs_plugin.reflection_ranging import site_from_scene
+
     gt: dict[float, list[np.ndarray]] = {w: [] for w in windows}
     pc: dict[float, list[np.ndarray]] = {w: [] for w in windows}
     for d in session_dirs:
         s = read_session(d)
+        site = site_from_scene(s.scene) if reflection else None
+        if reflection and site is None:
+            raise ValueError(f"session {d} records no reflecting plane in its meta.toml")
         loc = ClassicalLocalizer(s.geometry, calibration=calibration,
-                                 full_scale_pa=s.full_scale_pa)
+                                 full_scale_pa=s.full_scale_pa, reflector=site,
+                                 **({} if site is None else {"c": site.speed_of_sound_m_s}))
         for W, win, g in eval_windows(s, windows, stride):
             gt[W].append(g)
             pc[W].append(loc.localize(win, 1.0))

@@ -74,6 +74,23 @@ def _classical_without_range_calibration(dirs: list[Path], pred: Predictions
             for W in pred.windows}
 
 
+def _classical_with_reflection(dirs: list[Path], pred: Predictions) -> dict[str, float] | None:
+    """E by window of the classical localizer as shipped plus range from the ground
+    reflection (gcs_plugin.reflection_ranging), on the same windows as `pred`; None when a
+    session records no reflecting plane."""
+    from gcs_plugin.localizer import DEFAULT_CALIBRATION_PATH, ClassicalCalibration
+    from models.eval_localizer import classical_predictions
+
+    cal = (ClassicalCalibration.from_json(DEFAULT_CALIBRATION_PATH)
+           if DEFAULT_CALIBRATION_PATH.is_file() else None)
+    try:
+        truth, p = classical_predictions(dirs, pred.windows, pred.stride, cal, reflection=True)
+    except ValueError:
+        return None
+    return {f"W={W:g}": float(np.linalg.norm(p[W] - truth[W], axis=-1).mean())
+            for W in pred.windows}
+
+
 def _surgery_parity(raw_path: Path, cal_path: Path, cal: RangeCalibration, n_mics: int,
                     fs: int, seed: int = 0) -> float:
     """Max |calibrated graph - cal.apply(raw graph)| (m) over windows of PARITY_WINDOWS."""
@@ -162,17 +179,24 @@ def run(args: argparse.Namespace) -> int:
                           if k not in ("benchmark", "stride") and not k.startswith(fs_name)}
             after, before = pred.table(cal.apply), pred.table()
             raw_classical = _classical_without_range_calibration(dirs, pred)
+            refl_classical = _classical_with_reflection(dirs, pred)
             evaluation = {
                 "benchmark": args.eval_benchmark, "stride": args.eval_stride,
                 fs_name: after.to_json_dict(),
                 f"{fs_name} before range calibration": before.to_json_dict(),
                 "classical without its range calibration": raw_classical,
-                **evaluation}
+                **({} if refl_classical is None else
+                   {"classical with range from the ground reflection": refl_classical}),
+                **{k: v for k, v in evaluation.items()
+                   if k != "classical with range from the ground reflection"}}
             print(after.markdown(f"{args.eval_benchmark}, {fs_name}, range-calibrated "
                                  f"(w = {w:g})"))
             print(before.markdown(f"{args.eval_benchmark}, {fs_name}, before calibration"))
             print("| classical without its range calibration | " + " | ".join(
                 f"{raw_classical[f'W={W:g}']:.2f}" for W in pred.windows) + " |")
+            if refl_classical is not None:
+                print("| classical with range from the ground reflection | " + " | ".join(
+                    f"{refl_classical[f'W={W:g}']:.2f}" for W in pred.windows) + " |")
         shutil.copy(tmp_out, out)
     card["file"] = out.name
     card["size_bytes"] = out.stat().st_size

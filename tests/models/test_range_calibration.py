@@ -135,7 +135,10 @@ def test_cli_fits_on_validation_writes_graph_and_card(tiny_onnx: Path, tmp_path:
     ev = card["evaluation"]
     assert ev["benchmark"] == "rooftop-test"
     assert {"mel+gcc", "mel+gcc before range calibration",
-            "classical without its range calibration"} <= set(ev)
+            "classical without its range calibration",
+            "classical with range from the ground reflection"} <= set(ev)
+    assert set(ev["classical with range from the ground reflection"]) == {
+        f"W={w:g}" for w in ev["mel+gcc"]["windows_s"]}
     # refitting starts from the raw graph again: same weight, still one calibration
     assert cli_main([*common, "--eval-benchmark", ""]) == 0
     card2 = json.loads(model.with_suffix(".json").read_text())
