@@ -140,3 +140,17 @@ def test_site_config_reflector_keys() -> None:
         parse_config(with_keys("reflector_z_m = -1.5"))
     with pytest.raises(ValueError, match="reflector_z_m"):
         parse_config(with_keys("reflector_z_m = 2.0\nair_temp_c = 20.0"))
+
+
+def test_live_pipeline_takes_the_arrays_reflector() -> None:
+    from gcs_plugin.config import ModelsConfig
+    from gcs_plugin.live import build_pipeline
+
+    geom = ArrayGeometry(RIG, FS, "rig1")
+    with_refl = build_pipeline(geom, ModelsConfig(localizer="classical"), 20.0, reflector=SITE)
+    plain = build_pipeline(geom, ModelsConfig(localizer="classical"), 20.0)
+    assert isinstance(with_refl.localizer, ClassicalLocalizer)
+    assert with_refl.localizer.reflector == SITE and plain.localizer.reflector is None
+    # the onnx localizer cannot use it: the array's reflector is then left out, not an error
+    onnx = build_pipeline(geom, ModelsConfig(localizer="onnx"), 20.0, reflector=SITE)
+    assert not isinstance(onnx.localizer, ClassicalLocalizer)
