@@ -5,7 +5,8 @@ For each session of a benchmark, windows of W s centred on every STRIDE-th truth
 (models.eval_localizer.eval_windows, as the localizer card's tables), the classical
 localizer as shipped (models/artifacts/classical.json: level range, range calibration) and
 the same with the reflecting plane and air temperature of the session's meta.toml; then at
-W = 1 s with the temperature off by +-1.7 degC (c off by about +-1 m/s).
+W = 1 s with the temperature off by +-1.7 degC (c off by about +-1 m/s) and with the
+plane's height off by +-0.1 m.
 
     .venv/bin/python docs/experiments/reflection_eval.py rooftop-test 30
     .venv/bin/python docs/experiments/reflection_eval.py carpark-test 30
@@ -31,8 +32,8 @@ def main(argv: list[str]) -> None:
     if bench.endswith("-train") or "train" in bench:
         raise SystemExit("report on validation or test benchmarks, not training ones")
     dirs = materialize_benchmark(bench, Path("data_cache"))
-    err: dict[str, dict[float, list[float]]] = {k: {w: [] for w in WINDOWS}
-                                                for k in ("level", "refl", "c-1", "c+1")}
+    keys = ("level", "refl", "c-1", "c+1", "z-0.1", "z+0.1")
+    err: dict[str, dict[float, list[float]]] = {k: {w: [] for w in WINDOWS} for k in keys}
     for d in dirs:
         s = read_session(d)
         site = site_from_scene(s.scene)
@@ -46,9 +47,13 @@ def main(argv: list[str]) -> None:
             wrong = ReflectorSite(site.plane_z_m, speed_of_sound(t + dt))
             locs[k] = make_localizer("classical", s.geometry, full_scale_pa=s.full_scale_pa,
                                      reflector=wrong)
+        for k, dz in (("z-0.1", -0.1), ("z+0.1", 0.1)):
+            locs[k] = make_localizer("classical", s.geometry, full_scale_pa=s.full_scale_pa,
+                                     reflector=ReflectorSite(site.plane_z_m + dz,
+                                                             site.speed_of_sound_m_s))
         for W, win, g in eval_windows(s, WINDOWS, stride):
             for k, loc in locs.items():
-                if k.startswith("c") and W != 1.0:
+                if k not in ("level", "refl") and W != 1.0:
                     continue
                 err[k][W].append(float(np.linalg.norm(loc.localize(win, 1.0) - g)))
     print(f"{bench}, stride {stride}, {len(dirs)} sessions; mean E (median) m per W")
@@ -57,7 +62,9 @@ def main(argv: list[str]) -> None:
     for k, label in (("level", "classical (level range, as shipped)"),
                      ("refl", "classical + ground reflection"),
                      ("c-1", "  + reflection, air temp -1.7 degC"),
-                     ("c+1", "  + reflection, air temp +1.7 degC")):
+                     ("c+1", "  + reflection, air temp +1.7 degC"),
+                     ("z-0.1", "  + reflection, plane 0.1 m lower than it is"),
+                     ("z+0.1", "  + reflection, plane 0.1 m higher than it is")):
         cells = [f"{np.mean(v):.2f} ({np.median(v):.2f})" if v else "" for v in
                  (err[k][w] for w in WINDOWS)]
         print(f"| {label} | " + " | ".join(cells) + " |")
