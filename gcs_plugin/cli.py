@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "publish": ("gcs_plugin.cli_publish", "play a session onto zenoh"),
     "record": ("gcs_plugin.cli_record", "write what arrives on zenoh into a session"),
     "config": ("gcs_plugin.cli_config", "print a commented example site.toml"),
+    "survey": ("gcs_plugin.cli_survey", "find the reflecting plane below an array (no truth)"),
     "train": ("models.cli_train", "stage I/II localizer, stage III policy"),
     "export": ("models.export", "torch -> ONNX with parity check and model card"),
     "eval": ("sim_harness.evaluate", "metrics tables on a benchmark of sessions"),
