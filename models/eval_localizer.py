@@ -182,7 +182,7 @@ def classical_predictions(session_dirs: Sequence[Path], windows: Sequence[float]
             raise ValueError(f"session {d} records no reflecting plane in its meta.toml")
         loc = ClassicalLocalizer(s.geometry, calibration=calibration,
                                  full_scale_pa=s.full_scale_pa, reflector=site,
-                                 **({} if site is None else {"c": site.speed_of_sound_m_s}))
+                                 c=343.0 if site is None else site.speed_of_sound_m_s)
         for W, win, g in eval_windows(s, windows, stride):
             gt[W].append(g)
             pc[W].append(loc.localize(win, 1.0))
