@@ -158,10 +158,11 @@ class ClassicalCalibration:
                            if k not in ("weight", "prior_range_m")}),
                        reflection=(None if rf is None else ReflectionFusion(
                            width_scale=float(rf["width_scale"]),
-                           delay_sigma_m=float(rf.get("delay_sigma_m", 0.0)))),
+                           delay_sigma_m=float(rf.get("delay_sigma_m", 0.0)),
+                           min_peak_score=float(rf.get("min_peak_score", 0.0)))),
                        reflection_fit=(None if rf is None else {
                            k: v for k, v in rf.items()
-                           if k not in ("width_scale", "delay_sigma_m")}))
+                           if k not in ("width_scale", "delay_sigma_m", "min_peak_score")}))
         except (KeyError, ValueError, TypeError, IndexError) as exc:
             raise ValueError(f"{p}: not a classical calibration ({exc})") from exc
 

@@ -82,15 +82,20 @@ class ReflectionFusion:
         width_scale: log-range std of the fix per unit of its peak's half width in ln r.
         delay_sigma_m: path-difference error, m, turned into a log-range std through the
             geometry (0: off).
+        min_peak_score: a fix whose score is below this is not used (the prior alone
+            decides): on rooftop-val-levels at W = 0.23 s the correct fixes (within 10 %)
+            had a median score of 0.054, the wrong ones 0.012. 0: off.
     """
 
     width_scale: float
     delay_sigma_m: float = 0.0
+    min_peak_score: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (self.width_scale > 0 and self.delay_sigma_m >= 0):
-            raise ValueError(f"need width_scale > 0 and delay_sigma_m >= 0, got "
-                             f"{self.width_scale}, {self.delay_sigma_m}")
+        if not (self.width_scale > 0 and self.delay_sigma_m >= 0 and self.min_peak_score >= 0):
+            raise ValueError(f"need width_scale > 0, delay_sigma_m >= 0, min_peak_score >= 0, "
+                             f"got {self.width_scale}, {self.delay_sigma_m}, "
+                             f"{self.min_peak_score}")
 
 
 @dataclass(frozen=True)
@@ -258,7 +263,7 @@ class ReflectionRanger:
            profile's median, and (b) fusion.delay_sigma_m / (r |d Delta / d r|) (the
            geometry: far away, or overhead, the path difference hardly changes with range).
         3. ln r = inverse-variance mean of the fix's and the prior's (r_prior m, log std
-           sigma_logr).
+           sigma_logr); the prior alone when the fix scores below fusion.min_peak_score.
         4. The direction: the best-scoring offset at the grid range nearest that r.
         """
         if not (r_prior > 0 and sigma_logr > 0):
@@ -283,6 +288,8 @@ class ReflectionRanger:
             sig_fix = math.hypot(sig_fix, fusion.delay_sigma_m
                                  / max(float(self.ranges[k]) * slope, 1e-12))
         w = sigma_logr ** 2 / (sigma_logr ** 2 + sig_fix ** 2)
+        if profile[k] < fusion.min_peak_score:
+            w = 0.0
         r = math.exp(w * log_r[k] + (1 - w) * math.log(r_prior))
         i_r = int(np.argmin(np.abs(log_r - math.log(r))))
         i_dir = int(np.argmax(grid[:, i_r]))

@@ -42,6 +42,7 @@ from sim_harness.benchmarks import materialize_benchmark
 FIT_WINDOWS_S = (0.23, 0.5, 1.0, 2.0)
 WIDTH_SCALES = (0.1, 0.25, 0.5, 1.0)
 DELAY_SIGMAS_M = (0.0, 0.005, 0.01, 0.02, 0.05)
+MIN_PEAK_SCORES = (0.0, 0.01, 0.015, 0.02, 0.03, 0.04)
 
 
 def fit_range_calibration(cal: ClassicalCalibration, prior_dirs: list[Path],
@@ -64,6 +65,11 @@ def fit_range_calibration(cal: ClassicalCalibration, prior_dirs: list[Path],
     }
 
 
+def fusion_key(f: ReflectionFusion) -> str:
+    """The key of a fusion in the fit's E table."""
+    return f"ws={f.width_scale:g},ds={f.delay_sigma_m:g},mp={f.min_peak_score:g}"
+
+
 def fit_reflection_fusion(cal: ClassicalCalibration, fit_dirs: list[Path], stride: int = 10,
                           progress: bool = True) -> tuple[ReflectionFusion, dict[str, Any]]:
     """The reflection fusion with the lowest mean over FIT_WINDOWS_S of E (m) on fit_dirs
@@ -78,7 +84,8 @@ def fit_reflection_fusion(cal: ClassicalCalibration, fit_dirs: list[Path], strid
     from gcs_plugin.localizer import ClassicalLocalizer
     from models.eval_localizer import eval_windows
 
-    grid = [ReflectionFusion(ws, ds) for ws in WIDTH_SCALES for ds in DELAY_SIGMAS_M]
+    grid = [ReflectionFusion(ws, ds, mp) for ws in WIDTH_SCALES for ds in DELAY_SIGMAS_M
+            for mp in MIN_PEAK_SCORES]
     err: dict[float, list[list[float]]] = {W: [] for W in FIT_WINDOWS_S}
     level: dict[float, list[float]] = {W: [] for W in FIT_WINDOWS_S}
     for d in tqdm(fit_dirs, desc="reflection fit", disable=not progress):
@@ -102,10 +109,9 @@ def fit_reflection_fusion(cal: ClassicalCalibration, fit_dirs: list[Path], strid
     best = grid[int(np.argmin(table))]
     return best, {
         "fit_windows": {f"W={W:g}": len(err[W]) for W in FIT_WINDOWS_S},
-        "objective": "mean over W of E, m; grid width_scale x delay_sigma_m",
+        "objective": "mean over W of E, m; grid width_scale x delay_sigma_m x min_peak_score",
         "E_level_only": float(np.mean([np.mean(level[W]) for W in FIT_WINDOWS_S])),
-        "E_by_fusion": {f"ws={f.width_scale:g},ds={f.delay_sigma_m:g}": float(v)
-                        for f, v in zip(grid, table, strict=True)},
+        "E_by_fusion": {fusion_key(f): float(v) for f, v in zip(grid, table, strict=True)},
     }
 
 
@@ -183,9 +189,10 @@ def calibrate_main(argv: list[str]) -> int:
                 "fit_stride": args.reflection_fit_stride, **info,
                 "wall_s": round(time.perf_counter() - t0, 1)}
         cal = dataclasses.replace(cal, reflection=fusion, reflection_fit=info)
-        key = f"ws={fusion.width_scale:g},ds={fusion.delay_sigma_m:g}"
+        key = fusion_key(fusion)
         print(f"reflection fusion: width_scale {fusion.width_scale:g}, delay_sigma "
-              f"{fusion.delay_sigma_m:g} m (E {info['E_by_fusion'][key]:.3f} m vs "
+              f"{fusion.delay_sigma_m:g} m, min_peak_score {fusion.min_peak_score:g} (E "
+              f"{info['E_by_fusion'][key]:.3f} m vs "
               f"{info['E_level_only']:.3f} m with the level range only, on "
               f"{args.reflection_fit_benchmark})")
     cal.to_json(args.out)

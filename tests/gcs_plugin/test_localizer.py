@@ -170,7 +170,8 @@ def test_range_calibration_is_fitted_on_validation_and_applied(tmp_path) -> None
     fu = cal.reflection  # chosen on the quick rooftop-val-levels, the lowest E of its grid
     assert fu is not None and cal.reflection_fit["fitted_on"] == "rooftop-val-levels"
     e = cal.reflection_fit["E_by_fusion"]
-    assert e[f"ws={fu.width_scale:g},ds={fu.delay_sigma_m:g}"] == min(e.values())
+    assert e[f"ws={fu.width_scale:g},ds={fu.delay_sigma_m:g},mp={fu.min_peak_score:g}"] == min(
+        e.values())
     assert ClassicalCalibration.from_json(cal.to_json(tmp_path / "again.json")) == cal
     # the localizer's range is the calibrated map of the level range
     geom = ArrayGeometry(RIG, FS, "rig1")

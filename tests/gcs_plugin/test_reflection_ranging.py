@@ -73,6 +73,19 @@ def test_fix_finds_the_range_that_the_level_cannot(src: tuple) -> None:
     assert np.linalg.norm(fix.position - p) < 0.15 * r_true
 
 
+def test_a_fix_below_the_minimum_score_is_not_used() -> None:
+    p = np.array([6.0, 4.0, 5.0])
+    x = direct_and_image(p, FS // 2, np.random.default_rng(5))
+    ranger = ReflectionRanger(RIG, FS, SITE)
+    used = ranger.fuse(x, unit(p), r_prior=20.0, sigma_logr=0.3, fusion=FUSION)
+    strict = ReflectionFusion(FUSION.width_scale, FUSION.delay_sigma_m, min_peak_score=0.99)
+    unused = ranger.fuse(x, unit(p), r_prior=20.0, sigma_logr=0.3, fusion=strict)
+    assert used.peak_score < 0.99 and used.fix_weight > 0.7
+    assert unused.fix_weight == 0.0 and unused.range_m == pytest.approx(20.0)
+    with pytest.raises(ValueError, match="min_peak_score"):
+        ReflectionFusion(0.25, 0.01, min_peak_score=-1.0)
+
+
 def test_far_away_the_prior_decides() -> None:
     # at 150 m the path difference changes by < 0.1 mm per metre of range: no range in it
     p = np.array([140.0, 30.0, 40.0])
