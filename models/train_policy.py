@@ -114,7 +114,10 @@ class PolicyTrainArgs:
     quick: bool = False
     """quick benchmark sessions (CI smoke runs)"""
     localizer: str = "onnx"
-    """frozen localizer: onnx (models/artifacts/localizer.onnx) or classical"""
+    """frozen localizer: onnx (models/artifacts/localizer.onnx), classical, or classical+refl
+    (classical with range from the ground reflection of each session's meta.toml)"""
+    cache_workers: int = 1
+    """processes for a window-by-window cache build (sessions spread over them)"""
     model_path: str = str(DEFAULT_LOCALIZER)
     """the localizer ONNX file (for localizer = onnx)"""
     grid_alpha: str = "0,0.5,1"
@@ -350,10 +353,20 @@ def localizer_factory(args: PolicyTrainArgs) -> Any:
 
 
 def make_localizer_factory(name: str, model_path: str | Path | None = None) -> Any:
-    """session -> localizer `name` ("onnx": model_path; "classical": the session's full scale)."""
+    """session -> localizer `name` ("onnx": model_path; "classical": the session's full scale;
+    "classical+refl": also range from the ground reflection, the plane and temperature of the
+    session's meta.toml)."""
     from gcs_plugin.localizer import make_localizer
+    from gcs_plugin.reflection_ranging import site_from_scene
 
     def factory(session: Any) -> Any:
+        if name == "classical+refl":
+            site = site_from_scene(session.scene)
+            if site is None:
+                raise ValueError(f"session {session.geometry.array_id!r} records no "
+                                 "reflecting plane: cannot use classical+refl")
+            return make_localizer("classical", session.geometry,
+                                  full_scale_pa=session.full_scale_pa, reflector=site)
         if name == "onnx":
             if model_path is None or not Path(model_path).is_file():
                 raise FileNotFoundError(f"localizer model {model_path} does not exist")
@@ -361,7 +374,8 @@ def make_localizer_factory(name: str, model_path: str | Path | None = None) -> A
         if name == "classical":
             return make_localizer("classical", session.geometry,
                                   full_scale_pa=session.full_scale_pa)
-        raise ValueError(f"unknown localizer {name!r} (choose from onnx, classical)")
+        raise ValueError(f"unknown localizer {name!r} (choose from onnx, classical, "
+                         "classical+refl)")
 
     return factory
 
@@ -410,8 +424,44 @@ def build_benchmark_cache(args: PolicyTrainArgs, benchmark: str, progress: bool 
         return build_cache_torch(sessions, args.localizer_checkpoint, extractor_factory,
                                  grid_alpha=ga, onnx_path=onnx, progress=progress, meta=meta,
                                  range_calibration=_range_calibration_of(onnx))
+    if args.cache_workers > 1:
+        return build_cache_parallel(sessions, args, ga, meta, progress)
     return build_cache(sessions, localizer_factory(args), extractor_factory, grid_alpha=ga,
                        progress=progress, meta=meta)
+
+
+def _flight_cache_job(job: tuple[str, str, str, tuple[float, ...]]) -> Any:
+    """One session's FlightCache (a process-pool job of `build_cache_parallel`)."""
+    from adapters.session import read_session
+    from models.env import GRID_W, build_flight_cache
+
+    d, name, model_path, ga = job
+    s = read_session(d)
+    return build_flight_cache(s, Path(d).name, make_localizer_factory(name, model_path)(s),
+                              extractor_factory(s), GRID_W, ga)
+
+
+def build_cache_parallel(sessions: list[Path], args: PolicyTrainArgs, grid_alpha: Any,
+                         meta: dict[str, Any], progress: bool = True) -> Any:
+    """`models.env.build_cache` with the sessions spread over `args.cache_workers`
+    processes (same flights, same order, same arrays)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from models.env import GRID_W, PolicyCache
+
+    t0 = time.perf_counter()
+    jobs = [(str(d), args.localizer, args.model_path, tuple(float(a) for a in grid_alpha))
+            for d in sessions]
+    from tqdm import tqdm
+
+    with ProcessPoolExecutor(max_workers=args.cache_workers) as ex:
+        flights = list(tqdm(ex.map(_flight_cache_job, jobs), total=len(jobs),
+                            desc="policy cache", disable=not progress))
+    m = dict(meta)
+    m.update(build_wall_s=time.perf_counter() - t0, sessions=[str(d) for d in sessions],
+             steps=int(sum(f.n_steps for f in flights)), workers=args.cache_workers)
+    return PolicyCache(flights=tuple(flights), grid_W=np.asarray(GRID_W, float),
+                       grid_alpha=np.asarray(grid_alpha, float), step_rate_hz=10.0, meta=m)
 
 
 def cross_fit_folds(checkpoints: str) -> dict[str, str]:
@@ -603,7 +653,10 @@ def evaluate_policy(benchmark: str, policy_spec: str, args: PolicyTrainArgs,
 
     est, truth, W, L_i, valid, xi, al, Wp = [], [], [], [], [], [], [], []
     for d in benchmark_sessions(benchmark, args.data_dir, args.quick):
-        res = replay_session(d, policy_spec=policy_spec, alpha=alpha, localizer_name=args.localizer,
+        refl = args.localizer == "classical+refl"
+        res = replay_session(d, policy_spec=policy_spec, alpha=alpha,
+                             localizer_name="classical" if refl else args.localizer,
+                             reflector="auto" if refl else None,
                              model_path=args.model_path if args.localizer == "onnx" else None,
                              out_dir=out_root / benchmark / policy_spec.replace(":", "_").replace(
                                  "/", "_")[-60:] / d.name, sinks=[], progress=progress)
@@ -859,7 +912,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="reward weight of the window length (default %(default)s, paper)")
     parser.add_argument("--n-envs", type=int, default=d.n_envs,
                         help="lock-step environments (default %(default)s)")
-    parser.add_argument("--localizer", choices=["onnx", "classical"], default=d.localizer,
+    parser.add_argument("--localizer", choices=["onnx", "classical", "classical+refl"],
+                        default=d.localizer,
                         help="frozen localizer (default %(default)s)")
     parser.add_argument("--model", default=d.model_path, help="localizer ONNX file")
     parser.add_argument("--localizer-checkpoint", default="",
@@ -875,6 +929,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--baselines", action="store_true",
                         help="grid search + imitation on the training cache -> grid.json, "
                              "imitation.onnx (in --artifacts)")
+    parser.add_argument("--cache-workers", type=int, default=d.cache_workers,
+                        help="processes for a window-by-window cache build (default 1)")
     parser.add_argument("--cache-only", action="store_true",
                         help="only build the training cache")
     parser.add_argument("--oracle-into-card", action="store_true",
@@ -904,7 +960,8 @@ def args_from_namespace(ns: argparse.Namespace) -> PolicyTrainArgs:
         feature_control=not ns.no_feature_control, n_envs=ns.n_envs, localizer=ns.localizer,
         model_path=ns.model, cache=ns.cache, out_dir=ns.out, data_dir=ns.data_dir,
         quick=ns.quick, localizer_checkpoint=ns.localizer_checkpoint, grid_alpha=ns.grid_alpha,
-        benchmark=ns.benchmark, lambda_w=ns.lambda_w, cross_fit=ns.cross_fit)
+        benchmark=ns.benchmark, lambda_w=ns.lambda_w, cross_fit=ns.cross_fit,
+        cache_workers=ns.cache_workers)
     a.per_env_steps()
     a.alphas()
     return a

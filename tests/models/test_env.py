@@ -171,3 +171,39 @@ def test_per_window_cache_with_the_classical_localizer_verifies(tmp_path: Path) 
     assert verify_cache(cache, loc, n=5) < 1e-5  # the cache stores float32
     env = WindowEnv(cache, _tracker, episode_steps=5)
     check_env(env, skip_render_check=True)
+
+
+def test_parallel_cache_with_the_reflection_localizer_equals_the_serial_one(
+        tmp_path: Path) -> None:
+    from adapters.session import write_session
+    from models.env import build_cache, verify_cache
+    from models.train_policy import (
+        PolicyTrainArgs,
+        build_cache_parallel,
+        extractor_factory,
+        make_localizer_factory,
+    )
+    from sim_harness.simulate import SimConfig, simulate_session
+
+    dirs = []
+    for i, start in enumerate((30.0, 40.0)):
+        d = tmp_path / f"sess{i}"
+        write_session(simulate_session(SimConfig(trajectory="mmaud:Phantom4", start_s=start,
+                                                 duration_s=2.4, seed=4 + i)), d)
+        dirs.append(d)
+    loc = make_localizer_factory("classical+refl")
+    serial = build_cache(dirs, loc, extractor_factory, grid_alpha=(1.0,), progress=False)
+    args = PolicyTrainArgs(localizer="classical+refl", grid_alpha="1", cache_workers=2)
+    par = build_cache_parallel(dirs, args, (1.0,), {}, progress=False)
+    assert [f.name for f in par.flights] == [f.name for f in serial.flights]
+    for a, b in zip(par.flights, serial.flights, strict=True):
+        np.testing.assert_array_equal(a.p, b.p)
+    assert par.meta["workers"] == 2
+    assert verify_cache(par, loc, n=3) < 1e-5
+    anechoic = tmp_path / "anechoic"
+    write_session(simulate_session(SimConfig(scene="anechoic", trajectory="mmaud:Phantom4",
+                                             start_s=30.0, duration_s=1.0, seed=1)), anechoic)
+    from adapters.session import read_session
+
+    with pytest.raises(ValueError, match="no reflecting plane"):
+        loc(read_session(anechoic))
