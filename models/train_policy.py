@@ -781,7 +781,9 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
     shutil.copyfile(best["onnx"], artifacts / "actor.onnx")
     best_args = best["args"]
     curves = [Curve.read_csv(Path(x["run"]) / "curve.csv") for x in runs]
-    img = REPO / "docs" / "img" / "ppo_learning_curve.png"
+    img = (REPO / "docs" / "img" / "ppo_learning_curve.png"
+           if artifacts.resolve() == (REPO / "models" / "artifacts").resolve()
+           else artifacts / "ppo_learning_curve.png")  # another artifacts dir: keep docs/ as is
     plot_curve(curves, img, f"PPO on rooftop-train, {len(curves)} seeds (mean +- 3 std)")
 
     def ev_many(jobs: list[tuple[str, str, float]]) -> list[dict[str, Any]]:

@@ -4,7 +4,8 @@ Steps (each printed as it runs):
 1. simulate 40 s of the Avata flight (a `rooftop-test` flight, never trained on)
    heard by the `mmaud-rig` array on the `rooftop` scene, into out/demo/session;
 2. replay it with the classical localizer at a fixed 1.0 s window, with and without
-   range from the roof reflection (the roof 1.5 m below the array, from meta.toml);
+   range from the roof reflection (the roof 1.5 m below the array, from meta.toml), and
+   with the reflection and its own PPO window controller (models/artifacts/refl_actor.onnx);
 3. replay it with the shipped ONNX models: the adaptive PPO policy and the
    Mamba localizer at a fixed 1.0 s window, when `models/artifacts/` has them;
 4. print the paper's metrics (Table I columns) of every run side by side.
@@ -48,6 +49,9 @@ def main(argv: list[str] | None = None) -> int:
     runs: list[tuple[str, str, str, str]] = [
         ("classical fixed 1.0 s", "classical", "fixed:1.0", "off"),
         ("classical+refl 1.0 s", "classical", "fixed:1.0", "auto")]
+    if (ARTIFACTS / "refl_actor.onnx").is_file():
+        runs.append(("classical+refl PPO", "classical",
+                     f"adaptive:{ARTIFACTS / 'refl_actor.onnx'}", "auto"))
     have_loc = (ARTIFACTS / "localizer.onnx").is_file()
     have_actor = (ARTIFACTS / "actor.onnx").is_file()
     if have_loc:
