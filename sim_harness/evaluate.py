@@ -14,7 +14,7 @@ The default plan (the rows of the report's tables):
   cell's mean window (rounded to 0.01 s);
 - the classical localizer at the same fixed windows and with the heuristic policy
 - the classical localizer with range from the ground reflection (`classical+refl`) at the
-  same fixed windows
+  same fixed windows and with its own PPO controller (`models/artifacts/refl_actor.onnx`)
   (the only adaptive policy that needs no learned artifact);
 - causal windows at 0.23, 1.0 and 2.0 s (rooftop benchmarks only, as in the paper);
 - the constant predictor (sim_harness.baselines: the mean rooftop-train position).
@@ -109,6 +109,8 @@ class Cell:
         return safe + "_" + hashlib.sha256(self.name.encode()).hexdigest()[:6]
 
 
+REFLECTION_ACTOR = "refl_actor.onnx"
+"""The PPO window controller trained for the classical+refl localizer (docs/ppo.md)."""
 REFLECTION_LOCALIZER = "classical+refl"
 """The classical localizer with range from the ground reflection (the plane and temperature
 each session's meta.toml records: gcs_plugin.reflection_ranging)."""
@@ -229,6 +231,9 @@ def default_plan(benchmark: str, localizers: Sequence[str],
                       for p, _ in ablation_actors(artifacts)]
         elif loc == REFLECTION_LOCALIZER:
             cells += [Cell(fixed_spec(w), loc) for w in FIXED_WINDOWS]
+            if (artifacts / REFLECTION_ACTOR).is_file():
+                cells += [Cell(f"adaptive:{artifacts / REFLECTION_ACTOR}", loc,
+                               label="adaptive-refl")]
         else:
             cells += [Cell(fixed_spec(w), loc) for w in FIXED_WINDOWS]
             cells += [Cell("heuristic", loc)]

@@ -241,6 +241,8 @@ def main_rows(be: BenchEval, in_domain: bool) -> list[Row]:
     for W in FIXED_WINDOWS:
         rows.append(Row(f"Classical + ground reflection, fixed {W:g} s",
                         f"fixed:{W:g}@classical+refl"))
+    rows.append(Row("Classical + ground reflection, its PPO controller",
+                    "adaptive-refl@classical+refl"))
     rows.append(Row("Constant (mean rooftop-train position)", "constant"))
     return rows
 
