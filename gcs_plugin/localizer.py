@@ -29,6 +29,10 @@ Classical method (and what it cannot see):
   classical`), log r is pulled towards log r0 of the training flights:
   log r' = w log r + (1 - w) log r0, which errs less for a drone of unknown
   loudness. Range is clipped to [r_min, r_max].
+- Range from the ground reflection (`reflector=ReflectorSite(...)`, off by default: the
+  site must know the plane and the air temperature): the level range is fused with the
+  range the direct x mirror-image delays give (`gcs_plugin.reflection_ranging`; measured
+  in docs/core.md).
 - Curvature refinement (`curvature=True`, off by default): the position is refined by
   a MAP fit of the spherical-wave model tau_ij(p) = (|p - m_j| - |p - m_i|) / c to the
   measured delays (std `sigma_tau_samples` / fs, weighted by q_ij), with the level
@@ -57,7 +61,12 @@ import scipy.optimize as so
 from adapters.types import ArrayGeometry
 from gcs_plugin.aacs import AcousticStateExtractor
 from gcs_plugin.range_calibration import RangeCalibration
-from gcs_plugin.reflection_ranging import ReflectionFusion, ReflectionRanger, ReflectorSite
+from gcs_plugin.reflection_ranging import (
+    RANGE_GRID_M,
+    ReflectionFusion,
+    ReflectionRanger,
+    ReflectorSite,
+)
 
 DEFAULT_CALIBRATION_PATH = Path(__file__).resolve().parent.parent / "models" / "artifacts" / \
     "classical.json"
@@ -173,8 +182,9 @@ UNCALIBRATED = ClassicalCalibration(source_level_db=80.0, band_hz=DEFAULT_BAND_H
 """Used when no calibration file exists: 80 dB SPL at 1 m in 100-4000 Hz, a typical
 small multirotor; ranges from it are rough (say so wherever it is used)."""
 DEFAULT_REFLECTION_FUSION = ReflectionFusion(width_scale=0.25, delay_sigma_m=0.01)
-"""Used when the calibration has no fitted reflection fusion (the values `cuas train
-classical` chose on rooftop-val-levels on 2026-12-16)."""
+"""Used when the calibration has no fitted reflection fusion: a point in the middle of the
+fit's grid (the fitted values are in classical.json: `cuas train classical` chose
+width_scale 0.1, delay_sigma_m 0.02 on rooftop-val-levels on 2026-12-16)."""
 
 
 class BandLevel:
@@ -259,30 +269,31 @@ class ClassicalLocalizer(Localizer):
         geometry: the array.
         calibration: source level and band; `UNCALIBRATED` if None.
         full_scale_pa: pascals at digital full scale of the input audio.
-        c: m/s. r_min, r_max: range clip, m.
+        c: speed of sound, m/s (None: the reflector's, else 343). r_min, r_max: range
+            clip, m.
         curvature: refine by the spherical-wave MAP fit (module docstring).
         sigma_tau_samples: delay std of that fit, samples.
         reflector: the reflecting plane and speed of sound of the site: range from the
             ground reflection fused with the level range (module docstring); None: off.
-            Give `c` = its speed of sound too (make_localizer does).
     """
 
     name = "classical"
 
     def __init__(self, geometry: ArrayGeometry, calibration: ClassicalCalibration | None = None,
-                 full_scale_pa: float = 1.0, c: float = 343.0, r_min: float = 1.0,
+                 full_scale_pa: float = 1.0, c: float | None = None, r_min: float = 1.0,
                  r_max: float = 500.0, curvature: bool = False,
                  sigma_tau_samples: float = 0.25, reflector: ReflectorSite | None = None,
                  ) -> None:
         self.geometry = geometry
         self.n_mics = geometry.n_mics
         self.fs = geometry.fs
-        self.c = float(c)
+        self.c = float(c if c is not None else
+                       reflector.speed_of_sound_m_s if reflector is not None else 343.0)
         self.calibration = calibration if calibration is not None else UNCALIBRATED
         self.r_min, self.r_max = float(r_min), float(r_max)
         if not 0 < self.r_min < self.r_max:
             raise ValueError(f"need 0 < r_min < r_max, got {r_min}, {r_max}")
-        self._gcc = AcousticStateExtractor(geometry.mic_positions, geometry.fs, c=c)
+        self._gcc = AcousticStateExtractor(geometry.mic_positions, geometry.fs, c=self.c)
         pos = geometry.mic_positions
         self._pair_vec = np.array([pos[j] - pos[i] for i, j in self._gcc.pairs])
         centred = pos - pos.mean(axis=0)
@@ -300,7 +311,8 @@ class ClassicalLocalizer(Localizer):
         self.reflector = reflector
         self._ranger = (None if reflector is None else
                         ReflectionRanger(pos, self.fs, reflector, ranges_m=(
-                            max(self.r_min, 1.5), min(self.r_max, 200.0), 300)))
+                            max(self.r_min, RANGE_GRID_M[0]), min(self.r_max, RANGE_GRID_M[1]),
+                            RANGE_GRID_M[2])))
         self._fusion = self.calibration.reflection or DEFAULT_REFLECTION_FUSION
 
     def direction(self, window: np.ndarray) -> np.ndarray:
@@ -420,7 +432,7 @@ def make_localizer(name: str, geometry: ArrayGeometry, **kwargs: Any) -> Localiz
         kwargs: classical: `calibration_path` (default models/artifacts/classical.json,
             uncalibrated default level if that file is missing), `full_scale_pa`, `c`,
             `r_min`, `r_max`, `reflector` (a `ReflectorSite`: range from the ground
-            reflection, and c = its speed of sound unless `c` is given); onnx:
+            reflection); onnx:
             `model_path` (default models/artifacts/localizer.onnx).
 
     Raises:
@@ -438,8 +450,6 @@ def make_localizer(name: str, geometry: ArrayGeometry, **kwargs: Any) -> Localiz
             cal = ClassicalCalibration.from_json(DEFAULT_CALIBRATION_PATH)
         else:
             cal = None
-        if reflector is not None:
-            kwargs.setdefault("c", reflector.speed_of_sound_m_s)
         return ClassicalLocalizer(geometry, calibration=cal, reflector=reflector, **kwargs)
     if name == "onnx":
         if reflector is not None:

@@ -43,6 +43,9 @@ from typing import Any
 
 import numpy as np
 
+RANGE_GRID_M: tuple[float, float, int] = (1.5, 200.0, 300)
+"""(lo, hi, n): the default log-spaced range grid of the search, m."""
+
 
 def speed_of_sound(temp_c: float) -> float:
     """Speed of sound in air, m/s, at temp_c degC (331.3 sqrt(1 + T / 273.15))."""
@@ -148,7 +151,7 @@ class ReflectionRanger:
 
     def __init__(self, mic_positions: np.ndarray, fs: int, site: ReflectorSite,
                  band_hz: tuple[float, float] = (400.0, 6000.0), frame: int = 4096,
-                 upsample: int = 8, ranges_m: tuple[float, float, int] = (1.5, 200.0, 300),
+                 upsample: int = 8, ranges_m: tuple[float, float, int] = RANGE_GRID_M,
                  el_half_deg: float = 1.5, el_step_deg: float = 0.1,
                  az_half_deg: float = 0.0, az_step_deg: float = 0.25) -> None:
         self.mics = np.asarray(mic_positions, dtype=np.float64)

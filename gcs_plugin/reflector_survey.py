@@ -21,7 +21,7 @@ speed of sound trade off almost exactly (surveyed at 20 degC instead of the true
 rooftop-val session gave -1.48 m instead of -1.50 m) and a joint fit wanders. Survey with
 the temperature the plugin will range with; the pair is then consistent.
 
-Glossary: M mics, K windows, Z heights, T temperatures.
+Glossary: M mics, K windows, Z heights.
 """
 
 from __future__ import annotations
@@ -114,22 +114,19 @@ def survey_reflector(audio: np.ndarray, geometry: ArrayGeometry, *,
         starts = starts[np.linspace(0, len(starts) - 1, max_windows).round().astype(int)]
     c0 = speed_of_sound(temp_c)
     loc = ClassicalLocalizer(geometry, c=c0)
+    # the correlations and the candidate grid do not depend on the plane: once per window
     probe = ReflectionRanger(geometry.mic_positions, geometry.fs, ReflectorSite(-1.0, c0))
     wins = [np.asarray(x[:, a:a + n], dtype=np.float32) for a in starts]
-    dirs = [loc.direction(w) for w in wins]
     ccs = [probe.correlations(w) for w in wins]
+    cands = [probe.candidates(loc.direction(w)) for w in wins]
 
-    def window_scores(z: float, t: float) -> np.ndarray:
-        r = ReflectionRanger(geometry.mic_positions, geometry.fs,
-                             ReflectorSite(z, speed_of_sound(t)))
-        return np.array([r.scores(cc, r.candidates(u)).max()
-                         for cc, u in zip(ccs, dirs, strict=True)])
-
-    def mean_score(z: float, t: float) -> float:
-        return float(window_scores(z, t).mean())
+    def window_scores(z: float) -> np.ndarray:
+        """(K,) best cross-term score of each window with the plane at z."""
+        r = ReflectionRanger(geometry.mic_positions, geometry.fs, ReflectorSite(z, c0))
+        return np.array([r.scores(cc, P).max() for cc, P in zip(ccs, cands, strict=True)])
 
     heights = -np.arange(lo, hi + 1e-9, height_step_m)
-    per = np.array([window_scores(float(z), temp_c)
+    per = np.array([window_scores(float(z))
                     for z in tqdm(heights, desc="survey heights", disable=not progress)])  # Z, K
     h_scores = per.mean(axis=1)
     k = int(np.argmax(h_scores))
@@ -139,7 +136,7 @@ def survey_reflector(audio: np.ndarray, geometry: ArrayGeometry, *,
     contrast = float(h_scores[k] / max(float(np.median(h_scores)), 1e-12))
     fine = z_best + np.arange(-1.0, 1.0 + 1e-9, 0.2) * height_step_m
     fine = fine[fine < 0]
-    f_scores = [mean_score(float(z), temp_c) for z in fine]
+    f_scores = [float(window_scores(float(z)).mean()) for z in fine]
     z_best = round(float(fine[int(np.argmax(f_scores))]), 6)
     return SurveyResult(plane_z_m=z_best, temp_c=temp_c, speed_of_sound_m_s=c0,
                         contrast=contrast, agreement=agreement, heights_m=heights,

@@ -28,6 +28,7 @@ from tqdm import tqdm
 from adapters.session import Session, read_session
 from gcs_plugin.localizer import ClassicalCalibration, ClassicalLocalizer, Localizer
 from gcs_plugin.onnx_localizer import OnnxLocalizer
+from gcs_plugin.reflection_ranging import site_from_scene
 
 DEFAULT_WINDOWS = (0.1, 0.23, 0.5, 1.0, 2.0)
 DEFAULT_ALPHAS = (0.0, 0.5, 1.0)
@@ -171,8 +172,6 @@ def classical_predictions(session_dirs: Sequence[Path], windows: Sequence[float]
     `eval_windows`, the classical localizer built with `calibration`; with `reflection`,
     with range from the ground reflection too (plane and temperature from each session's
     meta.toml; ValueError for a session that records none)."""
-    from gcs_plugin.reflection_ranging import site_from_scene
-
     gt: dict[float, list[np.ndarray]] = {w: [] for w in windows}
     pc: dict[float, list[np.ndarray]] = {w: [] for w in windows}
     for d in session_dirs:
@@ -181,8 +180,7 @@ def classical_predictions(session_dirs: Sequence[Path], windows: Sequence[float]
         if reflection and site is None:
             raise ValueError(f"session {d} records no reflecting plane in its meta.toml")
         loc = ClassicalLocalizer(s.geometry, calibration=calibration,
-                                 full_scale_pa=s.full_scale_pa, reflector=site,
-                                 c=343.0 if site is None else site.speed_of_sound_m_s)
+                                 full_scale_pa=s.full_scale_pa, reflector=site)
         for W, win, g in eval_windows(s, windows, stride):
             gt[W].append(g)
             pc[W].append(loc.localize(win, 1.0))

@@ -32,8 +32,14 @@ import onnx
 import onnxruntime as ort
 
 from gcs_plugin.cli import CliError
+from gcs_plugin.localizer import DEFAULT_CALIBRATION_PATH, ClassicalCalibration
 from gcs_plugin.onnx_localizer import read_card
-from models.eval_localizer import Predictions, collect_predictions, truth_ranges
+from models.eval_localizer import (
+    Predictions,
+    classical_predictions,
+    collect_predictions,
+    truth_ranges,
+)
 from models.range_calibration import (
     RangeCalibration,
     append,
@@ -47,6 +53,8 @@ FIT_WINDOWS = (0.23, 0.5, 1.0, 2.0)
 FIT_ALPHAS = (0.0, 0.5, 1.0)
 PARITY_WINDOWS = (0.1, 0.23, 0.5, 1.0, 2.0)
 PARITY_TOL_M = 1e-4
+REFLECTION_KEY = "classical with range from the ground reflection"
+"""The card's evaluation row of the classical localizer with range from the reflection."""
 
 
 def _conditions(pred: Predictions, learned: bool) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -55,40 +63,43 @@ def _conditions(pred: Predictions, learned: bool) -> list[tuple[np.ndarray, np.n
     return [(pred.classical[w], pred.truth[w]) for w in pred.windows]
 
 
-def _classical_without_range_calibration(dirs: list[Path], pred: Predictions
-                                         ) -> dict[str, float]:
-    """E by window of the classical localizer with the range calibration of its JSON removed,
-    on the same windows as `pred` (the card's baseline before calibration); uncalibrated
-    defaults if there is no JSON."""
-    import dataclasses
-
-    from gcs_plugin.localizer import DEFAULT_CALIBRATION_PATH, ClassicalCalibration
-    from models.eval_localizer import classical_predictions
-
-    raw: ClassicalCalibration | None = None
-    if DEFAULT_CALIBRATION_PATH.is_file():
-        cal = ClassicalCalibration.from_json(DEFAULT_CALIBRATION_PATH)
-        raw = dataclasses.replace(cal, range_calibration=None, range_calibration_fit=None)
-    truth, p = classical_predictions(dirs, pred.windows, pred.stride, raw)
+def _classical_E(dirs: list[Path], pred: Predictions, calibration: ClassicalCalibration | None,
+                 reflection: bool = False) -> dict[str, float]:
+    """E by window of the classical localizer (models.eval_localizer.classical_predictions)
+    on the same windows as `pred`."""
+    truth, p = classical_predictions(dirs, pred.windows, pred.stride, calibration, reflection)
     return {f"W={W:g}": float(np.linalg.norm(p[W] - truth[W], axis=-1).mean())
             for W in pred.windows}
+
+
+def _shipped_calibration() -> ClassicalCalibration | None:
+    """models/artifacts/classical.json, or None (uncalibrated defaults) if it is missing."""
+    return (ClassicalCalibration.from_json(DEFAULT_CALIBRATION_PATH)
+            if DEFAULT_CALIBRATION_PATH.is_file() else None)
+
+
+def _classical_without_range_calibration(dirs: list[Path], pred: Predictions
+                                         ) -> dict[str, float]:
+    """E by window of the classical localizer with the range calibration of its JSON removed
+    (the card's baseline before calibration); uncalibrated defaults if there is no JSON."""
+    import dataclasses
+
+    cal = _shipped_calibration()
+    raw = None if cal is None else dataclasses.replace(cal, range_calibration=None,
+                                                       range_calibration_fit=None)
+    return _classical_E(dirs, pred, raw)
 
 
 def _classical_with_reflection(dirs: list[Path], pred: Predictions) -> dict[str, float] | None:
     """E by window of the classical localizer as shipped plus range from the ground
-    reflection (gcs_plugin.reflection_ranging), on the same windows as `pred`; None when a
-    session records no reflecting plane."""
-    from gcs_plugin.localizer import DEFAULT_CALIBRATION_PATH, ClassicalCalibration
-    from models.eval_localizer import classical_predictions
+    reflection (gcs_plugin.reflection_ranging); None when a session records no reflecting
+    plane."""
+    from adapters.session import read_session
+    from gcs_plugin.reflection_ranging import site_from_scene
 
-    cal = (ClassicalCalibration.from_json(DEFAULT_CALIBRATION_PATH)
-           if DEFAULT_CALIBRATION_PATH.is_file() else None)
-    try:
-        truth, p = classical_predictions(dirs, pred.windows, pred.stride, cal, reflection=True)
-    except ValueError:
+    if any(site_from_scene(read_session(d, load_audio=False).scene) is None for d in dirs):
         return None
-    return {f"W={W:g}": float(np.linalg.norm(p[W] - truth[W], axis=-1).mean())
-            for W in pred.windows}
+    return _classical_E(dirs, pred, _shipped_calibration(), reflection=True)
 
 
 def _surgery_parity(raw_path: Path, cal_path: Path, cal: RangeCalibration, n_mics: int,
@@ -176,7 +187,8 @@ def run(args: argparse.Namespace) -> int:
             pred = collect_predictions(raw_path, dirs, stride=args.eval_stride)
             fs_name = card["feature_set"]
             evaluation = {k: v for k, v in (card.get("evaluation") or {}).items()
-                          if k not in ("benchmark", "stride") and not k.startswith(fs_name)}
+                          if k not in ("benchmark", "stride", REFLECTION_KEY)
+                          and not k.startswith(fs_name)}
             after, before = pred.table(cal.apply), pred.table()
             raw_classical = _classical_without_range_calibration(dirs, pred)
             refl_classical = _classical_with_reflection(dirs, pred)
@@ -185,17 +197,15 @@ def run(args: argparse.Namespace) -> int:
                 fs_name: after.to_json_dict(),
                 f"{fs_name} before range calibration": before.to_json_dict(),
                 "classical without its range calibration": raw_classical,
-                **({} if refl_classical is None else
-                   {"classical with range from the ground reflection": refl_classical}),
-                **{k: v for k, v in evaluation.items()
-                   if k != "classical with range from the ground reflection"}}
+                **({} if refl_classical is None else {REFLECTION_KEY: refl_classical}),
+                **evaluation}
             print(after.markdown(f"{args.eval_benchmark}, {fs_name}, range-calibrated "
                                  f"(w = {w:g})"))
             print(before.markdown(f"{args.eval_benchmark}, {fs_name}, before calibration"))
             print("| classical without its range calibration | " + " | ".join(
                 f"{raw_classical[f'W={W:g}']:.2f}" for W in pred.windows) + " |")
             if refl_classical is not None:
-                print("| classical with range from the ground reflection | " + " | ".join(
+                print(f"| {REFLECTION_KEY} | " + " | ".join(
                     f"{refl_classical[f'W={W:g}']:.2f}" for W in pred.windows) + " |")
         shutil.copy(tmp_out, out)
     card["file"] = out.name

@@ -358,13 +358,14 @@ def make_localizer_factory(name: str, model_path: str | Path | None = None) -> A
     session's meta.toml)."""
     from gcs_plugin.localizer import make_localizer
     from gcs_plugin.reflection_ranging import site_from_scene
+    from sim_harness.replay import REFLECTION_LOCALIZER
 
     def factory(session: Any) -> Any:
-        if name == "classical+refl":
+        if name == REFLECTION_LOCALIZER:
             site = site_from_scene(session.scene)
             if site is None:
                 raise ValueError(f"session {session.geometry.array_id!r} records no "
-                                 "reflecting plane: cannot use classical+refl")
+                                 f"reflecting plane: cannot use {REFLECTION_LOCALIZER}")
             return make_localizer("classical", session.geometry,
                                   full_scale_pa=session.full_scale_pa, reflector=site)
         if name == "onnx":
@@ -375,7 +376,7 @@ def make_localizer_factory(name: str, model_path: str | Path | None = None) -> A
             return make_localizer("classical", session.geometry,
                                   full_scale_pa=session.full_scale_pa)
         raise ValueError(f"unknown localizer {name!r} (choose from onnx, classical, "
-                         "classical+refl)")
+                         f"{REFLECTION_LOCALIZER})")
 
     return factory
 
@@ -447,13 +448,13 @@ def build_cache_parallel(sessions: list[Path], args: PolicyTrainArgs, grid_alpha
     processes (same flights, same order, same arrays)."""
     from concurrent.futures import ProcessPoolExecutor
 
+    from tqdm import tqdm
+
     from models.env import GRID_W, PolicyCache
 
     t0 = time.perf_counter()
     jobs = [(str(d), args.localizer, args.model_path, tuple(float(a) for a in grid_alpha))
             for d in sessions]
-    from tqdm import tqdm
-
     with ProcessPoolExecutor(max_workers=args.cache_workers) as ex:
         flights = list(tqdm(ex.map(_flight_cache_job, jobs), total=len(jobs),
                             desc="policy cache", disable=not progress))
@@ -653,10 +654,8 @@ def evaluate_policy(benchmark: str, policy_spec: str, args: PolicyTrainArgs,
 
     est, truth, W, L_i, valid, xi, al, Wp = [], [], [], [], [], [], [], []
     for d in benchmark_sessions(benchmark, args.data_dir, args.quick):
-        refl = args.localizer == "classical+refl"
         res = replay_session(d, policy_spec=policy_spec, alpha=alpha,
-                             localizer_name="classical" if refl else args.localizer,
-                             reflector="auto" if refl else None,
+                             localizer_name=args.localizer,
                              model_path=args.model_path if args.localizer == "onnx" else None,
                              out_dir=out_root / benchmark / policy_spec.replace(":", "_").replace(
                                  "/", "_")[-60:] / d.name, sinks=[], progress=progress)
@@ -902,6 +901,8 @@ def _mask_list(a: dict[str, Any]) -> list[bool]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """`cuas train policy` options (one per PolicyTrainArgs field that users change)."""
+    from sim_harness.replay import REFLECTION_LOCALIZER
+
     d = PolicyTrainArgs()
     parser.add_argument("--seed", type=int, default=d.seed, help="seed (default %(default)s)")
     parser.add_argument("--timesteps", type=int, default=d.timesteps,
@@ -914,7 +915,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="reward weight of the window length (default %(default)s, paper)")
     parser.add_argument("--n-envs", type=int, default=d.n_envs,
                         help="lock-step environments (default %(default)s)")
-    parser.add_argument("--localizer", choices=["onnx", "classical", "classical+refl"],
+    parser.add_argument("--localizer", choices=["onnx", "classical", REFLECTION_LOCALIZER],
                         default=d.localizer,
                         help="frozen localizer (default %(default)s)")
     parser.add_argument("--model", default=d.model_path, help="localizer ONNX file")

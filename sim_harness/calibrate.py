@@ -10,7 +10,7 @@
    skips it. A test benchmark is refused.
 3. The reflection fusion (`gcs_plugin.reflection_ranging`): how the range fix from the
    ground reflection is weighed against the (range-calibrated) level range, chosen on a
-   grid of (width_scale, delay_sigma_m) on the same validation benchmark
+   grid of (width_scale, delay_sigma_m, min_peak_score) on the same validation benchmark
    (`--reflection-fit-benchmark`, default rooftop-val-levels; '' skips it), each
    session's reflecting plane and temperature from its meta.toml.
 
@@ -96,8 +96,7 @@ def fit_reflection_fusion(cal: ClassicalCalibration, fit_dirs: list[Path], strid
                              "cannot fit the reflection fusion on it")
         loc = ClassicalLocalizer(s.geometry, calibration=cal, full_scale_pa=s.full_scale_pa,
                                  c=site.speed_of_sound_m_s)
-        ranger = ReflectionRanger(s.geometry.mic_positions, s.fs, site,
-                                  ranges_m=(1.5, 200.0, 300))
+        ranger = ReflectionRanger(s.geometry.mic_positions, s.fs, site)
         for W, win, g in eval_windows(s, FIT_WINDOWS_S, stride):
             p0 = loc.localize(win, 1.0) - ranger.centre
             r0 = float(np.linalg.norm(p0))

@@ -13,9 +13,9 @@ The default plan (the rows of the report's tables):
   the adaptive cell is done, *Ours-Fixed*: a fixed window at the adaptive
   cell's mean window (rounded to 0.01 s);
 - the classical localizer at the same fixed windows and with the heuristic policy
-- the classical localizer with range from the ground reflection (`classical+refl`) at the
-  same fixed windows and with its own PPO controller (`models/artifacts/refl_actor.onnx`)
   (the only adaptive policy that needs no learned artifact);
+- the classical localizer with range from the ground reflection (`classical+refl`) at the
+  same fixed windows and with its own PPO controller (`models/artifacts/refl_actor.onnx`);
 - causal windows at 0.23, 1.0 and 2.0 s (rooftop benchmarks only, as in the paper);
 - the constant predictor (sim_harness.baselines: the mean rooftop-train position).
 
@@ -64,6 +64,7 @@ import numpy as np
 from tqdm import tqdm
 
 from sim_harness.metrics import METRIC_KEYS, Metrics, compute_metrics, coverage
+from sim_harness.replay import REFLECTION_LOCALIZER
 
 REPO = Path(__file__).resolve().parents[1]
 ARTIFACTS = REPO / "models" / "artifacts"
@@ -111,9 +112,6 @@ class Cell:
 
 REFLECTION_ACTOR = "refl_actor.onnx"
 """The PPO window controller trained for the classical+refl localizer (docs/ppo.md)."""
-REFLECTION_LOCALIZER = "classical+refl"
-"""The classical localizer with range from the ground reflection (the plane and temperature
-each session's meta.toml records: gcs_plugin.reflection_ranging)."""
 
 
 def fixed_spec(W: float) -> str:
@@ -330,12 +328,10 @@ def run_task(task: Task) -> dict[str, Any]:
     task.out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     try:
-        refl = cell.localizer == REFLECTION_LOCALIZER
         res = replay_session(task.session_dir, policy_spec=cell.policy, alpha=1.0,
-                             localizer_name="classical" if refl else cell.localizer,
-                             out_dir=task.out_dir, sinks=[],
+                             localizer_name=cell.localizer, out_dir=task.out_dir, sinks=[],
                              model_path=task.localizer_model if cell.localizer == "onnx" else None,
-                             window_anchor=cell.anchor, reflector="auto" if refl else None)
+                             window_anchor=cell.anchor)
     except FileNotFoundError as exc:
         return {"status": "missing", "reason": str(exc), "cell": cell.name,
                 "session": task.session_dir.name}

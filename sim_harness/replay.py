@@ -103,6 +103,11 @@ def write_tracks_csv(path: Path, steps: list[StepResult], truth: np.ndarray | No
     return path
 
 
+REFLECTION_LOCALIZER = "classical+refl"
+"""`replay_session`'s name for the classical localizer with range from the ground
+reflection (the plane and temperature each session's meta.toml records)."""
+
+
 def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alpha: float = 1.0,
                    localizer_name: str = "classical", out_dir: str | Path | None = None,
                    sinks: list[CueSink] | None = None, model_path: str | Path | None = None,
@@ -114,7 +119,9 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
     Args:
         session_dir: the session directory.
         policy_spec: `--policy` spec (e.g. "fixed:1.0"). alpha: alpha of a fixed policy.
-        localizer_name: "classical" or "onnx". model_path: ONNX model (onnx only).
+        localizer_name: "classical" or "onnx", or REFLECTION_LOCALIZER (classical with
+            the reflector of the session's meta.toml unless `reflector` names one; CliError
+            when it records none). model_path: ONNX model (onnx only).
         calibration_path: classical calibration JSON (default models/artifacts/classical.json).
         out_dir: output directory (default SESSION/replay; must not be SESSION itself).
         sinks: cue sinks (default `build_sinks(out_dir, session)`); closed at the end.
@@ -136,7 +143,14 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
         raise CliError(f"--out {out} is the session directory; outputs go beside it")
     out.mkdir(parents=True, exist_ok=True)
     geom = session.geometry
-    site = resolve_reflector(reflector, session)
+    if localizer_name == REFLECTION_LOCALIZER:
+        localizer_name = "classical"
+        site = resolve_reflector("auto" if reflector is None else reflector, session)
+        if site is None:
+            raise CliError(f"{REFLECTION_LOCALIZER}: session {sdir} records no reflecting "
+                           "plane in its meta.toml")
+    else:
+        site = resolve_reflector(reflector, session)
     if site is not None and localizer_name != "classical":
         raise CliError(f"reflection ranging runs with the classical localizer only, not "
                        f"{localizer_name!r}")
