@@ -22,6 +22,8 @@ import onnxruntime as ort
 from adapters.types import ArrayGeometry
 from gcs_plugin.localizer import Localizer
 
+MIC_POSITION_TOL_M = 0.01  # a direction+range model rejects an array moved by more than this
+
 
 def read_card(model_path: str | Path) -> dict[str, Any]:
     """The model card `<model>.json` beside `model_path`; FileNotFoundError/ValueError
@@ -70,6 +72,16 @@ class OnnxLocalizer(Localizer):
         if geometry.fs != self.fs:
             raise ValueError(f"model {path.name} expects fs={self.fs} Hz, the array "
                              f"{geometry.array_id!r} runs at {geometry.fs} Hz")
+        arch = self.card.get("architecture", {})
+        if arch.get("head") == "direction+range":
+            want = np.asarray(arch["mic_positions"], dtype=np.float64)
+            got = np.asarray(geometry.mic_positions, dtype=np.float64)
+            worst = float(np.abs(got - want).max())
+            if worst > MIC_POSITION_TOL_M:
+                raise ValueError(
+                    f"model {path.name} computes its direction for the mic positions it was "
+                    f"trained on ({want.round(3).tolist()} m); the array {geometry.array_id!r} "
+                    f"differs by up to {worst:.3f} m (tolerance {MIC_POSITION_TOL_M} m)")
         self.geometry = geometry
         # windows are N = floor(fs W) samples; allow one sample of rounding either way
         self.n_min = max(1, math.floor(self.w_min * self.fs) - 1)

@@ -205,3 +205,14 @@ def position_stats(sessions: Sequence[SessionFeatures]) -> tuple[np.ndarray, np.
     if pos.shape[0] == 0:
         raise ValueError("position_stats: no truth positions")
     return pos.mean(0), pos.std(0)
+
+
+def range_log_stats(sessions: Sequence[SessionFeatures], centre: np.ndarray
+                    ) -> tuple[float, float]:
+    """Mean and std of ln(range / 1 m) of the truth positions where the drone is present,
+    range measured from `centre` (3,) m (the array centroid)."""
+    pos = np.concatenate([s.truth_pos for s in sessions], axis=0)
+    if pos.shape[0] == 0:
+        raise ValueError("range_log_stats: no truth positions")
+    lr = np.log(np.maximum(np.linalg.norm(pos - np.asarray(centre)[None], axis=1), 1e-3))
+    return float(lr.mean()), float(lr.std())

@@ -11,7 +11,15 @@ Glossary of dimension letters:
     audio (b, M, N) -> FrontEnd -> (b, l, f) -> standardise -> Embed -> Z (b, l, m)
     Y <- Y + Dropout(Mamba(LN(Y)))            L residual blocks, Y_0 = Z
     Y  = (1 - alpha) Z + alpha Y_mb           feature control, alpha (b,)
-    p  = MLP(Pool(LN(Y))) * pos_scale + pos_mean     (b, 3) ENU metres
+    p  = MLP(Pool(LN(Y))) * pos_scale + pos_mean     (b, 3) ENU metres   (head "position")
+
+With head "direction+range" the direction comes from a fixed layer on the GCC-PHAT
+features (`models.direction.GccDirection`: frame-averaged GCC peak lags, plane-wave
+least squares) and the network gives only the range:
+
+    u  = GccDirection(features)               (b, 3) unit vectors, no parameters
+    r  = exp(MLP([Pool(LN(Y)), u]) * range_log_std + range_log_mean)     (b,) metres
+    p  = centre + r u                          (b, 3) ENU metres
 
 Pool is the mean over valid frames (a mask from per-window frame counts);
 the Mamba blocks are causal, so frames after the valid ones (padding) change
@@ -22,6 +30,7 @@ audio and outputs metres.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -29,8 +38,12 @@ import numpy as np
 import torch
 from torch import nn
 
+from models.direction import GccDirection
 from models.features import FeatureConfig, FrontEnd
 from models.mamba import MambaBlock, ScanImpl
+
+HEADS = ("position", "direction+range")
+LOG_R_MIN, LOG_R_MAX = math.log(0.5), math.log(1000.0)  # ln range clip of the range head, m
 
 
 @dataclass(frozen=True)
@@ -47,6 +60,9 @@ class LocalizerConfig:
         d_conv: causal depthwise conv kernel.
         dropout: dropout on each block's output (training only).
         mlp_hidden: hidden width of the output MLP.
+        head: "position" (the MLP gives p) or "direction+range" (the direction from the
+            fixed GCC layer, the MLP gives log range; needs GCC features and mic_positions).
+        mic_positions: (M, 3) m of the training array ("direction+range" only).
     """
 
     n_mics: int
@@ -58,6 +74,19 @@ class LocalizerConfig:
     d_conv: int = 4
     dropout: float = 0.1
     mlp_hidden: int = 128
+    head: str = "position"
+    mic_positions: tuple[tuple[float, ...], ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.head not in HEADS:
+            raise ValueError(f"head must be one of {HEADS}, got {self.head!r}")
+        if self.head == "direction+range":
+            if "gcc" not in self.features.feature_set:
+                raise ValueError(f"head 'direction+range' needs GCC features, got feature set "
+                                 f"{self.features.feature_set!r}")
+            if np.asarray(self.mic_positions).shape != (self.n_mics, 3):
+                raise ValueError(f"head 'direction+range' needs mic_positions of shape "
+                                 f"({self.n_mics}, 3), got {np.asarray(self.mic_positions).shape}")
 
     def to_json_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -67,8 +96,9 @@ class LocalizerConfig:
     @classmethod
     def from_json_dict(cls, d: dict[str, Any]) -> LocalizerConfig:
         fd = {k: v for k, v in d["features"].items() if k != "n_bins"}
-        rest = {k: v for k, v in d.items() if k != "features"}
-        return cls(features=FeatureConfig(**fd), **rest)
+        rest = {k: v for k, v in d.items() if k not in ("features", "mic_positions")}
+        mics = tuple(tuple(float(x) for x in row) for row in d.get("mic_positions", ()))
+        return cls(features=FeatureConfig(**fd), mic_positions=mics, **rest)
 
 
 class MambaLocalizer(nn.Module):
@@ -78,6 +108,8 @@ class MambaLocalizer(nn.Module):
     feat_std: torch.Tensor
     pos_mean: torch.Tensor
     pos_scale: torch.Tensor
+    range_log_mean: torch.Tensor  # "direction+range" head only
+    range_log_std: torch.Tensor
 
     def __init__(self, cfg: LocalizerConfig) -> None:
         super().__init__()
@@ -95,12 +127,30 @@ class MambaLocalizer(nn.Module):
             for _ in range(cfg.n_layers)])
         self.drop = nn.Dropout(cfg.dropout)
         self.norm_f = nn.LayerNorm(cfg.d_model)
-        self.head = nn.Sequential(nn.Linear(cfg.d_model, cfg.mlp_hidden), nn.GELU(),
-                                  nn.Linear(cfg.mlp_hidden, 3))
+        self.direction: GccDirection | None = None
+        n_out, n_in = 3, cfg.d_model
+        if cfg.head == "direction+range":
+            self.direction = GccDirection(np.asarray(cfg.mic_positions),
+                                          cfg.features.gcc_half_lags, cfg.features.fs)
+            self.register_buffer("range_log_mean", torch.zeros(()))
+            self.register_buffer("range_log_std", torch.ones(()))
+            n_out, n_in = 1, cfg.d_model + 3
+        self.head = nn.Sequential(nn.Linear(n_in, cfg.mlp_hidden), nn.GELU(),
+                                  nn.Linear(cfg.mlp_hidden, n_out))
 
     def set_normalisation(self, feat_mean: np.ndarray, feat_std: np.ndarray,
-                          pos_mean: np.ndarray, pos_scale: np.ndarray) -> None:
-        """Fit-time constants: feature mean/std (f,), position mean/scale (3,) metres."""
+                          pos_mean: np.ndarray, pos_scale: np.ndarray,
+                          range_log_stats: tuple[float, float] | None = None) -> None:
+        """Fit-time constants: feature mean/std (f,), position mean/scale (3,) metres and,
+        for the "direction+range" head, mean and std of ln(range / 1 m) (ValueError if
+        missing)."""
+        if self.direction is not None:
+            if range_log_stats is None:
+                raise ValueError("head 'direction+range' needs range_log_stats (mean, std of "
+                                 "ln range)")
+            with torch.no_grad():
+                self.range_log_mean.fill_(float(range_log_stats[0]))
+                self.range_log_std.fill_(max(float(range_log_stats[1]), 1e-3))
         with torch.no_grad():
             self.feat_mean.copy_(torch.as_tensor(feat_mean, dtype=torch.float32))
             self.feat_std.copy_(torch.as_tensor(np.maximum(feat_std, 1e-3), dtype=torch.float32))
@@ -118,6 +168,10 @@ class MambaLocalizer(nn.Module):
                          scan_impl: ScanImpl = "ref") -> torch.Tensor:
         """feats (b, l, f) from `FrontEnd`, alpha (b,), n_valid (b,) frame counts or None
         (all l valid) -> (b, 3) metres."""
+        u = None
+        if self.direction is not None:
+            n_gcc = self.direction.n_pairs * (2 * self.direction.half_lags + 1)
+            u = self.direction(feats[..., feats.shape[-1] - n_gcc:], n_valid)
         x = (feats - self.feat_mean) / self.feat_std
         Z = self.embed(x)  # (b, l, m)
         Y = Z
@@ -131,7 +185,12 @@ class MambaLocalizer(nn.Module):
             mask = (torch.arange(Y.shape[1], device=Y.device)[None, :]
                     < n_valid[:, None]).to(Y.dtype)  # (b, l)
             pooled = (Y * mask[..., None]).sum(1) / mask.sum(1, keepdim=True).clamp_min(1.0)
-        return self.head(pooled) * self.pos_scale + self.pos_mean
+        if u is None:
+            return self.head(pooled) * self.pos_scale + self.pos_mean
+        h = self.head(torch.cat([pooled, u], dim=-1))  # (b, 1)
+        r = torch.exp((h * self.range_log_std + self.range_log_mean).clamp(LOG_R_MIN, LOG_R_MAX))
+        assert self.direction is not None
+        return self.direction.centre + r * u
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -29,6 +29,7 @@ from models.dataset import (
     feature_stats,
     load_sessions,
     position_stats,
+    range_log_stats,
 )
 from models.features import FeatureConfig, FrontEnd, gcc_half_lags_for
 from models.localizer import LocalizerConfig, MambaLocalizer, count_parameters
@@ -48,6 +49,9 @@ class TrainArgs:
     features: str = "mel+gcc"
     """feature set: "mel" (the paper), "mel+gcc" (log-Mel + per-pair GCC-PHAT) or "gcc"
     (GCC-PHAT only, level-free)."""
+    head: str = "position"
+    """output head: "position" (the network gives p) or "direction+range" (the direction from
+    the fixed GCC-PHAT layer of models.direction, the network gives the range; GCC features)."""
     train_benchmark: str = "rooftop-train"
     """benchmark whose sessions are fitted."""
     val_benchmark: str = "rooftop-val"
@@ -124,9 +128,11 @@ def build_model(args: TrainArgs, mic_positions: np.ndarray, fs: int) -> MambaLoc
     """A fresh model for the array (the GCC lag crop follows its largest mic distance)."""
     K = gcc_half_lags_for(mic_positions, fs) if "gcc" in args.features else 0
     fcfg = FeatureConfig(feature_set=args.features, fs=fs, gcc_half_lags=K)
+    mics = (tuple(tuple(float(x) for x in row) for row in np.asarray(mic_positions))
+            if args.head == "direction+range" else ())
     cfg = LocalizerConfig(n_mics=int(mic_positions.shape[0]), features=fcfg,
                           d_model=args.d_model, n_layers=args.n_layers, d_state=args.d_state,
-                          dropout=args.dropout)
+                          dropout=args.dropout, head=args.head, mic_positions=mics)
     return MambaLocalizer(cfg)
 
 
@@ -211,6 +217,8 @@ def train(args: TrainArgs, train_sessions: list[SessionFeatures] | None = None,
         if model.cfg.features.feature_set != args.features:
             raise ValueError(f"--init checkpoint has features "
                              f"{model.cfg.features.feature_set!r}, not {args.features!r}")
+        if model.cfg.head != args.head:
+            raise ValueError(f"--init checkpoint has head {model.cfg.head!r}, not {args.head!r}")
     if train_sessions is None or val_sessions is None:
         from adapters.session import read_session
 
@@ -236,7 +244,9 @@ def train(args: TrainArgs, train_sessions: list[SessionFeatures] | None = None,
     if not args.init_checkpoint:
         fm, fsd = feature_stats(train_sessions)
         pm, ps = position_stats(train_sessions)
-        model.set_normalisation(fm, fsd, pm, ps)
+        rls = (range_log_stats(train_sessions, np.asarray(mic_positions).mean(axis=0))
+               if args.head == "direction+range" else None)
+        model.set_normalisation(fm, fsd, pm, ps, rls)
     tr = WindowSampler(train_sessions, model.cfg.features)
     va = WindowSampler(val_sessions, model.cfg.features)
     rng = np.random.default_rng(args.seed)

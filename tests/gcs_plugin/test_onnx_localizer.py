@@ -98,3 +98,15 @@ def test_runtime_does_not_import_torch() -> None:
     code = ("import sys, gcs_plugin.onnx_localizer; "
             "sys.exit(1 if 'torch' in sys.modules else 0)")
     assert subprocess.run([sys.executable, "-c", code], cwd=ARTIFACT.parents[2]).returncode == 0
+
+
+def test_a_moved_array_is_rejected_by_a_direction_layer_model(card: dict[str, object],
+                                                              geometry: ArrayGeometry) -> None:
+    arch = card["architecture"]
+    assert isinstance(arch, dict)
+    if arch.get("head") != "direction+range":
+        pytest.skip("the shipped model has no fixed direction layer")
+    moved = np.asarray(geometry.mic_positions).copy()
+    moved[0, 0] += 0.05
+    with pytest.raises(ValueError, match="differs by up to 0.050 m"):
+        OnnxLocalizer(ARTIFACT, ArrayGeometry(mic_positions=moved, fs=48000, array_id="rig1"))
