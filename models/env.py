@@ -322,13 +322,16 @@ def _flight_cache_torch(session: Session, name: str, model: Any, extractor: Any,
     # frame-wise front-end + standardisation + embedding over the whole session, in pieces
     n_frames = 1 + (audio.shape[1] - n_fft) // hop
     piece = 2000
-    Z_parts = []
+    Z_parts, F_parts = [], []
     for f0 in range(0, n_frames, piece):
         f1 = min(n_frames, f0 + piece)
         seg = torch.from_numpy(audio[:, f0 * hop:(f1 - 1) * hop + n_fft])[None]
         feats = model.frontend(seg)  # (1, f1 - f0, f)
         Z_parts.append(model.embed((feats - model.feat_mean) / model.feat_std)[0])
+        if model.direction is not None:  # the direction layer reads the raw GCC features
+            F_parts.append(feats[0])
     Z_all = torch.cat(Z_parts)  # (frames, m)
+    F_all = torch.cat(F_parts) if F_parts else None  # (frames, f) or None
     centres = np.rint(t * fs).astype(np.int64)
     p = np.zeros((K, len(Ns), len(grid_alpha), 3), dtype=np.float32)
     alphas = torch.tensor(list(grid_alpha), dtype=torch.float32)
@@ -338,14 +341,14 @@ def _flight_cache_torch(session: Session, name: str, model: Any, extractor: Any,
         for b0 in range(0, K, batch):
             idx = torch.from_numpy(f_start[b0:b0 + batch, None] + np.arange(T)[None, :])
             Z = Z_all[idx]  # (b, T, m)
+            u = None if F_all is None else model.direction_of(F_all[idx])  # (b, 3)
             Y = Z
             for norm, block in zip(model.norms, model.blocks, strict=True):
                 Y = Y + block(norm(Y))
             for j in range(len(grid_alpha)):
                 a = alphas[j]
                 pooled = model.norm_f((1.0 - a) * Z + a * Y).mean(dim=1)
-                out = model.head(pooled) * model.pos_scale + model.pos_mean
-                p[b0:b0 + batch, i, j] = out.numpy()
+                p[b0:b0 + batch, i, j] = model.readout(pooled, u).numpy()
     if range_calibration is not None:
         p = range_calibration.apply(p).astype(np.float32)
     # self-check against the full per-window model (and ONNX)

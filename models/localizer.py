@@ -168,10 +168,7 @@ class MambaLocalizer(nn.Module):
                          scan_impl: ScanImpl = "ref") -> torch.Tensor:
         """feats (b, l, f) from `FrontEnd`, alpha (b,), n_valid (b,) frame counts or None
         (all l valid) -> (b, 3) metres."""
-        u = None
-        if self.direction is not None:
-            n_gcc = self.direction.n_pairs * (2 * self.direction.half_lags + 1)
-            u = self.direction(feats[..., feats.shape[-1] - n_gcc:], n_valid)
+        u = self.direction_of(feats, n_valid)
         x = (feats - self.feat_mean) / self.feat_std
         Z = self.embed(x)  # (b, l, m)
         Y = Z
@@ -185,11 +182,24 @@ class MambaLocalizer(nn.Module):
             mask = (torch.arange(Y.shape[1], device=Y.device)[None, :]
                     < n_valid[:, None]).to(Y.dtype)  # (b, l)
             pooled = (Y * mask[..., None]).sum(1) / mask.sum(1, keepdim=True).clamp_min(1.0)
-        if u is None:
+        return self.readout(pooled, u)
+
+    def direction_of(self, feats: torch.Tensor, n_valid: torch.Tensor | None = None
+                     ) -> torch.Tensor | None:
+        """feats (b, l, f) raw front-end features -> (b, 3) unit vectors of the fixed GCC
+        direction layer ("direction+range" head), or None ("position" head)."""
+        if self.direction is None:
+            return None
+        n_gcc = self.direction.n_pairs * (2 * self.direction.half_lags + 1)
+        return self.direction(feats[..., feats.shape[-1] - n_gcc:], n_valid)
+
+    def readout(self, pooled: torch.Tensor, u: torch.Tensor | None) -> torch.Tensor:
+        """pooled (b, m) tokens and the layer's directions u (b, 3) (None for the "position"
+        head) -> (b, 3) metres."""
+        if self.direction is None or u is None:
             return self.head(pooled) * self.pos_scale + self.pos_mean
         h = self.head(torch.cat([pooled, u], dim=-1))  # (b, 1)
         r = torch.exp((h * self.range_log_std + self.range_log_mean).clamp(LOG_R_MIN, LOG_R_MAX))
-        assert self.direction is not None
         return self.direction.centre + r * u
 
 

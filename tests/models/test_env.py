@@ -118,7 +118,8 @@ def test_bad_actions_are_rejected() -> None:
         env.step(np.array([np.nan, 0.5], np.float32))
 
 
-def test_batched_torch_cache_equals_the_per_window_model(tmp_path: Path) -> None:
+@pytest.mark.parametrize("head", ["position", "direction+range"])
+def test_batched_torch_cache_equals_the_per_window_model(tmp_path: Path, head: str) -> None:
     import torch
 
     from adapters.session import write_session
@@ -129,9 +130,19 @@ def test_batched_torch_cache_equals_the_per_window_model(tmp_path: Path) -> None
     from models.train_localizer import save_checkpoint
     from sim_harness.simulate import SimConfig, simulate_session
 
+    from adapters.arrays import get_array
+    from models.features import gcc_half_lags_for
+
     torch.manual_seed(0)
-    model = MambaLocalizer(LocalizerConfig(n_mics=4, features=FeatureConfig(), d_model=16,
-                                           n_layers=1, mlp_hidden=16)).eval()
+    mics = get_array("mmaud-rig")
+    fcfg = (FeatureConfig() if head == "position"
+            else FeatureConfig(feature_set="gcc", gcc_half_lags=gcc_half_lags_for(mics, 48000)))
+    model = MambaLocalizer(LocalizerConfig(
+        n_mics=4, features=fcfg, d_model=16, n_layers=1, mlp_hidden=16, head=head,
+        mic_positions=tuple(map(tuple, mics.tolist())) if head != "position" else ())).eval()
+    if head != "position":
+        nf = model.frontend.n_features
+        model.set_normalisation(np.zeros(nf), np.ones(nf), np.zeros(3), np.ones(3), (2.5, 0.4))
     save_checkpoint(tmp_path / "ck.pt", model, {})
     d = tmp_path / "sess"
     write_session(simulate_session(SimConfig(trajectory="mmaud:Mavic3", start_s=20.0,
