@@ -33,7 +33,7 @@ def summary(p: np.ndarray, gt: np.ndarray) -> str:
 
 def main() -> None:
     dirs = materialize_benchmark("rooftop-test", Path("data_cache"), progress=False)
-    for name in ("localizer.onnx", "localizer_melgcc.onnx"):
+    for name in ("localizer.onnx", "localizer_gcc.onnx", "localizer_melgcc.onnx"):
         pr = collect_predictions(ARTIFACTS / name, dirs, windows=(1.0,), alphas=(1.0,),
                                  stride=30, progress=False)
         print(f"{name}, alpha 1: {summary(pr.learned[1.0][1.0], pr.truth[1.0])}")

@@ -122,16 +122,14 @@ def test_bad_actions_are_rejected() -> None:
 def test_batched_torch_cache_equals_the_per_window_model(tmp_path: Path, head: str) -> None:
     import torch
 
+    from adapters.arrays import get_array
     from adapters.session import write_session
     from gcs_plugin.aacs import AcousticStateExtractor
     from models.env import GRID_ALPHA, GRID_W, build_cache_torch
-    from models.features import FeatureConfig
+    from models.features import FeatureConfig, gcc_half_lags_for
     from models.localizer import LocalizerConfig, MambaLocalizer
     from models.train_localizer import save_checkpoint
     from sim_harness.simulate import SimConfig, simulate_session
-
-    from adapters.arrays import get_array
-    from models.features import gcc_half_lags_for
 
     torch.manual_seed(0)
     mics = get_array("mmaud-rig")

@@ -69,3 +69,54 @@ def test_cli_train_localizer_bad_benchmark_is_one_line_error(capsys: pytest.Capt
                    "--out-dir", str(tmp_path), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 2 and "nope" in err and "Traceback" not in err
+
+
+def _gcc_session(seed: int, seconds: float = 30.0) -> SessionFeatures:
+    """Synthetic `gcc` features: each pair's GCC peaks at the lag of the drone's true
+    direction (so the fixed direction layer finds it), and one far lag carries ln range."""
+    from models.features import gcc_half_lags_for, mic_pairs
+
+    K = gcc_half_lags_for(POS, 48000)
+    L = 2 * K + 1
+    pairs = mic_pairs(4)
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, seconds, 0.1)
+    pos = np.stack([8 * np.sin(0.3 * t + seed), 6 * np.cos(0.2 * t), 10 + 3 * np.sin(0.1 * t)],
+                   -1)
+    n_frames = int(seconds * 100)
+    tf = (np.arange(n_frames) * 480 + 512) / 48000
+    p_f = np.stack([np.interp(tf, t, pos[:, a]) for a in range(3)], -1)  # (frames, 3)
+    u = p_f / np.linalg.norm(p_f, axis=1, keepdims=True)
+    lags = np.arange(-K, K + 1)
+    feats = 0.02 * rng.normal(size=(n_frames, len(pairs), L))
+    for q, (i, j) in enumerate(pairs):
+        lag = (u @ (POS[j] - POS[i])) * 48000 / 343.0  # (frames,) samples
+        feats[:, q] += np.exp(-0.5 * ((lags[None] - lag[:, None]) / 1.5) ** 2)
+    feats[:, 0, 0] = -0.3 * np.log(np.linalg.norm(p_f, axis=1))  # the range cue (never a peak)
+    return SessionFeatures(name=f"gcc{seed}", feats=feats.reshape(n_frames, -1).astype(np.float32),
+                           truth_t=t, truth_pos=pos, all_t=t, all_pos=pos, fs=48000,
+                           scene={"drone": "synthetic", "seed": seed})
+
+
+def test_tiny_training_of_the_direction_range_head(tmp_path: Path) -> None:
+    from models.features import gcc_half_lags_for
+
+    tr, va = [_gcc_session(0), _gcc_session(1)], [_gcc_session(7)]
+    r = train(_args(tmp_path, features="gcc", head="direction+range"), tr, va, POS)
+    model, ck = load_checkpoint(r.best_checkpoint)
+    assert model.cfg.head == "direction+range" and ck["args"]["head"] == "direction+range"
+    fcfg = FeatureConfig(feature_set="gcc", gcc_half_lags=gcc_half_lags_for(POS, 48000))
+    sampler = WindowSampler(va, fcfg)
+    rows = sampler.fixed(0.5, 10)
+    bt = sampler.assemble(rows, 0.5, 1.0)
+    mean_pos = np.concatenate([s.truth_pos for s in tr]).mean(0)
+    const_E = float(np.linalg.norm(bt.target.numpy() - mean_pos, axis=-1).mean())
+    err, _ = evaluate_windows(model, sampler, 0.5, 1.0, stride=10)
+    assert err < 0.4 * const_E, (err, const_E)
+    import torch
+
+    with torch.no_grad():
+        p = model.forward_features(bt.feats, bt.alpha, bt.n_valid).numpy()
+    g = bt.target.numpy()
+    cos = (p * g).sum(1) / np.linalg.norm(p, axis=1) / np.linalg.norm(g, axis=1)
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 3.0  # the layer's direction
