@@ -733,6 +733,7 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
     10 ms, alpha 1), grid, heuristic, imitation (when their artifacts exist), and the oracle
     (from a rooftop-test cache, see `oracle_from_cache`); carpark-test: adaptive.
     """
+    artifacts = Path(artifacts).resolve()
     import shutil
 
     from models.policy_net import write_card
@@ -870,7 +871,9 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
                                                     "W_mean": x["val"]["W_mean"]}
                                    for x in runs},
                       "onnx_parity_max_abs": best["parity"]},
-        "learning_curve": aggregate_curves(curves) | {"png": str(img.relative_to(REPO)),
+        "learning_curve": aggregate_curves(curves) | {"png": (str(img.relative_to(REPO))
+                                                              if img.is_relative_to(REPO)
+                                                              else str(img)),
                                                       "band": "mean +- 3 std over seeds"},
         "training_cache": json.loads((Path(best["run"]) / "run.json").read_text())["cache_meta"],
         "training_cache_check_max_abs_m": cache_check_m,
