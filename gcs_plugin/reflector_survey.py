@@ -40,7 +40,6 @@ MIN_AGREEMENT = 0.5
 the plane", has the simulated checks it was set on)."""
 
 
-
 @dataclass(frozen=True)
 class SurveyResult:
     """What the survey found.

@@ -201,9 +201,7 @@ def feature_stats(sessions: Sequence[SessionFeatures]) -> tuple[np.ndarray, np.n
 
 def position_stats(sessions: Sequence[SessionFeatures]) -> tuple[np.ndarray, np.ndarray]:
     """Mean and per-axis std (3,) metres of the truth positions where the drone is present."""
-    pos = np.concatenate([s.truth_pos for s in sessions], axis=0)
-    if pos.shape[0] == 0:
-        raise ValueError("position_stats: no truth positions")
+    pos = _truth_positions(sessions, "position_stats")
     return pos.mean(0), pos.std(0)
 
 
@@ -211,8 +209,14 @@ def range_log_stats(sessions: Sequence[SessionFeatures], centre: np.ndarray
                     ) -> tuple[float, float]:
     """Mean and std of ln(range / 1 m) of the truth positions where the drone is present,
     range measured from `centre` (3,) m (the array centroid)."""
-    pos = np.concatenate([s.truth_pos for s in sessions], axis=0)
-    if pos.shape[0] == 0:
-        raise ValueError("range_log_stats: no truth positions")
+    pos = _truth_positions(sessions, "range_log_stats")
     lr = np.log(np.maximum(np.linalg.norm(pos - np.asarray(centre)[None], axis=1), 1e-3))
     return float(lr.mean()), float(lr.std())
+
+
+def _truth_positions(sessions: Sequence[SessionFeatures], caller: str) -> np.ndarray:
+    """(K, 3) m, the truth positions of all sessions; ValueError naming `caller` if none."""
+    pos = np.concatenate([s.truth_pos for s in sessions], axis=0)
+    if pos.shape[0] == 0:
+        raise ValueError(f"{caller}: no truth positions")
+    return pos

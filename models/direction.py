@@ -65,11 +65,16 @@ class GccDirection(nn.Module):
                                                   dtype=torch.float32))  # (P, 3)
         self.register_buffer("centre", torch.tensor(pos.mean(axis=0), dtype=torch.float32))
 
+    @property
+    def n_features(self) -> int:
+        """P L: GCC features per frame the layer reads (the last ones of a frame's features)."""
+        return self.n_pairs * (2 * self.half_lags + 1)
+
     def peak_lags(self, gcc: torch.Tensor, n_valid: torch.Tensor | None = None) -> torch.Tensor:
         """gcc (b, l, P L) -> (b, P) sub-sample peak lags of the frame-averaged GCC, samples."""
         b, l, f = gcc.shape
         P, L = self.n_pairs, 2 * self.half_lags + 1
-        if f != P * L:
+        if f != self.n_features:
             raise ValueError(f"expected {P} x {L} = {P * L} GCC features per frame, got {f}")
         g = gcc.reshape(b, l, P, L)
         if n_valid is None:

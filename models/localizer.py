@@ -190,8 +190,7 @@ class MambaLocalizer(nn.Module):
         direction layer ("direction+range" head), or None ("position" head)."""
         if self.direction is None:
             return None
-        n_gcc = self.direction.n_pairs * (2 * self.direction.half_lags + 1)
-        return self.direction(feats[..., feats.shape[-1] - n_gcc:], n_valid)
+        return self.direction(feats[..., feats.shape[-1] - self.direction.n_features:], n_valid)
 
     def readout(self, pooled: torch.Tensor, u: torch.Tensor | None) -> torch.Tensor:
         """pooled (b, m) tokens and the layer's directions u (b, 3) (None for the "position"

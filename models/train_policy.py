@@ -782,7 +782,7 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
     best_args = best["args"]
     curves = [Curve.read_csv(Path(x["run"]) / "curve.csv") for x in runs]
     img = (REPO / "docs" / "img" / "ppo_learning_curve.png"
-           if artifacts.resolve() == (REPO / "models" / "artifacts").resolve()
+           if artifacts == (REPO / "models" / "artifacts").resolve()
            else artifacts / "ppo_learning_curve.png")  # another artifacts dir: keep docs/ as is
     plot_curve(curves, img, f"PPO on rooftop-train, {len(curves)} seeds (mean +- 3 std)")
 

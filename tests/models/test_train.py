@@ -17,17 +17,22 @@ POS = np.array([[0.3, 0.3, 0.1], [-0.3, 0.3, -0.1], [-0.3, -0.3, 0.1], [0.3, -0.
 N_FEAT = 4 * 64  # feature set "mel", M = 4
 
 
-def _session(seed: int, seconds: float = 30.0) -> SessionFeatures:
-    """Synthetic features whose first three columns encode the drone's position."""
-    rng = np.random.default_rng(seed)
+def _flight(seed: int, seconds: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A synthetic flight: truth times t (K,) s, positions (K, 3) m, and the positions at
+    the centres of the 10 ms feature frames (frames, 3) m."""
     t = np.arange(0.0, seconds, 0.1)
     pos = np.stack([8 * np.sin(0.3 * t + seed), 6 * np.cos(0.2 * t), 10 + 3 * np.sin(0.1 * t)],
                    -1)
-    n_frames = int(seconds * 100)
-    tf = (np.arange(n_frames) * 480 + 512) / 48000
-    feats = rng.normal(size=(n_frames, N_FEAT)).astype(np.float32)
-    for a in range(3):
-        feats[:, a] = np.interp(tf, t, pos[:, a]) + 0.3 * feats[:, a]
+    tf = (np.arange(int(seconds * 100)) * 480 + 512) / 48000
+    return t, pos, np.stack([np.interp(tf, t, pos[:, a]) for a in range(3)], -1)
+
+
+def _session(seed: int, seconds: float = 30.0) -> SessionFeatures:
+    """Synthetic features whose first three columns encode the drone's position."""
+    rng = np.random.default_rng(seed)
+    t, pos, p_f = _flight(seed, seconds)
+    feats = rng.normal(size=(p_f.shape[0], N_FEAT)).astype(np.float32)
+    feats[:, :3] = p_f + 0.3 * feats[:, :3]
     return SessionFeatures(name=f"syn{seed}", feats=feats, truth_t=t, truth_pos=pos, all_t=t,
                            all_pos=pos, fs=48000, scene={"drone": "synthetic", "seed": seed})
 
@@ -80,12 +85,8 @@ def _gcc_session(seed: int, seconds: float = 30.0) -> SessionFeatures:
     L = 2 * K + 1
     pairs = mic_pairs(4)
     rng = np.random.default_rng(seed)
-    t = np.arange(0.0, seconds, 0.1)
-    pos = np.stack([8 * np.sin(0.3 * t + seed), 6 * np.cos(0.2 * t), 10 + 3 * np.sin(0.1 * t)],
-                   -1)
-    n_frames = int(seconds * 100)
-    tf = (np.arange(n_frames) * 480 + 512) / 48000
-    p_f = np.stack([np.interp(tf, t, pos[:, a]) for a in range(3)], -1)  # (frames, 3)
+    t, pos, p_f = _flight(seed, seconds)
+    n_frames = p_f.shape[0]
     u = p_f / np.linalg.norm(p_f, axis=1, keepdims=True)
     lags = np.arange(-K, K + 1)
     feats = 0.02 * rng.normal(size=(n_frames, len(pairs), L))
