@@ -511,9 +511,16 @@ def _range_calibration_of(onnx_path: str | None) -> Any:
     return None if rc is None else RangeCalibration.from_json_dict(rc)
 
 
+CROSS_FIT_BENCHMARKS = ("rooftop-train", "rooftop-train-levels")
+"""Benchmarks a cross-fitted cache can be built on: rooftop-train, and the same training
+spans heard at source levels -8..+8 dB (a drone louder or quieter than any the localizer
+was trained on, as an unknown type is)."""
+
+
 def build_cross_fit_cache(args: PolicyTrainArgs, benchmark: str, progress: bool = True) -> Any:
-    """The cache of `benchmark` (rooftop-train) with each flight's localizer outputs from the
-    fold localizer that never heard its drone (batched torch, models.env.build_cache_torch).
+    """The cache of `benchmark` (one of CROSS_FIT_BENCHMARKS) with each flight's localizer
+    outputs from the fold localizer that never heard its drone (batched torch,
+    models.env.build_cache_torch).
 
     Raises:
         ValueError: a flight's drone has no fold, or the benchmark is not rooftop-train.
@@ -521,9 +528,10 @@ def build_cross_fit_cache(args: PolicyTrainArgs, benchmark: str, progress: bool 
     from models.env import PolicyCache, build_cache_torch
     from sim_harness.benchmarks import get_benchmark, session_name
 
-    if benchmark != "rooftop-train" or args.quick:
-        raise ValueError(f"cross-fitting is defined for the full rooftop-train benchmark, "
-                         f"not {benchmark!r} (quick={args.quick})")
+    if benchmark not in CROSS_FIT_BENCHMARKS or args.quick:
+        raise ValueError(f"cross-fitting is defined for the full training benchmarks "
+                         f"{', '.join(CROSS_FIT_BENCHMARKS)}, not {benchmark!r} "
+                         f"(quick={args.quick})")
     folds = cross_fit_folds(args.cross_fit)
     cfgs = get_benchmark(benchmark)
     missing = sorted({c.drone for c in cfgs} - set(folds))
@@ -925,7 +933,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--localizer-checkpoint", default="",
                         help="torch checkpoint of the ONNX localizer (fast batched cache build)")
     parser.add_argument("--cross-fit", default="", metavar="CK,CK,CK",
-                        help="build the rooftop-train cache cross-fitted: one localizer "
+                        help="build the --benchmark cache (rooftop-train or "
+                             "rooftop-train-levels) cross-fitted: one localizer "
                              "checkpoint per training drone D, trained on rooftop-train-no-D "
                              "(`cuas train localizer --train-benchmark rooftop-train-no-D`)")
     parser.add_argument("--cache", default="", help="training cache .npz (built if missing)")

@@ -46,5 +46,5 @@ def test_cross_fit_cache_needs_a_fold_for_every_drone(tmp_path: Path) -> None:
     with pytest.raises(ValueError,
                        match=r"no cross-fit checkpoint holds out \['mavic3', 'phantom4'\]"):
         build_cross_fit_cache(args, "rooftop-train", progress=False)
-    with pytest.raises(ValueError, match="full rooftop-train"):
+    with pytest.raises(ValueError, match="full training benchmarks"):
         build_cross_fit_cache(args, "rooftop-val", progress=False)

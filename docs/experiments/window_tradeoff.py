@@ -1,0 +1,106 @@
+"""How much does the window length W buy, on the training flights and on rooftop-test?
+
+Reads policy caches (models.env.PolicyCache, localizer outputs on the GRID_W x GRID_ALPHA
+grid) and prints, at alpha = 1 over the steps with the drone present:
+
+1. E(W) per cache (mean 3D error of the raw localizer output, m);
+2. the reward-optimal fixed window of the paper's reward without its xi term,
+   argmax_W  -lambda_e E(W) - lambda_w W~,  per cache;
+3. a Q-binned rule fitted on the FIRST cache (the training cache): per bin of 0.05 in Q
+   the reward-optimal grid window, then that rule applied to every cache (mean E, mean
+   and std of W, L_t's window part W/2). The rule is what a policy that reads Q alone could
+   at best learn from the training cache; it is not a shipped policy.
+
+Usage (the caches of `cuas train policy --cache-only`, see docs/ppo.md):
+
+    .venv/bin/python docs/experiments/window_tradeoff.py \
+        runs/policy/cache_rooftop-train_onnx_crossfit.npz \
+        runs/policy/cache_rooftop-test_onnx.npz
+
+The first cache must be a training cache; later ones are only reported on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from models.env import LAMBDA_E, LAMBDA_W, PolicyCache, load_cache  # noqa: E402
+
+N_BINS = 20
+
+
+def present_errors(cache: PolicyCache) -> tuple[np.ndarray, np.ndarray]:
+    """(S,) Q and (S, G_W) 3D error at the largest alpha of the grid, over present steps."""
+    qs, es = [], []
+    for f in cache.flights:
+        m = f.present.astype(bool)
+        p = f.p[m][:, :, -1].astype(np.float64)
+        es.append(np.linalg.norm(p - f.truth[m][:, None, :], axis=-1))
+        qs.append(f.Q[m])
+    return np.concatenate(qs), np.concatenate(es)
+
+
+def reward_of(E: np.ndarray, grid_W: np.ndarray) -> np.ndarray:
+    """Mean reward without the xi term per grid window: (G_W,)."""
+    w_tilde = (grid_W - grid_W[0]) / (grid_W[-1] - grid_W[0])
+    return -LAMBDA_E * E - LAMBDA_W * w_tilde
+
+
+def fit_q_rule(q: np.ndarray, E: np.ndarray, grid_W: np.ndarray, min_steps: int = 50
+               ) -> np.ndarray:
+    """(N_BINS,) grid index per Q bin: the reward-optimal window of that bin (bins with
+    fewer than min_steps steps take the optimum over all steps)."""
+    fallback = int(np.argmax(reward_of(E.mean(0), grid_W)))
+    rule = np.full(N_BINS, fallback)
+    b = np.clip((q * N_BINS).astype(int), 0, N_BINS - 1)
+    for i in range(N_BINS):
+        s = b == i
+        if s.sum() >= min_steps:
+            rule[i] = int(np.argmax(reward_of(E[s].mean(0), grid_W)))
+    return rule
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("caches", nargs="+", help="policy cache .npz files, the training one first")
+    ns = ap.parse_args(argv)
+    for c in ns.caches:
+        if not Path(c).is_file():
+            print(f"error: cache {c} does not exist (cuas train policy --cache-only)",
+                  file=sys.stderr)
+            return 2
+    caches = [load_cache(c) for c in ns.caches]
+    grid_W = caches[0].grid_W
+    if any(not np.array_equal(c.grid_W, grid_W) for c in caches):
+        print("error: the caches are on different window grids", file=sys.stderr)
+        return 2
+    print("W grid (s):      " + " ".join(f"{w:5.2f}" for w in grid_W))
+    stats = [present_errors(c) for c in caches]
+    for path, (_, E) in zip(ns.caches, stats, strict=True):
+        e = E.mean(0)
+        best = int(np.argmax(reward_of(e, grid_W)))
+        print(f"\n{Path(path).name}: {E.shape[0]} present steps")
+        print("  E(W) (m):      " + " ".join(f"{v:5.2f}" for v in e))
+        print(f"  reward-optimal fixed W {grid_W[best]:.2f} s (E {e[best]:.3f} m); "
+              f"E-optimal W {grid_W[int(np.argmin(e))]:.2f} s (E {e.min():.3f} m)")
+    q0, E0 = stats[0]
+    rule = fit_q_rule(q0, E0, grid_W)
+    print(f"\nQ-binned rule fitted on {Path(ns.caches[0]).name} (bins of {1 / N_BINS:.2f}):")
+    print("  W per bin (s): " + " ".join(f"{grid_W[i]:.2f}" for i in rule))
+    for path, (q, E) in zip(ns.caches, stats, strict=True):
+        idx = rule[np.clip((q * N_BINS).astype(int), 0, N_BINS - 1)]
+        w = grid_W[idx]
+        e = E[np.arange(E.shape[0]), idx]
+        print(f"  on {Path(path).name}: E {e.mean():.3f} m, W {w.mean():.3f} +- {w.std():.3f} s, "
+              f"W/2 {w.mean() / 2:.3f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
