@@ -9,7 +9,9 @@ grid) and prints, at alpha = 1 over the steps with the drone present:
 3. a Q-binned rule fitted on the FIRST cache (the training cache): per bin of 0.05 in Q
    the reward-optimal grid window, then that rule applied to every cache (mean E, mean
    and std of W, L_t's window part W/2). The rule is what a policy that reads Q alone could
-   at best learn from the training cache; it is not a shipped policy.
+   at best learn from the training cache; it is not a shipped policy;
+4. per flight, the median range ratio |p_hat| / |p_gt| at every grid window (how the
+   learned range drifts with W).
 
 Usage (the caches of `cuas train policy --cache-only`, see docs/ppo.md):
 
@@ -44,6 +46,18 @@ def present_errors(cache: PolicyCache) -> tuple[np.ndarray, np.ndarray]:
         es.append(np.linalg.norm(p - f.truth[m][:, None, :], axis=-1))
         qs.append(f.Q[m])
     return np.concatenate(qs), np.concatenate(es)
+
+
+def range_ratio_medians(cache: PolicyCache) -> list[tuple[str, np.ndarray]]:
+    """Per flight (name, (G_W,) median |p_hat| / |p_gt| at the largest alpha) over present
+    steps."""
+    out = []
+    for f in cache.flights:
+        m = f.present.astype(bool)
+        p = f.p[m][:, :, -1].astype(np.float64)
+        r = np.linalg.norm(p, axis=-1) / np.linalg.norm(f.truth[m], axis=-1)[:, None]
+        out.append((f.name, np.median(r, axis=0)))
+    return out
 
 
 def reward_of(E: np.ndarray, grid_W: np.ndarray) -> np.ndarray:
@@ -99,6 +113,11 @@ def main(argv: list[str] | None = None) -> int:
         e = E[np.arange(E.shape[0]), idx]
         print(f"  on {Path(path).name}: E {e.mean():.3f} m, W {w.mean():.3f} +- {w.std():.3f} s, "
               f"W/2 {w.mean() / 2:.3f} s")
+    print("\nmedian range ratio |p_hat| / |p_gt| per flight and W:")
+    for path, c in zip(ns.caches, caches, strict=True):
+        print(f"  {Path(path).name}")
+        for name, r in range_ratio_medians(c):
+            print(f"    {name[:44]:44s} " + " ".join(f"{v:4.2f}" for v in r))
     return 0
 
 
