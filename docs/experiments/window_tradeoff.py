@@ -80,9 +80,35 @@ def fit_q_rule(q: np.ndarray, E: np.ndarray, grid_W: np.ndarray, min_steps: int 
     return rule
 
 
+def plot_curves(names: list[str], curves: list[np.ndarray], grid_W: np.ndarray,
+                path: Path) -> None:
+    """E(W) per cache on a log W axis, one line each, written to path (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.8), dpi=120)
+    for name, e in zip(names, curves, strict=True):
+        ax.plot(grid_W, e, marker="o", ms=3, label=name.removeprefix("cache_"))
+    ax.set_xscale("log")
+    ax.set_xticks(grid_W[::2], [f"{w:g}" for w in grid_W[::2]])
+    ax.set_xlabel("window W (s)")
+    ax.set_ylabel("mean 3D error E (m), alpha 1")
+    ax.set_title("Localizer error against window length, per policy cache")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("caches", nargs="+", help="policy cache .npz files, the training one first")
+    ap.add_argument("--plot", type=Path, default=None,
+                    help="also draw E(W) of every cache into this PNG")
     ns = ap.parse_args(argv)
     for c in ns.caches:
         if not Path(c).is_file():
@@ -103,6 +129,10 @@ def main(argv: list[str] | None = None) -> int:
         print("  E(W) (m):      " + " ".join(f"{v:5.2f}" for v in e))
         print(f"  reward-optimal fixed W {grid_W[best]:.2f} s (E {e[best]:.3f} m); "
               f"E-optimal W {grid_W[int(np.argmin(e))]:.2f} s (E {e.min():.3f} m)")
+    if ns.plot:
+        plot_curves([Path(c).stem for c in ns.caches], [E.mean(0) for _, E in stats], grid_W,
+                    ns.plot)
+        print(f"plot: {ns.plot}")
     q0, E0 = stats[0]
     rule = fit_q_rule(q0, E0, grid_W)
     print(f"\nQ-binned rule fitted on {Path(ns.caches[0]).name} (bins of {1 / N_BINS:.2f}):")
