@@ -520,10 +520,12 @@ was trained on, as an unknown type is)."""
 def build_cross_fit_cache(args: PolicyTrainArgs, benchmark: str, progress: bool = True) -> Any:
     """The cache of `benchmark` (one of CROSS_FIT_BENCHMARKS) with each flight's localizer
     outputs from the fold localizer that never heard its drone (batched torch,
-    models.env.build_cache_torch).
+    models.env.build_cache_torch), with the range calibration of the shipped localizer's
+    card (args.model_path) applied as the ONNX graph applies it.
 
     Raises:
-        ValueError: a flight's drone has no fold, or the benchmark is not rooftop-train.
+        ValueError: a flight's drone has no fold, or the benchmark is not one of
+            CROSS_FIT_BENCHMARKS.
     """
     from models.env import PolicyCache, build_cache_torch
     from sim_harness.benchmarks import get_benchmark, session_name
@@ -538,12 +540,18 @@ def build_cross_fit_cache(args: PolicyTrainArgs, benchmark: str, progress: bool 
     if missing:
         raise ValueError(f"no cross-fit checkpoint holds out {missing} (got {sorted(folds)})")
     sessions = {p.name: p for p in benchmark_sessions(benchmark, args.data_dir, False)}
+    # the shipped ONNX localizer appends its range calibration to the network's output:
+    # the fold localizers' outputs get the same one, so that the cache holds what the
+    # deployed pipeline would compute from such a network
+    calibration = _range_calibration_of(args.model_path if Path(args.model_path).is_file()
+                                        else None)
     parts: dict[str, Any] = {}
     for drone, ck in folds.items():
         dirs = [sessions[session_name(c)] for c in cfgs if c.drone == drone]
         parts[drone] = build_cache_torch(dirs, ck, extractor_factory, grid_alpha=args.alphas(),
                                          onnx_path=None, progress=progress,
-                                         meta={"benchmark": benchmark, "drone": drone})
+                                         meta={"benchmark": benchmark, "drone": drone},
+                                         range_calibration=calibration)
     by_name = {f.name: f for part in parts.values() for f in part.flights}
     first = next(iter(parts.values()))
     for drone, part in parts.items():
@@ -553,6 +561,8 @@ def build_cross_fit_cache(args: PolicyTrainArgs, benchmark: str, progress: bool 
     flights = tuple(by_name[session_name(c)] for c in cfgs)
     meta = {"benchmark": benchmark, "quick": False, "localizer": args.localizer,
             "model_path": "", "cross_fit": folds,
+            "range_calibration": None if calibration is None else calibration.to_json_dict(),
+            "range_calibration_from": args.model_path if calibration is not None else "",
             "sessions": [str(sessions[session_name(c)]) for c in cfgs],
             "steps": int(sum(f.n_steps for f in flights)),
             "build_wall_s": float(sum(p.meta.get("build_wall_s", 0.0) for p in parts.values())),
