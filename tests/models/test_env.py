@@ -162,6 +162,17 @@ def test_batched_torch_cache_equals_the_per_window_model(tmp_path: Path, head: s
             np.testing.assert_allclose(f.p[k, i, j], ref, atol=1e-4)
     assert cache.meta["check_max_diff_m"] < 1e-3
     assert f.Q.min() >= 0 and f.Q.max() <= 1
+    if head == "direction+range":  # the range calibration the ONNX graph appends
+        from gcs_plugin.range_calibration import RangeCalibration
+
+        rc = RangeCalibration(weight=0.5, prior_range_m=12.0)
+        cal = build_cache_torch(
+            [d], tmp_path / "ck.pt",
+            lambda s: AcousticStateExtractor(s.geometry.mic_positions, s.geometry.fs),
+            n_check=2, progress=False, range_calibration=rc)
+        want = rc.apply(f.p.reshape(-1, 3).astype(np.float64)).reshape(f.p.shape)
+        np.testing.assert_allclose(cal.flights[0].p, want, atol=1e-4)
+        assert cal.meta["range_calibration"]["weight"] == 0.5
 
 
 def test_per_window_cache_with_the_classical_localizer_verifies(tmp_path: Path) -> None:
