@@ -129,6 +129,9 @@ class PolicyTrainArgs:
     """comma-separated localizer checkpoints, each trained on rooftop-train-no-D for one
     training drone D: the cache of drone D's flights is then built with the localizer that
     never heard D (cross-fitting; module docstring); empty: one localizer for all flights"""
+    cross_fit_calibration: bool = True
+    """apply the shipped localizer's range calibration to the cross-fit localizers' outputs
+    (as its ONNX graph does); False reproduces caches built before that was done"""
     cache: str = ""
     """training cache .npz
     (default: runs/policy/cache_<benchmark>[_quick]_<localizer>[_crossfit].npz)"""
@@ -156,7 +159,8 @@ class PolicyTrainArgs:
         if self.cache:
             return Path(self.cache)
         q = "_quick" if self.quick else ""
-        x = "_crossfit" if self.cross_fit else ""
+        x = ("_crossfit" + ("" if self.cross_fit_calibration else "_nocal")
+             if self.cross_fit else "")
         return DEFAULT_RUNS / f"cache_{self.benchmark}{q}_{self.localizer}{x}.npz"
 
     def run_dir(self) -> Path:
@@ -543,8 +547,9 @@ def build_cross_fit_cache(args: PolicyTrainArgs, benchmark: str, progress: bool 
     # the shipped ONNX localizer appends its range calibration to the network's output:
     # the fold localizers' outputs get the same one, so that the cache holds what the
     # deployed pipeline would compute from such a network
-    calibration = _range_calibration_of(args.model_path if Path(args.model_path).is_file()
-                                        else None)
+    calibration = _range_calibration_of(
+        args.model_path if args.cross_fit_calibration and Path(args.model_path).is_file()
+        else None)
     parts: dict[str, Any] = {}
     for drone, ck in folds.items():
         dirs = [sessions[session_name(c)] for c in cfgs if c.drone == drone]
@@ -947,6 +952,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "rooftop-train-levels) cross-fitted: one localizer "
                              "checkpoint per training drone D, trained on rooftop-train-no-D "
                              "(`cuas train localizer --train-benchmark rooftop-train-no-D`)")
+    parser.add_argument("--cross-fit-no-calibration", action="store_true",
+                        help="build the cross-fitted cache without the shipped localizer's "
+                             "range calibration (how caches were built before 2026-12-16, "
+                             "the shipped actor's among them)")
     parser.add_argument("--cache", default="", help="training cache .npz (built if missing)")
     parser.add_argument("--grid-alpha", default=d.grid_alpha,
                         help="alphas of the cache grid (default %(default)s; use 1 for the "
@@ -986,6 +995,7 @@ def args_from_namespace(ns: argparse.Namespace) -> PolicyTrainArgs:
         model_path=ns.model, cache=ns.cache, out_dir=ns.out, data_dir=ns.data_dir,
         quick=ns.quick, localizer_checkpoint=ns.localizer_checkpoint, grid_alpha=ns.grid_alpha,
         benchmark=ns.benchmark, lambda_w=ns.lambda_w, cross_fit=ns.cross_fit,
+        cross_fit_calibration=not ns.cross_fit_no_calibration,
         cache_workers=ns.cache_workers)
     a.per_env_steps()
     a.alphas()

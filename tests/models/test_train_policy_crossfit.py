@@ -48,3 +48,18 @@ def test_cross_fit_cache_needs_a_fold_for_every_drone(tmp_path: Path) -> None:
         build_cross_fit_cache(args, "rooftop-train", progress=False)
     with pytest.raises(ValueError, match="full training benchmarks"):
         build_cross_fit_cache(args, "rooftop-val", progress=False)
+
+
+def test_cross_fit_calibration_switch_names_its_cache() -> None:
+    import argparse
+
+    from models.train_policy import add_arguments, args_from_namespace
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    on = args_from_namespace(parser.parse_args(["--cross-fit", "a.pt,b.pt,c.pt"]))
+    off = args_from_namespace(parser.parse_args(["--cross-fit", "a.pt,b.pt,c.pt",
+                                                 "--cross-fit-no-calibration"]))
+    assert on.cross_fit_calibration and not off.cross_fit_calibration
+    assert on.cache_path().name == "cache_rooftop-train_onnx_crossfit.npz"
+    assert off.cache_path().name == "cache_rooftop-train_onnx_crossfit_nocal.npz"
