@@ -134,7 +134,7 @@ class PolicyTrainArgs:
     (as its ONNX graph does); False reproduces caches built before that was done"""
     cache: str = ""
     """training cache .npz
-    (default: runs/policy/cache_<benchmark>[_quick]_<localizer>[_crossfit].npz)"""
+    (default: runs/policy/cache_<benchmark>[_quick]_<localizer>[_crossfit[_nocal]].npz)"""
     out_dir: str = ""
     """run directory (default: runs/policy/seed<seed>)"""
     data_dir: str = str(DEFAULT_DATA)
