@@ -707,6 +707,41 @@ def evaluate_policy(benchmark: str, policy_spec: str, args: PolicyTrainArgs,
             "steps_total": int(v.size), "steps_present": int(v.sum())}
 
 
+def training_cache_rollouts(cache: Any, actor_path: Path, args: PolicyTrainArgs,
+                            grid_path: Path | None = None) -> dict[str, Any]:
+    """Did PPO learn? Deterministic passes over every present stretch of the training cache
+    (models.env.rollout, the reward PPO maximised): the actor, the constant action
+    (0.5, 0.5) an untrained actor outputs (sigmoid(0)), and the grid search's best fixed
+    action (if grid_path exists). Returns {name: Rollout.summary()} plus
+    "actor_beats_constants": whether the actor's mean reward is above every constant's.
+    """
+    from gcs_plugin.policy_baselines import OnnxActorPolicy
+    from models.env import WindowEnv, parse_state_mask, rollout
+
+    env = WindowEnv(cache, make_tracker_factory(cache.step_rate_hz), episode_steps=10**9,
+                    state_mask=parse_state_mask(args.state_mask), mask_value=args.mask_value,
+                    feature_control=args.feature_control, interpolation=args.interpolation,
+                    lambdas=(args.lambda_e, args.lambda_w, args.lambda_xi))
+    actor = OnnxActorPolicy(actor_path)
+    out: dict[str, Any] = {"actor": rollout(env, lambda o, f, k: actor.unit_action(o[None])[0]
+                                            ).summary()}
+    consts = {"constant (0.5, 0.5) (untrained actor)": (0.5, 0.5)}
+    if grid_path is not None and grid_path.is_file():
+        best = json.loads(grid_path.read_text())["best"]
+        consts[f"grid best (W {best['W']:g} s, alpha {best['alpha']:g})"] = (
+            (float(best["W"]) - 0.1) / 1.9, float(best["alpha"]))
+    for name, (aw, al) in consts.items():
+        act = np.array([aw, al])
+
+        def constant(o: np.ndarray, f: Any, k: int, a: np.ndarray = act) -> np.ndarray:
+            return a
+
+        out[name] = rollout(env, constant).summary()
+    out["actor_beats_constants"] = bool(all(out["actor"]["reward"] > out[n]["reward"]
+                                            for n in consts))
+    return out
+
+
 def oracle_from_cache(cache: Any) -> dict[str, Any]:
     """Oracle figures from a cache (its grid = the oracle's candidates): per present step the
     minimum-error candidate. Equals OraclePolicy through the pipeline except at the stream
@@ -836,6 +871,17 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
         "feature_control": best_args["feature_control"],
     }
     write_card(artifacts / "actor.json", card)
+    train_rollouts = training_cache_rollouts(train_cache, artifacts / "actor.onnx",
+                                             PolicyTrainArgs(**{**asdict(args),
+                                                                **_mask_args(best_args)}),
+                                             artifacts / "grid.json")
+    for name, summ in train_rollouts.items():
+        if isinstance(summ, dict):
+            print(f"[finalize] training cache, {name}: reward {summ['reward']:.4f}, "
+                  f"E {summ['E']:.3f} m, W {summ['W']:.3f} s", file=sys.stderr)
+    if not train_rollouts["actor_beats_constants"]:
+        print("[finalize] WARNING: on its own training cache the actor is no better than a "
+              "constant action: PPO has not learned (more timesteps?)", file=sys.stderr)
     test: dict[str, Any] = {}
     test["adaptive"], carpark = ev_many([("rooftop-test", f"adaptive:{actor}", 1.0),
                                          ("carpark-test", f"adaptive:{actor}", 1.0)])
@@ -900,6 +946,7 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
                                                       "band": "mean +- 3 std over seeds"},
         "training_cache": json.loads((Path(best["run"]) / "run.json").read_text())["cache_meta"],
         "training_cache_check_max_abs_m": cache_check_m,
+        "training_cache_rollouts": train_rollouts,
         "training_cache_cross_fit": cross_fit or None,
         "training_cache_note": "training reads localizer outputs cached on the grid of "
                                "models.env.GRID_W x GRID_ALPHA (nearest grid point for a "
@@ -915,6 +962,16 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
     })
     write_card(artifacts / "actor.json", card)
     return card
+
+
+ENV_FIELDS = ("state_mask", "mask_value", "feature_control", "interpolation", "lambda_e",
+              "lambda_w", "lambda_xi")
+"""PolicyTrainArgs fields that define the environment a run was trained in."""
+
+
+def _mask_args(a: dict[str, Any]) -> dict[str, Any]:
+    """The ENV_FIELDS of a run's args (run.json), for rebuilding its environment."""
+    return {k: a[k] for k in ENV_FIELDS if k in a}
 
 
 def _mask_list(a: dict[str, Any]) -> list[bool]:

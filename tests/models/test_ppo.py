@@ -44,6 +44,19 @@ def test_tiny_ppo_run_improves_the_toy_reward() -> None:
     poor = res.model.policy.predict(np.array([0.45, 0.1, 0.9, 0.5], np.float32), True)[0]
     assert clean[0] < poor[0]
     assert len(res.curve.timesteps) == 12 and res.wall_s > 0
+    # finalize's self-check: on its training cache the actor beats the untrained constant
+    import tempfile
+    from pathlib import Path
+
+    from models.policy_net import export_actor
+    from models.train_policy import training_cache_rollouts
+
+    with tempfile.TemporaryDirectory() as tmp:
+        actor = export_actor(res.model.policy, Path(tmp) / "actor.onnx").path
+        roll = training_cache_rollouts(cache, actor, args)
+    assert roll["actor_beats_constants"] is True
+    const = roll["constant (0.5, 0.5) (untrained actor)"]
+    assert const["W_std"] == 0.0 and roll["actor"]["reward"] > const["reward"] + 0.1
 
 
 def test_training_is_deterministic_for_a_seed() -> None:
