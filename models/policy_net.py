@@ -12,9 +12,17 @@ the sigmoid, da/du = a (1 - a):
 written with softplus so that it is stable near the bounds
 (log a = -softplus(-u), log(1 - a) = -softplus(u)). The deterministic action
 is sigmoid(mu): the median of the bounded distribution, and what the ONNX
-actor computes. The entropy of the bounded action has no closed form;
-`entropy()` returns None and stable-baselines3 PPO then regularises with the
-one-sample estimate -log pi(a | s) (as it does for its tanh-squashed policies).
+actor computes.
+
+Entropy bonus (`entropy_mode`). The entropy of the bounded action has no closed
+form. "sample" returns None, and stable-baselines3 PPO then regularises with the
+one-sample estimate -log pi(a | s) (as it does for its tanh-squashed policies);
+but that estimate equals H(u) + E[log a + log(1 - a)], whose second term is
+largest at a = 1/2, so the bonus pulls every action towards the middle of its
+range whatever the reward says. "gaussian" (the default of `cuas train
+policy` since 2026-12-16) returns the closed-form entropy of the pre-squash
+Gaussian, sum_i log sigma_i + const: it rewards exploration (sigma) and does not
+depend on mu.
 
 Glossary: B batch, S state dimension (4: [Q, D, C_clo, xi_bar]), A action
 dimension (2: [a_W, a_feat]), H hidden units (64).
@@ -40,6 +48,9 @@ from torch.nn.functional import softplus
 HIDDEN = 64
 """H: hidden units of each of the two layers of actor and critic."""
 
+ENTROPY_MODES = ("sample", "gaussian")
+"""How the entropy bonus is computed (module docstring)."""
+
 LOGIT_EPS = 1e-6
 """Actions are clamped to [eps, 1 - eps] before logit() when their density is evaluated."""
 
@@ -53,11 +64,15 @@ class SigmoidDiagGaussianDistribution(DiagGaussianDistribution):
             sigmoid(u) to exactly 1 for u > ~17).
     """
 
-    def __init__(self, action_dim: int, eps: float = LOGIT_EPS) -> None:
+    def __init__(self, action_dim: int, eps: float = LOGIT_EPS,
+                 entropy_mode: str = "sample") -> None:
         super().__init__(action_dim)
         if not 0.0 < eps < 0.5:
             raise ValueError(f"eps must be in (0, 0.5), got {eps}")
+        if entropy_mode not in ENTROPY_MODES:
+            raise ValueError(f"entropy_mode must be one of {ENTROPY_MODES}, got {entropy_mode!r}")
         self.eps = eps
+        self.entropy_mode = entropy_mode
         self.gaussian_actions: torch.Tensor | None = None
 
     def log_prob(self, actions: torch.Tensor,
@@ -73,7 +88,10 @@ class SigmoidDiagGaussianDistribution(DiagGaussianDistribution):
         return log_prob_u - log_jac
 
     def entropy(self) -> torch.Tensor | None:
-        """None: no closed form; PPO uses -log pi(a|s) of the batch instead."""
+        """"sample": None (PPO uses -log pi(a|s) of the batch); "gaussian": (B,) the entropy
+        of the pre-squash Gaussian (module docstring)."""
+        if self.entropy_mode == "gaussian":
+            return self.distribution.entropy().sum(dim=-1)
         return None
 
     def sample(self) -> torch.Tensor:
@@ -101,7 +119,10 @@ class SigmoidGaussianActorCriticPolicy(ActorCriticPolicy):
     """
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space,
-                 lr_schedule: Any, **kwargs: Any) -> None:
+                 lr_schedule: Any, entropy_mode: str = "sample", **kwargs: Any) -> None:
+        if entropy_mode not in ENTROPY_MODES:
+            raise ValueError(f"entropy_mode must be one of {ENTROPY_MODES}, got {entropy_mode!r}")
+        self.entropy_mode = entropy_mode
         if not isinstance(action_space, spaces.Box):
             raise ValueError(f"action space must be a Box, got {action_space}")
         if not (np.all(action_space.low == 0.0) and np.all(action_space.high == 1.0)):
@@ -116,7 +137,8 @@ class SigmoidGaussianActorCriticPolicy(ActorCriticPolicy):
 
     def _build(self, lr_schedule: Any) -> None:
         assert isinstance(self.action_space, spaces.Box)  # checked in __init__
-        self.action_dist = SigmoidDiagGaussianDistribution(int(self.action_space.shape[0]))
+        self.action_dist = SigmoidDiagGaussianDistribution(int(self.action_space.shape[0]),
+                                                           entropy_mode=self.entropy_mode)
         super()._build(lr_schedule)
 
 

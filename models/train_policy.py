@@ -91,6 +91,10 @@ class PolicyTrainArgs:
     """reward normalisation by a running return std (VecNormalize)"""
     log_std_init: float = 0.0
     """initial log sigma of the pre-sigmoid Gaussian"""
+    entropy: str = "gaussian"
+    """entropy in the bonus: gaussian (of the pre-sigmoid Gaussian; no pull towards a = 1/2)
+    or sample (-log pi(a|s), the one-sample estimate; runs before 2026-12-16, late);
+    models.policy_net docstring"""
     lambda_e: float = 1.0
     """reward weight of the error E_k, per m (paper)"""
     lambda_w: float = 0.2
@@ -307,7 +311,7 @@ def train(args: PolicyTrainArgs, cache: Any, tracker_factory: Any | None = None,
         vf_coef=args.vf_coef, max_grad_norm=args.max_grad_norm,
         # Adam as SB3 sets it up (eps 1e-5), with the multi-tensor ("foreach") update:
         # the same arithmetic, ~1.5x faster for these tiny MLPs on CPU
-        policy_kwargs={"log_std_init": args.log_std_init,
+        policy_kwargs={"log_std_init": args.log_std_init, "entropy_mode": args.entropy,
                        "optimizer_kwargs": {"eps": 1e-5, "foreach": True}},
         # SB3 seeds env i with (seed + i): spread the seeds so that two runs never share
         # an environment stream (seed 0 -> envs 0..7, seed 1 -> envs 1000..1007)
@@ -996,6 +1000,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="fix alpha = 1 (ablation)")
     parser.add_argument("--lambda-w", type=float, default=d.lambda_w,
                         help="reward weight of the window length (default %(default)s, paper)")
+    parser.add_argument("--entropy", choices=["gaussian", "sample"], default=d.entropy,
+                        help="entropy of the bonus: of the pre-sigmoid Gaussian, or the "
+                             "one-sample -log pi(a|s) (pulls actions towards 1/2; runs before "
+                             "2026-12-16, late) (default %(default)s)")
     parser.add_argument("--n-envs", type=int, default=d.n_envs,
                         help="lock-step environments (default %(default)s)")
     parser.add_argument("--localizer", choices=["onnx", "classical", REFLECTION_LOCALIZER],
@@ -1052,7 +1060,7 @@ def args_from_namespace(ns: argparse.Namespace) -> PolicyTrainArgs:
         model_path=ns.model, cache=ns.cache, out_dir=ns.out, data_dir=ns.data_dir,
         quick=ns.quick, localizer_checkpoint=ns.localizer_checkpoint, grid_alpha=ns.grid_alpha,
         benchmark=ns.benchmark, lambda_w=ns.lambda_w, cross_fit=ns.cross_fit,
-        cross_fit_calibration=not ns.cross_fit_no_calibration,
+        cross_fit_calibration=not ns.cross_fit_no_calibration, entropy=ns.entropy,
         cache_workers=ns.cache_workers)
     a.per_env_steps()
     a.alphas()

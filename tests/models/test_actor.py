@@ -92,6 +92,29 @@ def test_sigmoid_gaussian_density_integrates_to_one_and_matches_change_of_variab
     np.testing.assert_allclose(d.log_prob(x).numpy(), ref.log_prob(x)[:, 0].numpy(), rtol=1e-4)
 
 
+def test_entropy_modes() -> None:
+    """"sample": no closed form (PPO estimates -log pi, which pulls actions to 1/2);
+    "gaussian": the pre-squash entropy, the same for every mean."""
+    mc = SigmoidDiagGaussianDistribution(2, entropy_mode="sample")
+    mc.proba_distribution(torch.zeros(3, 2), torch.tensor([0.2, -0.5]))
+    assert mc.entropy() is None
+    g = SigmoidDiagGaussianDistribution(2, entropy_mode="gaussian")
+    mu = torch.tensor([[0.0, 0.0], [4.0, -3.0], [-2.0, 1.0]])
+    g.proba_distribution(mu, torch.tensor([0.2, -0.5]))
+    want = (0.2 - 0.5) + 2 * 0.5 * np.log(2 * np.pi * np.e)
+    np.testing.assert_allclose(g.entropy().numpy(), [want] * 3, rtol=1e-6)
+    # the one-sample estimate of the bounded action's entropy is largest near a = 1/2
+    def sample_estimate(m: float) -> float:
+        d = SigmoidDiagGaussianDistribution(1)
+        d.proba_distribution(torch.full((20000, 1), m), torch.tensor([0.0]))
+        return float(-d.log_prob(d.sample(), d.gaussian_actions).mean().item())
+
+    torch.manual_seed(0)
+    assert sample_estimate(3.0) < sample_estimate(0.0) - 0.5
+    with pytest.raises(ValueError, match="entropy_mode"):
+        SigmoidDiagGaussianDistribution(2, entropy_mode="closed")
+
+
 def test_samples_stay_inside_bounds_and_mode_is_sigmoid_mu() -> None:
     d = SigmoidDiagGaussianDistribution(2)
     mu = torch.tensor([[3.0, -4.0]]).repeat(5000, 1)
