@@ -114,15 +114,14 @@ class SigmoidGaussianActorCriticPolicy(ActorCriticPolicy):
     """stable-baselines3 actor-critic: separate 2 x 64 ReLU MLPs, sigmoid-Gaussian actor.
 
     Takes the same arguments as `ActorCriticPolicy`; `net_arch` and
-    `activation_fn` default to the paper's (dict(pi=[64, 64], vf=[64, 64]), ReLU).
-    The action space must be Box[0, 1]^A.
+    `activation_fn` default to the paper's (dict(pi=[64, 64], vf=[64, 64]), ReLU), plus
+    `entropy_mode` (one of ENTROPY_MODES, module docstring; "sample" for models saved before
+    it existed). The action space must be Box[0, 1]^A.
     """
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space,
                  lr_schedule: Any, entropy_mode: str = "sample", **kwargs: Any) -> None:
-        if entropy_mode not in ENTROPY_MODES:
-            raise ValueError(f"entropy_mode must be one of {ENTROPY_MODES}, got {entropy_mode!r}")
-        self.entropy_mode = entropy_mode
+        self.entropy_mode = entropy_mode  # checked by the distribution, built in _build
         if not isinstance(action_space, spaces.Box):
             raise ValueError(f"action space must be a Box, got {action_space}")
         if not (np.all(action_space.low == 0.0) and np.all(action_space.high == 1.0)):

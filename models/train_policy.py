@@ -214,21 +214,26 @@ def make_tracker_factory(step_rate_hz: float) -> Any:
     return factory
 
 
+def make_env(cache: Any, args: PolicyTrainArgs, tracker_factory: Any,
+             episode_steps: int | None = None) -> Any:
+    """The WindowEnv of args (state mask, feature control, interpolation, reward weights)
+    over cache; episode_steps defaults to args.episode_steps."""
+    from models.env import WindowEnv, parse_state_mask
+
+    return WindowEnv(cache, tracker_factory,
+                     episode_steps=args.episode_steps if episode_steps is None else episode_steps,
+                     state_mask=parse_state_mask(args.state_mask), mask_value=args.mask_value,
+                     feature_control=args.feature_control, interpolation=args.interpolation,
+                     lambdas=(args.lambda_e, args.lambda_w, args.lambda_xi))
+
+
 def make_vec_env(cache: Any, args: PolicyTrainArgs, tracker_factory: Any) -> Any:
     """The n_envs cached WindowEnvs in a DummyVecEnv under VecNormalize (reward only)."""
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from models.env import WindowEnv, parse_state_mask
-
-    mask = parse_state_mask(args.state_mask)
-
     def make(i: int) -> Any:
         def thunk() -> Any:
-            env = WindowEnv(cache, tracker_factory, episode_steps=args.episode_steps,
-                            state_mask=mask, mask_value=args.mask_value,
-                            feature_control=args.feature_control,
-                            interpolation=args.interpolation,
-                            lambdas=(args.lambda_e, args.lambda_w, args.lambda_xi))
+            env = make_env(cache, args, tracker_factory)
             env.reset(seed=args.seed * 1000 + i)
             env.action_space.seed(args.seed * 1000 + i)
             return env
@@ -720,22 +725,19 @@ def training_cache_rollouts(cache: Any, actor_path: Path, args: PolicyTrainArgs,
     "actor_beats_constants": whether the actor's mean reward is above every constant's.
     """
     from gcs_plugin.policy_baselines import OnnxActorPolicy
-    from models.env import WindowEnv, parse_state_mask, rollout
+    from models.env import rollout
+    from models.imitation import LONG_EPISODE, unit_of
 
-    env = WindowEnv(cache, make_tracker_factory(cache.step_rate_hz), episode_steps=10**9,
-                    state_mask=parse_state_mask(args.state_mask), mask_value=args.mask_value,
-                    feature_control=args.feature_control, interpolation=args.interpolation,
-                    lambdas=(args.lambda_e, args.lambda_w, args.lambda_xi))
+    env = make_env(cache, args, make_tracker_factory(cache.step_rate_hz), LONG_EPISODE)
     actor = OnnxActorPolicy(actor_path)
     out: dict[str, Any] = {"actor": rollout(env, lambda o, f, k: actor.unit_action(o[None])[0]
                                             ).summary()}
-    consts = {"constant (0.5, 0.5) (untrained actor)": (0.5, 0.5)}
+    consts = {"constant (0.5, 0.5) (untrained actor)": np.array([0.5, 0.5])}
     if grid_path is not None and grid_path.is_file():
         best = json.loads(grid_path.read_text())["best"]
-        consts[f"grid best (W {best['W']:g} s, alpha {best['alpha']:g})"] = (
-            (float(best["W"]) - 0.1) / 1.9, float(best["alpha"]))
-    for name, (aw, al) in consts.items():
-        act = np.array([aw, al])
+        consts[f"grid best (W {best['W']:g} s, alpha {best['alpha']:g})"] = unit_of(
+            float(best["W"]), float(best["alpha"]))
+    for name, act in consts.items():
 
         def constant(o: np.ndarray, f: Any, k: int, a: np.ndarray = act) -> np.ndarray:
             return a
@@ -790,6 +792,8 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
     """Select the run best on rooftop-val, ship its actor, evaluate, write actor.json.
 
     Selection: highest mean reward r_k on rooftop-val with exact windows (`cuas replay`).
+    Self-check: the shipped actor's deterministic reward over its own training cache
+    against constant actions (`training_cache_rollouts`; a warning if it is no better).
     The replays of the test policies run in `workers` processes.
     Figures on rooftop-test: adaptive, FixedPolicy at the adaptive mean window (rounded to
     10 ms, alpha 1), grid, heuristic, imitation (when their artifacts exist), and the oracle
@@ -877,7 +881,7 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
     write_card(artifacts / "actor.json", card)
     train_rollouts = training_cache_rollouts(train_cache, artifacts / "actor.onnx",
                                              PolicyTrainArgs(**{**asdict(args),
-                                                                **_mask_args(best_args)}),
+                                                                **_env_args(best_args)}),
                                              artifacts / "grid.json")
     for name, summ in train_rollouts.items():
         if isinstance(summ, dict):
@@ -973,7 +977,7 @@ ENV_FIELDS = ("state_mask", "mask_value", "feature_control", "interpolation", "l
 """PolicyTrainArgs fields that define the environment a run was trained in."""
 
 
-def _mask_args(a: dict[str, Any]) -> dict[str, Any]:
+def _env_args(a: dict[str, Any]) -> dict[str, Any]:
     """The ENV_FIELDS of a run's args (run.json), for rebuilding its environment."""
     return {k: a[k] for k in ENV_FIELDS if k in a}
 

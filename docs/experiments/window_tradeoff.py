@@ -32,6 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
+from gcs_plugin.policy import W_MAX, W_MIN  # noqa: E402
 from models.env import LAMBDA_E, LAMBDA_W, PolicyCache, load_cache  # noqa: E402
 
 N_BINS = 20
@@ -62,7 +63,7 @@ def range_ratio_medians(cache: PolicyCache) -> list[tuple[str, np.ndarray]]:
 
 def reward_of(E: np.ndarray, grid_W: np.ndarray) -> np.ndarray:
     """Mean reward without the xi term per grid window: (G_W,)."""
-    w_tilde = (grid_W - grid_W[0]) / (grid_W[-1] - grid_W[0])
+    w_tilde = (grid_W - W_MIN) / (W_MAX - W_MIN)
     return -LAMBDA_E * E - LAMBDA_W * w_tilde
 
 
