@@ -143,6 +143,9 @@ class PolicyTrainArgs:
     """run directory (default: runs/policy/seed<seed>)"""
     data_dir: str = str(DEFAULT_DATA)
     """where benchmark sessions are simulated / cached"""
+    select_benchmark: str = "rooftop-val"
+    """validation benchmark --finalize picks the seed on (rooftop-val, rooftop-val-levels,
+    rooftop-val-types, ...; never a test benchmark)"""
 
     def per_env_steps(self) -> int:
         if self.n_envs < 1 or self.n_steps % self.n_envs:
@@ -789,9 +792,10 @@ def _git_commit() -> str:
 def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
              progress: bool = True, eval_root: Path | None = None,
              workers: int = 2) -> dict[str, Any]:
-    """Select the run best on rooftop-val, ship its actor, evaluate, write actor.json.
+    """Select the run best on validation, ship its actor, evaluate, write actor.json.
 
-    Selection: highest mean reward r_k on rooftop-val with exact windows (`cuas replay`).
+    Selection: highest mean reward r_k on args.select_benchmark (default rooftop-val) with
+    exact windows (`cuas replay`).
     Self-check: the shipped actor's deterministic reward over its own training cache
     against constant actions (`training_cache_rollouts`; a warning if it is no better).
     The replays of the test policies run in `workers` processes.
@@ -806,6 +810,10 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
 
     if not run_dirs:
         raise ValueError("--finalize needs at least one run directory")
+    sel = args.select_benchmark
+    if not sel.startswith("rooftop-val"):
+        raise ValueError(f"--select-benchmark {sel!r} is not a validation benchmark "
+                         f"(rooftop-val...): a test benchmark never chooses")
     for r in run_dirs:
         if not (r / "model.zip").is_file():
             raise FileNotFoundError(f"{r / 'model.zip'} does not exist (train that seed first)")
@@ -830,7 +838,7 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
 
     pool = ProcessPoolExecutor(max_workers=max(1, workers))
     exported = [export_run_actor(r) for r in run_dirs]
-    vals = [pool.submit(evaluate_policy, "rooftop-val", f"adaptive:{path}", args,
+    vals = [pool.submit(evaluate_policy, sel, f"adaptive:{path}", args,
                         out_root / r.name, 1.0, False)
             for r, (path, _) in zip(run_dirs, exported, strict=True)]
     runs = []
@@ -941,7 +949,7 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
         "train_wall_s_mean": float(np.mean([x["train_wall_s"] for x in runs])),
         "machine": f"{os.cpu_count()} CPU cores (shared), torch threads "
                    f"{best_args['torch_threads']}",
-        "selection": {"criterion": "highest mean reward on rooftop-val (exact windows)",
+        "selection": {"criterion": f"highest mean reward on {sel} (exact windows)",
                       "best_seed": best["seed"],
                       "per_seed": {str(x["seed"]): {"reward": x["val"]["reward"],
                                                     "E": x["val"]["metrics"]["E"],
@@ -1045,7 +1053,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--benchmark", default=d.benchmark,
                         help="benchmark of the cache / training (default %(default)s)")
     parser.add_argument("--finalize", nargs="+", metavar="RUN_DIR", default=None,
-                        help="pick the run best on rooftop-val, export actor.onnx, write the card")
+                        help="pick the run best on --select-benchmark, export actor.onnx, "
+                             "write the card")
+    parser.add_argument("--select-benchmark", default=d.select_benchmark,
+                        help="validation benchmark --finalize picks the seed on "
+                             "(default %(default)s; rooftop-val-types for actors trained on "
+                             "rooftop-train-types)")
     parser.add_argument("--export-ablation", nargs="+", metavar="RUN_DIR", default=None,
                         help="export state/feature-control ablation runs as "
                              "--artifacts/actor_<tag>.onnx (+ card) for the report's Table IV")
@@ -1064,6 +1077,7 @@ def args_from_namespace(ns: argparse.Namespace) -> PolicyTrainArgs:
         model_path=ns.model, cache=ns.cache, out_dir=ns.out, data_dir=ns.data_dir,
         quick=ns.quick, localizer_checkpoint=ns.localizer_checkpoint, grid_alpha=ns.grid_alpha,
         benchmark=ns.benchmark, lambda_w=ns.lambda_w, cross_fit=ns.cross_fit,
+        select_benchmark=ns.select_benchmark,
         cross_fit_calibration=not ns.cross_fit_no_calibration, entropy=ns.entropy,
         cache_workers=ns.cache_workers)
     a.per_env_steps()

@@ -31,6 +31,12 @@ Sets (physics defaults: `mmaud-rig` array, `rooftop` scene, int16 at 48 kHz):
   rooftop-train-no-phantom4). Used to cross-fit the PPO training cache: each
   training flight's localizer outputs come from a localizer that never heard
   that drone type (docs/ppo.md).
+- `rooftop-train-types`, `rooftop-val-types`: the training spans (seed 0 copies) each
+  flown by 6 drone types drawn from a generic prior of small multirotors
+  (`sources.NOVEL_TYPE_PRIOR`: blade-pass 150-400 Hz, 2-3 blades, 70-80 dB at 1 m),
+  and the validation spans each by 4 others: 18 and 12 types that no localizer was
+  trained on. For the window controller: what the shipped localizer does on a drone
+  it never heard, which is what it meets in the field (docs/ppo.md).
 - `rooftop-test`: the Avata and M300 flights (avata / m300 profiles), whole,
   2 seeds each. Never used for training.
 - `carpark-test`: the `carpark` scene (louder ambient, machinery, asphalt):
@@ -59,6 +65,7 @@ from tqdm import tqdm
 
 from adapters.session import META_FILE, write_session
 from sim_harness.simulate import SIM_VERSION, SimConfig, simulate_session
+from sim_harness.sources import novel_drone_overrides
 from sim_harness.trajectories import load_mmaud
 
 VAL_FRACTION = 0.2
@@ -160,6 +167,32 @@ def _carpark_test() -> list[SimConfig]:
     return out
 
 
+NOVEL_TYPES_PER_TRAIN_FLIGHT = 6
+NOVEL_TYPES_PER_VAL_FLIGHT = 4
+NOVEL_TRAIN_SEED0 = 1000
+NOVEL_VAL_SEED0 = 2000
+
+
+def _novel_types(cfgs: list[SimConfig], per_flight: int, seed0: int) -> list[SimConfig]:
+    """Each flight flown again by `per_flight` drone types drawn from the novel-type prior
+    (`sim_harness.sources.novel_drone_overrides`), one seed per copy (type, noise, mics),
+    seeds seed0, seed0 + 1, ... over all copies: a type appears in one session only."""
+    out = []
+    for i, c in enumerate(cfgs):
+        for j in range(per_flight):
+            s = seed0 + i * per_flight + j
+            out.append(dataclasses.replace(c, seed=s, drone_overrides=novel_drone_overrides(s)))
+    return out
+
+
+def _rooftop_train_one_seed() -> list[SimConfig]:
+    return [c for c in _rooftop_train() if c.seed == 0]
+
+
+def _rooftop_val_one_seed() -> list[SimConfig]:
+    return [c for c in _rooftop_val() if c.seed == 100]
+
+
 LODO_DRONE = "phantom4"
 
 
@@ -182,6 +215,10 @@ BENCHMARKS = {
     "rooftop-val-rot": lambda: _rotated(_rooftop_val()),
     "rooftop-train-lodo": lambda: _without_drone(_rooftop_train(), LODO_DRONE),
     "rooftop-val-lodo": lambda: _only_drone(_rooftop_val(), LODO_DRONE),
+    "rooftop-train-types": lambda: _novel_types(_rooftop_train_one_seed(),
+                                                NOVEL_TYPES_PER_TRAIN_FLIGHT, NOVEL_TRAIN_SEED0),
+    "rooftop-val-types": lambda: _novel_types(_rooftop_val_one_seed(),
+                                              NOVEL_TYPES_PER_VAL_FLIGHT, NOVEL_VAL_SEED0),
     "rooftop-test": _rooftop_test,
     "carpark-test": _carpark_test,
 }

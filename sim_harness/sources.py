@@ -113,6 +113,48 @@ DRONE_PROFILES: dict[str, DroneProfile] = {
 }
 
 
+# A prior over small multirotor types, for drones a localizer never heard (the
+# policy's training and validation sets `rooftop-train-types`, `rooftop-val-types`).
+# Ranges are generic, not fitted to any profile above: hover blade-pass 150-400 Hz
+# and source levels 70-80 dB SPL at 1 m are the figures issue 2 gives for small
+# quadcopters (the profiles above follow them too); 2- or 3-blade props; the comb's
+# shape (harmonic count and decay, broadband share, whine, modulation depths) around
+# the DroneProfile defaults. A draw is a `drone_overrides` mapping for SimConfig.
+NOVEL_TYPE_PRIOR: dict[str, tuple[float, float]] = {
+    "hover_bpf_hz": (150.0, 400.0),  # log-uniform
+    "source_level_db": (70.0, 80.0),
+    "n_harmonics": (8, 12),  # integer, inclusive
+    "harmonic_decay_db": (2.0, 4.5),
+    "broadband_db": (-10.0, -4.0),
+    "whine_db": (-20.0, -10.0),
+    "detune_pct": (0.8, 2.2),
+    "fm_pct": (0.3, 1.0),
+    "am_depth": (0.08, 0.22),
+}
+NOVEL_TYPE_BLADES = (2, 3)
+
+
+def novel_drone_overrides(seed: int) -> dict[str, float | int | str]:
+    """`drone_overrides` of a drone type drawn from NOVEL_TYPE_PRIOR (same seed, same type).
+
+    The draw sets every acoustic field of DroneProfile but the rotor count (4) and the
+    drag; its `name` is `novel-SEED`.
+    """
+    rng = np.random.default_rng([0x6E6F76, int(seed)])
+    pr = NOVEL_TYPE_PRIOR
+    lo, hi = pr["hover_bpf_hz"]
+    out: dict[str, float | int | str] = {
+        "name": f"novel-{int(seed)}",
+        "n_blades": int(rng.choice(NOVEL_TYPE_BLADES)),
+        "hover_bpf_hz": round(float(np.exp(rng.uniform(np.log(lo), np.log(hi)))), 1),
+        "n_harmonics": int(rng.integers(int(pr["n_harmonics"][0]), int(pr["n_harmonics"][1]) + 1)),
+    }
+    for k in ("source_level_db", "harmonic_decay_db", "broadband_db", "whine_db",
+              "detune_pct", "fm_pct", "am_depth"):
+        out[k] = round(float(rng.uniform(*pr[k])), 3)
+    return out
+
+
 def get_profile(name: str) -> DroneProfile:
     """Profile `name`; ValueError listing the known ones."""
     if name not in DRONE_PROFILES:

@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from models.train_policy import PolicyTrainArgs, evaluate_policy  # noqa: E402
 
-VAL_BENCHMARKS = ("rooftop-val", "rooftop-val-levels", "rooftop-val-rot")
+VAL_BENCHMARKS = ("rooftop-val", "rooftop-val-levels", "rooftop-val-rot", "rooftop-val-types")
 
 
 def parse_candidate(text: str) -> tuple[str, str]:

@@ -148,3 +148,29 @@ def test_rotated_validation_is_the_validation_spans_turned_about_z() -> None:
     spans = {(c.trajectory, c.start_s, c.duration_s, c.seed) for c in val}
     assert {(c.trajectory, c.start_s, c.duration_s, c.seed) for c in rot} == spans
     assert len(set(map(session_name, rot))) == len(rot)
+
+
+def test_novel_type_sets_fly_the_training_spans_with_types_no_profile_has() -> None:
+    from sim_harness.sources import (
+        DRONE_PROFILES,
+        NOVEL_TYPE_BLADES,
+        NOVEL_TYPE_PRIOR,
+        novel_drone_overrides,
+    )
+
+    assert novel_drone_overrides(7) == novel_drone_overrides(7)  # seeded
+    assert novel_drone_overrides(7) != novel_drone_overrides(8)
+    train, val = get_benchmark("rooftop-train-types"), get_benchmark("rooftop-val-types")
+    spans_train = {(c.trajectory, c.start_s, c.duration_s) for c in get_benchmark("rooftop-train")}
+    spans_val = {(c.trajectory, c.start_s, c.duration_s) for c in get_benchmark("rooftop-val")}
+    assert {(c.trajectory, c.start_s, c.duration_s) for c in train} == spans_train
+    assert {(c.trajectory, c.start_s, c.duration_s) for c in val} == spans_val
+    profiles = [c.resolved_drone() for c in train + val]
+    names = [p.name for p in profiles]
+    assert len(set(names)) == len(names) == 18 + 12  # one type per session, none shared
+    assert not set(names) & set(DRONE_PROFILES)
+    for p in profiles:
+        assert p.n_blades in NOVEL_TYPE_BLADES
+        for k, (lo, hi) in NOVEL_TYPE_PRIOR.items():
+            assert lo <= getattr(p, k) <= hi, (p.name, k)
+    assert len(set(map(session_name, train + val))) == len(train) + len(val)
