@@ -1016,6 +1016,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="entropy of the bonus: of the pre-sigmoid Gaussian, or the "
                              "one-sample -log pi(a|s) (pulls actions towards 1/2; runs before "
                              "2026-12-16, late) (default %(default)s)")
+    parser.add_argument("--gamma", type=float, default=d.gamma,
+                        help="discount (default %(default)s, the paper's; other values are "
+                             "ablations, docs/ppo.md)")
+    parser.add_argument("--ent-coef", type=float, default=d.ent_coef,
+                        help="entropy coefficient (default %(default)s, the paper's; other "
+                             "values are ablations)")
     parser.add_argument("--n-envs", type=int, default=d.n_envs,
                         help="lock-step environments (default %(default)s)")
     parser.add_argument("--localizer", choices=["onnx", "classical", REFLECTION_LOCALIZER],
@@ -1077,7 +1083,7 @@ def args_from_namespace(ns: argparse.Namespace) -> PolicyTrainArgs:
         model_path=ns.model, cache=ns.cache, out_dir=ns.out, data_dir=ns.data_dir,
         quick=ns.quick, localizer_checkpoint=ns.localizer_checkpoint, grid_alpha=ns.grid_alpha,
         benchmark=ns.benchmark, lambda_w=ns.lambda_w, cross_fit=ns.cross_fit,
-        select_benchmark=ns.select_benchmark,
+        select_benchmark=ns.select_benchmark, gamma=ns.gamma, ent_coef=ns.ent_coef,
         cross_fit_calibration=not ns.cross_fit_no_calibration, entropy=ns.entropy,
         cache_workers=ns.cache_workers)
     a.per_env_steps()
