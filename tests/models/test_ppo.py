@@ -136,3 +136,29 @@ def test_ablation_runs_export_as_table_iv_actors(tmp_path) -> None:  # type: ign
     s3 = s.copy()
     s3[:, 0] = 1.0 - s3[:, 0]
     assert not np.array_equal(pol.unit_action(s), pol.unit_action(s3))
+
+
+def test_cli_ablation_flags_reach_the_run_args() -> None:
+    import argparse
+
+    from models.train_policy import add_arguments, args_from_namespace
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    a = args_from_namespace(p.parse_args(["--gamma", "0", "--ent-coef", "0",
+                                          "--select-benchmark", "rooftop-val-types"]))
+    assert (a.gamma, a.ent_coef, a.select_benchmark) == (0.0, 0.0, "rooftop-val-types")
+    d = args_from_namespace(p.parse_args([]))
+    assert (d.gamma, d.ent_coef, d.select_benchmark) == (0.99, 0.01, "rooftop-val")  # the paper's
+
+
+def test_finalize_never_selects_on_a_test_benchmark(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import dataclasses
+
+    import pytest
+
+    from models.train_policy import finalize
+
+    args = dataclasses.replace(PolicyTrainArgs(), select_benchmark="rooftop-test")
+    with pytest.raises(ValueError, match="not a validation benchmark"):
+        finalize([tmp_path / "run"], tmp_path / "art", args)
