@@ -15,7 +15,6 @@ and refuses to write a checkpoint whose outputs differ from the ONNX graph's.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +41,7 @@ def _folded_constants(inits: dict[str, np.ndarray], shapes: list[tuple[int, ...]
     return out
 
 
-def state_dict_from_onnx(onnx_path: Path, card: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
+def model_from_onnx(onnx_path: Path, card: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
     """(MambaLocalizer with the ONNX graph's weights, its config dict).
 
     Raises:
@@ -86,39 +85,31 @@ def state_dict_from_onnx(onnx_path: Path, card: dict[str, Any]) -> tuple[Any, di
     return model.eval(), cfg.to_json_dict()
 
 
-def parity_with_onnx(model: Any, onnx_path: Path, fs: int, n_mics: int,
+def parity_with_onnx(model: Any, onnx_path: Path,
                      windows_s: tuple[float, ...] = (0.1, 0.5, 2.0), seed: int = 0) -> float:
-    """Largest |torch - ONNX| over random audio windows and alphas, m (before calibration).
+    """Largest |torch - ONNX| over windows of `windows_s` and alpha in {0, .5, 1}, m.
 
-    The ONNX artifact appends the range calibration of its card (`range_calibration`);
-    the torch model has none, so the torch output gets the same calibration first.
+    The artifact appends its range calibration to the network; the comparison runs on
+    the graph without it (`models.range_calibration.strip`), through `models.export.parity`,
+    the exporter's own check.
     """
-    import onnxruntime as ort
-    import torch
+    import tempfile
 
-    from gcs_plugin.range_calibration import RangeCalibration
+    import onnx
 
-    card = json.loads(Path(onnx_path).with_suffix(".json").read_text())
-    cal = (RangeCalibration.from_json_dict(card["range_calibration"])
-           if card.get("range_calibration") else None)
-    sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
-    rng = np.random.default_rng(seed)
-    worst = 0.0
-    for W in windows_s:
-        audio = (rng.standard_normal((1, n_mics, int(round(W * fs)))) * 0.05).astype(np.float32)
-        for a in (0.0, 0.5, 1.0):
-            alpha = np.array([a], np.float32)
-            p_onnx = sess.run(["position"], {"audio": audio, "alpha": alpha})[0][0]
-            with torch.no_grad():
-                p_t = model(torch.tensor(audio), torch.tensor(alpha)).numpy()[0]
-            if cal is not None:
-                p_t = cal.apply(p_t[None])[0]
-            worst = max(worst, float(np.abs(p_onnx - p_t).max()))
-    return worst
+    from models.export import parity
+    from models.range_calibration import strip
+
+    with tempfile.TemporaryDirectory() as tmp:
+        raw = Path(tmp) / "raw.onnx"
+        onnx.save(strip(onnx.load(str(onnx_path))), str(raw))
+        return max(parity(model, raw, windows=windows_s, seed=seed).values())
 
 
 def main(argv: list[str] | None = None) -> int:
     import torch
+
+    from gcs_plugin.onnx_localizer import read_card
 
     ap = argparse.ArgumentParser(prog="python -m models.checkpoint_from_onnx",
                                  description=__doc__.split("\n")[0])
@@ -129,9 +120,9 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if not a.onnx.is_file():
         ap.error(f"--onnx {a.onnx} does not exist")
-    card = json.loads(a.onnx.with_suffix(".json").read_text())
-    model, cfg = state_dict_from_onnx(a.onnx, card)
-    diff = parity_with_onnx(model, a.onnx, fs=int(card["fs"]), n_mics=int(card["n_mics"]))
+    card = read_card(a.onnx)
+    model, cfg = model_from_onnx(a.onnx, card)
+    diff = parity_with_onnx(model, a.onnx)
     print(f"torch vs ONNX: max |diff| {diff:.3g} m")
     if not diff <= a.tol_m:
         print(f"error: recovered model differs from {a.onnx} by {diff:.3g} m > {a.tol_m} m")

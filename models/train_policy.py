@@ -20,7 +20,8 @@ observation is already in [0, 1]^4). Deterministic for a seed: PPO and torch
 are seeded with 1000 seed, environment i with 1000 seed + i (so runs of
 different seeds never share an episode stream), one torch thread.
 
-`--finalize RUN_DIR...` picks the run best on rooftop-val (exact windows,
+`--finalize RUN_DIR...` picks the run best on `--select-benchmark` (default rooftop-val;
+only validation sets are accepted; exact windows,
 through gcs_plugin.pipeline), exports its actor to models/artifacts/actor.onnx
 and writes the model card actor.json with the rooftop-test / carpark-test
 figures of the adaptive policy and the baselines. `--baselines` writes

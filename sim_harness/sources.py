@@ -149,9 +149,9 @@ def novel_drone_overrides(seed: int) -> dict[str, float | int | str]:
         "hover_bpf_hz": round(float(np.exp(rng.uniform(np.log(lo), np.log(hi)))), 1),
         "n_harmonics": int(rng.integers(int(pr["n_harmonics"][0]), int(pr["n_harmonics"][1]) + 1)),
     }
-    for k in ("source_level_db", "harmonic_decay_db", "broadband_db", "whine_db",
-              "detune_pct", "fm_pct", "am_depth"):
-        out[k] = round(float(rng.uniform(*pr[k])), 3)
+    for k, bounds in pr.items():  # the uniform ones, in the prior's order
+        if k not in out:
+            out[k] = round(float(rng.uniform(*bounds)), 3)
     return out
 
 
