@@ -508,6 +508,7 @@ class WindowEnv(gym.Env[np.ndarray, np.ndarray]):
         self._flight: FlightCache = cache.flights[0]
         self._k = 0
         self._k_end = 0
+        self._obs_k = 0
         self._tracker: Any = None
 
     @property
@@ -587,9 +588,16 @@ class WindowEnv(gym.Env[np.ndarray, np.ndarray]):
 
     # -- helpers -----------------------------------------------------------------
 
+    @property
+    def observed_step(self) -> int:
+        """k of the step the last observation returned describes (the last step played
+        when the episode was truncated)."""
+        return self._obs_k
+
     def _obs(self, k: int | None = None) -> np.ndarray:
         f = self._flight
         kk = self._k if k is None else k
+        self._obs_k = int(kk)
         xi_bar = float(self._tracker.xi_bar)
         s = np.array([f.Q[kk], f.D[kk], f.C_clo[kk], xi_bar], dtype=np.float32)
         s = np.clip(s, 0.0, 1.0)

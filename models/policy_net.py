@@ -185,7 +185,10 @@ class ActorExport:
 def export_actor(policy: SigmoidGaussianActorCriticPolicy, out_path: str | Path,
                  n_parity: int = 4096, seed: int = 0, tol: float = 1e-5) -> ActorExport:
     """Export the deterministic actor of a trained policy (see `export_state_action`)."""
-    n_state = int(policy.observation_space.shape[0])  # type: ignore[index]
+    # an actor that reads only the leading entries of a wider training observation
+    # (models.privileged_critic) is exported over those
+    n_state = int(getattr(policy, "n_actor_obs",
+                          policy.observation_space.shape[0]))  # type: ignore[index]
     return export_state_action(DeterministicActor(policy).eval(), n_state, out_path, n_parity,
                                seed, tol)
 

@@ -102,6 +102,10 @@ class PolicyTrainArgs:
     """reward weight of the normalised window W~_k (paper)"""
     lambda_xi: float = 0.1
     """reward weight of 1 - xi_k (paper)"""
+    critic: str = "state"
+    """what the critic reads: state (the four cues, the paper's) or privileged (the cues plus
+    the cached localizer errors of this and the following steps at every grid point, training
+    only; models.privileged_critic)"""
     episode_steps: int = 200
     """steps per episode (20 s at 10 Hz), a contiguous stretch of one flight"""
     state_mask: str = "Q,D,C,X"
@@ -232,12 +236,25 @@ def make_env(cache: Any, args: PolicyTrainArgs, tracker_factory: Any,
 
 
 def make_vec_env(cache: Any, args: PolicyTrainArgs, tracker_factory: Any) -> Any:
-    """The n_envs cached WindowEnvs in a DummyVecEnv under VecNormalize (reward only)."""
+    """The n_envs cached WindowEnvs in a DummyVecEnv under VecNormalize (reward only); with
+    args.critic == "privileged" each under models.privileged_critic.PrivilegedObs."""
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    feats = None
+    if args.critic == "privileged":
+        from models.privileged_critic import critic_features
+
+        feats = critic_features(cache, args.gamma)
+    elif args.critic != "state":
+        raise ValueError(f"critic must be 'state' or 'privileged', got {args.critic!r}")
 
     def make(i: int) -> Any:
         def thunk() -> Any:
             env = make_env(cache, args, tracker_factory)
+            if feats is not None:
+                from models.privileged_critic import PrivilegedObs
+
+                env = PrivilegedObs(env, feats)
             env.reset(seed=args.seed * 1000 + i)
             env.action_space.seed(args.seed * 1000 + i)
             return env
@@ -305,6 +322,7 @@ def train(args: PolicyTrainArgs, cache: Any, tracker_factory: Any | None = None,
     from stable_baselines3.common.utils import set_random_seed
 
     from models.policy_net import SigmoidGaussianActorCriticPolicy
+    from models.privileged_critic import PrivilegedCriticPolicy
 
     if args.timesteps < 1:
         raise ValueError(f"timesteps must be >= 1, got {args.timesteps}")
@@ -312,8 +330,10 @@ def train(args: PolicyTrainArgs, cache: Any, tracker_factory: Any | None = None,
     set_random_seed(args.seed)
     tf = tracker_factory or make_tracker_factory(cache.step_rate_hz)
     venv = make_vec_env(cache, args, tf)
+    policy_class = (PrivilegedCriticPolicy if args.critic == "privileged"
+                    else SigmoidGaussianActorCriticPolicy)
     model = PPO(
-        SigmoidGaussianActorCriticPolicy, venv,
+        policy_class, venv,
         learning_rate=args.learning_rate, n_steps=args.per_env_steps(),
         batch_size=args.batch_size, n_epochs=args.n_epochs, gamma=args.gamma,
         gae_lambda=args.gae_lambda, clip_range=args.clip_range, ent_coef=args.ent_coef,
@@ -1023,6 +1043,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ent-coef", type=float, default=d.ent_coef,
                         help="entropy coefficient (default %(default)s, the paper's; other "
                              "values are ablations)")
+    parser.add_argument("--critic", choices=["state", "privileged"], default=d.critic,
+                        help="what the critic reads in training: the four cues (the paper's) "
+                             "or the cues plus the cached errors of this and later steps "
+                             "(models.privileged_critic; the actor reads the cues either "
+                             "way) (default %(default)s)")
     parser.add_argument("--n-envs", type=int, default=d.n_envs,
                         help="lock-step environments (default %(default)s)")
     parser.add_argument("--localizer", choices=["onnx", "classical", REFLECTION_LOCALIZER],
@@ -1086,7 +1111,7 @@ def args_from_namespace(ns: argparse.Namespace) -> PolicyTrainArgs:
         benchmark=ns.benchmark, lambda_w=ns.lambda_w, cross_fit=ns.cross_fit,
         select_benchmark=ns.select_benchmark, gamma=ns.gamma, ent_coef=ns.ent_coef,
         cross_fit_calibration=not ns.cross_fit_no_calibration, entropy=ns.entropy,
-        cache_workers=ns.cache_workers)
+        cache_workers=ns.cache_workers, critic=ns.critic)
     a.per_env_steps()
     a.alphas()
     return a
