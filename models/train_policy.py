@@ -879,7 +879,8 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
     img = (REPO / "docs" / "img" / "ppo_learning_curve.png"
            if artifacts == (REPO / "models" / "artifacts").resolve()
            else artifacts / "ppo_learning_curve.png")  # another artifacts dir: keep docs/ as is
-    plot_curve(curves, img, f"PPO on rooftop-train, {len(curves)} seeds (mean +- 3 std)")
+    bench = train_cache.meta.get("benchmark", "rooftop-train")
+    plot_curve(curves, img, f"PPO on {bench}, {len(curves)} seeds (mean +- 3 std)")
 
     def ev_many(jobs: list[tuple[str, str, float]]) -> list[dict[str, Any]]:
         """evaluate_policy of (benchmark, spec, alpha) jobs, `workers` at a time."""
