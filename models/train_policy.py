@@ -687,6 +687,7 @@ def export_ablation(run_dir: Path, artifacts: Path) -> Path:
                 "hidden cues are fed mask_value, as in training; not the shipped policy",
         "state_mask": mask, "mask_value": a["mask_value"],
         "feature_control": a["feature_control"], "seed": a["seed"],
+        "critic": a.get("critic", "state"),
         "timesteps": a["timesteps"], "train_wall_s": info.get("train_wall_s"),
         "final_reward_per_step": info.get("final_reward_per_step"),
         "final_E_m": info.get("final_E_m"), "final_W_s": info.get("final_W_s"),
