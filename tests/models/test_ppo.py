@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from gcs_plugin.tracker import Tracker
 from models.env import WindowEnv, make_toy_cache
@@ -59,18 +60,19 @@ def test_tiny_ppo_run_improves_the_toy_reward() -> None:
     assert const["W_std"] == 0.0 and roll["actor"]["reward"] > const["reward"] + 0.1
 
 
-def test_training_is_deterministic_for_a_seed() -> None:
+@pytest.mark.parametrize("critic", ["state", "privileged"])
+def test_training_is_deterministic_for_a_seed(critic: str) -> None:
     cache = make_toy_cache(1, n_flights=1, n_steps=200)
     args = PolicyTrainArgs(seed=5, timesteps=512, n_steps=256, n_envs=2, batch_size=64,
-                           n_epochs=2)
+                           n_epochs=2, critic=critic)
     a = train(args, cache, _tracker, progress=False)
     b = train(args, cache, _tracker, progress=False)
     assert a.curve.reward == b.curve.reward
     pa = [p.detach().numpy() for p in a.model.policy.parameters()]
     pb = [p.detach().numpy() for p in b.model.policy.parameters()]
     assert all(np.array_equal(x, y) for x, y in zip(pa, pb, strict=True))
-    c = train(PolicyTrainArgs(seed=6, timesteps=512, n_steps=256, n_envs=2, n_epochs=2), cache,
-              _tracker, progress=False)
+    c = train(PolicyTrainArgs(seed=6, timesteps=512, n_steps=256, n_envs=2, n_epochs=2,
+                              critic=critic), cache, _tracker, progress=False)
     assert c.curve.reward != a.curve.reward
 
 
