@@ -118,6 +118,9 @@ class PrivilegedObs(gym.ObservationWrapper[np.ndarray, np.ndarray, np.ndarray]):
         self._window_env = env
         self._features = features
         self._index = {f.name: i for i, f in enumerate(env.cache.flights)}
+        if len(self._index) != len(env.cache.flights):
+            raise ValueError("the cache's flight names are not unique: the features of a "
+                             "flight could not be told apart")
         n = N_ACTOR_OBS + n_f.pop()
         low = np.zeros(n, dtype=np.float32)
         high = np.full(n, ERR_CLIP_M / ERR_SCALE_M, dtype=np.float32)  # errors clipped
