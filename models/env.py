@@ -158,6 +158,13 @@ class PolicyCache:
             raise ValueError("grid_W and grid_alpha must be strictly increasing")
 
 
+def present_stretches(present: np.ndarray) -> list[tuple[int, int]]:
+    """(first step, end step) of every run of True in present ((K,) bool), in order."""
+    pres = np.concatenate([[False], np.asarray(present, dtype=bool), [False]])
+    edges = np.flatnonzero(np.diff(pres.astype(np.int8)))
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
 def step_times(duration_s: float, step_rate_hz: float, w_max: float = W_MAX) -> np.ndarray:
     """(K,) t_k = k / rate for every k whose W_max window fits in [0, duration]."""
     k0 = int(np.ceil(w_max / 2 * step_rate_hz - 1e-9))
@@ -505,7 +512,7 @@ class WindowEnv(gym.Env[np.ndarray, np.ndarray]):
             raise ValueError("no step of the cache has the drone present")
         lengths = np.array([b - a for _, a, b in self._segments], dtype=np.float64)
         self._seg_p = lengths / lengths.sum()
-        self._flight: FlightCache = cache.flights[0]
+        self._fi = 0
         self._k = 0
         self._k_end = 0
         self._obs_k = 0
@@ -524,16 +531,16 @@ class WindowEnv(gym.Env[np.ndarray, np.ndarray]):
     @property
     def flight(self) -> FlightCache:
         """The flight of the current episode."""
-        return self._flight
+        return self.cache.flights[self._fi]
+
+    @property
+    def flight_index(self) -> int:
+        """Index in cache.flights of the flight of the current episode."""
+        return self._fi
 
     def _present_segments(self) -> list[tuple[int, int, int]]:
-        segs = []
-        for fi, f in enumerate(self.cache.flights):
-            pres = np.concatenate([[False], f.present.astype(bool), [False]])
-            edges = np.flatnonzero(np.diff(pres.astype(np.int8)))
-            for a, b in zip(edges[::2], edges[1::2], strict=True):
-                segs.append((fi, int(a), int(b)))
-        return segs
+        return [(fi, a, b) for fi, f in enumerate(self.cache.flights)
+                for a, b in present_stretches(f.present)]
 
     # -- gymnasium API -------------------------------------------------------------
 
@@ -557,11 +564,11 @@ class WindowEnv(gym.Env[np.ndarray, np.ndarray]):
             fi, a, b = self._segments[si]
             start = int(self.np_random.integers(a, max(a + 1, b - self.episode_steps // 2)))
             end = b
-        self._flight = self.cache.flights[fi]
+        self._fi = fi
         self._k = start
         self._k_end = min(end, start + self.episode_steps)
         self._tracker = self.tracker_factory()
-        return self._obs(), {"flight": self._flight.name, "k": self._k}
+        return self._obs(), {"flight": self.flight.name, "k": self._k}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = np.asarray(action, dtype=np.float64).reshape(-1)
@@ -570,7 +577,7 @@ class WindowEnv(gym.Env[np.ndarray, np.ndarray]):
         a = np.clip(a, 0.0, 1.0)
         W = W_MIN + a[0] * (W_MAX - W_MIN)
         alpha = a[1] if self.feature_control else 1.0
-        f, k = self._flight, self._k
+        f, k = self.flight, self._k
         p_hat, W_used = self.lookup(f, k, W, alpha)
         track = self._tracker.step(float(f.t[k]), p_hat, f.cues(k))
         # xi is NaN when the tracker had no prediction to compare with (no track, or the
@@ -595,7 +602,7 @@ class WindowEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._obs_k
 
     def _obs(self, k: int | None = None) -> np.ndarray:
-        f = self._flight
+        f = self.flight
         kk = self._k if k is None else k
         self._obs_k = int(kk)
         xi_bar = float(self._tracker.xi_bar)

@@ -39,7 +39,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from models.env import PolicyCache, WindowEnv
+from models.env import PolicyCache, WindowEnv, present_stretches
 from models.policy_net import HIDDEN, SigmoidGaussianActorCriticPolicy
 
 N_ACTOR_OBS = 4
@@ -50,10 +50,6 @@ ERR_CLIP_M = 50.0
 
 ERR_SCALE_M = 10.0
 """Critic features are errors divided by this (m), so they sit around [0, 5]."""
-
-CRITICS = ("state", "privileged")
-"""`cuas train policy --critic`: the paper's (the critic reads the state) or this module's."""
-
 
 def flight_critic_features(p: np.ndarray, truth: np.ndarray, present: np.ndarray,
                            gamma: float) -> np.ndarray:
@@ -78,9 +74,7 @@ def flight_critic_features(p: np.ndarray, truth: np.ndarray, present: np.ndarray
     err = np.linalg.norm(p.reshape(K, G, 3).astype(np.float64) - truth[:, None, :], axis=-1)
     x = np.minimum(np.nan_to_num(err, nan=ERR_CLIP_M), ERR_CLIP_M) / ERR_SCALE_M
     out = np.zeros((K, 2 * G + 1), dtype=np.float64)
-    pres = np.concatenate([[False], present.astype(bool), [False]])
-    edges = np.flatnonzero(np.diff(pres.astype(np.int8)))
-    for a, b in zip(edges[::2], edges[1::2], strict=True):
+    for a, b in present_stretches(present):
         s = np.zeros(G)  # sum_{j > k} gamma^(j-k-1) x_j, built from the end of the stretch
         for k in range(b - 1, a - 1, -1):
             out[k, :G] = x[k]
@@ -99,7 +93,7 @@ class PrivilegedObs(gym.ObservationWrapper[np.ndarray, np.ndarray, np.ndarray]):
     """A WindowEnv whose observation is [state (4), critic features (F)] (training only).
 
     Args:
-        env: the WindowEnv (not wrapped: the step index is read from it).
+        env: the WindowEnv (not wrapped: its flight_index and observed_step are read).
         features: critic_features of env.cache, one (K, F) array per flight.
     """
 
@@ -117,10 +111,6 @@ class PrivilegedObs(gym.ObservationWrapper[np.ndarray, np.ndarray, np.ndarray]):
                                  f"{f.n_steps} steps")
         self._window_env = env
         self._features = features
-        self._index = {f.name: i for i, f in enumerate(env.cache.flights)}
-        if len(self._index) != len(env.cache.flights):
-            raise ValueError("the cache's flight names are not unique: the features of a "
-                             "flight could not be told apart")
         n = N_ACTOR_OBS + n_f.pop()
         low = np.zeros(n, dtype=np.float32)
         high = np.full(n, ERR_CLIP_M / ERR_SCALE_M, dtype=np.float32)  # errors clipped
@@ -129,8 +119,7 @@ class PrivilegedObs(gym.ObservationWrapper[np.ndarray, np.ndarray, np.ndarray]):
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
         env = self._window_env
-        fi = self._index[env.flight.name]
-        row = self._features[fi][env.observed_step]
+        row = self._features[env.flight_index][env.observed_step]
         return np.concatenate([np.asarray(observation, dtype=np.float32), row])
 
 

@@ -56,6 +56,8 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_RUNS = REPO / "runs" / "policy"
 DEFAULT_DATA = REPO / "data_cache"
 DEFAULT_LOCALIZER = REPO / "models" / "artifacts" / "localizer.onnx"
+CRITICS = ("state", "privileged")
+"""What the critic reads (PolicyTrainArgs.critic): the state (paper) or models.privileged_critic."""
 
 
 @dataclass
@@ -245,8 +247,8 @@ def make_vec_env(cache: Any, args: PolicyTrainArgs, tracker_factory: Any) -> Any
         from models.privileged_critic import critic_features
 
         feats = critic_features(cache, args.gamma)
-    elif args.critic != "state":
-        raise ValueError(f"critic must be 'state' or 'privileged', got {args.critic!r}")
+    elif args.critic not in CRITICS:
+        raise ValueError(f"critic must be one of {CRITICS}, got {args.critic!r}")
 
     def make(i: int) -> Any:
         def thunk() -> Any:
@@ -1045,7 +1047,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ent-coef", type=float, default=d.ent_coef,
                         help="entropy coefficient (default %(default)s, the paper's; other "
                              "values are ablations)")
-    parser.add_argument("--critic", choices=["state", "privileged"], default=d.critic,
+    parser.add_argument("--critic", choices=CRITICS, default=d.critic,
                         help="what the critic reads in training: the four cues (the paper's) "
                              "or the cues plus the cached errors of this and later steps "
                              "(models.privileged_critic; the actor reads the cues either "
