@@ -29,8 +29,9 @@ SAMPLE_FORMATS = {"int16": "PCM_16", "float32": "FLOAT", "int32": "PCM_32"}
 TRUTH_HEADER = ["t", "x", "y", "z", "present"]
 
 
-class SessionError(Exception):
-    """A session directory is missing a part or a part is malformed."""
+class SessionError(ValueError):
+    """A session directory is missing a part or a part is malformed (a ValueError: the
+    command line turns it into one line `cuas COMMAND: error: PATH: problem`, exit 2)."""
 
 
 @dataclass(frozen=True)
@@ -179,15 +180,46 @@ def _require(table: dict[str, Any], key: str, path: Path, section: str) -> Any:
 
 def read_meta(session_dir: str | Path) -> dict[str, Any]:
     """Parse meta.toml of a session directory; SessionError naming the file on failure."""
-    path = Path(session_dir) / META_FILE
-    if not Path(session_dir).is_dir():
-        raise SessionError(f"{session_dir}: not a session directory (does not exist)")
+    d = Path(session_dir)
+    path = d / META_FILE
+    if not d.exists():
+        raise SessionError(f"{d}: not a session directory (does not exist)")
+    if not d.is_dir():
+        raise SessionError(f"{d}: not a session directory (a file, not a directory)")
+    if not path.is_file() and not (d / AUDIO_FILE).is_file():
+        raise SessionError(f"{d}: not a session directory (no {META_FILE}, no {AUDIO_FILE})")
     if not path.is_file():
         raise SessionError(f"{path}: missing (a session needs meta.toml)")
     try:
         return tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise SessionError(f"{path}: not valid TOML ({exc})") from exc
+
+
+def check_wav_complete(path: Path) -> None:
+    """SessionError if a RIFF/WAVE file holds fewer data bytes than its `data` chunk declares
+    (a copy cut short, or a recorder killed mid-write); other containers are not checked
+    (libsndfile reads a truncated WAV without complaint, as if it were shorter)."""
+    size = path.stat().st_size
+    with open(path, "rb") as fh:
+        head = fh.read(12)
+        if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"WAVE":
+            return
+        offset, block_align = 12, 0
+        while offset + 8 <= size:
+            fh.seek(offset)
+            cid, n = fh.read(4), int.from_bytes(fh.read(4), "little")
+            if cid == b"fmt " and n >= 14:
+                block_align = int.from_bytes(fh.read(14)[12:14], "little")
+            if cid == b"data":
+                held = size - offset - 8
+                if n not in (0, 0xFFFFFFFF) and held < n:
+                    frames = f" ({held // block_align} of {n // block_align} frames)" \
+                        if block_align else ""
+                    raise SessionError(f"{path}: truncated: the data chunk declares {n} bytes, "
+                                       f"the file holds {held}{frames}")
+                return
+            offset += 8 + n + (n & 1)
 
 
 def read_truth(path: Path) -> Truth:
@@ -214,7 +246,9 @@ def read_truth(path: Path) -> Truth:
         raise SessionError(f"{path}: rows have {body.shape[1]} values, header {header} "
                            f"needs {5 if has_present else 4}")
     if not np.all(np.isfinite(body)):
-        raise SessionError(f"{path}: non-finite values")
+        r, c = (int(v) for v in np.argwhere(~np.isfinite(body))[0])
+        raise SessionError(f"{path}: row {r + 2}, column {header[c]}: {body[r, c]} is not a "
+                           "finite number")
     if np.any(np.diff(body[:, 0]) <= 0):
         raise SessionError(f"{path}: column t is not strictly increasing")
     present = body[:, 4] > 0.5 if has_present else np.ones(body.shape[0], dtype=bool)
@@ -240,10 +274,14 @@ def read_session(session_dir: str | Path, *, load_audio: bool = True) -> Session
     site_t = meta.get("site")
     if not isinstance(site_t, dict):
         raise SessionError(f"{mpath}: missing table [site]")
+    fs = _require(arr, "fs", mpath, "array")
+    if isinstance(fs, bool) or not isinstance(fs, int | float) or not fs > 0 or fs != int(fs):
+        raise SessionError(f"{mpath}: [array] fs = {fs!r}: expected a sample rate in Hz "
+                           "(a positive integer)")
     try:
         geometry = ArrayGeometry(
             mic_positions=np.asarray(_require(arr, "mic_positions", mpath, "array"), dtype=float),
-            fs=int(_require(arr, "fs", mpath, "array")),
+            fs=int(fs),
             array_id=str(_require(arr, "id", mpath, "array")),
         )
     except (ValueError, TypeError) as exc:
@@ -278,6 +316,7 @@ def read_session(session_dir: str | Path, *, load_audio: bool = True) -> Session
     if info.samplerate != geometry.fs:
         raise SessionError(f"{apath}: sample rate {info.samplerate} Hz, "
                            f"meta.toml says {geometry.fs}")
+    check_wav_complete(apath)
     if load_audio:
         try:
             data, _ = sf.read(str(apath), dtype="float32", always_2d=True)
