@@ -24,9 +24,13 @@ The default plan (the rows of the report's tables):
 Outputs under OUT/BENCH (BENCH-quick with --quick):
 
     runs/CELL_ID/SESSION/result.json   metrics of one (session, cell) and its fingerprint
-    runs/CELL_ID/SESSION/steps.npz     per step: t_k, est, truth, present, W, alpha, L_i, state
+    runs/CELL_ID/SESSION/steps.npz     per step: t_k, est, truth, present, W, alpha, L_i, state,
+                                       localized, and what is sent: confirmed, track (confirmed
+                                       track at t_k), t_out, cue (track predicted to t_out),
+                                       truth_out, present_out (truth at t_out)
     runs/CELL_ID/SESSION/tracks.csv    the replay's tracks file
-    sessions.csv                       one row per (cell, session): Table I columns
+    sessions.csv                       one row per (cell, session): Table I columns, then
+                                       E_track, E_cue, detect, false_cue_s, cue_steps
     metrics.csv, metrics.json          one row per cell, pooled over ALL steps of ALL
                                        sessions (not a mean of per-session means)
     manifest.json                      commit, command, model cards, cells, missing cells
@@ -63,8 +67,16 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from sim_harness.metrics import METRIC_KEYS, Metrics, compute_metrics, coverage
-from sim_harness.replay import REFLECTION_LOCALIZER
+from sim_harness.metrics import (
+    CUE_METRIC_KEYS,
+    METRIC_KEYS,
+    CueMetrics,
+    Metrics,
+    compute_cue_metrics,
+    compute_metrics,
+    coverage,
+)
+from sim_harness.replay import REFLECTION_LOCALIZER, STEP_RATE_HZ
 
 REPO = Path(__file__).resolve().parents[1]
 ARTIFACTS = REPO / "models" / "artifacts"
@@ -74,7 +86,11 @@ FIXED_WINDOWS = (0.1, 0.23, 0.5, 1.0, 2.0)
 CAUSAL_WINDOWS = (0.23, 1.0, 2.0)
 LEARNED_POLICIES = ("adaptive", "grid", "heuristic", "imitation", "oracle")
 AGGREGATION = "pooled over all steps of all sessions (not a mean of per-session means)"
-STEP_KEYS = ("t_k", "est", "truth", "present", "W", "alpha", "L_i", "state", "localized")
+STEP_KEYS = ("t_k", "est", "truth", "present", "W", "alpha", "L_i", "state", "localized",
+             "confirmed", "track", "t_out", "cue", "truth_out", "present_out")
+ALL_METRIC_KEYS = METRIC_KEYS + CUE_METRIC_KEYS
+"""The keys of every `metrics` dict of result.json / metrics.json and the metric columns of
+the CSVs: the paper's Table I, then the cue metrics (sim_harness.metrics)."""
 
 
 @dataclass(frozen=True)
@@ -308,7 +324,8 @@ def is_done(task: Task) -> bool:
         data = json.loads(p.read_text())
     except json.JSONDecodeError:
         return False
-    return bool(data.get("fingerprint") == task.fingerprint and data.get("status") == "ok")
+    return bool(data.get("fingerprint") == task.fingerprint and data.get("status") == "ok"
+                and data.get("step_keys") == list(STEP_KEYS))
 
 
 def _save_steps(out_dir: Path, arrays: dict[str, np.ndarray]) -> None:
@@ -349,11 +366,17 @@ def run_task(task: Task) -> dict[str, Any]:
         "L_i": np.array([s.estimate.L_i for s in st], dtype=np.float64),
         "state": np.array([s.state.as_vector() for s in st], dtype=np.float32).reshape(-1, 4),
         "localized": np.array([s.localized for s in st], dtype=bool),
+        "confirmed": res.confirmed,
+        "track": np.array([s.track.x[:3] for s in st], dtype=np.float32).reshape(-1, 3),
+        "t_out": np.array([s.estimate.t_out for s in st], dtype=np.float64),
+        "cue": res.cues.astype(np.float32),
+        "truth_out": np.asarray(res.truth_out, dtype=np.float32).reshape(-1, 3),
+        "present_out": np.asarray(res.present_out, dtype=bool).reshape(-1),
     }
     _save_steps(task.out_dir, arrays)
-    m = metrics_of(arrays, cell.anchor)
+    m = all_metrics_of(arrays, cell.anchor)
     out = {"status": "ok", "cell": cell.name, "session": task.session_dir.name,
-           "fingerprint": task.fingerprint, "metrics": m.as_dict(),
+           "fingerprint": task.fingerprint, "metrics": m, "step_keys": list(STEP_KEYS),
            "coverage": coverage(arrays["est"], arrays["present"]), "wall_s": wall,
            "steps_total": len(st)}
     _atomic_json(result_path(task), out)
@@ -364,6 +387,20 @@ def metrics_of(arrays: dict[str, np.ndarray], anchor: str = "centre") -> Metrics
     """Table I of one steps.npz (or of several concatenated)."""
     return compute_metrics(arrays["est"], arrays["truth"], arrays["W"], arrays["L_i"],
                            arrays["present"], window_anchor=anchor)
+
+
+def cue_metrics_of(arrays: dict[str, np.ndarray]) -> CueMetrics:
+    """E_track, E_cue, detect, false_cue_s of one steps.npz (or of several concatenated);
+    each step lasts 1 / STEP_RATE_HZ (the replay's and the truth's 10 Hz)."""
+    return compute_cue_metrics(arrays["track"], arrays["cue"], arrays["confirmed"],
+                               arrays["truth"], arrays["present"], arrays["truth_out"],
+                               arrays["present_out"], step_s=1.0 / STEP_RATE_HZ)
+
+
+def all_metrics_of(arrays: dict[str, np.ndarray], anchor: str = "centre"
+                   ) -> dict[str, float | int]:
+    """Table I then the cue metrics of one steps.npz, as one dict (keys ALL_METRIC_KEYS)."""
+    return metrics_of(arrays, anchor).as_dict() | cue_metrics_of(arrays).as_dict()
 
 
 def load_steps(out_dir: Path) -> dict[str, np.ndarray]:
@@ -378,7 +415,10 @@ def concat_steps(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 
 
 def run_constant(cell: Cell, sessions: list[Path], runs: Path, position: np.ndarray) -> None:
-    """The constant predictor on every session: steps = truth rows (10 Hz), W = L_i = 0."""
+    """The constant predictor on every session: steps = truth rows (10 Hz), W = L_i = 0.
+
+    Its cue is its prediction: confirmed at every step, zero velocity, sent at t_out = t_k
+    (so E_track = E_cue = E, detect = 1, and false_cue_s counts the steps > 15 m off)."""
     from adapters.session import TRUTH_FILE, read_truth
     from sim_harness.baselines import constant_prediction
 
@@ -393,11 +433,15 @@ def run_constant(cell: Cell, sessions: list[Path], runs: Path, position: np.ndar
                   "W": np.zeros(K), "alpha": np.zeros(K, dtype=np.float32), "L_i": np.zeros(K),
                   "state": np.full((K, 4), np.nan, dtype=np.float32),
                   "localized": np.ones(K, dtype=bool)}
+        arrays |= {"confirmed": np.ones(K, dtype=bool), "track": arrays["est"],
+                   "t_out": arrays["t_k"], "cue": arrays["est"], "truth_out": arrays["truth"],
+                   "present_out": arrays["present"]}
         _save_steps(out, arrays)
-        m = metrics_of(arrays)
+        m = all_metrics_of(arrays)
         _atomic_json(out / "result.json", {
             "status": "ok", "cell": cell.name, "session": sdir.name, "fingerprint": "constant",
-            "metrics": m.as_dict(), "coverage": coverage(arrays["est"], arrays["present"]),
+            "metrics": m, "step_keys": list(STEP_KEYS),
+            "coverage": coverage(arrays["est"], arrays["present"]),
             "wall_s": 0.0, "steps_total": K, "position_m": [float(v) for v in position]})
 
 
@@ -475,8 +519,7 @@ def _aggregate(cell: Cell, sessions: list[Path], runs: Path,
         return entry
     parts = [load_steps(runs / cell.cell_id / s.name) for s in sessions]
     allsteps = concat_steps(parts)
-    m = metrics_of(allsteps, cell.anchor)
-    entry |= {"status": "ok", "metrics": m.as_dict(),
+    entry |= {"status": "ok", "metrics": all_metrics_of(allsteps, cell.anchor),
               "coverage": coverage(allsteps["est"], allsteps["present"]),
               "replay_wall_s": float(sum(r["wall_s"] for r in per if r)),
               "sessions": {s.name: r["metrics"] for s, r in zip(sessions, per, strict=True)
@@ -485,14 +528,16 @@ def _aggregate(cell: Cell, sessions: list[Path], runs: Path,
 
 
 def _write_tables(bdir: Path, cells: dict[str, dict[str, Any]]) -> None:
-    cols = list(METRIC_KEYS)
+    cols = list(ALL_METRIC_KEYS)
     with open(bdir / "metrics.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["cell", "policy", "localizer", "anchor", "status", *cols, "coverage"])
+        w.writerow(["cell", "policy", "localizer", "anchor", "status", *METRIC_KEYS, "coverage",
+                    *CUE_METRIC_KEYS])
         for name, e in cells.items():
             m = e.get("metrics") or {}
             w.writerow([name, e["policy"], e["localizer"], e["anchor"], e["status"],
-                        *[m.get(k, "") for k in cols], e.get("coverage", "")])
+                        *[m.get(k, "") for k in METRIC_KEYS], e.get("coverage", ""),
+                        *[m.get(k, "") for k in CUE_METRIC_KEYS]])
     with open(bdir / "sessions.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["cell", "session", *cols])
@@ -556,7 +601,7 @@ def evaluate_benchmark(cfg: EvalConfig) -> dict[str, Any]:
                 results[(r["cell"], r["session"])] = r
             entries[cell.name] = _aggregate(cell, sessions, runs, results)
     doc = {"benchmark": cfg.benchmark, "quick": cfg.quick, "aggregation": AGGREGATION,
-           "metric_keys": list(METRIC_KEYS), "sessions": [s.name for s in sessions],
+           "metric_keys": list(ALL_METRIC_KEYS), "sessions": [s.name for s in sessions],
            "cells": entries, "ours_fixed": ours_fixed,
            "constant_position_m": [float(v) for v in position]}
     _atomic_json(bdir / "metrics.json", doc)
@@ -648,14 +693,17 @@ def run(args: argparse.Namespace) -> int:
 
 def summary_table(doc: dict[str, Any]) -> str:
     """Text table of a metrics.json (pooled rows; missing cells say why)."""
+    nan = float("nan")
     lines = [f"{doc['benchmark']}{' (quick)' if doc['quick'] else ''}: {doc['aggregation']}",
              f"{'cell':<34} {'E':>6} {'P95':>6} {'SR0.5':>6} {'Lw':>6} {'Li':>7} {'Lt':>6} "
-             f"{'steps':>6}"]
+             f"{'steps':>6} {'E_trk':>6} {'E_cue':>6} {'detect':>6} {'false_s':>7}"]
     for name, e in doc["cells"].items():
         m = e.get("metrics")
         if e["status"] != "ok" or m is None:
             lines.append(f"{name:<34} {e['status'].upper()}: {e['reason'][:90]}")
             continue
         lines.append(f"{name:<34} {m['E']:6.2f} {m['P95']:6.2f} {m['SR05']:6.1f} {m['Lw']:6.3f} "
-                     f"{m['Li']:7.4f} {m['Lt']:6.3f} {m['steps']:6d}")
+                     f"{m['Li']:7.4f} {m['Lt']:6.3f} {m['steps']:6d} "
+                     f"{m.get('E_track', nan):6.2f} {m.get('E_cue', nan):6.2f} "
+                     f"{m.get('detect', nan):6.3f} {m.get('false_cue_s', nan):7.1f}")
     return "\n".join(lines)

@@ -17,6 +17,33 @@ Columns (over the counted steps):
     Lw          mean window W, s
     Li          mean measured compute L_i, s
     Lt          mean W/2 + L_i, s (L_i alone for causal windows, `window_anchor="causal"`)
+
+A step with an estimate counts in these columns whether or not the tracker has a
+confirmed track at that step (the estimate is scored, not what a user is sent), so
+a step the user receives no cue for can still count as localized here. The
+cue metrics below measure what is sent.
+
+Cue metrics (`compute_cue_metrics`, `CUE_METRIC_KEYS`): what a ground station, a
+camera or an interceptor receives, i.e. the *confirmed* track (status CONFIRMED;
+tentative and coasting tracks are not sent by the cue sinks):
+    E_track      mean 3D error of the confirmed track's position at t_k against the
+                 truth at t_k, m; over steps with a confirmed track and a drone
+                 present at t_k
+    E_cue        mean 3D error of the cue as emitted: the confirmed track predicted
+                 with its velocity to the step's output time t_out (= t_k + W/2 + L_i,
+                 or t_k + L_i for causal windows), against the truth at t_out, m;
+                 over steps with a confirmed track and a drone present at t_out.
+                 This is the error latency included: E_cue - E_track is what the
+                 lead prediction gains or loses over the window and compute delay
+    detect       fraction of the drone-present steps (truth present at t_k) with a
+                 confirmed track, in [0, 1]
+    false_cue_s  seconds of confirmed track while no drone is within
+                 FALSE_CUE_RADIUS_M (15 m) of it, or none is present: the number
+                 of such steps times the step period, s
+    cue_steps    steps counted in E_track (confirmed track, drone present at t_k)
+A step without a confirmed track does not count in E_track or E_cue (there is
+no cue to score) and counts against `detect`; a confirmed track far from the
+drone counts in E_track/E_cue (when the drone is present) and in false_cue_s.
 """
 
 from __future__ import annotations
@@ -26,6 +53,9 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 METRIC_KEYS = ("Dx", "Dy", "Dz", "E", "P95", "SR03", "SR05", "Lw", "Li", "Lt", "steps")
+CUE_METRIC_KEYS = ("E_track", "E_cue", "detect", "false_cue_s", "cue_steps")
+FALSE_CUE_RADIUS_M = 15.0
+"""A confirmed track farther than this from the drone (or with no drone) is a false cue."""
 
 
 @dataclass(frozen=True)
@@ -95,6 +125,79 @@ def compute_metrics(est: np.ndarray, truth: np.ndarray, W: np.ndarray, L_i: np.n
                    steps=n)
 
 
+@dataclass(frozen=True)
+class CueMetrics:
+    """What the user receives (units and step counting in the module docstring); E_track and
+    E_cue NaN where no step counted, detect NaN with no drone-present step."""
+
+    E_track: float
+    E_cue: float
+    detect: float
+    false_cue_s: float
+    cue_steps: int
+
+    def as_dict(self) -> dict[str, float | int]:
+        """JSON-ready dict with exactly the keys CUE_METRIC_KEYS."""
+        return asdict(self)
+
+
+def emitted_positions(track_x: np.ndarray, track_t: np.ndarray, t_out: np.ndarray
+                      ) -> np.ndarray:
+    """(K, 3) cue positions: the track states (K, 6) [x, y, z, vx, vy, vz] (m, m/s) at
+    track_t (K,) predicted with their velocity to t_out (K,), s (NaN rows stay NaN)."""
+    x = np.asarray(track_x, dtype=np.float64)
+    tt = np.asarray(track_t, dtype=np.float64)
+    to = np.asarray(t_out, dtype=np.float64)
+    K = x.shape[0]
+    if x.shape != (K, 6) or tt.shape != (K,) or to.shape != (K,):
+        raise ValueError(f"track_x must be (K, 6) and track_t, t_out (K,), got {x.shape}, "
+                         f"{tt.shape}, {to.shape}")
+    return x[:, :3] + x[:, 3:6] * (to - tt)[:, None]
+
+
+def compute_cue_metrics(track: np.ndarray, cue: np.ndarray, confirmed: np.ndarray,
+                        truth: np.ndarray, present: np.ndarray, truth_out: np.ndarray,
+                        present_out: np.ndarray, step_s: float) -> CueMetrics:
+    """E_track, E_cue, detect, false_cue_s of K steps (module docstring).
+
+    Args:
+        track: (K, 3) confirmed track position at t_k, m (rows where not confirmed ignored).
+        cue: (K, 3) emitted position (track predicted to t_out), m.
+        confirmed: (K,) bool, a confirmed track at the step.
+        truth: (K, 3) truth at t_k, m. present: (K,) bool, drone present at t_k.
+        truth_out: (K, 3) truth at t_out, m. present_out: (K,) bool, drone present at t_out.
+        step_s: the step period, s (each false-cue step counts this long).
+    """
+    track = np.asarray(track, dtype=np.float64)
+    cue = np.asarray(cue, dtype=np.float64)
+    truth = np.asarray(truth, dtype=np.float64)
+    truth_out = np.asarray(truth_out, dtype=np.float64)
+    K = track.shape[0]
+    for name, a in (("track", track), ("cue", cue), ("truth", truth), ("truth_out", truth_out)):
+        if a.shape != (K, 3):
+            raise ValueError(f"{name} must be (K={K}, 3), got {a.shape}")
+    flags = [np.asarray(f, dtype=bool) for f in (confirmed, present, present_out)]
+    for name, f in zip(("confirmed", "present", "present_out"), flags, strict=True):
+        if f.shape != (K,):
+            raise ValueError(f"{name} must be (K={K},), got {f.shape}")
+    if not (np.isfinite(step_s) and step_s > 0):
+        raise ValueError(f"step_s must be a positive period in s, got {step_s}")
+    conf, pres, pres_out = flags
+    conf = conf & np.all(np.isfinite(track), axis=1)
+    pres = pres & np.all(np.isfinite(truth), axis=1)
+    pres_out = pres_out & np.all(np.isfinite(truth_out), axis=1)
+    e_track = np.linalg.norm(track - truth, axis=1)
+    m_track = conf & pres
+    m_cue = conf & pres_out & np.all(np.isfinite(cue), axis=1)
+    e_cue = np.linalg.norm(cue - truth_out, axis=1)
+    false = conf & (~pres | ~(e_track <= FALSE_CUE_RADIUS_M))
+    nan = float("nan")
+    return CueMetrics(E_track=float(e_track[m_track].mean()) if m_track.any() else nan,
+                      E_cue=float(e_cue[m_cue].mean()) if m_cue.any() else nan,
+                      detect=float(conf[pres].mean()) if pres.any() else nan,
+                      false_cue_s=float(false.sum() * step_s), cue_steps=int(m_track.sum()))
+
+
 def coverage(est: np.ndarray, valid: np.ndarray) -> float:
     """Fraction of valid steps (K,) whose estimate (K, 3) is finite; NaN if none valid."""
     v = np.asarray(valid, dtype=bool)
@@ -113,13 +216,18 @@ def direction_error_deg(est: np.ndarray, truth: np.ndarray,
     return np.degrees(np.arccos(np.clip(cosv, -1.0, 1.0)))
 
 
-def format_table(rows: dict[str, Metrics]) -> str:
-    """Rows name -> Metrics as a fixed-width text table (the columns of Table I)."""
+def format_table(rows: dict[str, Metrics], cues: dict[str, CueMetrics] | None = None) -> str:
+    """Rows name -> Metrics as a fixed-width text table (the columns of Table I), then the
+    cue metrics of the same row from `cues` (blank for a row without)."""
     head = (f"{'run':<24} {'Dx':>6} {'Dy':>6} {'Dz':>6} {'E':>6} {'P95':>6} {'SR0.3':>6} "
-            f"{'SR0.5':>6} {'Lw':>6} {'Li':>7} {'Lt':>6} {'steps':>6}")
+            f"{'SR0.5':>6} {'Lw':>6} {'Li':>7} {'Lt':>6} {'steps':>6} {'E_trk':>6} "
+            f"{'E_cue':>6} {'detect':>6} {'false_s':>7}")
     lines = [head, "-" * len(head)]
     for name, m in rows.items():
+        c = (cues or {}).get(name)
+        tail = "" if c is None else (f" {c.E_track:6.2f} {c.E_cue:6.2f} {c.detect:6.3f} "
+                                     f"{c.false_cue_s:7.1f}")
         lines.append(f"{name:<24} {m.Dx:6.2f} {m.Dy:6.2f} {m.Dz:6.2f} {m.E:6.2f} {m.P95:6.2f} "
                      f"{m.SR03:6.1f} {m.SR05:6.1f} {m.Lw:6.3f} {m.Li:7.4f} {m.Lt:6.3f} "
-                     f"{m.steps:6d}")
+                     f"{m.steps:6d}" + tail)
     return "\n".join(lines)

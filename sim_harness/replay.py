@@ -6,8 +6,12 @@ Outputs go to `--out` (default SESSION/replay), never over the session's files:
 
     tracks.csv     one row per step (header TRACKS_HEADER; raw estimate columns are
                    `nan` for a step that was not localized, tracked columns `nan`
-                   while there is no track, truth columns empty without truth)
-    metrics.json   only with --metrics-json PATH (keys METRIC_KEYS of sim_harness.metrics)
+                   while there is no track, truth columns empty without truth;
+                   columns appended after z_gt: x_cue, y_cue, z_cue = the cue as
+                   emitted, the confirmed track predicted with its velocity to the
+                   step's t_out, `nan` while no track is confirmed)
+    metrics.json   only with --metrics-json PATH (keys METRIC_KEYS then CUE_METRIC_KEYS
+                   of sim_harness.metrics)
 
 `replay_session(...)` is the library form (used by `cuas eval` and the e2e test);
 `build_sinks(...)` is the one place where the cue sinks of a replay are made.
@@ -31,11 +35,20 @@ from gcs_plugin.cue_sink import CueSink, LoggingCueSink
 from gcs_plugin.pipeline import StepResult, make_pipeline
 from gcs_plugin.reflection_ranging import ReflectorSite, site_from_scene, speed_of_sound
 from gcs_plugin.types import AudioChunk, TrackStatus
-from sim_harness.metrics import Metrics, compute_metrics, format_table
+from sim_harness.metrics import (
+    CueMetrics,
+    Metrics,
+    compute_cue_metrics,
+    compute_metrics,
+    emitted_positions,
+    format_table,
+)
 
 TRACKS_HEADER = ["t_k", "W", "alpha", "Q", "D", "C_clo", "xi_bar", "x_hat", "y_hat", "z_hat",
                  "x", "y", "z", "vx", "vy", "vz", "t_out", "L_i", "status", "x_gt", "y_gt",
-                 "z_gt"]
+                 "z_gt", "x_cue", "y_cue", "z_cue"]
+"""tracks.csv columns: these keep their order; new columns are only appended (x_cue, y_cue,
+z_cue came after z_gt: the emitted cue, see the module docstring)."""
 CHUNK_S = 0.02
 STEP_RATE_HZ = 10.0
 
@@ -49,6 +62,9 @@ class ReplayResult:
         steps: every StepResult, in order (K of them).
         truth: (K, 3) truth at t_k, or None without truth. present: (K,) bool or None.
         metrics: Table I over the steps, or None without truth.
+        cue_metrics: E_track, E_cue, detect, false_cue_s of the confirmed track, or None
+            without truth. truth_out: (K, 3) truth at each step's t_out, or None.
+        present_out: (K,) bool, drone present at t_out, or None.
     """
 
     out_dir: Path
@@ -57,6 +73,19 @@ class ReplayResult:
     truth: np.ndarray | None
     present: np.ndarray | None
     metrics: Metrics | None
+    cue_metrics: CueMetrics | None = None
+    truth_out: np.ndarray | None = None
+    present_out: np.ndarray | None = None
+
+    @property
+    def confirmed(self) -> np.ndarray:
+        """(K,) bool: the step's track is confirmed (what the cue sinks send)."""
+        return confirmed_mask(self.steps)
+
+    @property
+    def cues(self) -> np.ndarray:
+        """(K, 3) emitted cue positions (NaN where no confirmed track), see cue_positions."""
+        return cue_positions(self.steps)
 
     @property
     def estimates(self) -> np.ndarray:
@@ -88,8 +117,26 @@ def _fmt(v: float) -> str:
     return "nan" if not np.isfinite(v) else f"{v:.6g}"
 
 
+def confirmed_mask(steps: list[StepResult]) -> np.ndarray:
+    """(K,) bool: which steps have a CONFIRMED track."""
+    return np.array([s.track.status == TrackStatus.CONFIRMED for s in steps], dtype=bool)
+
+
+def cue_positions(steps: list[StepResult]) -> np.ndarray:
+    """(K, 3) the cue as emitted at each step, m: the confirmed track predicted with its
+    velocity from its time to the step's t_out; NaN rows where no track is confirmed."""
+    if not steps:
+        return np.zeros((0, 3))
+    x = np.array([s.track.x for s in steps], dtype=np.float64).reshape(-1, 6)
+    cue = emitted_positions(x, np.array([s.track.t for s in steps], dtype=np.float64),
+                            np.array([s.estimate.t_out for s in steps], dtype=np.float64))
+    cue[~confirmed_mask(steps)] = np.nan
+    return cue
+
+
 def write_tracks_csv(path: Path, steps: list[StepResult], truth: np.ndarray | None) -> Path:
     """Write steps as tracks.csv (header TRACKS_HEADER); truth (K, 3) or None."""
+    cues = cue_positions(steps)
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(TRACKS_HEADER)
@@ -99,7 +146,8 @@ def write_tracks_csv(path: Path, steps: list[StepResult], truth: np.ndarray | No
             w.writerow([f"{s.t_k:.6f}", f"{e.W:.6g}", f"{e.alpha:.6g}", f"{s.cues.Q:.6g}",
                         f"{s.cues.D:.6g}", f"{s.cues.C_clo:.6g}", f"{tr.xi_bar:.6g}",
                         *[_fmt(v) for v in e.p], *[_fmt(v) for v in tr.x],
-                        f"{e.t_out:.6f}", f"{e.L_i:.6g}", tr.status.value, *gt])
+                        f"{e.t_out:.6f}", f"{e.L_i:.6g}", tr.status.value, *gt,
+                        *[_fmt(v) for v in cues[k]]])
     return path
 
 
@@ -184,8 +232,9 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
     finally:
         for sink in sink_list:
             sink.close()
-    truth = present = None
+    truth = present = truth_out = present_out = None
     metrics = None
+    cue_metrics = None
     if session.truth is not None and steps:
         tk = np.array([s.t_k for s in steps])
         truth = session.truth.position_at(tk).reshape(-1, 3)
@@ -194,9 +243,17 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
         metrics = compute_metrics(est, truth, np.array([s.estimate.W for s in steps]),
                                   np.array([s.estimate.L_i for s in steps]), present,
                                   window_anchor=window_anchor)
+        t_out = np.array([s.estimate.t_out for s in steps])
+        truth_out = session.truth.position_at(t_out).reshape(-1, 3)
+        present_out = np.asarray(session.truth.present_at(t_out), dtype=bool).reshape(-1)
+        cue_metrics = compute_cue_metrics(
+            np.array([s.track.x[:3] for s in steps], dtype=np.float64).reshape(-1, 3),
+            cue_positions(steps), confirmed_mask(steps), truth, present, truth_out,
+            present_out, step_s=1.0 / STEP_RATE_HZ)
     tracks = write_tracks_csv(out / "tracks.csv", steps, truth)
     return ReplayResult(out_dir=out, tracks_csv=tracks, steps=steps, truth=truth,
-                        present=present, metrics=metrics)
+                        present=present, metrics=metrics, cue_metrics=cue_metrics,
+                        truth_out=truth_out, present_out=present_out)
 
 
 def resolve_reflector(spec: str | ReflectorSite | None, session: Session
@@ -262,9 +319,12 @@ def run(args: argparse.Namespace) -> int:
         if args.metrics_json is not None:
             raise CliError(f"--metrics-json {args.metrics_json}: session has no truth")
         return 0
-    print(format_table({Path(args.session).name: res.metrics}))
+    name = Path(args.session).name
+    print(format_table({name: res.metrics},
+                       None if res.cue_metrics is None else {name: res.cue_metrics}))
     if args.metrics_json is not None:
         Path(args.metrics_json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.metrics_json).write_text(json.dumps(res.metrics.as_dict(), indent=2) + "\n")
+        doc = res.metrics.as_dict() | (res.cue_metrics.as_dict() if res.cue_metrics else {})
+        Path(args.metrics_json).write_text(json.dumps(doc, indent=2) + "\n")
         print(f"wrote {args.metrics_json}")
     return 0

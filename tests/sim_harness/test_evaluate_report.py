@@ -19,7 +19,7 @@ import pytest
 
 from gcs_plugin.cli import main as cuas
 from sim_harness.evaluate import concat_steps, load_steps
-from sim_harness.metrics import compute_metrics
+from sim_harness.metrics import CUE_METRIC_KEYS, METRIC_KEYS, compute_cue_metrics, compute_metrics
 from sim_harness.report import DIGITS, HEAD, fmt
 
 REPO = Path(__file__).resolve().parents[2]
@@ -57,6 +57,11 @@ def test_eval_writes_pooled_metrics_of_every_cell(evaluated: dict[str, Any]) -> 
         pooled = compute_metrics(allsteps["est"], allsteps["truth"], allsteps["W"],
                                  allsteps["L_i"], allsteps["present"],
                                  window_anchor=e["anchor"]).as_dict()
+        pooled |= compute_cue_metrics(allsteps["track"], allsteps["cue"], allsteps["confirmed"],
+                                      allsteps["truth"], allsteps["present"],
+                                      allsteps["truth_out"], allsteps["present_out"],
+                                      step_s=0.1).as_dict()
+        assert set(e["metrics"]) == set(METRIC_KEYS + CUE_METRIC_KEYS)
         assert e["metrics"] == pytest.approx(pooled, nan_ok=True)
         assert e["metrics"]["steps"] == sum(m["steps"] for m in e["sessions"].values()) > 300
     fixed = cells["fixed:0.23@classical"]["metrics"]
