@@ -6,8 +6,12 @@ Each subcommand lives in its own module, which exposes
 that is invoked is imported, so `cuas --help` stays fast and `gcs_plugin`
 never imports torch or `models` unless the user asks for training.
 
-Bad input: a command raises `CliError` (or ValueError/FileNotFoundError from
-validation); it is printed as one line `cuas <cmd>: error: ...` with exit 2.
+Bad input: a command raises `CliError`, or a ValueError (SessionError and the config's
+errors are ValueErrors) or an OSError (FileNotFoundError, PermissionError, ...) from
+validation; it is printed as one line `cuas COMMAND: error: PATH: what was wrong` with
+exit 2, and so is a bad argument (argparse's usage block is left out: `--help` shows it).
+Any other exception is a bug: one line `cuas COMMAND: internal error: ...`, exit 1.
+`--debug` (before or after COMMAND) shows the traceback instead, for both.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -38,9 +43,34 @@ class CliError(Exception):
     """Bad user input: printed as one line, exit status 2."""
 
 
+BAD_INPUT = (CliError, ValueError, OSError)
+"""What a command raises for bad input (a bad session, file or argument): exit status 2."""
+
+
+def one_line(text: str) -> str:
+    """A message on one line: its non-empty lines joined with "; "."""
+    return "; ".join(s.strip() for s in str(text).splitlines() if s.strip())
+
+
+def error_message(exc: BaseException) -> str:
+    """The `PATH: what was wrong` part of an error line (an OSError that carries a file
+    name but no message of ours is written `FILE: strerror`)."""
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
+        return one_line(f"{exc.filename}: {exc.strerror}")
+    return one_line(str(exc)) or type(exc).__name__
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line `PROG: error: MESSAGE`, exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {one_line(message)} (`{self.prog} --help` for "
+                     "the options)\n")
+
+
 def _top_parser() -> argparse.ArgumentParser:
     epilog = "commands:\n" + "\n".join(f"  {n:<9} {h}" for n, (_, h) in COMMANDS.items())
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="cuas",
         description="Acoustic counter-UAV cueing for MAVLink ground stations.",
         epilog=epilog + "\n\n`cuas COMMAND --help` for a command's options.",
@@ -54,6 +84,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `cuas` console script."""
     args_in = list(sys.argv[1:] if argv is None else argv)
     top = _top_parser()
+    debug = bool(args_in) and args_in[0] == "--debug"
+    if debug:
+        args_in = args_in[1:]
     if not args_in or args_in[0] in ("-h", "--help"):
         top.print_help()
         return 0 if args_in else 2
@@ -62,17 +95,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         top.error(f"unknown command {name!r} (choose from {', '.join(COMMANDS)})")
     module_name, help_line = COMMANDS[name]
     module = importlib.import_module(module_name)
-    parser = argparse.ArgumentParser(prog=f"cuas {name}", description=help_line)
+    parser = OneLineParser(prog=f"cuas {name}", description=help_line)
     module.add_arguments(parser)
+    parser.add_argument("--debug", action="store_true",
+                        help="show the traceback of an error instead of one line")
     args = parser.parse_args(args_in[1:])
+    debug = debug or args.debug
     try:
         return int(module.run(args) or 0)
-    except (CliError, ValueError, FileNotFoundError) as exc:
-        print(f"cuas {name}: error: {exc}", file=sys.stderr)
+    except BAD_INPUT as exc:
+        if debug:
+            raise
+        print(f"cuas {name}: error: {error_message(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"cuas {name}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:
+        if debug:
+            raise
+        print(f"cuas {name}: internal error: {type(exc).__name__}: {error_message(exc)} "
+              "(`--debug` shows the traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":
