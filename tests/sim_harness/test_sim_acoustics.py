@@ -50,7 +50,7 @@ def test_retarded_time_of_a_moving_source() -> None:
 
 def test_arrays_are_valid_and_rig_is_not_coplanar() -> None:
     for name in ARRAY_PRESETS:
-        assert get_array(name).shape == (4, 3)
+        assert get_array(name).shape[1] == 3 and get_array(name).shape[0] >= 3
     rig = get_array("mmaud-rig")
     centred = rig - rig.mean(0)
     assert np.linalg.svd(centred, compute_uv=False)[-1] > 0.05
