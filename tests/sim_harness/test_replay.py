@@ -11,7 +11,7 @@ import pytest
 
 from adapters.session import write_session
 from gcs_plugin.cli import main
-from sim_harness.metrics import METRIC_KEYS, direction_error_deg
+from sim_harness.metrics import CUE_METRIC_KEYS, METRIC_KEYS, direction_error_deg
 from sim_harness.replay import TRACKS_HEADER, replay_session
 from sim_harness.simulate import SimConfig, simulate_session
 
@@ -51,7 +51,7 @@ def test_anechoic_direction_error_under_two_degrees(sessions: dict[str, Path],
     header, rows = read_tracks(sdir / "replay" / "tracks.csv")
     assert header == TRACKS_HEADER
     assert ",".join(header) == ("t_k,W,alpha,Q,D,C_clo,xi_bar,x_hat,y_hat,z_hat,x,y,z,vx,vy,vz,"
-                                "t_out,L_i,status,x_gt,y_gt,z_gt")
+                                "t_out,L_i,status,x_gt,y_gt,z_gt,x_cue,y_cue,z_cue")
     assert len(rows) == 99
     assert {r["status"] for r in rows} <= STATUSES
     err = direction_error_deg(col(rows, "x_hat", "y_hat", "z_hat"),
@@ -69,12 +69,26 @@ def test_rooftop_metrics_table_and_json_and_quick_confirmation(
     for name in ("Dx", "Dy", "Dz", "E", "P95", "SR0.3", "SR0.5", "Lw", "Li", "Lt"):
         assert name in printed
     m = json.loads(mj.read_text())
-    assert tuple(m) == METRIC_KEYS
+    assert tuple(m) == METRIC_KEYS + CUE_METRIC_KEYS
+    for name in ("E_trk", "E_cue", "detect", "false_s"):
+        assert name in printed
+    assert 0.5 < m["detect"] <= 1.0 and m["false_cue_s"] >= 0.0
+    assert m["cue_steps"] > 0 and np.isfinite(m["E_track"]) and np.isfinite(m["E_cue"])
     assert m["steps"] > 90 and m["Lw"] == pytest.approx(1.0, abs=0.05) and m["Li"] > 0
     _, rows = read_tracks(out / "tracks.csv")
     t = col(rows, "t_k")[:, 0]
     confirmed = [float(r["t_k"]) for r in rows if r["status"] == "confirmed"]
     assert confirmed and confirmed[0] - t[0] <= 1.0
+    # the appended cue columns: the confirmed track predicted to t_out, nan otherwise
+    for r in rows:
+        cue = np.array([float(r[c]) for c in ("x_cue", "y_cue", "z_cue")])
+        if r["status"] != "confirmed":
+            assert np.all(np.isnan(cue))
+            continue
+        dt = float(r["t_out"]) - float(r["t_k"])
+        lead = np.array([float(r[c]) for c in ("x", "y", "z")]) + dt * np.array(
+            [float(r[c]) for c in ("vx", "vy", "vz")])
+        np.testing.assert_allclose(cue, lead, rtol=1e-4, atol=1e-3)
     assert not (sessions["rooftop"] / "tracks.csv").exists()
 
 
@@ -83,6 +97,7 @@ def test_no_drone_never_confirms(sessions: dict[str, Path], tmp_path: Path) -> N
     assert len(res.steps) == 599
     statuses = {s.track.status.value for s in res.steps}
     assert "confirmed" not in statuses and "coasting" not in statuses
+    assert res.cue_metrics is not None and res.cue_metrics.false_cue_s == 0.0
 
 
 def test_replay_bad_input_exits_2(sessions: dict[str, Path], tmp_path: Path,
