@@ -36,6 +36,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "eval": ("sim_harness.evaluate", "metrics tables on a benchmark of sessions"),
     "report": ("sim_harness.report", "tables + figures (Markdown + PNG)"),
     "bench": ("sim_harness.bench", "performance figures"),
+    "import": ("gcs_plugin.cli_import", "a field recording (WAV/FLAC/RF64) into a session"),
 }
 
 
