@@ -13,6 +13,9 @@ Tables (each with its provenance: commit, command, model cards):
 - Table IV         state / feature-control ablation (actors found in models/artifacts).
 - Table V          policy ablation.
 - Centred vs causal windows at 0.23, 1.0 and 2.0 s.
+- What the user receives: E beside E_track, E_cue, detect and false_cue_s
+  (sim_harness.metrics) for every evaluated cell; Tables I, II and V carry the
+  same four columns beside the paper's (the paper has no such figure: "—").
 
 Under each of our rows sits the paper's figure for the same cell (`PAPER_*`,
 copied from the paper), so a reader sees both. Numbers are the pooled
@@ -31,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs_plugin.localizer import REFLECTION_LOCALIZER
 from sim_harness.evaluate import FIXED_WINDOWS, REPO, load_steps
 
 # --------------------------------------------------------------------------------------------
@@ -121,12 +125,15 @@ PAPER_FIXED_WINDOW: dict[str, float] = {
 """The fixed window (s) each of the paper's baselines uses (Table I, L_w)."""
 
 DIGITS = {"Dx": 2, "Dy": 2, "Dz": 2, "E": 2, "P95": 2, "SR03": 1, "SR05": 1, "Lw": 3, "Li": 4,
-          "Lt": 3}
+          "Lt": 3, "E_track": 2, "E_cue": 2, "detect": 3, "false_cue_s": 1}
 """Decimals of each column in the Markdown (the JSON keeps full precision)."""
 HEAD = {"Dx": "D_x", "Dy": "D_y", "Dz": "D_z", "E": "E", "P95": "P95", "SR03": "SR_0.3",
-        "SR05": "SR_0.5", "Lw": "L_w", "Li": "L_i", "Lt": "L_t"}
-T1_COLS = _T1_KEYS
-T5_COLS = _T5_KEYS
+        "SR05": "SR_0.5", "Lw": "L_w", "Li": "L_i", "Lt": "L_t", "E_track": "E_track",
+        "E_cue": "E_cue", "detect": "detect", "false_cue_s": "false_cue_s"}
+CUE_COLS = ("E_track", "E_cue", "detect", "false_cue_s")
+"""The cue metrics (sim_harness.metrics CUE_METRIC_KEYS less cue_steps) beside the paper's."""
+T1_COLS = _T1_KEYS + CUE_COLS
+T5_COLS = _T5_KEYS + CUE_COLS
 
 
 def fmt(key: str, value: float | None) -> str:
@@ -240,9 +247,9 @@ def main_rows(be: BenchEval, in_domain: bool) -> list[Row]:
     rows.append(Row("Classical (GCC-PHAT), heuristic policy", "heuristic@classical"))
     for W in FIXED_WINDOWS:
         rows.append(Row(f"Classical + ground reflection, fixed {W:g} s",
-                        f"fixed:{W:g}@classical+refl"))
+                        f"fixed:{W:g}@{REFLECTION_LOCALIZER}"))
     rows.append(Row("Classical + ground reflection, its PPO controller",
-                    "adaptive-refl@classical+refl"))
+                    f"adaptive-refl@{REFLECTION_LOCALIZER}"))
     rows.append(Row("Constant (mean rooftop-train position)", "constant"))
     return rows
 
@@ -260,7 +267,7 @@ def metric_table(be: BenchEval, rows: list[Row], cols: tuple[str, ...],
     for r in rows:
         m = be.metrics(r.cell)
         if m is not None:
-            vals = [fmt(c, m[c]) for c in cols] + ([str(m["steps"])] if with_steps else [])
+            vals = [fmt(c, m.get(c)) for c in cols] + ([str(m["steps"])] if with_steps else [])
             note = ""
         else:
             vals = ["—"] * (len(cols) + with_steps)
@@ -271,6 +278,34 @@ def metric_table(be: BenchEval, rows: list[Row], cols: tuple[str, ...],
             out.append("| " + " | ".join([f"↳ *paper: {r.paper_label}*", "MMAUD", *pv]
                                          + ([""] if with_steps else []) + [""]) + " |")
     return "\n".join(out)
+
+
+def cue_table(be: BenchEval) -> str:
+    """Every cell of the eval: the paper's E (raw estimate) beside what is sent."""
+    cols = ("E", *CUE_COLS)
+    out = ["| cell | " + " | ".join(HEAD[c] for c in cols) + " | cue_steps | steps | note |",
+           "|---|" + "---|" * (len(cols) + 3)]
+    for name in be.doc["cells"]:
+        m = be.metrics(name)
+        if m is None:
+            vals = ["—"] * (len(cols) + 2)
+        else:
+            vals = [fmt(c, m.get(c)) for c in cols] + [str(m.get("cue_steps", "—")),
+                                                        str(m["steps"])]
+        out.append("| " + " | ".join([_cell_text(name), *vals, be.why_not(name)]) + " |")
+    return "\n".join(out)
+
+
+CUE_TEXT = ("E is the paper's error of the raw per-step estimate (every step with an "
+            "estimate counts, with or without a confirmed track). The other columns score "
+            "what a ground station, camera or interceptor receives, the confirmed track "
+            "(`sim_harness/metrics.py`, docs/eval.md): E_track = confirmed track at t_k vs "
+            "truth at t_k; E_cue = the cue as emitted, the track predicted with its velocity "
+            "to the step's t_out, vs truth at t_out (latency included); both over steps with "
+            "a confirmed track and the drone present (cue_steps). detect = fraction of "
+            "drone-present steps with a confirmed track; false_cue_s = seconds of confirmed "
+            "track with no drone within 15 m of it. Errors m, times s. The constant "
+            "predictor's cue is its prediction at every step (detect = 1).")
 
 
 def paper_reference(table: dict[str, dict[str, float]], cols: tuple[str, ...], title: str) -> str:
@@ -291,8 +326,8 @@ def table_iii(be: BenchEval) -> str:
     ad_txt = f"{fmt('E', ad['E'])} ({ad['Lw']:.2f} s)" if ad else "—"
     for label, loc in (("Ours-Fixed (`fixed:W@onnx`)", "onnx"),
                        ("Classical (`fixed:W@classical`)", "classical"),
-                       ("Classical + ground reflection (`fixed:W@classical+refl`)",
-                        "classical+refl")):
+                       (f"Classical + ground reflection (`fixed:W@{REFLECTION_LOCALIZER}`)",
+                        REFLECTION_LOCALIZER)):
         vals, notes = [], []
         for w in FIXED_WINDOWS:
             name = f"fixed:{w:g}@{loc}"
@@ -577,7 +612,7 @@ def build_report(eval_dir: Path, out_dir: Path, command: str) -> Path:
     if rt is not None:
         md += ["## Table I analog: rooftop-test (in-domain)", "", provenance(rt), "",
                metric_table(rt, main_rows(rt, True), T1_COLS), "",
-               paper_reference(PAPER_TABLE_I, T1_COLS, "Paper Table I (MMAUD-V1), all rows:"),
+               paper_reference(PAPER_TABLE_I, _T1_KEYS, "Paper Table I (MMAUD-V1), all rows:"),
                ""]
     else:
         md += ["## Table I analog: rooftop-test (in-domain)", "", "missing: no rooftop-test "
@@ -600,7 +635,12 @@ def build_report(eval_dir: Path, out_dir: Path, command: str) -> Path:
            f"## Centred vs causal windows ({base.benchmark})", "",
            "Causal: the window ends at t_k and is scored against the truth at t_k "
            "(L_t = L_i); centred: the paper's window centred on t_k (L_t = W/2 + L_i).", "",
-           provenance(base), "", table_causal(base), "", "## Figures", ""]
+           provenance(base), "", table_causal(base), ""]
+    for be in (rt, cp):
+        if be is not None:
+            md += [f"## What the user receives: the cue's own error ({be.benchmark}, every cell)",
+                   "", CUE_TEXT, "", provenance(be), "", cue_table(be), ""]
+    md += ["## Figures", ""]
     for name, (path, caption) in figs.items():
         md += [f"![{name}](img/{path.name})", "", f"*{caption}*", ""]
     out = Path(out_dir) / "results.md"

@@ -171,8 +171,30 @@ def test_report_numbers_equal_the_json(evaluated: dict[str, Any],
     t3 = next(t for t in _tables(reported["md"]) if t[0][0] == "Method" and "0.23 s" in t[0])
     classical = next(r for r in t3 if r[0].startswith("Classical"))
     assert classical[2] == fmt("E", cells["fixed:0.23@classical"]["metrics"]["E"])
-    assert re.search(r"\| Ours-Adaptive \(PPO\) \| `adaptive@onnx` \|( — \|){11} not evaluated",
+    assert re.search(r"\| Ours-Adaptive \(PPO\) \| `adaptive@onnx` \|( — \|){15} not evaluated",
                      reported["md"])
+
+
+def test_report_has_the_cue_metrics_of_every_cell_beside_e(evaluated: dict[str, Any],
+                                                           reported: dict[str, Any]) -> None:
+    cells = evaluated["doc"]["cells"]
+    md = reported["md"]
+    assert "## What the user receives: the cue's own error (rooftop-test, every cell)" in md
+    table = next(t for t in _tables(md) if t[0][:6] == ["cell", "E", "E_track", "E_cue",
+                                                         "detect", "false_cue_s"])
+    rows = {r[0].strip("`"): r for r in table[1:]}
+    assert set(rows) == set(cells)
+    for name, e in cells.items():
+        if e["status"] != "ok":
+            assert rows[name][1] == "—" and rows[name][-1]
+            continue
+        m = e["metrics"]
+        assert rows[name][1:7] == [fmt("E", m["E"]), fmt("E_track", m["E_track"]),
+                                   fmt("E_cue", m["E_cue"]), fmt("detect", m["detect"]),
+                                   fmt("false_cue_s", m["false_cue_s"]), str(m["cue_steps"])]
+    t1 = next(t for t in _tables(md) if t[0][:2] == ["Method", "cell"] and "P95" in t[0])
+    assert t1[0][t1[0].index("L_t") + 1:t1[0].index("L_t") + 5] == ["E_track", "E_cue",
+                                                                    "detect", "false_cue_s"]
 
 
 def test_report_is_deterministic(evaluated: dict[str, Any], reported: dict[str, Any],
