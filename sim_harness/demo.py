@@ -8,7 +8,11 @@ Steps (each printed as it runs):
    with the reflection and its own PPO window controller (models/artifacts/refl_actor.onnx);
 3. replay it with the shipped ONNX models: the adaptive PPO policy and the
    Mamba localizer at a fixed 1.0 s window, when `models/artifacts/` has them;
-4. print the paper's metrics (Table I columns) of every run side by side.
+4. print the paper's metrics (Table I columns) of every run side by side, and beside
+   them what the user receives (sim_harness.metrics): E_trk (confirmed track vs truth
+   at t_k), E_cue (the cue as emitted, predicted to t_out, vs truth at t_out), detect
+   (fraction of drone-present steps with a confirmed track) and false_s (seconds of
+   confirmed track with no drone within 15 m).
 
 Usage: `python -m sim_harness.demo [--out DIR] [--duration S]`.
 """
@@ -21,8 +25,8 @@ import time
 from pathlib import Path
 
 from adapters.session import write_session
-from sim_harness.metrics import Metrics, format_table
-from sim_harness.replay import replay_session
+from sim_harness.metrics import CueMetrics, Metrics, format_table
+from sim_harness.replay import REFLECTION_LOCALIZER, replay_session
 from sim_harness.simulate import SimConfig, simulate_session
 
 ARTIFACTS = Path(__file__).resolve().parent.parent / "models" / "artifacts"
@@ -46,26 +50,29 @@ def main(argv: list[str] | None = None) -> int:
           f"{cfg.scene}, {cfg.array}) -> {sdir}", flush=True)
     write_session(simulate_session(cfg, progress=True), sdir)
     print(f"[demo] simulated in {time.perf_counter() - t0:.1f} s", flush=True)
-    runs: list[tuple[str, str, str, str]] = [
-        ("classical fixed 1.0 s", "classical", "fixed:1.0", "off"),
-        ("classical+refl 1.0 s", "classical", "fixed:1.0", "auto")]
+    runs: list[tuple[str, str, str]] = [
+        ("classical fixed 1.0 s", "classical", "fixed:1.0"),
+        ("classical+refl 1.0 s", REFLECTION_LOCALIZER, "fixed:1.0")]
     if (ARTIFACTS / "refl_actor.onnx").is_file():
-        runs.append(("classical+refl PPO", "classical",
-                     f"adaptive:{ARTIFACTS / 'refl_actor.onnx'}", "auto"))
+        runs.append(("classical+refl PPO", REFLECTION_LOCALIZER,
+                     f"adaptive:{ARTIFACTS / 'refl_actor.onnx'}"))
     have_loc = (ARTIFACTS / "localizer.onnx").is_file()
     have_actor = (ARTIFACTS / "actor.onnx").is_file()
     if have_loc:
-        runs.append(("mamba fixed 1.0 s", "onnx", "fixed:1.0", "off"))
+        runs.append(("mamba fixed 1.0 s", "onnx", "fixed:1.0"))
         if have_actor:
-            runs.insert(0, ("mamba adaptive (PPO)", "onnx", "adaptive", "off"))
+            runs.insert(0, ("mamba adaptive (PPO)", "onnx", "adaptive"))
     rows: dict[str, Metrics] = {}
-    for name, loc, pol, refl in runs:
+    cues: dict[str, CueMetrics] = {}
+    for name, loc, pol in runs:
         t1 = time.perf_counter()
         out = args.out / "".join(ch if ch.isalnum() or ch in "._-" else "_" for ch in name)
         res = replay_session(sdir, policy_spec=pol, alpha=1.0, localizer_name=loc, out_dir=out,
-                             progress=True, reflector=refl)
+                             progress=True)
         if res.metrics is not None:
             rows[name] = res.metrics
+        if res.cue_metrics is not None:
+            cues[name] = res.cue_metrics
         first = res.first_confirmed_t()
         print(f"[demo] {name}: {len(res.steps)} steps in {time.perf_counter() - t1:.1f} s, "
               f"first confirmed at t={first if first is None else round(first, 2)} s, "
@@ -75,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
               + ", ".join(n for n, h in (("localizer.onnx", have_loc), ("actor.onnx", have_actor))
                           if not h) + "; those runs were left out", flush=True)
     print()
-    print(format_table(rows))
+    print(format_table(rows, cues))
     return 0
 
 
