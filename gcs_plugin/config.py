@@ -7,10 +7,12 @@ Tables:
     [[arrays]]    id; preset or mic_positions (or neither: geometry from the node's
                   `info` queryable); fs, full_scale_pa, sample_format; optional
                   lat/lon/alt_amsl/yaw_deg where the array stands apart from the site;
-                  optional reflector_z_m + air_temp_c (range from the ground reflection,
-                  classical localizer; gcs_plugin.reflection_ranging)
-    [models]      localizer ("classical" | "onnx"), localizer_path, policy (spec),
-                  actor_path, step_rate_hz
+                  optional reflector_z_m + air_temp_c (the reflecting plane below the
+                  array: range from the ground reflection with `classical+refl`;
+                  gcs_plugin.reflection_ranging)
+    [models]      localizer (one of gcs_plugin.localizer.LOCALIZER_NAMES: "classical",
+                  "classical+refl" (every array then needs reflector_z_m + air_temp_c),
+                  "onnx"), localizer_path, policy (spec), actor_path, step_rate_hz
     [mavlink]     see gcs_plugin.mavlink_config (absent: no MAVLink output)
     [sbs]         SBS-1 (BaseStation) TCP feed: enabled, host, port, rate_hz
                   (absent, or enabled = false: no feed)
@@ -36,6 +38,7 @@ from adapters.session import SAMPLE_FORMATS, Site
 from adapters.types import ArrayGeometry
 from adapters.zenoh_config import MODES, ZenohSettings
 from adapters.zenoh_publisher import check_key_name
+from gcs_plugin.localizer import LOCALIZER_NAMES, REFLECTION_LOCALIZER
 from gcs_plugin.mavlink_config import (
     CameraConfig,
     MavlinkConfig,
@@ -43,8 +46,6 @@ from gcs_plugin.mavlink_config import (
     parse_mavlink_config,
 )
 from gcs_plugin.reflection_ranging import ReflectorSite, speed_of_sound
-
-LOCALIZERS = ("classical", "onnx")
 
 
 @dataclass(frozen=True)
@@ -59,7 +60,7 @@ class ArrayConfig:
         sample_format: how the recorder stores its audio and the publisher sends it.
         site: where the array stands (the site's position unless the array gives its own).
         reflector: the reflecting plane below the array and the air's speed of sound
-            (range from the ground reflection), or None.
+            (range from the ground reflection, used by `classical+refl` only), or None.
     """
 
     array_id: str
@@ -76,7 +77,7 @@ class ModelsConfig:
     """What runs the loop.
 
     Attributes:
-        localizer: "classical" or "onnx" (gcs_plugin.localizer.make_localizer).
+        localizer: one of LOCALIZER_NAMES (gcs_plugin.localizer.make_localizer).
         localizer_path: ONNX model or classical calibration file (None: the shipped default).
         policy: a `make_policy` spec ("fixed:0.5", "adaptive", ...).
         actor_path: actor ONNX for learned policies (None: the shipped default).
@@ -275,9 +276,9 @@ def _parse_array(t: Any, where: str, site: Site) -> ArrayConfig:
 
 def _parse_models(t: dict[str, Any], where: str = "[models]") -> ModelsConfig:
     _unknown(t, {"localizer", "localizer_path", "policy", "actor_path", "step_rate_hz"}, where)
-    loc = _get(t, "localizer", where, (str,), f"one of {LOCALIZERS}", "classical")
-    if loc not in LOCALIZERS:
-        raise ValueError(f"{where}.localizer = {loc!r}: expected one of {LOCALIZERS}")
+    loc = _get(t, "localizer", where, (str,), f"one of {LOCALIZER_NAMES}", "classical")
+    if loc not in LOCALIZER_NAMES:
+        raise ValueError(f"{where}.localizer = {loc!r}: expected one of {LOCALIZER_NAMES}")
     lp = _get(t, "localizer_path", where, (str,), "a file path", None)
     ap = _get(t, "actor_path", where, (str,), "a file path", None)
     policy = _get(t, "policy", where, (str,), "a policy spec like \"fixed:0.5\" or \"adaptive\"",
@@ -323,6 +324,12 @@ def parse_config(doc: dict[str, Any], source: str = "") -> SiteConfig:
         if dup:
             raise ValueError(f"[[arrays]]: ids must be unique, repeated: {dup}")
         models = _parse_models(_table(doc, "models", False))
+        bare = [i for i, a in enumerate(arrays) if a.reflector is None]
+        if models.localizer == REFLECTION_LOCALIZER and bare:
+            raise ValueError(f"[models].localizer = {REFLECTION_LOCALIZER!r} needs "
+                             f"reflector_z_m + air_temp_c in every [[arrays]] table; "
+                             f"[arrays][{bare[0]}] ({arrays[bare[0]].array_id!r}) has none "
+                             "(`cuas survey` finds them; or use \"classical\")")
         mav = parse_mavlink_config(doc["mavlink"]) if "mavlink" in doc else None
         cams = parse_cameras(doc["cameras"]) if "cameras" in doc else ()
         sbs = _parse_sbs(_table(doc, "sbs", True)) if "sbs" in doc else None
@@ -352,8 +359,9 @@ def load_config(path: str | Path) -> SiteConfig:
 EXAMPLE_TOML = """\
 # site.toml - configuration of the acoustic counter-UAV cueing plugin (`cuas run`).
 # Works as is on one machine: everything binds 127.0.0.1 and multicast scouting is off.
-# Try it:  cuas run --config site.toml       (terminal 1)
-#          cuas publish SESSION_DIR --config site.toml --array rig1   (terminal 2)
+# Try it:  cuas sim --duration 30 --out sessions/quick         (a session of array rig1)
+#          cuas run --config site.toml                         (terminal 1)
+#          cuas publish sessions/quick --config site.toml      (terminal 2)
 
 [site]
 name = "lab"              # key-expression name: cuas/lab/...
@@ -371,18 +379,21 @@ connect = []              # e.g. ["tcp/192.168.1.20:7447"] for mic nodes that li
 multicast_scouting = false
 
 [[arrays]]
-id = "rig1"               # cuas/lab/array/rig1/{audio,info,alive}
+id = "rig1"               # cuas/lab/array/rig1/{audio,info,alive}; `cuas sim` names its array
+                          # rig1 too (--array-id); with one array `cuas publish` needs no --array
 preset = "mmaud-rig"      # or mic_positions = [[x, y, z], ...] in metres (array frame);
                           # omit both to take the geometry from the node's `info` reply
 fs = 48000                # Hz; chunks at another rate are rejected
 full_scale_pa = 20.0      # pascals at digital full scale
 sample_format = "int16"   # what `cuas record` writes and `cuas publish` sends
 # lat/lon/alt_amsl/yaw_deg here place this array apart from [site]
-# reflector_z_m = -1.5    # the roof/ground 1.5 m below the array: range from its reflection
-# air_temp_c = 30.0       # (classical localizer; both or neither)
+# reflector_z_m = -1.5    # the roof/ground 1.5 m below the array (`cuas survey` finds it)
+# air_temp_c = 30.0       # (both or neither; used by localizer = "classical+refl" only)
 
 [models]
-localizer = "classical"   # or "onnx" (models/artifacts/localizer.onnx)
+localizer = "classical"   # range from the level; "classical+refl": range from the ground
+                          # reflection too (needs reflector_z_m + air_temp_c above);
+                          # "onnx": the learned model (models/artifacts/localizer.onnx)
 policy = "fixed:0.5"      # or "adaptive" (ONNX actor), "heuristic", "grid:0.5"
 step_rate_hz = 10.0
 

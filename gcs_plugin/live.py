@@ -40,6 +40,7 @@ from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_se
 from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
 from gcs_plugin.config import ArrayConfig, ModelsConfig, SiteConfig, load_config
 from gcs_plugin.cue_sink import CueSink, LoggingCueSink, MultiCueSink
+from gcs_plugin.localizer import REFLECTION_LOCALIZER
 from gcs_plugin.mavlink_config import MavlinkConfig
 from gcs_plugin.mavlink_link import Transport
 from gcs_plugin.pipeline import Pipeline, StepResult, make_pipeline
@@ -58,14 +59,17 @@ def build_pipeline(geometry: ArrayGeometry, models: ModelsConfig, full_scale_pa:
                    clock: Callable[[], float] = time.perf_counter,
                    reflector: ReflectorSite | None = None) -> Pipeline:
     """The loop of one array from the [models] table, built as `cuas replay` builds it
-    (`reflector`: the array's reflecting plane, used by the classical localizer only)."""
+    (`reflector`: the array's reflecting plane, used by `classical+refl` only; `classical`
+    and `onnx` never use it, and parse_config refuses `classical+refl` for an array
+    without one)."""
     context: dict[str, Any] = {}
     if models.actor_path is not None:
         context["policy_model"] = models.actor_path
     return make_pipeline(geometry, models.localizer, models.policy,
                          full_scale_pa=full_scale_pa, localizer_path=models.localizer_path,
                          policy_context=context, step_rate_hz=models.step_rate_hz, clock=clock,
-                         reflector=reflector if models.localizer == "classical" else None)
+                         reflector=reflector if models.localizer == REFLECTION_LOCALIZER
+                         else None)
 
 
 class LockedSink(CueSink):

@@ -4,6 +4,16 @@
 processing baseline; `OnnxLocalizer` (gcs_plugin.onnx_localizer) runs the learned
 model. `make_localizer(name, geometry, **kwargs)` builds one by name.
 
+Names (`LOCALIZER_NAMES`, the one list `--localizer`, site.toml's `[models] localizer`,
+`cuas eval`, the report and the model cards use):
+
+- `classical`: the method below with range from the received level; never the reflection,
+  whatever the session's meta.toml or the array's config records.
+- `classical+refl` (`REFLECTION_LOCALIZER`): the same direction, with range from the
+  ground reflection fused in; it needs a reflecting plane and an air temperature (a
+  `ReflectorSite`) and is refused without one.
+- `onnx`: the learned model (gcs_plugin.onnx_localizer); no reflection.
+
 Classical method (and what it cannot see):
 
 - Direction: GCC-PHAT delays of every pair over the whole selected window (the same
@@ -70,6 +80,12 @@ from gcs_plugin.reflection_ranging import (
 
 DEFAULT_CALIBRATION_PATH = Path(__file__).resolve().parent.parent / "models" / "artifacts" / \
     "classical.json"
+REFLECTION_LOCALIZER = "classical+refl"
+"""The classical localizer with range from the ground reflection (needs a ReflectorSite)."""
+LOCALIZER_NAMES = ("classical", REFLECTION_LOCALIZER, "onnx")
+"""Every localizer name, in the order help texts list them (module docstring)."""
+CLASSICAL_NAMES = ("classical", REFLECTION_LOCALIZER)
+"""The names that build a ClassicalLocalizer (they read a classical calibration JSON)."""
 P_REF = 20e-6  # Pa, reference pressure of dB SPL
 
 
@@ -427,21 +443,33 @@ def make_localizer(name: str, geometry: ArrayGeometry, **kwargs: Any) -> Localiz
     """Build a localizer by name.
 
     Args:
-        name: "classical" or "onnx".
+        name: one of LOCALIZER_NAMES.
         geometry: the array.
-        kwargs: classical: `calibration_path` (default models/artifacts/classical.json,
-            uncalibrated default level if that file is missing), `full_scale_pa`, `c`,
-            `r_min`, `r_max`, `reflector` (a `ReflectorSite`: range from the ground
-            reflection); onnx:
-            `model_path` (default models/artifacts/localizer.onnx).
+        kwargs: classical and classical+refl: `calibration_path` (default
+            models/artifacts/classical.json, uncalibrated default level if that file is
+            missing), `full_scale_pa`, `c`, `r_min`, `r_max`; classical+refl also
+            `reflector` (a `ReflectorSite`, required: range from the ground reflection);
+            onnx: `model_path` (default models/artifacts/localizer.onnx).
 
     Raises:
-        ValueError: unknown name, or a reflector for the onnx localizer (the reflection
-            search needs the classical direction). FileNotFoundError: a named file is
-            missing.
+        ValueError: unknown name; classical+refl without a reflector; a reflector for
+            classical or onnx (`classical` never uses the reflection, the onnx model
+            cannot). FileNotFoundError: a named file is missing.
     """
     reflector = kwargs.pop("reflector", None)
-    if name == "classical":
+    if name not in LOCALIZER_NAMES:
+        raise ValueError(f"unknown localizer {name!r} (choose from "
+                         f"{', '.join(LOCALIZER_NAMES)})")
+    if name == REFLECTION_LOCALIZER and reflector is None:
+        raise ValueError(f"{REFLECTION_LOCALIZER} needs a reflecting plane and an air "
+                         "temperature (reflector_z_m + air_temp_c of the array in site.toml, "
+                         "the session's meta.toml, or --reflector-z/--air-temp); "
+                         "use classical without one")
+    if name != REFLECTION_LOCALIZER and reflector is not None:
+        raise ValueError(f"the {name} localizer does not use the ground reflection: name "
+                         f"{REFLECTION_LOCALIZER} for range from it (reflection ranging runs "
+                         "with the classical localizer only)")
+    if name in CLASSICAL_NAMES:
         cal_path = kwargs.pop("calibration_path", None)
         kwargs.pop("model_path", None)
         if cal_path is not None:
@@ -451,13 +479,8 @@ def make_localizer(name: str, geometry: ArrayGeometry, **kwargs: Any) -> Localiz
         else:
             cal = None
         return ClassicalLocalizer(geometry, calibration=cal, reflector=reflector, **kwargs)
-    if name == "onnx":
-        if reflector is not None:
-            raise ValueError("reflection ranging runs with the classical localizer only "
-                             "(its search needs a direction good to about 1 deg)")
-        from gcs_plugin.onnx_localizer import OnnxLocalizer
+    from gcs_plugin.onnx_localizer import OnnxLocalizer
 
-        model_path = kwargs.get("model_path") or (DEFAULT_CALIBRATION_PATH.parent /
-                                                  "localizer.onnx")
-        return OnnxLocalizer(model_path, geometry)  # type: ignore[no-any-return]
-    raise ValueError(f"unknown localizer {name!r} (choose from classical, onnx)")
+    model_path = kwargs.get("model_path") or (DEFAULT_CALIBRATION_PATH.parent /
+                                              "localizer.onnx")
+    return OnnxLocalizer(model_path, geometry)  # type: ignore[no-any-return]

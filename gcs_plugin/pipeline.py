@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 
 from gcs_plugin.aacs import AcousticStateExtractor
-from gcs_plugin.localizer import Localizer, make_localizer
+from gcs_plugin.localizer import CLASSICAL_NAMES, Localizer, make_localizer
 from gcs_plugin.policy import W_MAX, W_MIN, Policy, make_policy
 from gcs_plugin.reflection_ranging import ReflectorSite
 from gcs_plugin.ring_buffer import RingBuffer
@@ -268,7 +268,7 @@ def make_pipeline(geometry: ArrayGeometry, localizer_name: str, policy_spec: str
 
     Args:
         geometry: the array.
-        localizer_name: "classical" or "onnx" (gcs_plugin.localizer.make_localizer).
+        localizer_name: one of LOCALIZER_NAMES (gcs_plugin.localizer.make_localizer).
         policy_spec: a `--policy` spec (gcs_plugin.policy.make_policy).
         full_scale_pa: pascals at digital full scale (the classical level range needs it).
         localizer_path: the classical calibration JSON or the ONNX model (None: default).
@@ -277,13 +277,13 @@ def make_pipeline(geometry: ArrayGeometry, localizer_name: str, policy_spec: str
         step_rate_hz: decision rate, Hz (the tracker's dt is its inverse).
         window_anchor: "centre" or "causal" (see Pipeline).
         clock: seconds, monotonic (for L_i).
-        reflector: the site's reflecting plane and speed of sound: the classical localizer
-            adds range from the ground reflection (gcs_plugin.reflection_ranging); None: off.
+        reflector: the site's reflecting plane and speed of sound, for `classical+refl`
+            only (required there, refused with the others: make_localizer).
     """
     kwargs: dict[str, Any] = {}
     if reflector is not None:
         kwargs["reflector"] = reflector
-    if localizer_name == "classical":
+    if localizer_name in CLASSICAL_NAMES:
         kwargs.update({"full_scale_pa": full_scale_pa, "calibration_path": localizer_path})
     elif localizer_path is not None:
         kwargs["model_path"] = localizer_path

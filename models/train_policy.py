@@ -395,9 +395,8 @@ def make_localizer_factory(name: str, model_path: str | Path | None = None) -> A
     """session -> localizer `name` ("onnx": model_path; "classical": the session's full scale;
     "classical+refl": also range from the ground reflection, the plane and temperature of the
     session's meta.toml)."""
-    from gcs_plugin.localizer import make_localizer
+    from gcs_plugin.localizer import REFLECTION_LOCALIZER, make_localizer
     from gcs_plugin.reflection_ranging import site_from_scene
-    from sim_harness.replay import REFLECTION_LOCALIZER
 
     def factory(session: Any) -> Any:
         if name == REFLECTION_LOCALIZER:
@@ -405,7 +404,7 @@ def make_localizer_factory(name: str, model_path: str | Path | None = None) -> A
             if site is None:
                 raise ValueError(f"session {session.geometry.array_id!r} records no "
                                  f"reflecting plane: cannot use {REFLECTION_LOCALIZER}")
-            return make_localizer("classical", session.geometry,
+            return make_localizer(REFLECTION_LOCALIZER, session.geometry,
                                   full_scale_pa=session.full_scale_pa, reflector=site)
         if name == "onnx":
             if model_path is None or not Path(model_path).is_file():
@@ -1025,7 +1024,7 @@ def _mask_list(a: dict[str, Any]) -> list[bool]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """`cuas train policy` options (one per PolicyTrainArgs field that users change)."""
-    from sim_harness.replay import REFLECTION_LOCALIZER
+    from gcs_plugin.localizer import LOCALIZER_NAMES
 
     d = PolicyTrainArgs()
     parser.add_argument("--seed", type=int, default=d.seed, help="seed (default %(default)s)")
@@ -1054,7 +1053,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "way) (default %(default)s)")
     parser.add_argument("--n-envs", type=int, default=d.n_envs,
                         help="lock-step environments (default %(default)s)")
-    parser.add_argument("--localizer", choices=["onnx", "classical", REFLECTION_LOCALIZER],
+    parser.add_argument("--localizer", choices=LOCALIZER_NAMES,
                         default=d.localizer,
                         help="frozen localizer (default %(default)s)")
     parser.add_argument("--model", default=d.model_path, help="localizer ONNX file")

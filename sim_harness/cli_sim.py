@@ -23,7 +23,12 @@ from sim_harness.sources import DRONE_PROFILES
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", default="rooftop", choices=sorted(SCENES))
-    parser.add_argument("--array", default="mmaud-rig", choices=sorted(ARRAY_PRESETS))
+    parser.add_argument("--array", default="mmaud-rig", choices=sorted(ARRAY_PRESETS),
+                        help="array preset (geometry) (default %(default)s)")
+    parser.add_argument("--array-id", default="rig1",
+                        help="the array's id in meta.toml, the name `cuas publish` and "
+                             "site.toml know it by (default %(default)s, the id of `cuas "
+                             "config example`)")
     parser.add_argument("--drone", default="mavic2", choices=sorted(DRONE_PROFILES))
     parser.add_argument("--trajectory", default="mmaud:Mavic2",
                         help="mmaud:NAME | csv:PATH | synthetic:{hover,pass,orbit,approach} | none")
@@ -42,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = SimConfig(scene=args.scene, array=args.array, drone=args.drone,
                     trajectory=args.trajectory, start_s=args.start, duration_s=args.duration,
                     seed=args.seed, fs=args.fs, sample_format=args.sample_format,
-                    range_scale=args.range_scale)
+                    range_scale=args.range_scale, array_id=args.array_id)
     session = simulate_session(cfg, progress=True)
     out = write_session(session, args.out)
     truth = session.truth

@@ -3,7 +3,8 @@
 Glossary: S sessions, K steps of one session (10 Hz), C cells.
 
 A *cell* is one way of localizing: a window policy (`--policy` spec of
-gcs_plugin.policy.make_policy), a localizer (`classical` or `onnx`) and a
+gcs_plugin.policy.make_policy), a localizer (one of gcs_plugin.localizer.LOCALIZER_NAMES:
+`classical`, `classical+refl`, `onnx`) and a
 window anchor (`centre`, the paper's, or `causal`: the window ends at t_k).
 The default plan (the rows of the report's tables):
 
@@ -67,6 +68,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from gcs_plugin.localizer import CLASSICAL_NAMES, LOCALIZER_NAMES, REFLECTION_LOCALIZER
 from sim_harness.metrics import (
     CUE_METRIC_KEYS,
     METRIC_KEYS,
@@ -76,7 +78,7 @@ from sim_harness.metrics import (
     compute_metrics,
     coverage,
 )
-from sim_harness.replay import REFLECTION_LOCALIZER, STEP_RATE_HZ
+from sim_harness.replay import STEP_RATE_HZ
 
 REPO = Path(__file__).resolve().parents[1]
 ARTIFACTS = REPO / "models" / "artifacts"
@@ -99,7 +101,7 @@ class Cell:
 
     Attributes:
         policy: `--policy` spec ("constant" = the constant predictor, no audio).
-        localizer: "onnx", "classical" ("" for the constant predictor).
+        localizer: one of LOCALIZER_NAMES ("" for the constant predictor).
         anchor: "centre" or "causal".
         label: short policy name in tables (default: the spec).
         role: why the cell is there: "plan", "ours-fixed", "ablation", "causal", "constant".
@@ -149,7 +151,7 @@ def cell_artifacts(cell: Cell, localizer_model: Path) -> dict[str, Path]:
     out: dict[str, Path] = {}
     if cell.localizer == "onnx":
         out["localizer"] = localizer_model
-    elif cell.localizer in ("classical", REFLECTION_LOCALIZER) and \
+    elif cell.localizer in CLASSICAL_NAMES and \
             (ARTIFACTS / "classical.json").is_file():
         out["classical_calibration"] = ARTIFACTS / "classical.json"
     name, _, arg = cell.policy.partition(":")
@@ -446,6 +448,20 @@ def run_constant(cell: Cell, sessions: list[Path], runs: Path, position: np.ndar
 
 
 # -- a whole benchmark -----------------------------------------------------------------------
+def check_scorable(session_dir: Path) -> None:
+    """Refuse a session that cannot be replayed and scored, before any cell runs on it.
+
+    Raises:
+        SessionError: a part is missing or malformed (adapters.session.read_session, audio
+            header and length included), or it has no truth.csv; the message names the file.
+    """
+    from adapters.session import TRUTH_FILE, SessionError, read_session
+
+    if read_session(session_dir, load_audio=False).truth is None:
+        raise SessionError(f"{session_dir / TRUTH_FILE}: missing (cuas eval scores against "
+                           "the truth)")
+
+
 @dataclass(frozen=True)
 class EvalConfig:
     """Arguments of one `cuas eval` run (see add_arguments)."""
@@ -455,7 +471,7 @@ class EvalConfig:
     cache_dir: Path = DEFAULT_CACHE
     quick: bool = False
     jobs: int = 2
-    localizers: tuple[str, ...] = ("onnx", "classical", REFLECTION_LOCALIZER)
+    localizers: tuple[str, ...] = LOCALIZER_NAMES
     policies: tuple[str, ...] | None = None
     causal_windows: tuple[float, ...] | None = None
     localizer_model: Path = ARTIFACTS / "localizer.onnx"
@@ -554,6 +570,8 @@ def evaluate_benchmark(cfg: EvalConfig) -> dict[str, Any]:
     t0 = time.perf_counter()
     sessions = materialize_benchmark(cfg.benchmark, cfg.cache_dir, quick=cfg.quick,
                                      progress=cfg.progress)
+    for s in sessions:
+        check_scorable(s)
     bdir = bench_dir(cfg.out, cfg.benchmark, cfg.quick)
     runs = bdir / "runs"
     runs.mkdir(parents=True, exist_ok=True)
@@ -634,8 +652,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "36 candidate windows per step); 'ablation' drops the Table IV "
                              "ablation actors")
     parser.add_argument("--localizers", nargs="+",
-                        choices=["onnx", "classical", REFLECTION_LOCALIZER],
-                        default=["onnx", "classical", REFLECTION_LOCALIZER],
+                        choices=LOCALIZER_NAMES, default=list(LOCALIZER_NAMES),
                         help="localizers (default: all three; classical+refl = classical with "
                              "range from the ground reflection)")
     parser.add_argument("--causal-windows", nargs="*", type=float, default=None,

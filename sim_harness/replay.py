@@ -29,9 +29,11 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from adapters.session import Session, read_session
+from adapters.session import META_FILE, Session, read_session
 from gcs_plugin.cli import CliError
 from gcs_plugin.cue_sink import CueSink, LoggingCueSink
+from gcs_plugin.localizer import CLASSICAL_NAMES, LOCALIZER_NAMES
+from gcs_plugin.localizer import REFLECTION_LOCALIZER as REFLECTION_LOCALIZER  # re-exported
 from gcs_plugin.pipeline import StepResult, make_pipeline
 from gcs_plugin.reflection_ranging import ReflectorSite, site_from_scene, speed_of_sound
 from gcs_plugin.types import AudioChunk, TrackStatus
@@ -151,59 +153,54 @@ def write_tracks_csv(path: Path, steps: list[StepResult], truth: np.ndarray | No
     return path
 
 
-REFLECTION_LOCALIZER = "classical+refl"
-"""`replay_session`'s name for the classical localizer with range from the ground
-reflection (the plane and temperature each session's meta.toml records)."""
-
-
 def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alpha: float = 1.0,
                    localizer_name: str = "classical", out_dir: str | Path | None = None,
                    sinks: list[CueSink] | None = None, model_path: str | Path | None = None,
                    calibration_path: str | Path | None = None, progress: bool = False,
                    chunk_s: float = CHUNK_S, window_anchor: str = "centre",
-                   reflector: str | ReflectorSite | None = None) -> ReplayResult:
+                   reflector: ReflectorSite | None = None) -> ReplayResult:
     """Run the loop over a session and write tracks.csv.
 
     Args:
         session_dir: the session directory.
         policy_spec: `--policy` spec (e.g. "fixed:1.0"). alpha: alpha of a fixed policy.
-        localizer_name: "classical" or "onnx", or REFLECTION_LOCALIZER (classical with
-            the reflector of the session's meta.toml unless `reflector` names one; CliError
-            when it records none). model_path: ONNX model (onnx only).
+        localizer_name: one of LOCALIZER_NAMES: "classical" (never the reflection),
+            "classical+refl" (REFLECTION_LOCALIZER: range from the ground reflection too,
+            the plane and air temperature of the session's meta.toml unless `reflector`
+            overrides them; CliError when there is neither) or "onnx".
+            model_path: ONNX model (onnx only).
         calibration_path: classical calibration JSON (default models/artifacts/classical.json).
         out_dir: output directory (default SESSION/replay; must not be SESSION itself).
         sinks: cue sinks (default `build_sinks(out_dir, session)`); closed at the end.
         progress: tqdm bar on stderr. chunk_s: chunk length fed to the pipeline, s.
         window_anchor: "centre" (default) or "causal" windows (gcs_plugin.pipeline).
-        reflector: range from the ground reflection (classical only,
-            gcs_plugin.reflection_ranging): a `ReflectorSite`, "auto" (the plane and
-            temperature the session's meta.toml records, off when it records none) or
-            None / "off".
+        reflector: classical+refl only: the reflecting plane and speed of sound to use
+            instead of the session's (gcs_plugin.reflection_ranging); None: the session's.
 
     Raises:
-        CliError: out_dir is the session directory, or a reflector with the onnx
-            localizer. SessionError: bad session.
+        CliError: an unknown localizer name, out_dir is the session directory,
+            classical+refl on a session that records no reflecting plane (and no
+            `reflector`), or a `reflector` with classical or onnx. SessionError: bad
+            session.
     """
     sdir = Path(session_dir)
+    if localizer_name not in LOCALIZER_NAMES:
+        raise CliError(f"localizer {localizer_name!r}: expected one of "
+                       f"{', '.join(LOCALIZER_NAMES)}")
+    if reflector is not None and localizer_name != REFLECTION_LOCALIZER:
+        raise CliError(f"a reflecting plane (--reflector-z/--air-temp) is for "
+                       f"{REFLECTION_LOCALIZER} only; {localizer_name!r} never uses the "
+                       "reflection")
     session = read_session(sdir)
+    site = session_reflector(session, sdir) if localizer_name == REFLECTION_LOCALIZER \
+        and reflector is None else reflector
     out = Path(out_dir) if out_dir is not None else sdir / "replay"
     if out.resolve() == sdir.resolve():
         raise CliError(f"--out {out} is the session directory; outputs go beside it")
     out.mkdir(parents=True, exist_ok=True)
     geom = session.geometry
-    if localizer_name == REFLECTION_LOCALIZER:
-        localizer_name = "classical"
-        site = resolve_reflector("auto" if reflector is None else reflector, session)
-        if site is None:
-            raise CliError(f"{REFLECTION_LOCALIZER}: session {sdir} records no reflecting "
-                           "plane in its meta.toml")
-    else:
-        site = resolve_reflector(reflector, session)
-    if site is not None and localizer_name != "classical":
-        raise CliError(f"reflection ranging runs with the classical localizer only, not "
-                       f"{localizer_name!r}")
     pipe = make_pipeline(geom, localizer_name, policy_spec, full_scale_pa=session.full_scale_pa,
-                         localizer_path=calibration_path if localizer_name == "classical"
+                         localizer_path=calibration_path if localizer_name in CLASSICAL_NAMES
                          else model_path,
                          policy_context={"alpha": alpha, "truth": session.truth,
                                          "session": session},
@@ -256,20 +253,18 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
                         truth_out=truth_out, present_out=present_out)
 
 
-def resolve_reflector(spec: str | ReflectorSite | None, session: Session
-                      ) -> ReflectorSite | None:
-    """A `reflector` argument of `replay_session` -> the site or None.
+def session_reflector(session: Session, session_dir: Path) -> ReflectorSite:
+    """The reflecting plane and speed of sound the session's meta.toml records.
 
     Raises:
-        CliError: an unknown spec string.
+        CliError: it records none (the one line names meta.toml and the way out).
     """
-    if spec is None or isinstance(spec, ReflectorSite):
-        return spec
-    if spec == "off":
-        return None
-    if spec == "auto":
-        return site_from_scene(session.scene)
-    raise CliError(f"reflector must be 'auto', 'off' or a ReflectorSite, got {spec!r}")
+    site = site_from_scene(session.scene)
+    if site is None:
+        raise CliError(f"{session_dir / META_FILE}: records no reflecting plane, which "
+                       f"{REFLECTION_LOCALIZER} needs (give --reflector-z Z --air-temp DEGC, "
+                       "or use --localizer classical)")
+    return site
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -277,19 +272,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", default="fixed:1.0",
                         help="window policy: fixed:W (s), or a registered name (default fixed:1.0)")
     parser.add_argument("--alpha", type=float, default=1.0, help="alpha of a fixed policy")
-    parser.add_argument("--localizer", choices=["classical", "onnx"], default="classical")
+    parser.add_argument("--localizer", choices=LOCALIZER_NAMES, default="classical",
+                        help="classical: range from the level, never the reflection; "
+                             "classical+refl: range from the ground reflection too (the plane "
+                             "and air temperature of the session's meta.toml, or "
+                             "--reflector-z/--air-temp); onnx: the learned model "
+                             "(default %(default)s)")
     parser.add_argument("--model", type=Path, default=None, help="ONNX localizer model path")
     parser.add_argument("--calibration", type=Path, default=None,
                         help="classical calibration JSON (default models/artifacts/classical.json)")
-    parser.add_argument("--reflector", choices=["auto", "off"], default="auto",
-                        help="classical: range from the ground reflection; auto (default) "
-                             "takes the plane and air temperature from the session's "
-                             "meta.toml (off when it records none); see --reflector-z")
     parser.add_argument("--reflector-z", type=float, default=None, metavar="Z",
-                        help="height of the reflecting plane in the array frame, m (e.g. -1.5 "
-                             "for an array 1.5 m above the roof); needs --air-temp")
+                        help="classical+refl: height of the reflecting plane in the array "
+                             "frame, m (e.g. -1.5 for an array 1.5 m above the roof), instead "
+                             "of the session's; needs --air-temp")
     parser.add_argument("--air-temp", type=float, default=None, metavar="DEGC",
-                        help="air temperature at the site, degC (speed of sound)")
+                        help="classical+refl: air temperature at the site, degC (speed of "
+                             "sound), instead of the session's")
     parser.add_argument("--out", type=Path, default=None,
                         help="output directory (default SESSION/replay)")
     parser.add_argument("--metrics-json", type=Path, default=None,
@@ -299,16 +297,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if not Path(args.session).is_dir():
         raise FileNotFoundError(f"session directory {args.session} does not exist")
-    reflector: str | ReflectorSite = args.reflector
+    reflector: ReflectorSite | None = None
     if (args.reflector_z is None) != (args.air_temp is None):
         raise CliError("--reflector-z and --air-temp go together")
     if args.reflector_z is not None:
+        if args.localizer != REFLECTION_LOCALIZER:
+            raise CliError(f"--reflector-z/--air-temp are for --localizer "
+                           f"{REFLECTION_LOCALIZER} only ({args.localizer} never uses the "
+                           "reflection)")
         try:
             reflector = ReflectorSite(args.reflector_z, speed_of_sound(args.air_temp))
         except ValueError as exc:
-            raise CliError(str(exc)) from exc
-    elif args.localizer != "classical":
-        reflector = "off"  # auto: the reflection search runs with the classical localizer only
+            raise CliError(f"--reflector-z {args.reflector_z} --air-temp {args.air_temp}: "
+                           f"{exc}") from exc
     res = replay_session(args.session, policy_spec=args.policy, alpha=args.alpha,
                          localizer_name=args.localizer, out_dir=args.out, model_path=args.model,
                          calibration_path=args.calibration, progress=True,

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from adapters.types import ArrayGeometry
-from gcs_plugin.localizer import ClassicalLocalizer, make_localizer
+from gcs_plugin.localizer import REFLECTION_LOCALIZER, ClassicalLocalizer, make_localizer
 from gcs_plugin.reflection_ranging import (
     ReflectionFusion,
     ReflectionRanger,
@@ -125,7 +125,7 @@ def test_classical_localizer_with_reflector_beats_a_wrong_level() -> None:
         p = np.array(src)
         x = direct_and_image(p, FS // 2, rng)
         plain = ClassicalLocalizer(geom, full_scale_pa=20.0, c=SITE.speed_of_sound_m_s)
-        refl = make_localizer("classical", geom, full_scale_pa=20.0, reflector=SITE)
+        refl = make_localizer(REFLECTION_LOCALIZER, geom, full_scale_pa=20.0, reflector=SITE)
         assert isinstance(refl, ClassicalLocalizer) and refl.c == SITE.speed_of_sound_m_s
         errs_level.append(np.linalg.norm(plain.localize(x, 1.0) - p))
         errs_refl.append(np.linalg.norm(refl.localize(x, 1.0) - p))
@@ -135,6 +135,11 @@ def test_classical_localizer_with_reflector_beats_a_wrong_level() -> None:
     assert out.shape == (3,) and np.all(np.isfinite(out))
     with pytest.raises(ValueError, match="classical localizer only"):
         make_localizer("onnx", geom, reflector=SITE)
+    # classical never uses the reflection; classical+refl needs one
+    with pytest.raises(ValueError, match="name classical\\+refl"):
+        make_localizer("classical", geom, reflector=SITE)
+    with pytest.raises(ValueError, match="needs a reflecting plane"):
+        make_localizer(REFLECTION_LOCALIZER, geom)
 
 
 def test_site_config_reflector_keys() -> None:
@@ -153,6 +158,13 @@ def test_site_config_reflector_keys() -> None:
         parse_config(with_keys("reflector_z_m = -1.5"))
     with pytest.raises(ValueError, match="reflector_z_m"):
         parse_config(with_keys("reflector_z_m = 2.0\nair_temp_c = 20.0"))
+    refl = with_keys("reflector_z_m = -1.5\nair_temp_c = 20.0")
+    refl["models"]["localizer"] = REFLECTION_LOCALIZER
+    assert parse_config(refl).models.localizer == REFLECTION_LOCALIZER
+    bare = with_keys("")
+    bare["models"]["localizer"] = REFLECTION_LOCALIZER
+    with pytest.raises(ValueError, match=r"\[arrays\]\[0\] \('rig1'\) has none"):
+        parse_config(bare)
 
 
 def test_live_pipeline_takes_the_arrays_reflector() -> None:
@@ -160,10 +172,13 @@ def test_live_pipeline_takes_the_arrays_reflector() -> None:
     from gcs_plugin.live import build_pipeline
 
     geom = ArrayGeometry(RIG, FS, "rig1")
-    with_refl = build_pipeline(geom, ModelsConfig(localizer="classical"), 20.0, reflector=SITE)
-    plain = build_pipeline(geom, ModelsConfig(localizer="classical"), 20.0)
+    with_refl = build_pipeline(geom, ModelsConfig(localizer=REFLECTION_LOCALIZER), 20.0,
+                               reflector=SITE)
+    plain = build_pipeline(geom, ModelsConfig(localizer="classical"), 20.0, reflector=SITE)
     assert isinstance(with_refl.localizer, ClassicalLocalizer)
+    assert isinstance(plain.localizer, ClassicalLocalizer)
+    # classical never uses the array's reflector, even when site.toml gives one
     assert with_refl.localizer.reflector == SITE and plain.localizer.reflector is None
-    # the onnx localizer cannot use it: the array's reflector is then left out, not an error
+    # nor can the onnx localizer: the array's reflector is then left out, not an error
     onnx = build_pipeline(geom, ModelsConfig(localizer="onnx"), 20.0, reflector=SITE)
     assert not isinstance(onnx.localizer, ClassicalLocalizer)

@@ -12,7 +12,7 @@ import pytest
 from adapters.session import write_session
 from gcs_plugin.cli import main
 from sim_harness.metrics import CUE_METRIC_KEYS, METRIC_KEYS, direction_error_deg
-from sim_harness.replay import TRACKS_HEADER, replay_session
+from sim_harness.replay import REFLECTION_LOCALIZER, TRACKS_HEADER, replay_session
 from sim_harness.simulate import SimConfig, simulate_session
 
 STATUSES = {"tentative", "confirmed", "coasting", "deleted", "none"}
@@ -110,20 +110,36 @@ def test_replay_bad_input_exits_2(sessions: dict[str, Path], tmp_path: Path,
     assert "unknown policy" in capsys.readouterr().err
 
 
-def test_reflector_auto_reads_the_session_and_ranges_better(sessions: dict[str, Path],
-                                                            tmp_path: Path) -> None:
-    off = replay_session(sessions["rooftop"], "fixed:1.0", 1.0, "classical",
-                         out_dir=tmp_path / "off", reflector="off")
-    on = replay_session(sessions["rooftop"], "fixed:1.0", 1.0, "classical",
-                        out_dir=tmp_path / "on", reflector="auto")
-    assert on.metrics is not None and off.metrics is not None
-    assert on.metrics.E < off.metrics.E  # the roof 1.5 m below the rig, in meta.toml
-    # the anechoic scene records no reflecting plane: auto is off there
-    a = replay_session(sessions["anechoic"], "fixed:1.0", 1.0, "classical",
-                       out_dir=tmp_path / "a_auto", reflector="auto")
-    b = replay_session(sessions["anechoic"], "fixed:1.0", 1.0, "classical",
-                       out_dir=tmp_path / "a_off", reflector="off")
-    assert np.array_equal(a.estimates, b.estimates)
+def test_localizer_names_say_what_runs(sessions: dict[str, Path], tmp_path: Path,
+                                       capsys: pytest.CaptureFixture) -> None:
+    # the rooftop session records its roof (1.5 m below the rig) in meta.toml: classical
+    # ranges from the level only all the same, classical+refl reads the plane and ranges
+    # better; the same session through the CLI gives the library's estimates
+    plain = replay_session(sessions["rooftop"], "fixed:1.0", 1.0, "classical",
+                           out_dir=tmp_path / "plain")
+    refl = replay_session(sessions["rooftop"], "fixed:1.0", 1.0, REFLECTION_LOCALIZER,
+                          out_dir=tmp_path / "refl")
+    assert plain.metrics is not None and refl.metrics is not None
+    assert refl.metrics.E < plain.metrics.E
+    assert main(["replay", str(sessions["rooftop"]), "--localizer", "classical",
+                 "--out", str(tmp_path / "cli")]) == 0
+    _, rows = read_tracks(tmp_path / "cli" / "tracks.csv")
+    np.testing.assert_allclose(col(rows, "x_hat", "y_hat", "z_hat"), plain.estimates,
+                               rtol=1e-5, atol=1e-5, equal_nan=True)
+    # the anechoic scene records no reflecting plane: classical+refl refuses it in one line
+    # unless --reflector-z/--air-temp give one
+    capsys.readouterr()
+    assert main(["replay", str(sessions["anechoic"]), "--localizer", REFLECTION_LOCALIZER,
+                 "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "meta.toml: records no reflecting plane" in err[0]
+    assert err[0].startswith("cuas replay: error: ")
+    assert main(["replay", str(sessions["anechoic"]), "--localizer", REFLECTION_LOCALIZER,
+                 "--reflector-z", "-1.5", "--air-temp", "20", "--out", str(tmp_path / "a")]) == 0
+    # the old silent switch is gone
+    with pytest.raises(SystemExit) as exc:
+        main(["replay", str(sessions["anechoic"]), "--reflector", "auto"])
+    assert exc.value.code == 2
 
 
 def test_reflector_flags_bad_input_exits_2(sessions: dict[str, Path], tmp_path: Path,
@@ -131,9 +147,10 @@ def test_reflector_flags_bad_input_exits_2(sessions: dict[str, Path], tmp_path: 
     s = str(sessions["rooftop"])
     assert main(["replay", s, "--reflector-z", "-1.5", "--out", str(tmp_path / "o")]) == 2
     assert "go together" in capsys.readouterr().err
-    assert main(["replay", s, "--reflector-z", "3", "--air-temp", "20",
-                 "--out", str(tmp_path / "o")]) == 2
+    assert main(["replay", s, "--localizer", REFLECTION_LOCALIZER, "--reflector-z", "3",
+                 "--air-temp", "20", "--out", str(tmp_path / "o")]) == 2
     assert "below the array" in capsys.readouterr().err
-    assert main(["replay", s, "--localizer", "onnx", "--reflector-z", "-1.5", "--air-temp",
-                 "20", "--out", str(tmp_path / "o")]) == 2
-    assert "classical localizer only" in capsys.readouterr().err
+    for loc in ("classical", "onnx"):
+        assert main(["replay", s, "--localizer", loc, "--reflector-z", "-1.5", "--air-temp",
+                     "20", "--out", str(tmp_path / "o")]) == 2
+        assert f"{REFLECTION_LOCALIZER} only" in capsys.readouterr().err
