@@ -37,6 +37,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("sim_harness.report", "tables + figures (Markdown + PNG)"),
     "bench": ("sim_harness.bench", "performance figures"),
     "import": ("gcs_plugin.cli_import", "a field recording (WAV/FLAC/RF64) into a session"),
+    "capture": ("gcs_plugin.cli_capture", "a sound card onto zenoh, as a mic node"),
+    "devices": ("gcs_plugin.cli_devices", "the sound cards' inputs"),
 }
 
 

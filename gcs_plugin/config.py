@@ -59,6 +59,10 @@ class ArrayConfig:
         full_scale_pa: pascals at digital full scale (classical localizer, recorder).
         sample_format: how the recorder stores its audio and the publisher sends it.
         site: where the array stands (the site's position unless the array gives its own).
+        preset: the preset named by `preset`, or None (`cuas capture` takes its channel
+            map and rate from it).
+        channels: `channels = [...]`: 0-based device channel of each mic, in mic order
+            (`cuas capture`; None: the preset's map, else the first M channels).
         reflector: the reflecting plane below the array and the air's speed of sound
             (range from the ground reflection, used by `classical+refl` only), or None.
     """
@@ -70,6 +74,8 @@ class ArrayConfig:
     sample_format: str
     site: Site
     reflector: ReflectorSite | None = None
+    preset: str | None = None
+    channels: tuple[int, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -219,7 +225,8 @@ def _preset(name: str, where: str) -> np.ndarray:
 
 
 _ARRAY_KEYS = {"id", "preset", "mic_positions", "fs", "full_scale_pa", "sample_format",
-               "lat", "lon", "alt_amsl", "yaw_deg", "reflector_z_m", "air_temp_c"}
+               "lat", "lon", "alt_amsl", "yaw_deg", "reflector_z_m", "air_temp_c",
+               "channels"}
 
 
 def _parse_array(t: Any, where: str, site: Site) -> ArrayConfig:
@@ -269,9 +276,20 @@ def _parse_array(t: Any, where: str, site: Site) -> ArrayConfig:
     if "reflector_z_m" in t:
         reflector = ReflectorSite(_float(t, "reflector_z_m", where, -100.0, -0.05),
                                   speed_of_sound(_float(t, "air_temp_c", where, -60.0, 60.0)))
+    chans = _get(t, "channels", where, (list,), "a list of 0-based device channels", None)
+    if chans is not None:
+        if (not chans or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0
+                                 for c in chans) or len(set(chans)) != len(chans)):
+            raise ValueError(f"{where}.channels = {chans!r}: expected distinct 0-based device "
+                             "channels like [1, 2, 3, 4]")
+        if geometry is not None and len(chans) != geometry.n_mics:
+            raise ValueError(f"{where}.channels = {chans!r}: {len(chans)} channels for "
+                             f"{geometry.n_mics} mics")
     return ArrayConfig(array_id=aid, geometry=geometry, fs=fs_v,
                        full_scale_pa=_float(t, "full_scale_pa", where, 1e-6, 1e9, 20.0),
-                       sample_format=fmt, site=site, reflector=reflector)
+                       sample_format=fmt, site=site, reflector=reflector,
+                       preset=t.get("preset"),
+                       channels=None if chans is None else tuple(chans))
 
 
 def _parse_models(t: dict[str, Any], where: str = "[models]") -> ModelsConfig:
