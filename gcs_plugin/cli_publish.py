@@ -5,6 +5,10 @@ in real time (times `--speed`), the liveliness token and the `info`
 queryable. The zenoh session connects to what the site's plugin listens on
 (and connects to), and listens nowhere, unless `--listen`/`--connect` say
 otherwise. Ends with one JSON line of what was published.
+
+Which configured array the session plays as (`choose_array`): `--array ID`; else the only
+array of site.toml; else the one whose id is the session's array id; else one line naming
+the configured ids and `--array ID`, exit 2.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from adapters.types import ArrayGeometry
 from adapters.zenoh_config import open_session
 from adapters.zenoh_publisher import DEFAULT_CHUNK_FRAMES, MicNodePublisher
 from gcs_plugin.cli import CliError
-from gcs_plugin.config import load_config
+from gcs_plugin.config import ArrayConfig, SiteConfig, load_config
 
 _log = logging.getLogger("cuas.publish")
 
@@ -34,8 +38,9 @@ _log = logging.getLogger("cuas.publish")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("session", type=Path, help="session directory (meta.toml, audio.wav)")
     parser.add_argument("--config", type=Path, required=True, help="site.toml")
-    parser.add_argument("--array", default=None,
-                        help="array id to publish as (default: the session's array id)")
+    parser.add_argument("--array", default=None, metavar="ID",
+                        help="configured array id to publish as (default: the one array of "
+                             "site.toml; with several, the one named like the session's array)")
     parser.add_argument("--speed", type=float, default=1.0, help="x real time (default 1)")
     parser.add_argument("--loop", action="store_true", help="repeat the session until stopped")
     parser.add_argument("--sample-format", choices=["int16", "float32", "int32"], default=None,
@@ -46,9 +51,35 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="listen on ENDPOINT instead (repeatable)")
     parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                         help="connect to ENDPOINT instead of the config's (repeatable)")
-    parser.add_argument("--wait-peer", type=float, default=5.0,
-                        help="wait up to this many seconds for a peer before playing")
+    parser.add_argument("--wait-peer", type=float, default=10.0,
+                        help="wait up to this many seconds for a peer before playing "
+                             "(default %(default)s: a `cuas run` started just before needs a "
+                             "few seconds to listen)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def choose_array(cfg: SiteConfig, requested: str | None, session_array: str,
+                 session_dir: Path) -> ArrayConfig:
+    """The configured array a session is published as: `requested` (--array) if given;
+    else the only configured array; else the one named like the session's array.
+
+    Raises:
+        CliError: --array names no configured array, or several are configured and none is
+            named like the session's (the message lists them and names --array).
+    """
+    ids = [a.array_id for a in cfg.arrays]
+    if requested is not None:
+        if requested not in ids:
+            raise CliError(f"{cfg.source}: --array {requested!r} is not configured "
+                           f"(arrays: {', '.join(ids)})")
+        return cfg.array(requested)
+    if len(cfg.arrays) == 1:
+        return cfg.arrays[0]
+    if session_array in ids:
+        return cfg.array(session_array)
+    raise CliError(f"{session_dir}: its array {session_array!r} is none of the arrays "
+                   f"configured in {cfg.source} ({', '.join(ids)}): choose one with "
+                   f"--array ID, e.g. --array {ids[0]}")
 
 
 def wait_for_peer(session: object, timeout_s: float) -> bool:
@@ -71,8 +102,10 @@ def run(args: argparse.Namespace) -> int:
         sess = read_session(args.session)
     except SessionError as exc:
         raise CliError(str(exc)) from None
-    array_id = args.array or sess.geometry.array_id
-    acfg = cfg.array(array_id)
+    acfg = choose_array(cfg, args.array, sess.geometry.array_id, args.session)
+    array_id = acfg.array_id
+    if array_id != sess.geometry.array_id:
+        _log.info("session array %r published as %r", sess.geometry.array_id, array_id)
     if not args.speed > 0:
         raise CliError(f"--speed {args.speed}: expected a positive factor")
     if acfg.fs is not None and acfg.fs != sess.fs:
