@@ -12,6 +12,9 @@ validation; it is printed as one line `cuas COMMAND: error: PATH: what was wrong
 exit 2, and so is a bad argument (argparse's usage block is left out: `--help` shows it).
 Any other exception is a bug: one line `cuas COMMAND: internal error: ...`, exit 1.
 `--debug` (before or after COMMAND) shows the traceback instead, for both.
+
+Logs: every command takes `--log-level` and `--log-format {logfmt,json}` (added here,
+set up with gcs_plugin.logs.setup_logging before the command runs).
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 from typing import NoReturn
+
+from gcs_plugin.logs import add_log_arguments, setup_logging
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -102,8 +107,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     module.add_arguments(parser)
     parser.add_argument("--debug", action="store_true",
                         help="show the traceback of an error instead of one line")
+    add_log_arguments(parser)  # --log-level, --log-format: the same for every command
     args = parser.parse_args(args_in[1:])
     debug = debug or args.debug
+    setup_logging(args.log_level, args.log_format)
     try:
         return int(module.run(args) or 0)
     except BAD_INPUT as exc:

@@ -31,6 +31,7 @@ from adapters.zenoh_config import open_session
 from adapters.zenoh_publisher import DEFAULT_CHUNK_FRAMES, MicNodePublisher
 from gcs_plugin.cli import CliError
 from gcs_plugin.config import ArrayConfig, SiteConfig, load_config
+from gcs_plugin.logs import log_event
 
 _log = logging.getLogger("cuas.publish")
 
@@ -95,8 +96,6 @@ def wait_for_peer(session: object, timeout_s: float) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
-                        format="%(asctime)s %(levelname)s %(name)s %(message)s")
     cfg = load_config(args.config)
     try:
         sess = read_session(args.session)
@@ -125,15 +124,16 @@ def run(args: argparse.Namespace) -> int:
     session = open_session(zs)
     try:
         if not wait_for_peer(session, args.wait_peer):
-            _log.warning("no zenoh peer after %.1f s (connect=%s); publishing anyway",
-                         args.wait_peer, list(zs.connect))
+            log_event(_log, "no_peer", logging.WARNING, waited_s=args.wait_peer,
+                      connect=list(zs.connect), action="publishing anyway")
         pub = MicNodePublisher(session, cfg.site.name, geometry,
                                sample_format=args.sample_format or acfg.sample_format,
                                chunk_frames=args.chunk_frames,
                                extra_info={"site": cfg.site.name})
         time.sleep(0.2)  # let the subscribers' declarations reach us
-        _log.info("publishing %s as cuas/%s/array/%s/audio at %gx (%d chunks%s)", args.session,
-                  cfg.site.name, array_id, args.speed, n_chunks, ", looping" if args.loop else "")
+        log_event(_log, "publishing", session=str(args.session),
+                  key=f"cuas/{cfg.site.name}/array/{array_id}/audio", speed=args.speed,
+                  chunks=n_chunks, loop=bool(args.loop))
         bar = tqdm(total=None if args.loop else n_chunks, unit="chunk", file=sys.stderr,
                    disable=args.no_progress, desc=f"publish {array_id}")
         try:

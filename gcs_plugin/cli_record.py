@@ -25,6 +25,7 @@ from adapters.types import ArrayGeometry
 from adapters.zenoh_config import ZenohSettings, open_session
 from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
 from gcs_plugin.config import SiteConfig, load_config
+from gcs_plugin.logs import log_event
 from gcs_plugin.recorder import SessionRecorder
 
 _log = logging.getLogger("cuas.record")
@@ -66,8 +67,8 @@ def record(cfg: SiteConfig, out: Path, stop: threading.Event, duration_s: float 
         source = ZenohSource(session, cfg.site.name,
                              [SourceArray(a.array_id, a.geometry) for a in chosen], handler)
         source.start()
-        _log.info("event=ready site=%s arrays=%s out=%s", cfg.site.name,
-                  ",".join(recorders), out)
+        log_event(_log, "ready", site=cfg.site.name, arrays=",".join(recorders),
+                  out=str(out))
         if ready is not None:
             ready.set()
         while not stop.is_set():
@@ -85,8 +86,6 @@ def record(cfg: SiteConfig, out: Path, stop: threading.Event, duration_s: float 
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
-                        format="ts=%(asctime)s level=%(levelname)s logger=%(name)s %(message)s")
     cfg = load_config(args.config)
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration {args.duration}: expected a positive number of seconds")

@@ -41,6 +41,7 @@ from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
 from gcs_plugin.config import ArrayConfig, ModelsConfig, SiteConfig, load_config
 from gcs_plugin.cue_sink import CueSink, LoggingCueSink, MultiCueSink
 from gcs_plugin.localizer import REFLECTION_LOCALIZER
+from gcs_plugin.logs import log_event
 from gcs_plugin.mavlink_config import MavlinkConfig
 from gcs_plugin.mavlink_link import Transport
 from gcs_plugin.pipeline import Pipeline, StepResult, make_pipeline
@@ -151,7 +152,6 @@ class ArrayRunner:
         if config.geometry is not None:
             self.pipeline = self._build(config.geometry)
         self.counters = ArrayCounters()
-        self._last_status = TrackStatus.NONE
         self._fed = False
 
     def _build(self, geometry: ArrayGeometry) -> Pipeline:
@@ -173,15 +173,15 @@ class ArrayRunner:
         elif self._fed and (d.new_stream or d.gap_frames > MAX_GAP_S * geometry.fs):
             self.pipeline.reset()
             self.counters.stream_resets += 1
-            _log.info("array=%s event=stream_reset first_sample=%d gap_frames=%d", aid,
-                      d.chunk.first_sample, d.gap_frames)
+            log_event(_log, "stream_reset", array=aid, first_sample=d.chunk.first_sample,
+                      gap_frames=d.gap_frames)
         self._fed = True
         try:
             steps = self.pipeline.push(d.chunk)
         except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
             self.counters.pipeline_errors += 1
-            _log.error("array=%s event=pipeline_error first_sample=%d error=%r", aid,
-                       d.chunk.first_sample, str(exc))
+            log_event(_log, "pipeline_error", logging.ERROR, array=aid,
+                      first_sample=d.chunk.first_sample, error=str(exc))
             self.pipeline.reset()
             return
         for s in steps:
@@ -195,10 +195,6 @@ class ArrayRunner:
             self.counters.gap_steps += int(s.gap)
             self.counters.confirmed_steps += int(s.track.status == TrackStatus.CONFIRMED)
             self.sink.on_track(aid, s.track, time.time())
-            if s.track.status != self._last_status:
-                _log.info("array=%s event=track track_id=%d status=%s t_k=%.2f", aid,
-                          s.track.track_id, s.track.status.value, s.t_k)
-                self._last_status = s.track.status
             if self.on_step is not None:
                 self.on_step(aid, s, msg)
 
@@ -230,7 +226,7 @@ def build_sinks(cfg: SiteConfig, tlog: Path | None = None,
             sbs = SbsCueSink(sites, host=cfg.sbs.host, port=cfg.sbs.port,
                              rate_hz=cfg.sbs.rate_hz, identities=identities)
             sinks.append(sbs)
-            _log.info("event=sbs_listen host=%s port=%d", cfg.sbs.host, sbs.port)
+            log_event(_log, "sbs_listen", host=cfg.sbs.host, port=sbs.port)
         if mav is not None:
             from gcs_plugin.mavlink_out import MavlinkCueSink
 
@@ -290,10 +286,9 @@ class LiveRunner:
         if self.ready_event == "worker_ready":  # tell the parent (run_workers) we subscribe
             self._token = self.session.liveliness().declare_token(
                 f"cuas/{self.config.site.name}/plugin/worker/{self.config.arrays[0].array_id}")
-        _log.info("event=%s site=%s arrays=%s listen=%s connect=%s", self.ready_event,
-                  self.config.site.name,
-                  ",".join(self.runners), list(self.zenoh_settings.listen),
-                  list(self.zenoh_settings.connect))
+        log_event(_log, self.ready_event, site=self.config.site.name,
+                  arrays=",".join(self.runners), listen=list(self.zenoh_settings.listen),
+                  connect=list(self.zenoh_settings.connect))
 
     def tick(self) -> None:
         self.sink.tick(time.time())
@@ -384,8 +379,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--latencies-out", type=Path, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--tlog", type=Path, default=None,
                         help="write every MAVLink message sent to this .tlog")
-    parser.add_argument("--log-level", default="INFO",
-                        choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
 
 def _select(cfg: SiteConfig, arrays: list[str] | None) -> SiteConfig:
@@ -438,7 +431,8 @@ def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
             lat = tmp / f"lat{w}.json"
             cmd = [sys.executable, "-m", "gcs_plugin.cli", "run", "--config", str(args.config),
                    "--worker", "--zenoh-mode", "client", "--no-listen", "--connect",
-                   listen[0], "--latencies-out", str(lat), "--log-level", args.log_level]
+                   listen[0], "--latencies-out", str(lat), "--log-level", args.log_level,
+                   "--log-format", args.log_format]
             for i in ids:
                 cmd += ["--array", i]
             procs.append((subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True), lat))
@@ -451,15 +445,16 @@ def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
             if any(p.poll() is not None for p, _ in procs):
                 break
             time.sleep(0.1)
-        _log.info("event=ready site=%s workers=%d arrays=%s listen=%s", cfg.site.name, k,
-                  ",".join(a.array_id for a in cfg.arrays), list(listen))
+        log_event(_log, "ready", site=cfg.site.name, workers=k,
+                  arrays=",".join(a.array_id for a in cfg.arrays), listen=list(listen))
         while not stop.is_set():
             if args.duration is not None and time.monotonic() - t0 >= args.duration:
                 reason = "duration"
                 break
             if any(p.poll() is not None for p, _ in procs):
                 reason = "worker_exit"
-                _log.error("event=worker_exit codes=%s", [p.poll() for p, _ in procs])
+                log_event(_log, "worker_exit", logging.ERROR,
+                          codes=[p.poll() for p, _ in procs])
                 break
             stop.wait(0.1)
             sink.tick(time.time())
@@ -491,8 +486,6 @@ def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=getattr(logging, args.log_level), stream=sys.stderr,
-                        format="ts=%(asctime)s level=%(levelname)s logger=%(name)s %(message)s")
     cfg = _select(load_config(args.config), args.array)
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration {args.duration}: expected a positive number of seconds")
