@@ -20,6 +20,7 @@ import numpy as np
 import soundfile as sf
 import tomli_w
 
+from adapters.clock import DEFAULT_SESSION_UTC_START, Utc
 from adapters.types import ArrayGeometry
 
 META_FILE = "meta.toml"
@@ -96,6 +97,10 @@ class Session:
         scene: the [scene] table (name, drone, trajectory, seed, ...).
         truth: ground truth, or None for a real recording without it.
         extra: any other top-level tables of meta.toml (kept on round trips).
+        utc_start: UTC of sample 0 (meta.toml `[stream] utc_start`, RFC 3339), or None
+            when the session records none (see `utc0`).
+        simulated: the audio is simulated (`[stream] simulated`; a session without it is
+            simulated when its [scene] has `sim_version`, as `cuas sim` writes).
     """
 
     geometry: ArrayGeometry
@@ -106,10 +111,18 @@ class Session:
     scene: dict[str, Any] = field(default_factory=dict)
     truth: Truth | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    utc_start: Utc | None = None
+    simulated: bool = False
 
     @property
     def fs(self) -> int:
         return self.geometry.fs
+
+    @property
+    def utc0(self) -> Utc:
+        """UTC of sample 0: `utc_start`, or DEFAULT_SESSION_UTC_START (2025-01-01T00:00:00Z)
+        for a session that records none."""
+        return self.utc_start if self.utc_start is not None else DEFAULT_SESSION_UTC_START
 
     @property
     def duration_s(self) -> float:
@@ -149,6 +162,10 @@ def write_session(session: Session, out_dir: str | Path) -> Path:
         "yaw_deg": float(session.site.yaw_deg),
     }
     meta["scene"] = dict(session.scene)
+    stream: dict[str, Any] = {"simulated": bool(session.simulated)}
+    if session.utc_start is not None:
+        stream["utc_start"] = session.utc_start.isoformat(9)
+    meta["stream"] = stream
     (out / META_FILE).write_text(tomli_w.dumps(meta))
     if session.sample_format == "int16":
         pcm = np.clip(np.round(audio.T * 32768.0), -32768, 32767).astype(np.int16)
@@ -328,10 +345,29 @@ def read_session(session_dir: str | Path, *, load_audio: bool = True) -> Session
     tpath = d / TRUTH_FILE
     truth = read_truth(tpath) if tpath.exists() else None
     scene = meta.get("scene", {})
-    extra = {k: v for k, v in meta.items() if k not in ("array", "site", "scene")}
+    extra = {k: v for k, v in meta.items() if k not in ("array", "site", "scene", "stream")}
+    utc_start, simulated = _read_stream(meta, mpath, scene)
     return Session(geometry=geometry, audio=audio, sample_format=sample_format,
                    full_scale_pa=full_scale_pa, site=site, scene=dict(scene), truth=truth,
-                   extra=extra)
+                   extra=extra, utc_start=utc_start, simulated=simulated)
+
+
+def _read_stream(meta: dict[str, Any], mpath: Path, scene: Any) -> tuple[Utc | None, bool]:
+    """The [stream] table: (utc_start or None, simulated)."""
+    stream = meta.get("stream", {})
+    if not isinstance(stream, dict):
+        raise SessionError(f"{mpath}: [stream] must be a table, got {stream!r}")
+    utc_start = None
+    if "utc_start" in stream:
+        try:
+            utc_start = Utc.parse(str(stream["utc_start"]))
+        except ValueError as exc:
+            raise SessionError(f"{mpath}: [stream] utc_start: {exc}") from None
+    simulated = stream.get("simulated", isinstance(scene, dict) and "sim_version" in scene)
+    if not isinstance(simulated, bool):
+        raise SessionError(f"{mpath}: [stream] simulated must be true or false, "
+                           f"got {simulated!r}")
+    return utc_start, simulated
 
 
 def read_audio_frames(session_dir: str | Path, start: int, stop: int) -> np.ndarray:

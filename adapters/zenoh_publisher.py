@@ -3,13 +3,19 @@
 Key expressions (DESIGN section 5), `<site>`/`<array>` from the config:
 
     cuas/<site>/array/<array>/audio   chunks (adapters.wire payloads)
-    cuas/<site>/array/<array>/info    queryable: geometry + fs + sample format as JSON
+    cuas/<site>/array/<array>/info    queryable: geometry + fs + sample format + whether the
+                                      audio is simulated (`simulated`: true/false) as JSON
     cuas/<site>/array/<array>/alive   liveliness token while the node runs
 
 `MicNodePublisher.play` plays an (M, N) recording as 20 ms chunks paced on an
 absolute schedule (chunk i leaves at start + (i+1) * chunk / speed, the time
 its last frame would have been captured), so pacing never drifts. A real
 capture loop calls `publish_chunk` for each block it reads.
+
+Capture times: `play` stamps chunk c with capture_time_ns = the UTC (system
+clock) at which play started plus its frame offset / fs / speed, i.e. the real
+UTC at which its first frame is played out; a receiver takes the stream's UTC
+clock from these stamps (adapters.clock.StreamClock.from_chunk).
 
 Glossary: M microphones, N frames of a recording, n frames in a chunk.
 """
@@ -87,11 +93,14 @@ class MicNodePublisher:
         sample_format: wire sample format, "int16" (default), "float32" or "int32".
         chunk_frames: frames per chunk (960 = 20 ms at 48 kHz).
         extra_info: more JSON fields for the `info` reply (e.g. site position).
+        simulated: the audio is simulated (the `info` reply's `simulated` field; receivers
+            mark the targets as simulated, e.g. ADSB_FLAGS_SIMULATED).
     """
 
     def __init__(self, session: zenoh.Session, site: str, geometry: ArrayGeometry, *,
                  sample_format: str = "int16", chunk_frames: int = DEFAULT_CHUNK_FRAMES,
-                 extra_info: dict[str, object] | None = None) -> None:
+                 extra_info: dict[str, object] | None = None,
+                 simulated: bool = False) -> None:
         if sample_format not in FORMAT_CODES:
             raise ValueError(f"sample_format {sample_format!r} not one of {sorted(FORMAT_CODES)}")
         if chunk_frames < 1:
@@ -103,6 +112,7 @@ class MicNodePublisher:
         self.chunk_frames = int(chunk_frames)
         self._info = json.dumps(geometry.to_json_dict() | {
             "sample_format": sample_format, "chunk_frames": self.chunk_frames,
+            "simulated": bool(simulated),
         } | dict(extra_info or {}))
         self._session = session
         # BLOCK: a slow subscriber slows the node down instead of losing audio; express:

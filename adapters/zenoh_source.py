@@ -19,6 +19,8 @@ close: the consumer fell behind), geometry_mismatch, appeared/disappeared
 
 Geometry: taken from the node's `info` queryable when the config gives none,
 and checked against the config (positions within 1e-6 m, fs) when it does.
+The same reply says whether the node's audio is simulated (`simulated`;
+`ZenohSource.simulated(array_id)`: None until a reply has been seen).
 
 Glossary: M microphones, n frames in a chunk.
 """
@@ -251,6 +253,7 @@ class _Worker:
                                   restart_frames=src.restart_frames,
                                   reorder_timeout_s=src.reorder_timeout_s)
         self.need_check = True
+        self.simulated: bool | None = None
         self.next_query_s = 0.0
         self.arrived_lock = threading.Lock()
         self.thread = threading.Thread(target=self.loop, name=f"cuas-src-{spec.array_id}",
@@ -273,6 +276,7 @@ class _Worker:
                 if r.ok is None:
                     continue
                 d = json.loads(r.ok.payload.to_bytes())
+                self.simulated = bool(d.get("simulated", False))
                 d["array_id"] = self.spec.array_id
                 return ArrayGeometry.from_json_dict(d)
         except (zenoh.ZError, ValueError, TypeError, KeyError) as exc:
@@ -409,6 +413,10 @@ class ZenohSource:
         w = self._workers.get(aid)
         if w is not None:
             w.put("alive", sample.kind == zenoh.SampleKind.PUT, self.clock())
+
+    def simulated(self, array_id: str) -> bool | None:
+        """Whether the array's node says its audio is simulated (None: no `info` reply yet)."""
+        return self._workers[array_id].simulated
 
     def geometry(self, array_id: str) -> ArrayGeometry | None:
         """The array's geometry (configured or from `info`), None until known."""

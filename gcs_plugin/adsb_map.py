@@ -7,9 +7,10 @@ Axes are longitude and latitude in degrees (WGS84); the truth (truth.csv,
 array frame) is converted with the session's site (gcs_plugin.geo); each
 ADSB target (ICAO address) is one colour; the array origin is a triangle.
 The title gives the median horizontal distance from each ADSB fix to the truth
-at the message's send time t_out (a replay stamps its tlog REPLAY_EPOCH_S +
-t_out); the fix itself is the estimate at t_k = t_out - W/2 - L_i, so a moving
-target adds up to speed x (W/2 + L_i) to that distance.
+at the message's send time t_out (a replay stamps its tlog with the UTC of
+t_out on the session's timeline: meta.toml [stream] utc_start, default
+2025-01-01T00:00:00Z, + t_out); the fix itself is the estimate at
+t_k = t_out - W/2 - L_i, so a moving target adds up to speed x (W/2 + L_i) to that distance.
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ import numpy as np
 
 from adapters.session import read_session
 from gcs_plugin.geo import enu_to_geodetic, geodetic_to_enu
-from gcs_plugin.mavlink_out import REPLAY_EPOCH_S
 from gcs_plugin.tlog import read_tlog
 
 __all__ = ["adsb_fixes", "main", "render_map"]
@@ -39,14 +39,14 @@ def adsb_fixes(tlog_path: str | Path) -> dict[int, np.ndarray]:
 
 
 def render_map(tlog_path: str | Path, session_dir: str | Path, out_png: str | Path,
-               epoch_s: float = REPLAY_EPOCH_S) -> dict[str, float]:
+               epoch_s: float | None = None) -> dict[str, float]:
     """Draw the map; returns figures: n_fixes, median_horizontal_error_m (vs truth at t_out).
 
     Args:
         tlog_path: cues.tlog of a replay (stamps = epoch_s + t_out).
         session_dir: the session (meta.toml + truth.csv).
         out_png: PNG to write.
-        epoch_s: the tlog's time origin.
+        epoch_s: the tlog's time origin, Unix s (default: the session's UTC of sample 0).
     Raises:
         FileNotFoundError / ValueError: missing tlog, no truth, or no ADSB_VEHICLE in the tlog.
     """
@@ -62,6 +62,8 @@ def render_map(tlog_path: str | Path, session_dir: str | Path, out_png: str | Pa
     if not fixes:
         raise ValueError(f"{tlog_path}: no ADSB_VEHICLE messages (no confirmed track?)")
     site, truth = session.site, session.truth
+    if epoch_s is None:
+        epoch_s = session.utc0.unix_s
     tlat, tlon, _ = enu_to_geodetic(truth.pos, site)
     fig, ax = plt.subplots(figsize=(7.0, 7.5), dpi=120)
     ax.plot(tlon, tlat, "-", color="0.3", lw=1.5, label="truth (truth.csv)")

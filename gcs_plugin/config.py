@@ -127,6 +127,8 @@ class SiteConfig:
         cameras: pan-tilt cameras to cue.
         sbs: the SBS-1 feed, None when [sbs] is absent.
         source: the file it came from ("" if parsed from a dict).
+        tracks_csv: [log] tracks_csv: `cuas run` writes every step there as tracks.csv
+            (relative paths are relative to the working directory; None: no file).
     """
 
     site: Site
@@ -137,6 +139,7 @@ class SiteConfig:
     cameras: tuple[CameraConfig, ...] = ()
     sbs: SbsConfig | None = None
     source: str = ""
+    tracks_csv: Path | None = None
 
     def array(self, array_id: str) -> ArrayConfig:
         """The array named `array_id`; ValueError listing the configured ones."""
@@ -322,6 +325,16 @@ def _parse_sbs(t: dict[str, Any], where: str = "[sbs]") -> SbsConfig:
                      rate_hz=_float(t, "rate_hz", where, 0.01, 100.0, 2.0))
 
 
+def _parse_log_tracks_csv(t: dict[str, Any], where: str = "[log]") -> Path | None:
+    """[log] tracks_csv (a path string) -> Path or None."""
+    v = t.get("tracks_csv")
+    if v is None:
+        return None
+    if not isinstance(v, str) or not v:
+        raise ValueError(f"{where}.tracks_csv must be a file path string, got {v!r}")
+    return Path(v)
+
+
 def parse_config(doc: dict[str, Any], source: str = "") -> SiteConfig:
     """Validate a parsed site.toml document.
 
@@ -329,7 +342,7 @@ def parse_config(doc: dict[str, Any], source: str = "") -> SiteConfig:
         ValueError: naming the key and the expected value (prefixed by `source`).
     """
     try:
-        _unknown(doc, {"site", "zenoh", "arrays", "models", "mavlink", "cameras", "sbs"},
+        _unknown(doc, {"site", "zenoh", "arrays", "models", "mavlink", "cameras", "sbs", "log"},
                  "site.toml")
         site = _parse_site(_table(doc, "site", True))
         zenoh = _parse_zenoh(_table(doc, "zenoh", False))
@@ -351,10 +364,11 @@ def parse_config(doc: dict[str, Any], source: str = "") -> SiteConfig:
         mav = parse_mavlink_config(doc["mavlink"]) if "mavlink" in doc else None
         cams = parse_cameras(doc["cameras"]) if "cameras" in doc else ()
         sbs = _parse_sbs(_table(doc, "sbs", True)) if "sbs" in doc else None
+        tracks_csv = _parse_log_tracks_csv(_table(doc, "log", False))
     except ValueError as exc:
         raise ValueError(f"{source}: {exc}" if source else str(exc)) from None
     return SiteConfig(site=site, zenoh=zenoh, arrays=arrays, models=models, mavlink=mav,
-                      cameras=cams, sbs=sbs, source=source)
+                      cameras=cams, sbs=sbs, source=source, tracks_csv=tracks_csv)
 
 
 def load_config(path: str | Path) -> SiteConfig:

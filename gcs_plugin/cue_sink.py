@@ -2,9 +2,22 @@
 
 The live runner and `cuas replay` hand every step's track to one or more
 sinks (MAVLink out, SBS-1 feed, zenoh track publisher, a logging sink).
-Sinks never block: they queue or drop and count. Time is injected: `now_s`
-is the caller's clock (wall clock live, output time t_out in a replay), so a
-replay drives rate limits and heartbeats deterministically.
+Sinks never block: they queue or drop and count.
+
+Time is injected, as one `Utc` (adapters.clock): `now` is the caller's UTC
+instant: `Utc.now()` live, the session's UTC of the step's output time t_out
+in a replay (gcs_plugin.pipeline.StepResult.utc_out). Each track carries its
+own `Track.utc`, so every time a sink derives (tslc = floor(now - track.utc),
+the gimbal lead, SBS-1 date/time, FOLLOW_TARGET times, tlog stamps) comes from
+that one clock, and a replay drives rate limits and heartbeats
+deterministically. Passing stream seconds or Unix seconds as `now` is a
+TypeError.
+
+Streams: `on_stream(array_id, simulated)` tells the sinks whether an array's
+input is simulated (the mic node's `info` reply, or the session's meta.toml);
+sinks that mark simulated targets (ADSB_FLAGS_SIMULATED, the SBS-1 callsign)
+use it. `counters()` returns what a sink sent, for the final JSON line of
+`cuas run`.
 """
 
 from __future__ import annotations
@@ -12,7 +25,9 @@ from __future__ import annotations
 import abc
 import logging
 from dataclasses import dataclass
+from typing import Any
 
+from adapters.clock import Utc
 from gcs_plugin.logs import log_event
 from gcs_plugin.types import Track, TrackStatus
 
@@ -21,11 +36,18 @@ class CueSink(abc.ABC):
     """Receives tracks; implementations decide what to emit for which status."""
 
     @abc.abstractmethod
-    def on_track(self, array_id: str, track: Track, now_s: float) -> None:
-        """A track was updated (any status, DELETED included) at caller time `now_s` (s)."""
+    def on_track(self, array_id: str, track: Track, now: Utc) -> None:
+        """A track was updated (any status, DELETED included) at caller instant `now`."""
 
-    def tick(self, now_s: float) -> None:  # noqa: B027 - optional hook
-        """Periodic housekeeping (heartbeats, timeouts) at caller time `now_s` (s)."""
+    def tick(self, now: Utc) -> None:  # noqa: B027 - optional hook
+        """Periodic housekeeping (heartbeats, timeouts) at caller instant `now`."""
+
+    def on_stream(self, array_id: str, simulated: bool) -> None:  # noqa: B027 - optional hook
+        """An array's stream is (or is not) simulated input (before or between its tracks)."""
+
+    def counters(self) -> dict[str, Any]:
+        """What this sink sent so far, by name (empty for sinks that count nothing)."""
+        return {}
 
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release sockets and files. Idempotent."""
@@ -76,7 +98,7 @@ class LoggingCueSink(CueSink):
         log_event(self._log, "track", array=array_id, track_id=track_id, status=status.value,
                   t=round(float(t), 3), flaps=flaps)
 
-    def on_track(self, array_id: str, track: Track, now_s: float) -> None:
+    def on_track(self, array_id: str, track: Track, now: Utc) -> None:
         tid = int(track.track_id)
         key = (array_id, tid)
         st = self._tracks.get(key)
@@ -113,13 +135,24 @@ class MultiCueSink(CueSink):
     def __init__(self, sinks: list[CueSink]) -> None:
         self._sinks = list(sinks)
 
-    def on_track(self, array_id: str, track: Track, now_s: float) -> None:
+    def on_track(self, array_id: str, track: Track, now: Utc) -> None:
         for s in self._sinks:
-            s.on_track(array_id, track, now_s)
+            s.on_track(array_id, track, now)
 
-    def tick(self, now_s: float) -> None:
+    def tick(self, now: Utc) -> None:
         for s in self._sinks:
-            s.tick(now_s)
+            s.tick(now)
+
+    def on_stream(self, array_id: str, simulated: bool) -> None:
+        for s in self._sinks:
+            s.on_stream(array_id, simulated)
+
+    def counters(self) -> dict[str, Any]:
+        """The counters of every sink that has some, merged (sinks name their own keys)."""
+        out: dict[str, Any] = {}
+        for s in self._sinks:
+            out.update(s.counters())
+        return out
 
     def close(self) -> None:
         for s in self._sinks:

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import pymap3d
 
+from adapters.clock import Utc
 from adapters.session import Site
 from gcs_plugin.types import Track
 
@@ -105,6 +106,7 @@ class GeoFix:
 
     Attributes:
         t_s: time of the fix, s on the array clock.
+        utc: the same instant in UTC.
         lat_deg, lon_deg: WGS84 degrees.
         alt_amsl_m: metres above mean sea level (site datum).
         vel_enu_m_s: (3,) velocity [ve, vn, vu], m/s in ENU (true north).
@@ -113,6 +115,7 @@ class GeoFix:
     """
 
     t_s: float
+    utc: Utc
     lat_deg: float
     lon_deg: float
     alt_amsl_m: float
@@ -121,16 +124,20 @@ class GeoFix:
     age_s: float
 
 
-def track_to_fix(track: Track, site: Site, at_s: float | None = None) -> GeoFix:
-    """Constant-velocity prediction of `track` to `at_s` (default: track.t), in WGS84.
+def track_to_fix(track: Track, site: Site, at: Utc | None = None) -> GeoFix:
+    """Constant-velocity prediction of `track` to the UTC instant `at` (default: the
+    track's own time), in WGS84.
 
     Args:
-        track: state x (6,) [x, y, z, vx, vy, vz] array frame m, m/s; P (6, 6).
+        track: state x (6,) [x, y, z, vx, vy, vz] array frame m, m/s; P (6, 6); its `utc`.
         site: the array's site (origin, yaw).
-        at_s: prediction time, s on the array clock.
+        at: prediction instant (UTC); the lead is at - track.utc seconds.
+    Raises:
+        ValueError: the track has no UTC, or x is not (6,).
     """
-    t = float(track.t if at_s is None else at_s)
-    dt = t - float(track.t)
+    utc = track.require_utc()
+    dt = 0.0 if at is None else at.seconds_since(utc)
+    t = float(track.t) + dt
     x = np.asarray(track.x, dtype=np.float64)
     if x.shape != (6,):
         raise ValueError(f"track.x must have shape (6,), got {x.shape}")
@@ -141,5 +148,6 @@ def track_to_fix(track: Track, site: Site, at_s: float | None = None) -> GeoFix:
     # position covariance after a constant-velocity prediction over dt
     F = np.hstack([np.eye(3), dt * np.eye(3)])
     cov = R @ (F @ P @ F.T) @ R.T
-    return GeoFix(t_s=t, lat_deg=float(lat), lon_deg=float(lon), alt_amsl_m=float(alt),
+    return GeoFix(t_s=t, utc=utc if at is None else at, lat_deg=float(lat),
+                  lon_deg=float(lon), alt_amsl_m=float(alt),
                   vel_enu_m_s=R @ x[3:6], pos_cov_enu_m2=cov, age_s=dt)

@@ -16,12 +16,17 @@ hdg cdeg) - what ArduPilot's Follow mode (FOLL_SYSID) and a mount told
 MAV_CMD_DO_SET_ROI_SYSID track. With virtual systems on, that target's
 FOLLOW_TARGET also comes from its virtual system id, so one id = one target.
 A virtual system falls silent when its track is no longer confirmed.
+
+Time: `now` is the sink's UTC instant; FOLLOW_TARGET.timestamp and
+GLOBAL_POSITION_INT.time_boot_ms are milliseconds since the cue's own "boot"
+(the UTC instant of its first message), from that one clock.
 """
 
 from __future__ import annotations
 
 import math
 
+from adapters.clock import Utc
 from gcs_plugin.geo import GeoFix
 from gcs_plugin.mavlink_config import InterceptorConfig
 from gcs_plugin.mavlink_link import MavlinkLink, mavlink2
@@ -48,17 +53,17 @@ class InterceptorCue:
         cfg: interceptor options.
         link: the MAVLink link.
         heartbeat_hz: rate of the virtual systems' heartbeats.
-        t0_s: caller time that counts as "boot" for time_boot_ms fields.
+        t0: the UTC instant that counts as "boot" for the time_boot_ms fields.
     """
 
     def __init__(self, cfg: InterceptorConfig, link: MavlinkLink, heartbeat_hz: float,
-                 t0_s: float) -> None:
+                 t0: Utc) -> None:
         self.cfg = cfg
         self._link = link
         self._hb_period_s = 1.0 / heartbeat_hz
-        self._t0_s = t0_s
-        self._next_due: dict[tuple[str, int], float] = {}
-        self._next_hb: dict[int, float] = {}
+        self._t0 = t0
+        self._next_due: dict[tuple[str, int], Utc] = {}
+        self._next_hb: dict[int, Utc] = {}
         self._active: dict[tuple[str, int], int] = {}  # key -> virtual sysid
 
     def virtual_sysid(self, tid: TargetId) -> int:
@@ -66,21 +71,22 @@ class InterceptorCue:
         return self.cfg.virtual_sysid_base + tid.number % self.cfg.virtual_sysid_count
 
     def update(self, key: tuple[str, int], tid: TargetId, fix: GeoFix, site_alt_amsl_m: float,
-               now_s: float) -> None:
+               now: Utc) -> None:
         """A confirmed track's fix (estimate time); sends when due at cfg.rate_hz."""
         if not (self.cfg.follow_target or self.cfg.virtual_systems):
             return
-        due = self._next_due.get(key, -math.inf)
-        if now_s < due:
+        due = self._next_due.get(key)
+        if due is not None and now < due:
             return
         period = 1.0 / self.cfg.rate_hz
-        self._next_due[key] = now_s + period if now_s - due > period else due + period
+        self._next_due[key] = now + period if due is None or now - due > period \
+            else due + period
         vsys = self.virtual_sysid(tid) if self.cfg.virtual_systems else None
         if vsys is not None and key not in self._active:
             self._active[key] = vsys
-            self._heartbeat(vsys, now_s)
+            self._heartbeat(vsys, now)
         ve, vn, vu = (float(v) for v in fix.vel_enu_m_s)
-        boot_ms = ms_since(now_s, self._t0_s)
+        boot_ms = ms_since(now, self._t0)
         if self.cfg.follow_target:
             cov = fix.pos_cov_enu_m2
             self._link.send(mavlink2.MAVLink_follow_target_message(
@@ -103,14 +109,15 @@ class InterceptorCue:
         if vsys is not None and vsys not in self._active.values():
             self._next_hb.pop(vsys, None)
 
-    def _heartbeat(self, vsys: int, now_s: float) -> None:
+    def _heartbeat(self, vsys: int, now: Utc) -> None:
         self._link.send(mavlink2.MAVLink_heartbeat_message(
             mavlink2.MAV_TYPE_GENERIC, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
             mavlink2.MAV_STATE_ACTIVE, 3), source_system=vsys, source_component=VIRTUAL_COMPONENT)
-        self._next_hb[vsys] = now_s + self._hb_period_s
+        self._next_hb[vsys] = now + self._hb_period_s
 
-    def tick(self, now_s: float) -> None:
+    def tick(self, now: Utc) -> None:
         """Heartbeats of the active virtual systems."""
         for vsys in sorted(set(self._active.values())):
-            if now_s >= self._next_hb.get(vsys, -math.inf):
-                self._heartbeat(vsys, now_s)
+            nxt = self._next_hb.get(vsys)
+            if nxt is None or now >= nxt:
+                self._heartbeat(vsys, now)

@@ -13,8 +13,26 @@ Added latency, per step: from the moment the last chunk the step needed became
 available (its arrival, or later if it waited for a reordered predecessor) to
 the moment its track message was put on zenoh.
 
+Time: each array's pipeline takes its stream's UTC clock from the chunks'
+capture_time_ns (the first chunk of a stream, again after a stream reset), so
+every step and track carries its UTC; the sinks get now = `Utc.now()` (the
+system clock), so an ADSB_VEHICLE's tslc = floor(now - track UTC) is the real
+age of the estimate (0 or 1 s), and the gimbal leads by the real latency.
+
+Simulated input: when an array's mic node says in its `info` reply that its
+audio is simulated, the sinks are told (`CueSink.on_stream`) and mark its
+targets (ADSB_FLAGS_SIMULATED, SBS-1 callsign SIM####); [mavlink] simulated =
+true forces it for every array.
+
+`--tracks-csv PATH` (or [log] tracks_csv in site.toml) writes every step as a
+row of the same tracks.csv a replay writes (gcs_plugin.tracks_csv; truth
+columns empty), flushed per row; with several arrays, one file per array,
+PATH with `-<array>` before its suffix.
+
 On SIGINT/SIGTERM or after `--duration`, the runner stops cleanly and prints
-ONE JSON line with every counter (per array and totals) on stdout. Logs are
+ONE JSON line with every counter (per array and totals, and "cues": what the
+sinks sent: MAVLink messages by type, signing rejections, gimbal refusals, SBS-1
+clients and lines) on stdout. Logs are
 `key=value` lines on stderr.
 """
 
@@ -35,6 +53,7 @@ from typing import Any
 
 import numpy as np
 
+from adapters.clock import Utc
 from adapters.types import ArrayGeometry
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
@@ -48,6 +67,7 @@ from gcs_plugin.pipeline import Pipeline, StepResult, make_pipeline
 from gcs_plugin.reflection_ranging import ReflectorSite
 from gcs_plugin.target_ids import TargetIdentities
 from gcs_plugin.track_publisher import TrackPublisher
+from gcs_plugin.tracks_csv import TracksCsvWriter
 from gcs_plugin.types import AudioChunk, Track, TrackStatus
 
 _log = logging.getLogger("cuas.live")
@@ -80,13 +100,21 @@ class LockedSink(CueSink):
         self._sink = sink
         self._lock = threading.Lock()
 
-    def on_track(self, array_id: str, track: Track, now_s: float) -> None:
+    def on_track(self, array_id: str, track: Track, now: Utc) -> None:
         with self._lock:
-            self._sink.on_track(array_id, track, now_s)
+            self._sink.on_track(array_id, track, now)
 
-    def tick(self, now_s: float) -> None:
+    def tick(self, now: Utc) -> None:
         with self._lock:
-            self._sink.tick(now_s)
+            self._sink.tick(now)
+
+    def on_stream(self, array_id: str, simulated: bool) -> None:
+        with self._lock:
+            self._sink.on_stream(array_id, simulated)
+
+    def counters(self) -> dict[str, Any]:
+        with self._lock:
+            return self._sink.counters()
 
     def close(self) -> None:
         with self._lock:
@@ -136,12 +164,15 @@ class ArrayRunner:
         publisher: where track messages go. sink: cue sink (thread-safe).
         clock: the source's clock (s), for the added latency.
         on_step: optional callback(array_id, step, message) after publication (tests).
+        tracks_csv: write every step to this tracks.csv (None: no file).
+        utc_clock: "now" for the sinks (default the system clock).
     """
 
     def __init__(self, config: ArrayConfig, models: ModelsConfig, publisher: TrackPublisher,
                  sink: CueSink, clock: Callable[[], float] = time.perf_counter,
-                 on_step: Callable[[str, StepResult, dict[str, Any]], None] | None = None
-                 ) -> None:
+                 on_step: Callable[[str, StepResult, dict[str, Any]], None] | None = None,
+                 tracks_csv: Path | None = None,
+                 utc_clock: Callable[[], Utc] = Utc.now) -> None:
         self.config = config
         self.models = models
         self.publisher = publisher
@@ -153,6 +184,23 @@ class ArrayRunner:
             self.pipeline = self._build(config.geometry)
         self.counters = ArrayCounters()
         self._fed = False
+        self._utc_clock = utc_clock
+        self._simulated: bool | None = None
+        self.tracks_csv = TracksCsvWriter(tracks_csv, flush_each_row=True) \
+            if tracks_csv is not None else None
+
+    def set_simulated(self, simulated: bool | None) -> None:
+        """The stream's `info` said whether it is simulated: tell the sink when it changes."""
+        if simulated is not None and simulated != self._simulated:
+            self._simulated = simulated
+            self.sink.on_stream(self.config.array_id, simulated)
+            _log.info("array=%s event=stream_info simulated=%s", self.config.array_id,
+                      str(simulated).lower())
+
+    def close(self) -> None:
+        """Close the tracks.csv. Idempotent."""
+        if self.tracks_csv is not None:
+            self.tracks_csv.close()
 
     def _build(self, geometry: ArrayGeometry) -> Pipeline:
         """Build the loop, after warming a throw-away copy up on W_max of silence (so the
@@ -194,7 +242,9 @@ class ArrayRunner:
             self.counters.localized += int(s.localized)
             self.counters.gap_steps += int(s.gap)
             self.counters.confirmed_steps += int(s.track.status == TrackStatus.CONFIRMED)
-            self.sink.on_track(aid, s.track, time.time())
+            if self.tracks_csv is not None:
+                self.tracks_csv.write(s)
+            self.sink.on_track(aid, s.track, self._utc_clock())
             if self.on_step is not None:
                 self.on_step(aid, s, msg)
 
@@ -224,7 +274,8 @@ def build_sinks(cfg: SiteConfig, tlog: Path | None = None,
             from gcs_plugin.sbs import SbsCueSink
 
             sbs = SbsCueSink(sites, host=cfg.sbs.host, port=cfg.sbs.port,
-                             rate_hz=cfg.sbs.rate_hz, identities=identities)
+                             rate_hz=cfg.sbs.rate_hz, identities=identities,
+                             simulated=mav is not None and mav.simulated)
             sinks.append(sbs)
             log_event(_log, "sbs_listen", host=cfg.sbs.host, port=sbs.port)
         if mav is not None:
@@ -251,12 +302,17 @@ class LiveRunner:
         config: the site. zenoh: session settings (default: config.zenoh).
         sink: cue sink (default `make_sinks(config)`).
         on_step: optional per-step callback (tests).
+        tracks_csv: live tracks.csv path (default config.tracks_csv; see tracks_csv_path).
+        site_array_ids: every array of the site (a worker runs some of them; the file
+            names follow the whole site's count).
     """
 
     def __init__(self, config: SiteConfig, zenoh: ZenohSettings | None = None,
                  sink: CueSink | None = None,
                  on_step: Callable[[str, StepResult, dict[str, Any]], None] | None = None,
-                 tlog: Path | None = None, ready_event: str = "ready") -> None:
+                 tlog: Path | None = None, ready_event: str = "ready",
+                 tracks_csv: Path | None = None,
+                 site_array_ids: list[str] | None = None) -> None:
         self.config = config
         self.ready_event = ready_event
         self.zenoh_settings = zenoh or config.zenoh
@@ -268,8 +324,12 @@ class LiveRunner:
             raise
         self.publisher = TrackPublisher(self.session, config.site.name)
         clock = time.perf_counter
+        csv_path = tracks_csv if tracks_csv is not None else config.tracks_csv
+        ids = site_array_ids or [a.array_id for a in config.arrays]
         self.runners = {a.array_id: ArrayRunner(a, config.models, self.publisher, self.sink,
-                                                clock, on_step) for a in config.arrays}
+                                                clock, on_step,
+                                                tracks_csv_path(csv_path, a.array_id, ids))
+                        for a in config.arrays}
         self.source = ZenohSource(
             self.session, config.site.name,
             [SourceArray(a.array_id, a.geometry) for a in config.arrays],
@@ -278,7 +338,9 @@ class LiveRunner:
         self._closed = False
 
     def _handle(self, geometry: ArrayGeometry, d: Delivery) -> None:
-        self.runners[geometry.array_id].on_delivery(geometry, d)
+        runner = self.runners[geometry.array_id]
+        runner.set_simulated(self.source.simulated(geometry.array_id))
+        runner.on_delivery(geometry, d)
 
     def start(self) -> None:
         self.started_s = time.monotonic()
@@ -291,7 +353,7 @@ class LiveRunner:
                   connect=list(self.zenoh_settings.connect))
 
     def tick(self) -> None:
-        self.sink.tick(time.time())
+        self.sink.tick(Utc.now())
 
     def counters(self) -> dict[str, Any]:
         """Every counter: per array (source + runner) and totals of the integer ones."""
@@ -311,7 +373,7 @@ class LiveRunner:
             [v for r in self.runners.values() for v in r.counters.latency_s])
         totals_d["overhead_ms"] = percentiles_ms(
             [v for r in self.runners.values() for v in r.counters.overhead_s])
-        return {"arrays": arrays, "totals": totals_d}
+        return {"arrays": arrays, "totals": totals_d, "cues": self.sink.counters()}
 
     def close(self) -> dict[str, Any]:
         """Stop the source (joins the workers), close sinks and the session; final counters."""
@@ -319,6 +381,8 @@ class LiveRunner:
             return self.counters()
         self._closed = True
         self.source.close()
+        for r in self.runners.values():
+            r.close()
         out = self.counters()
         self.publisher.close()
         self.sink.close()
@@ -329,12 +393,15 @@ class LiveRunner:
 def run_live(config: SiteConfig, stop: threading.Event, duration_s: float | None = None,
              zenoh: ZenohSettings | None = None, tlog: Path | None = None,
              sink: CueSink | None = None, latencies_out: Path | None = None,
-             ready_event: str = "ready") -> dict[str, Any]:
+             ready_event: str = "ready", tracks_csv: Path | None = None,
+             site_array_ids: list[str] | None = None) -> dict[str, Any]:
     """Run until `stop` is set or `duration_s` passes; returns the final counters.
 
     `latencies_out`: also write every step's added latency and overhead (s) there as JSON.
+    `tracks_csv`: write the steps there (default [log] tracks_csv; see tracks_csv_path).
     """
-    runner = LiveRunner(config, zenoh=zenoh, tlog=tlog, sink=sink, ready_event=ready_event)
+    runner = LiveRunner(config, zenoh=zenoh, tlog=tlog, sink=sink, ready_event=ready_event,
+                        tracks_csv=tracks_csv, site_array_ids=site_array_ids)
     t0 = time.monotonic()
     reason = "stopped"
     try:
@@ -379,6 +446,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--latencies-out", type=Path, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--tlog", type=Path, default=None,
                         help="write every MAVLink message sent to this .tlog")
+    parser.add_argument("--tracks-csv", type=Path, default=None, metavar="PATH",
+                        help="write every step to PATH as a replay's tracks.csv (default "
+                             "[log] tracks_csv; several arrays: PATH-<array> per array)")
+
+
+def tracks_csv_path(path: Path | None, array_id: str, array_ids: list[str]) -> Path | None:
+    """Where an array's live tracks.csv goes: `path` itself with one array, `path` with
+    `-<array>` before its suffix with several (tracks.csv -> tracks-rig2.csv)."""
+    if path is None:
+        return None
+    if len(array_ids) <= 1:
+        return path
+    return path.with_name(f"{path.stem}-{array_id}{path.suffix}")
 
 
 def _select(cfg: SiteConfig, arrays: list[str] | None) -> SiteConfig:
@@ -418,7 +498,7 @@ def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
     sink = make_sinks(cfg, args.tlog)
 
     def on_msg(m: dict[str, Any]) -> None:
-        sink.on_track(str(m["array"]), track_from_message(m), time.time())
+        sink.on_track(str(m["array"]), track_from_message(m), Utc.now())
 
     listener = TrackListener(session, cfg.site.name, on_message=on_msg, keep=False)
     tmp = Path(tempfile.mkdtemp(prefix="cuas-run-workers-"))
@@ -433,6 +513,9 @@ def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
                    "--worker", "--zenoh-mode", "client", "--no-listen", "--connect",
                    listen[0], "--latencies-out", str(lat), "--log-level", args.log_level,
                    "--log-format", args.log_format]
+            csv_path = args.tracks_csv if args.tracks_csv is not None else cfg.tracks_csv
+            if csv_path is not None:  # each worker writes its own arrays' files
+                cmd += ["--tracks-csv", str(csv_path)]
             for i in ids:
                 cmd += ["--array", i]
             procs.append((subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True), lat))
@@ -457,7 +540,7 @@ def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
                           codes=[p.poll() for p, _ in procs])
                 break
             stop.wait(0.1)
-            sink.tick(time.time())
+            sink.tick(Utc.now())
     finally:
         parts: list[dict[str, Any]] = []
         latencies: list[float] = []
@@ -479,14 +562,17 @@ def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
                 latencies += d["latency_s"]
                 overheads += d["overhead_s"]
         listener.close()
+        cues = sink.counters()
         sink.close()
         session.close()
     return {"event": "stopped", "reason": reason, "workers": k,
-            "duration_s": round(time.monotonic() - t0, 3)} | _merge(parts, latencies, overheads)
+            "duration_s": round(time.monotonic() - t0, 3)} | _merge(parts, latencies, overheads) \
+        | {"cues": cues}
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = _select(load_config(args.config), args.array)
+    full = load_config(args.config)
+    cfg = _select(full, args.array)
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration {args.duration}: expected a positive number of seconds")
     if args.workers < 1:
@@ -508,6 +594,8 @@ def run(args: argparse.Namespace) -> int:
         sink = LockedSink(LoggingCueSink()) if args.worker else None
         result = run_live(cfg, stop, args.duration, zs, args.tlog, sink=sink,
                           latencies_out=args.latencies_out,
-                          ready_event="worker_ready" if args.worker else "ready")
+                          ready_event="worker_ready" if args.worker else "ready",
+                          tracks_csv=args.tracks_csv,
+                          site_array_ids=[a.array_id for a in full.arrays])
     print(json.dumps(result), flush=True)
     return 0

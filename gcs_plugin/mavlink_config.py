@@ -15,6 +15,13 @@ Defaults and why:
   aircraft's address. Each confirmed track gets the next address of the range.
 - callsign_prefix "CUAS": callsign = prefix + a 4-digit track number (8 chars,
   what ADSB_VEHICLE.callsign holds).
+- cameras: target_system 1, target_component 1. The gimbal manager of Gimbal
+  Protocol v2 runs inside the autopilot on both PX4 (its `gimbal` module, which
+  answers as the autopilot's component, MAV_COMP_ID_AUTOPILOT1 = 1) and
+  ArduPilot (AP_Mount, also component 1); a separate manager (a companion or a
+  smart gimbal that implements the manager itself, often MAV_COMP_ID_GIMBAL =
+  154) is configured with its own target_component. take_control "when-free":
+  an operator (or another controller) that holds primary control keeps it.
 """
 
 from __future__ import annotations
@@ -32,6 +39,12 @@ __all__ = [
     "parse_cameras",
     "parse_mavlink_config",
 ]
+
+CAMERA_MODES = ("pitchyaw", "roi")
+"""`mode` of a camera: GIMBAL_MANAGER_SET_PITCHYAW to its manager, or DO_SET_ROI_LOCATION."""
+TAKE_CONTROL = ("when-free", "always")
+"""`take_control` of a camera: ask for primary control only while nobody else holds it, or
+always (take it back from an operator)."""
 
 _URL_RE = re.compile(r"^(udpout|udpin|udp|udpbcast|tcp|tcpin):[^:]+:\d{1,5}$")
 _CALLSIGN_RE = re.compile(r"^[A-Z0-9]{1,4}$")
@@ -134,10 +147,20 @@ class CameraConfig:
         lat, lon: WGS84 degrees of the gimbal's rotation centre.
         alt_amsl: its altitude, metres AMSL.
         mount_yaw_deg: compass bearing of the mount's forward axis (yaw 0), deg from true north.
-        target_system, target_component: ids of its gimbal manager.
+        target_system, target_component: ids of its gimbal manager (default 1, 1: the
+            autopilot of system 1, where PX4 and ArduPilot run the manager); in "roi" mode
+            the vehicle that receives the ROI.
         gimbal_device_id: which gimbal of that manager (0 = all).
-        rate_hz: pitch/yaw command rate, Hz.
-        latency_s: known delay from our command to the camera looking (lead time), s.
+        rate_hz: command rate (pitch/yaw or ROI), Hz.
+        latency_s: known delay from our command to the camera looking (lead time), s: the
+            aim is the track predicted to the command's send time + latency_s (UTC).
+        mode: "pitchyaw" (GIMBAL_MANAGER_SET_PITCHYAW after taking control with
+            DO_GIMBAL_MANAGER_CONFIGURE) or "roi" (MAV_CMD_DO_SET_ROI_LOCATION as
+            COMMAND_INT to the vehicle, which points its own gimbal; lat/lon/alt_amsl are
+            then unused for pointing but still name the camera's place for the config).
+        take_control: "when-free" (default: never take primary control from another
+            controller that GIMBAL_MANAGER_STATUS names; count a refusal instead) or
+            "always" (ask for control even then).
     """
 
     name: str
@@ -146,13 +169,21 @@ class CameraConfig:
     alt_amsl: float
     mount_yaw_deg: float = 0.0
     target_system: int = 1
-    target_component: int = 154
+    target_component: int = 1
     gimbal_device_id: int = 0
     rate_hz: float = 5.0
     latency_s: float = 0.0
+    mode: str = "pitchyaw"
+    take_control: str = "when-free"
 
     def __post_init__(self) -> None:
         where = f"camera {self.name!r}"
+        if self.mode not in CAMERA_MODES:
+            raise ValueError(f"{where}: mode must be one of {', '.join(CAMERA_MODES)}, "
+                             f"got {self.mode!r}")
+        if self.take_control not in TAKE_CONTROL:
+            raise ValueError(f"{where}: take_control must be one of {', '.join(TAKE_CONTROL)}, "
+                             f"got {self.take_control!r}")
         if not (-90.0 <= float(self.lat) <= 90.0):
             raise ValueError(f"{where}: lat must be in [-90, 90] deg, got {self.lat!r}")
         if not (-180.0 <= float(self.lon) <= 180.0):
@@ -203,6 +234,7 @@ _CAMERA_TYPES: dict[str, tuple[type, ...]] = {
     "name": (str,), "lat": (int, float), "lon": (int, float), "alt_amsl": (int, float),
     "mount_yaw_deg": (int, float), "target_system": (int,), "target_component": (int,),
     "gimbal_device_id": (int,), "rate_hz": (int, float), "latency_s": (int, float),
+    "mode": (str,), "take_control": (str,),
 }
 _CAMERA_REQUIRED = ("name", "lat", "lon", "alt_amsl")
 

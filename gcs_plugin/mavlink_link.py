@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import abc
 import contextlib
-import time
+from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from adapters.clock import Utc
 from gcs_plugin.signing import SigningConfig, apply_signing
 from gcs_plugin.tlog import TlogWriter
 
@@ -106,28 +107,35 @@ class MavlinkLink:
         source_system, source_component: default source ids.
         tlog: writer that receives every packet sent (or None).
         signing: signing of outgoing and policy for incoming messages (or None).
-        wall_clock: time source for tlog stamps, s since the Unix epoch.
+        clock: the UTC instant of "now" for tlog stamps (the cue sink's injected now;
+            default the system clock). Signing timestamps always start from the system
+            clock: a receiver refuses signatures older than its own clock, so a link's
+            signing time is the wall clock's, even in a replay that sends on the network.
+
+    Counters: `sent` (packets), `sent_by_type` (message name -> packets), `rejected`
+    (incoming packets dropped for a missing or bad signature).
     """
 
     def __init__(self, transport: Transport, source_system: int, source_component: int,
                  tlog: TlogWriter | None = None, signing: SigningConfig | None = None,
-                 wall_clock: Callable[[], float] = time.time) -> None:
+                 clock: Callable[[], Utc] = Utc.now) -> None:
         self.transport = transport
         self.source_system = source_system
         self.source_component = source_component
         self._tlog = tlog
         self._signing = signing
-        self._clock = wall_clock
+        self._clock = clock
         self._mavs: dict[tuple[int, int], Any] = {}
         self._rx = self._new_mav(source_system, source_component)
         self._rx.robust_parsing = True
         self.sent = 0
+        self.sent_by_type: Counter[str] = Counter()
         self.rejected = 0
 
     def _new_mav(self, sysid: int, compid: int) -> Any:
         mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         if self._signing is not None:
-            apply_signing(mav, self._signing, self._clock())
+            apply_signing(mav, self._signing, Utc.now().unix_s)
         return mav
 
     def _mav(self, sysid: int, compid: int) -> Any:
@@ -150,6 +158,7 @@ class MavlinkLink:
         if self._tlog is not None:
             self._tlog.write(packet, self._clock())
         self.sent += 1
+        self.sent_by_type[msg.get_type()] += 1
         return packet
 
     def poll(self) -> list[Any]:

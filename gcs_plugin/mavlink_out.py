@@ -15,16 +15,24 @@ configured, every packet also written to the tlog):
   `TargetIdentities`, emitter ADSB_EMITTER_TYPE_UAV, lat/lon degE7 and altitude
   mm AMSL (ADSB_ALTITUDE_TYPE_GEOMETRIC) of the estimate at its own time
   (pymap3d, the site's yaw applied), heading = course over ground cdeg,
-  hor_velocity cm/s, ver_velocity cm/s positive up, tslc = floor(now_s - t)
-  of the estimate, squawk 0. Flags: VALID_COORDS, VALID_ALTITUDE,
-  VALID_VELOCITY, VERTICAL_VELOCITY_VALID, VALID_CALLSIGN always (the Kalman
-  state has them); VALID_HEADING only when the ground speed is >= 0.5 m/s
-  (below that the course is noise); SIMULATED when the input is simulated.
+  hor_velocity cm/s, ver_velocity cm/s positive up, tslc = floor(now -
+  track.utc) whole seconds (both UTC: live, a step's track is 0..1 s old when
+  sent), squawk 0. Flags: VALID_COORDS, VALID_ALTITUDE, VALID_VELOCITY,
+  VERTICAL_VELOCITY_VALID, VALID_CALLSIGN always (the Kalman state has them);
+  VALID_HEADING only when the ground speed is >= 0.5 m/s (below that the
+  course is noise); SIMULATED when the input is simulated: [mavlink]
+  simulated = true forces it for every array, and an array whose stream says
+  it is simulated (`on_stream`: the mic node's `info` reply, a session's
+  meta.toml in a replay) gets it too.
 - The gimbal cue (gcs_plugin.gimbal) per camera and the interceptor cue
   (gcs_plugin.interceptor) when configured.
 
-Time: `now_s` of on_track/tick is the caller's clock (wall time live, t_out in
-a replay) and drives every rate; the tlog stamps come from `wall_clock`.
+Time: `now` of on_track/tick is the caller's UTC instant (`Utc.now()` live,
+the session's UTC of t_out in a replay); it drives every rate, tslc, the
+gimbal lead, FOLLOW_TARGET/GLOBAL_POSITION_INT times, and it is the tlog stamp
+of every packet sent in that call, so a replay's cues.tlog is deterministic and
+on the session's UTC timeline (signing timestamps follow the system clock, as
+receivers demand: see gcs_plugin.mavlink_link).
 In use_vehicle_sysid mode, the system id switches to that of the first
 vehicle heard (a HEARTBEAT whose autopilot is not MAV_AUTOPILOT_INVALID and
 whose type is not GCS/onboard controller/gimbal/ADSB).
@@ -33,13 +41,11 @@ whose type is not GCS/onboard controller/gimbal/ADSB).
 from __future__ import annotations
 
 import math
-import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from adapters.clock import Utc
 from adapters.session import Site
 from gcs_plugin.cue_sink import CueSink
 from gcs_plugin.geo import GeoFix, track_to_fix
@@ -53,9 +59,7 @@ from gcs_plugin.target_ids import TargetId, TargetIdentities
 from gcs_plugin.tlog import TlogWriter
 from gcs_plugin.types import Track, TrackStatus
 
-__all__ = ["ADSB_BASE_FLAGS", "REPLAY_EPOCH_S", "MavlinkCueSink", "adsb_message"]
-
-REPLAY_EPOCH_S = 1_735_689_600.0  # 2025-01-01T00:00:00Z: t = 0 of a replay's cues.tlog
+__all__ = ["ADSB_BASE_FLAGS", "MavlinkCueSink", "adsb_message"]
 
 MIN_HEADING_SPEED_M_S = 0.5
 ADSB_BASE_FLAGS = (mavlink2.ADSB_FLAGS_VALID_COORDS | mavlink2.ADSB_FLAGS_VALID_ALTITUDE
@@ -65,7 +69,7 @@ _NOT_VEHICLES = {mavlink2.MAV_TYPE_GCS, mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
                  mavlink2.MAV_TYPE_GIMBAL, mavlink2.MAV_TYPE_ADSB, mavlink2.MAV_TYPE_CAMERA}
 
 
-def adsb_message(tid: TargetId, fix: GeoFix, now_s: float, simulated: bool) -> Any:
+def adsb_message(tid: TargetId, fix: GeoFix, now: Utc, simulated: bool) -> Any:
     """The ADSB_VEHICLE message of one fix (see the module docstring for every field)."""
     ve, vn, vu = (float(v) for v in fix.vel_enu_m_s)
     ground_speed = math.hypot(ve, vn)
@@ -79,7 +83,7 @@ def adsb_message(tid: TargetId, fix: GeoFix, now_s: float, simulated: bool) -> A
         mavlink2.ADSB_ALTITUDE_TYPE_GEOMETRIC, mm(fix.alt_amsl_m),
         heading_cdeg(ve, vn) if ground_speed >= MIN_HEADING_SPEED_M_S else 0,
         cm_s(ground_speed, unsigned=True), cm_s(vu), tid.callsign.encode("ascii"),
-        mavlink2.ADSB_EMITTER_TYPE_UAV, tslc_s(now_s - fix.t_s), flags, 0)
+        mavlink2.ADSB_EMITTER_TYPE_UAV, tslc_s(now.seconds_since(fix.utc)), flags, 0)
 
 
 class MavlinkCueSink(CueSink):
@@ -90,24 +94,19 @@ class MavlinkCueSink(CueSink):
         site: the array's site, or a mapping array_id -> Site for several arrays.
         cameras: pan-tilt cameras to cue.
         tlog_path: write every sent packet here (None: no tlog).
-        wall_clock: s since the Unix epoch, for tlog stamps and signing timestamps.
         transport: where packets go (default: a pymavlink connection to config.url).
         identities: shared ICAO/callsign allocation (default: one from config).
-        replay_epoch_s: if given, tlog stamps are replay_epoch_s + now_s (the caller time of
-            the message) instead of the wall clock, so a replay's tlog is deterministic.
+
+    Tlog stamps are the `now` of the call that sends the packet (signing timestamps are the
+    system clock's: see MavlinkLink).
     """
 
     def __init__(self, config: MavlinkConfig, site: Site | Mapping[str, Site],
                  cameras: Sequence[CameraConfig] = (), tlog_path: str | Path | None = None,
-                 wall_clock: Callable[[], float] = time.time,
                  transport: Transport | None = None,
-                 identities: TargetIdentities | None = None,
-                 replay_epoch_s: float | None = None) -> None:
+                 identities: TargetIdentities | None = None) -> None:
         self.config = config
-        self._now_s = 0.0
-        if replay_epoch_s is not None:
-            epoch = float(replay_epoch_s)
-            wall_clock = lambda: epoch + max(self._now_s, 0.0)  # noqa: E731
+        self._now: Utc | None = None
         self._sites = site
         signing = None
         if config.signing_key_file is not None:
@@ -122,18 +121,40 @@ class MavlinkCueSink(CueSink):
                 tlog.close()
             raise
         self.link = MavlinkLink(tr, config.source_system, config.source_component, tlog=tlog,
-                                signing=signing, wall_clock=wall_clock)
+                                signing=signing, clock=self._clock)
         self.identities = identities or TargetIdentities(config.icao_base, config.icao_count,
                                                          config.callsign_prefix)
         self.gimbals = [GimbalCue(c, self.link) for c in cameras]
         self._interceptor: InterceptorCue | None = None
         self._confirmed: dict[tuple[str, int], Track] = {}
-        self._next_adsb: dict[tuple[str, int], float] = {}
-        self._next_hb_s = -math.inf
-        self._last_now_s = -math.inf
+        self._next_adsb: dict[tuple[str, int], Utc] = {}
+        self._next_hb: Utc | None = None
+        self._simulated: dict[str, bool] = {}
         self.vehicle_sysid: int | None = None
         self.adsb_sent = 0
         self._closed = False
+
+    def _clock(self) -> Utc:
+        return self._now if self._now is not None else Utc.now()
+
+    def simulated(self, array_id: str) -> bool:
+        """Whether the tracks of this array go out with ADSB_FLAGS_SIMULATED."""
+        return self.config.simulated or self._simulated.get(array_id, False)
+
+    def on_stream(self, array_id: str, simulated: bool) -> None:
+        self._simulated[array_id] = bool(simulated)
+
+    def counters(self) -> dict[str, Any]:
+        """{"mavlink": sent, sent_by_type, signing_rejected, adsb_sent, gimbals: per camera
+        commands / configures / refusals / in_control}."""
+        return {"mavlink": {
+            "sent": self.link.sent, "sent_by_type": dict(sorted(self.link.sent_by_type.items())),
+            "signing_rejected": self.link.rejected, "adsb_sent": self.adsb_sent,
+            "gimbal_refusals": sum(g.refusals for g in self.gimbals),
+            "gimbals": {g.camera.name: {"commands": g.commands_sent,
+                                        "configures": g.configures_sent,
+                                        "refusals": g.refusals, "in_control": g.in_control}
+                        for g in self.gimbals}}}
 
     def site_for(self, array_id: str) -> Site:
         """The site of an array (ValueError naming the array if unknown)."""
@@ -156,22 +177,22 @@ class MavlinkCueSink(CueSink):
             for g in self.gimbals:
                 g.handle(msg)
 
-    def _heartbeat_if_due(self, now_s: float) -> None:
-        if now_s < self._next_hb_s:
+    def _heartbeat_if_due(self, now: Utc) -> None:
+        nxt = self._next_hb
+        if nxt is not None and now < nxt:
             return
         period = 1.0 / self.config.heartbeat_hz
-        self._next_hb_s = now_s + period if now_s - self._next_hb_s > period \
-            else self._next_hb_s + period
+        self._next_hb = now + period if nxt is None or now - nxt > period else nxt + period
         self.link.send(mavlink2.MAVLink_heartbeat_message(
             mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
             mavlink2.MAV_STATE_ACTIVE, 3))
 
-    def _interceptor_cue(self, now_s: float) -> InterceptorCue | None:
+    def _interceptor_cue(self, now: Utc) -> InterceptorCue | None:
         ic = self.config.interceptor
         if not (ic.follow_target or ic.virtual_systems):
             return None
         if self._interceptor is None:
-            self._interceptor = InterceptorCue(ic, self.link, self.config.heartbeat_hz, now_s)
+            self._interceptor = InterceptorCue(ic, self.link, self.config.heartbeat_hz, now)
         return self._interceptor
 
     def _forget(self, key: tuple[str, int]) -> None:
@@ -180,12 +201,17 @@ class MavlinkCueSink(CueSink):
         if self._interceptor is not None:
             self._interceptor.drop(key)
 
-    def on_track(self, array_id: str, track: Track, now_s: float) -> None:
+    def _set_now(self, now: Utc) -> None:
+        if not isinstance(now, Utc):
+            raise TypeError(f"now must be a Utc instant, got {now!r}")
+        self._now = now
+
+    def on_track(self, array_id: str, track: Track, now: Utc) -> None:
         if self._closed:
             return
-        self._now_s = now_s
+        self._set_now(now)
         self._poll()
-        self._heartbeat_if_due(now_s)
+        self._heartbeat_if_due(now)
         key = (array_id, int(track.track_id))
         if track.status != TrackStatus.CONFIRMED:
             self._forget(key)
@@ -194,41 +220,43 @@ class MavlinkCueSink(CueSink):
         site = self.site_for(array_id)
         tid = self.identities.get(array_id, track.track_id)
         fix = track_to_fix(track, site)
-        due = self._next_adsb.get(key, -math.inf)
-        if now_s >= due:
+        due = self._next_adsb.get(key)
+        if due is None or now >= due:
             period = 1.0 / self.config.adsb_rate_hz
-            self._next_adsb[key] = now_s + period if now_s - due > period else due + period
-            self.link.send(adsb_message(tid, fix, now_s, self.config.simulated))
+            self._next_adsb[key] = now + period if due is None or now - due > period \
+                else due + period
+            self.link.send(adsb_message(tid, fix, now, self.simulated(array_id)))
             self.adsb_sent += 1
-        inter = self._interceptor_cue(now_s)
+        inter = self._interceptor_cue(now)
         if inter is not None:
-            inter.update(key, tid, fix, site.alt_amsl, now_s)
-        self._cue_gimbals(now_s)
+            inter.update(key, tid, fix, site.alt_amsl, now)
+        self._cue_gimbals(now)
 
-    def _cue_gimbals(self, now_s: float) -> None:
+    def _cue_gimbals(self, now: Utc) -> None:
+        """Each camera aims at the tracks predicted to now (its send time) + its latency."""
         if not self.gimbals or not self._confirmed:
             return
         for g in self.gimbals:
-            lead_to = now_s + g.camera.latency_s
-            fixes = [(key, track_to_fix(tr, self.site_for(key[0]), at_s=max(lead_to, tr.t)))
+            lead_to = now + g.camera.latency_s
+            fixes = [(key, track_to_fix(tr, self.site_for(key[0]),
+                                        at=max(lead_to, tr.require_utc())))
                      for key, tr in sorted(self._confirmed.items())]
-            g.update(fixes, now_s)
+            g.update(fixes, now)
 
-    def tick(self, now_s: float) -> None:
+    def tick(self, now: Utc) -> None:
         if self._closed:
             return
-        self._now_s = now_s
+        self._set_now(now)
         self._poll()
-        self._heartbeat_if_due(now_s)
+        self._heartbeat_if_due(now)
         if self._interceptor is not None:
-            self._interceptor.tick(now_s)
-        self._last_now_s = now_s
+            self._interceptor.tick(now)
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
-        now = self._last_now_s if np.isfinite(self._last_now_s) else 0.0
+        now = self._clock()
         for g in self.gimbals:
             g.release(now)
         self.link.close()

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import math
 
+from adapters.clock import Utc
+
 __all__ = [
     "FT_PER_M",
     "KNOT_PER_M_S",
@@ -74,9 +76,9 @@ def tslc_s(age_s: float) -> int:
     return max(0, min(255, int(math.floor(_finite(age_s, "age_s")))))
 
 
-def ms_since(t_s: float, t0_s: float) -> int:
-    """uint32 milliseconds from t0_s to t_s (time_boot_ms style), wraps at 2**32."""
-    return int(round((_finite(t_s, "t_s") - _finite(t0_s, "t0_s")) * 1000.0)) % (2**32)
+def ms_since(t: Utc, t0: Utc) -> int:
+    """uint32 milliseconds from the UTC instant t0 to t (time_boot_ms style), wraps at 2**32."""
+    return ((t.ns - t0.ns) // 1_000_000) % (2**32)
 
 
 def ft_from_m(length_m: float) -> float:

@@ -35,6 +35,13 @@ run, the tracker coasts (`gap=True`, `localized=False`, p = NaN).
 L_i is the measured wall-clock (injected `clock`) of probe cues + policy +
 localizer + tracker of the step, waiting excluded; t_out = t_k + W/2 + L_i.
 
+UTC (adapters.clock): the stream's clock is taken from the first chunk pushed
+after construction or `reset()` (`StreamClock.from_chunk`: its capture_time_ns
+minus first_sample / fs). Every StepResult carries utc_k and utc_out (t_k and
+t_out on that clock) and its Track carries `utc` (the state's time in UTC), so
+live (chunks stamped by the mic node) and replay (chunks stamped from the
+session's utc_start) place steps on UTC the same way.
+
 Causal windows (evaluation ablation, `window_anchor="causal"`; the default is
 "centre"): the window ends at t_k instead of being centred on it, samples
 [c_k - N, c_k), and the probe is its last W_min [c_k - N_probe, c_k); the
@@ -47,12 +54,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from adapters.clock import StreamClock, Utc
 from gcs_plugin.aacs import AcousticStateExtractor
 from gcs_plugin.localizer import CLASSICAL_NAMES, Localizer, make_localizer
 from gcs_plugin.policy import W_MAX, W_MIN, Policy, make_policy
@@ -77,8 +85,9 @@ class StepResult:
     Attributes:
         t_k: step centre time, s. cues: probe cues. state: the policy's input.
         action: the policy's choice. estimate: what was localized (W = window used).
-        track: the tracker's output. localized: whether the localizer ran.
+        track: the tracker's output (its `utc` set). localized: whether the localizer ran.
         gap: whether the probe or window had missing samples.
+        utc_k: t_k in UTC. utc_out: t_out (estimate.t_out) in UTC.
     """
 
     t_k: float
@@ -89,6 +98,8 @@ class StepResult:
     track: Track
     localized: bool
     gap: bool
+    utc_k: Utc
+    utc_out: Utc
 
 
 @dataclass(frozen=True)
@@ -147,12 +158,15 @@ class Pipeline:
         self.buffer = RingBuffer(geometry.n_mics, cap)
         self._k: int | None = None
         self._pending: _Pending | None = None
+        self.stream_clock: StreamClock | None = None
 
     def reset(self) -> None:
-        """Start a new stream: empty buffer, no pending step, tracker and policy reset."""
+        """Start a new stream: empty buffer, no pending step, no stream clock (the next
+        chunk sets it), tracker and policy reset."""
         self.buffer = RingBuffer(self.geometry.n_mics, self.buffer.capacity)
         self._k = None
         self._pending = None
+        self.stream_clock = None
         self.tracker.reset()
         self.policy.reset()
 
@@ -196,6 +210,9 @@ class Pipeline:
         if chunk.fs != self.fs or chunk.n_channels != self.geometry.n_mics:
             raise ValueError(f"chunk has fs={chunk.fs}, M={chunk.n_channels}; pipeline expects "
                              f"fs={self.fs}, M={self.geometry.n_mics}")
+        if self.stream_clock is None:
+            self.stream_clock = StreamClock.from_chunk(chunk.capture_time_ns, chunk.first_sample,
+                                                       chunk.fs)
         out: list[StepResult] = []
         for a in range(0, chunk.n_frames, self.piece):
             self.buffer.write(chunk.first_sample + a, chunk.data[:, a:a + self.piece])
@@ -248,14 +265,18 @@ class Pipeline:
         p: np.ndarray | None = None
         if not gap:
             p = np.asarray(self.localizer.localize(window, pend.action.alpha), dtype=np.float64)
+        clock = self.stream_clock
+        assert clock is not None  # set by the push that filled the buffer
         track = self.tracker.step(pend.t_k, p, pend.cues)
+        track = replace(track, utc=clock.utc(track.t))
         L_i = pend.elapsed + (self.clock() - t1)
         W = (b - a) / self.fs
         est = Estimate(t_k=pend.t_k, W=W, alpha=pend.action.alpha,
                        p=p if p is not None else np.full(3, np.nan),
                        t_out=pend.t_k + (0.0 if self.causal else W / 2) + L_i, L_i=L_i)
         return StepResult(t_k=pend.t_k, cues=pend.cues, state=pend.state, action=pend.action,
-                          estimate=est, track=track, localized=p is not None, gap=gap)
+                          estimate=est, track=track, localized=p is not None, gap=gap,
+                          utc_k=clock.utc(pend.t_k), utc_out=clock.utc(est.t_out))
 
 
 def make_pipeline(geometry: ArrayGeometry, localizer_name: str, policy_spec: str, *,

@@ -23,6 +23,7 @@ import numpy as np
 import soundfile as sf
 import tomli_w
 
+from adapters.clock import Utc
 from adapters.session import AUDIO_FILE, META_FILE, SAMPLE_FORMATS, Site
 from adapters.types import ArrayGeometry
 from adapters.zenoh_source import Delivery
@@ -119,6 +120,9 @@ class SessionRecorder:
                      "lon": float(self.site.lon), "alt_amsl": float(self.site.alt_amsl),
                      "yaw_deg": float(self.site.yaw_deg)},
             "scene": {"name": "recording", "source": "cuas record"},
+            # UTC of the session's sample 0: the capture time of the first frame recorded
+            "stream": {"utc_start": Utc(int(cur.capture_time_ns)).isoformat(9),
+                       "simulated": False},
             "recording": {"first_sample": int(cur.first_sample),
                           "capture_time_ns": int(cur.capture_time_ns),
                           "frames": int(cur.frames), "gaps": cur.gaps,

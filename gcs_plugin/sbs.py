@@ -13,7 +13,13 @@ most ADS-B tools read this format. Each line has 22 comma-separated fields:
   vertical rate ft/min positive up),
 
 at `rate_hz` per confirmed track. Dates/times are UTC (`yyyy/mm/dd`,
-`hh:mm:ss.sss`) from the injected wall clock. Lines end in CRLF.
+`hh:mm:ss.sss`) of the sink's injected `now` (adapters.clock.Utc: the system
+clock live, the session's UTC timeline in a replay). Lines end in CRLF.
+
+Simulated input: SBS-1 has no flag for it, so a simulated stream's targets
+carry the callsign `SIM` + their 4-digit track number (e.g. `SIM0001`, in the
+MSG,1 callsign field) instead of the configured prefix; the ICAO address is
+the same as in ADSB_VEHICLE (which says SIMULATED in its flags).
 
 Never blocks: the listening socket and the clients are non-blocking; a
 client that does not keep up (more than `max_backlog_bytes` queued) or
@@ -26,9 +32,10 @@ import contextlib
 import datetime as dt
 import math
 import socket
-import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
+from dataclasses import replace
 
+from adapters.clock import Utc
 from adapters.session import Site
 from gcs_plugin.cue_sink import CueSink
 from gcs_plugin.geo import GeoFix, track_to_fix
@@ -36,32 +43,35 @@ from gcs_plugin.mavlink_units import fpm_from_m_s, ft_from_m, ground_course_deg,
 from gcs_plugin.target_ids import TargetId, TargetIdentities
 from gcs_plugin.types import Track, TrackStatus
 
-__all__ = ["SbsCueSink", "sbs_lines", "parse_sbs_line"]
+__all__ = ["SIMULATED_CALLSIGN_PREFIX", "SbsCueSink", "sbs_lines", "parse_sbs_line"]
+
+SIMULATED_CALLSIGN_PREFIX = "SIM"
 
 
-def _stamp(wall_s: float) -> tuple[str, str]:
-    t = dt.datetime.fromtimestamp(wall_s, tz=dt.UTC)
-    return t.strftime("%Y/%m/%d"), t.strftime("%H:%M:%S.") + f"{t.microsecond // 1000:03d}"
+def _stamp(now: Utc) -> tuple[str, str]:
+    sec, ns = divmod(now.ns, 1_000_000_000)
+    t = dt.datetime.fromtimestamp(sec, tz=dt.UTC)
+    return t.strftime("%Y/%m/%d"), t.strftime("%H:%M:%S.") + f"{ns // 1_000_000:03d}"
 
 
-def _line(kind: int, tid: TargetId, wall_s: float, fields: dict[int, str]) -> str:
-    d, t = _stamp(wall_s)
+def _line(kind: int, tid: TargetId, now: Utc, fields: dict[int, str]) -> str:
+    d, t = _stamp(now)
     cols = ["MSG", str(kind), "1", "1", tid.icao_hex, "1", d, t, d, t] + [""] * 12
     for idx, val in fields.items():
         cols[idx] = val
     return ",".join(cols) + "\r\n"
 
 
-def sbs_lines(tid: TargetId, fix: GeoFix, wall_s: float, identify: bool) -> list[str]:
+def sbs_lines(tid: TargetId, fix: GeoFix, now: Utc, identify: bool) -> list[str]:
     """The SBS-1 lines of one fix: [MSG,1 if identify], MSG,3, MSG,4 (field indices 0-based)."""
     ve, vn, vu = (float(v) for v in fix.vel_enu_m_s)
     out = []
     if identify:
-        out.append(_line(1, tid, wall_s, {10: tid.callsign, 18: "0", 19: "0", 20: "0", 21: "0"}))
-    out.append(_line(3, tid, wall_s, {
+        out.append(_line(1, tid, now, {10: tid.callsign, 18: "0", 19: "0", 20: "0", 21: "0"}))
+    out.append(_line(3, tid, now, {
         11: f"{ft_from_m(fix.alt_amsl_m):.0f}", 14: f"{fix.lat_deg:.7f}",
         15: f"{fix.lon_deg:.7f}", 18: "0", 19: "0", 20: "0", 21: "0"}))
-    out.append(_line(4, tid, wall_s, {
+    out.append(_line(4, tid, now, {
         12: f"{knots_from_m_s(math.hypot(ve, vn)):.1f}",
         13: f"{ground_course_deg(ve, vn):.1f}", 16: f"{fpm_from_m_s(vu):.0f}"}))
     return out
@@ -90,15 +100,17 @@ class SbsCueSink(CueSink):
         host, port: where to listen (port 0 = pick a free one; see `port`).
         rate_hz: lines per confirmed track per second.
         identities: ICAO/callsign allocation (share the MAVLink sink's to get the same addresses).
-        wall_clock: s since the Unix epoch, for the date/time fields.
         max_backlog_bytes: drop a client with more than this queued.
+        simulated: every array's input is simulated (the site config forces it); arrays
+            whose stream says so (`on_stream`) are marked too.
+
+    Counters: clients_accepted, clients (connected now), clients_dropped, lines_sent.
     """
 
     def __init__(self, site: Site | Mapping[str, Site], host: str = "127.0.0.1",
                  port: int = 30003, rate_hz: float = 2.0,
                  identities: TargetIdentities | None = None,
-                 wall_clock: Callable[[], float] = time.time,
-                 max_backlog_bytes: int = 65536) -> None:
+                 max_backlog_bytes: int = 65536, simulated: bool = False) -> None:
         if not (isinstance(rate_hz, int | float) and 0.0 < rate_hz <= 100.0):
             raise ValueError(f"SBS-1 rate_hz must be in (0, 100] Hz, got {rate_hz!r}")
         if not 0 <= port <= 65535:
@@ -106,7 +118,8 @@ class SbsCueSink(CueSink):
         self._sites = site
         self._rate_hz = float(rate_hz)
         self.identities = identities or TargetIdentities()
-        self._clock = wall_clock
+        self._force_simulated = bool(simulated)
+        self._simulated: dict[str, bool] = {}
         self._max_backlog = max_backlog_bytes
         self._server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -119,9 +132,19 @@ class SbsCueSink(CueSink):
         self._server.setblocking(False)
         self.port = int(self._server.getsockname()[1])
         self._clients: dict[socket.socket, bytearray] = {}
-        self._next_due: dict[tuple[str, int], float] = {}
+        self._next_due: dict[tuple[str, int], Utc] = {}
         self._identified: set[tuple[str, int]] = set()
         self.lines_sent = 0
+        self.clients_accepted = 0
+        self.clients_dropped = 0
+
+    def on_stream(self, array_id: str, simulated: bool) -> None:
+        self._simulated[array_id] = bool(simulated)
+
+    def counters(self) -> dict[str, object]:
+        """{"sbs": clients_accepted, clients, clients_dropped, lines_sent}."""
+        return {"sbs": {"clients_accepted": self.clients_accepted, "clients": self.n_clients,
+                        "clients_dropped": self.clients_dropped, "lines_sent": self.lines_sent}}
 
     @property
     def n_clients(self) -> int:
@@ -144,9 +167,11 @@ class SbsCueSink(CueSink):
                 return
             conn.setblocking(False)
             self._clients[conn] = bytearray()
+            self.clients_accepted += 1
 
     def _drop(self, conn: socket.socket) -> None:
-        self._clients.pop(conn, None)
+        if self._clients.pop(conn, None) is not None:
+            self.clients_dropped += 1
         with contextlib.suppress(OSError):
             conn.close()
 
@@ -181,29 +206,36 @@ class SbsCueSink(CueSink):
             buf.extend(data)
         self.lines_sent += len(lines)
 
-    def on_track(self, array_id: str, track: Track, now_s: float) -> None:
+    def on_track(self, array_id: str, track: Track, now: Utc) -> None:
+        if not isinstance(now, Utc):
+            raise TypeError(f"now must be a Utc instant, got {now!r}")
         self._accept()
         key = (array_id, int(track.track_id))
         if track.status != TrackStatus.CONFIRMED:
             self._next_due.pop(key, None)
             self._identified.discard(key)
         else:
-            due = self._next_due.get(key, -math.inf)
-            if now_s >= due:
+            due = self._next_due.get(key)
+            if due is None or now >= due:
                 period = 1.0 / self._rate_hz
-                self._next_due[key] = now_s + period if now_s - due > period else due + period
+                self._next_due[key] = now + period if due is None or now - due > period \
+                    else due + period
                 tid = self.identities.get(array_id, track.track_id)
+                if self._force_simulated or self._simulated.get(array_id, False):
+                    tid = replace(tid, callsign=SIMULATED_CALLSIGN_PREFIX + tid.callsign[-4:])
                 fix = track_to_fix(track, self._site(array_id))
-                self._broadcast(sbs_lines(tid, fix, self._clock(), key not in self._identified))
+                self._broadcast(sbs_lines(tid, fix, now, key not in self._identified))
                 self._identified.add(key)
         self._flush()
 
-    def tick(self, now_s: float) -> None:
+    def tick(self, now: Utc) -> None:
         self._accept()
         self._flush()
 
     def close(self) -> None:
         for conn in list(self._clients):
-            self._drop(conn)
+            self._clients.pop(conn, None)
+            with contextlib.suppress(OSError):
+                conn.close()
         with contextlib.suppress(OSError):
             self._server.close()

@@ -12,6 +12,8 @@ import struct
 from pathlib import Path
 from typing import Any
 
+from adapters.clock import Utc
+
 __all__ = ["TlogWriter", "read_tlog"]
 
 _STAMP = struct.Struct(">Q")
@@ -30,13 +32,15 @@ class TlogWriter:
         self._fh: Any = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self.records = 0
 
-    def write(self, packet: bytes, time_s: float) -> None:
-        """Write one packet stamped with `time_s` (s since the Unix epoch, >= 0)."""
+    def write(self, packet: bytes, stamp: Utc) -> None:
+        """Write one packet stamped with the UTC instant `stamp` (at or after the epoch)."""
         if self._fh is None:
             raise ValueError(f"{self.path}: tlog already closed")
-        if not time_s >= 0.0:
-            raise ValueError(f"tlog time_s must be >= 0 s since the epoch, got {time_s!r}")
-        self._fh.write(_STAMP.pack(int(round(time_s * 1e6))) + bytes(packet))
+        if not isinstance(stamp, Utc):
+            raise TypeError(f"tlog stamp must be a Utc, got {stamp!r}")
+        if stamp.ns < 0:
+            raise ValueError(f"tlog stamp must be at or after 1970-01-01Z, got {stamp.ns} ns")
+        self._fh.write(_STAMP.pack(stamp.ns // 1000) + bytes(packet))
         self.records += 1
 
     def flush(self) -> None:

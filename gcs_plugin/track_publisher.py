@@ -12,6 +12,8 @@ Message fields (JSON object; numbers are float64 written exactly, NaN as null):
     Q, D, C_clo, xi, xi_bar   cues and temporal consistency
     localized, gap            whether the localizer ran / the window had missing samples
     t_out, L_i                output time and compute, s
+    utc_k_ns, utc_out_ns      t_k and t_out in UTC, ns since the epoch (the stream's clock)
+    utc_ns                    the track state's time `t` in UTC, ns (Track.utc)
     wall_time_ns              UTC ns when the message was made
 
 `TrackListener` subscribes to every track of a site and keeps the messages
@@ -31,6 +33,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from adapters.clock import Utc
 from adapters.zenoh_publisher import tracks_key
 from gcs_plugin.pipeline import StepResult
 from gcs_plugin.types import Track, TrackStatus
@@ -77,19 +80,24 @@ def track_message(site: str, array_id: str, step: StepResult) -> dict[str, Any]:
         "gap": bool(step.gap),
         "t_out": float(est.t_out),
         "L_i": float(est.L_i),
+        "utc_k_ns": step.utc_k.ns,
+        "utc_out_ns": step.utc_out.ns,
+        "utc_ns": tr.require_utc().ns,
         "wall_time_ns": time.time_ns(),
     }
 
 
 def track_from_message(msg: dict[str, Any]) -> Track:
-    """Rebuild the `Track` of a message (NaN state while there is no track)."""
+    """Rebuild the `Track` of a message (NaN state while there is no track; utc from
+    `utc_ns`, None in a message without it)."""
     x = np.full(6, np.nan) if msg.get("x") is None else np.asarray(msg["x"], dtype=np.float64)
     P = np.full((6, 6), np.nan) if msg.get("P") is None else np.asarray(msg["P"], dtype=np.float64)
     t = msg.get("t")
     return Track(track_id=int(msg["track_id"]), t=float(msg["t_k"] if t is None else t), x=x,
                  P=P, xi=float("nan") if msg.get("xi") is None else float(msg["xi"]),
                  xi_bar=float("nan") if msg.get("xi_bar") is None else float(msg["xi_bar"]),
-                 status=TrackStatus(msg["status"]))
+                 status=TrackStatus(msg["status"]),
+                 utc=None if msg.get("utc_ns") is None else Utc(int(msg["utc_ns"])))
 
 
 class TrackPublisher:

@@ -4,7 +4,12 @@ File format (UTF-8, one JSON object per line):
 
     {"kind": "header", "site": {"name", "lat", "lon", "alt_amsl", "yaw_deg"}, "simulated": bool}
     {"kind": "track", "array_id": str, "track_id": int, "t": s, "x": [6 floats],
-     "P": [36 floats, row-major], "xi": float, "xi_bar": float, "status": "confirmed", ...}
+     "P": [36 floats, row-major], "xi": float, "xi_bar": float, "status": "confirmed",
+     "utc_ns": int (the state's UTC, ns; optional: default DEFAULT_SESSION_UTC_START + t)}
+
+A player that replays a stream live (the MAVProxy module's `cuas play`) moves
+the whole stream onto its own clock (`rebase`), so tslc and the gimbal lead are
+those of a live feed.
 
 `straight_flight` synthesises the stream of a target flying a straight line
 at constant velocity (exact states, a fixed covariance, a tentative phase
@@ -17,15 +22,17 @@ Glossary: K tracks in a stream.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
+from adapters.clock import DEFAULT_SESSION_UTC_START, Utc
 from adapters.session import Site
 from gcs_plugin.types import Track, TrackStatus
 
-__all__ = ["TrackStream", "read_track_stream", "straight_flight", "write_track_stream"]
+__all__ = ["TrackStream", "read_track_stream", "rebase", "straight_flight",
+           "write_track_stream"]
 
 
 @dataclass(frozen=True)
@@ -55,7 +62,8 @@ def write_track_stream(path: str | Path, stream: TrackStream) -> Path:
             "kind": "track", "array_id": array_id, "track_id": int(tr.track_id),
             "t": float(tr.t), "x": np.asarray(tr.x, float).tolist(),
             "P": np.asarray(tr.P, float).reshape(-1).tolist(), "xi": float(tr.xi),
-            "xi_bar": float(tr.xi_bar), "status": tr.status.value}))
+            "xi_bar": float(tr.xi_bar), "status": tr.status.value,
+            "utc_ns": tr.require_utc().ns}))
     p.write_text("\n".join(lines) + "\n")
     return p
 
@@ -91,7 +99,9 @@ def read_track_stream(path: str | Path) -> TrackStream:
                 items.append((str(obj["array_id"]), Track(
                     track_id=int(obj["track_id"]), t=float(obj["t"]), x=x, P=P,
                     xi=float(obj["xi"]), xi_bar=float(obj["xi_bar"]),
-                    status=TrackStatus(obj["status"]))))
+                    status=TrackStatus(obj["status"]),
+                    utc=Utc(int(obj["utc_ns"])) if "utc_ns" in obj
+                    else DEFAULT_SESSION_UTC_START + float(obj["t"]))))
             else:
                 raise ValueError(f"kind must be 'header' or 'track', got {obj.get('kind')!r}")
         except (KeyError, TypeError, ValueError, json.JSONDecodeError) as exc:
@@ -101,16 +111,28 @@ def read_track_stream(path: str | Path) -> TrackStream:
     return TrackStream(site=site, simulated=simulated, items=tuple(items))
 
 
+def rebase(stream: TrackStream, utc_first: Utc) -> TrackStream:
+    """The same stream with every track's UTC moved so that the first is `utc_first`
+    (stream times and spacing kept)."""
+    if not stream.items:
+        return stream
+    shift = utc_first.seconds_since(stream.items[0][1].require_utc())
+    return TrackStream(site=stream.site, simulated=stream.simulated, items=tuple(
+        (a, replace(tr, utc=tr.require_utc() + shift)) for a, tr in stream.items))
+
+
 def straight_flight(site: Site, p0: np.ndarray, v: np.ndarray, duration_s: float,
                     rate_hz: float = 10.0, tentative_s: float = 0.5, sigma_m: float = 0.3,
                     array_id: str = "rig1", track_id: int = 1,
-                    simulated: bool = True, noise_seed: int | None = None) -> TrackStream:
+                    simulated: bool = True, noise_seed: int | None = None,
+                    utc0: Utc = DEFAULT_SESSION_UTC_START) -> TrackStream:
     """Synthetic stream: position p0 + v t (array frame, m and m/s) for t in [0, duration_s].
 
     The first `tentative_s` seconds are TENTATIVE, the rest CONFIRMED, and a final
     DELETED row ends the track. P = diag(sigma_m^2 x3, 0.25 x3). With `noise_seed`,
     each state's position gets N(0, sigma_m^2) noise per axis (an estimate with the
-    error its covariance claims); without it the states are the truth.
+    error its covariance claims); without it the states are the truth. Track UTC =
+    utc0 + t.
     """
     rng = np.random.default_rng(noise_seed) if noise_seed is not None else None
     if duration_s <= 0 or rate_hz <= 0:
@@ -126,9 +148,11 @@ def straight_flight(site: Site, p0: np.ndarray, v: np.ndarray, duration_s: float
         noise = rng.normal(0.0, sigma_m, 3) if rng is not None else np.zeros(3)
         items.append((array_id, Track(track_id=track_id, t=t,
                                       x=np.concatenate([p0 + v * t + noise, v]),
-                                      P=P, xi=0.9, xi_bar=0.9, status=status)))
+                                      P=P, xi=0.9, xi_bar=0.9, status=status,
+                                      utc=utc0 + t)))
     t_end = n / rate_hz
     items.append((array_id, Track(track_id=track_id, t=t_end,
                                   x=np.concatenate([p0 + v * t_end, v]), P=P, xi=0.0,
-                                  xi_bar=0.0, status=TrackStatus.DELETED)))
+                                  xi_bar=0.0, status=TrackStatus.DELETED,
+                                  utc=utc0 + t_end)))
     return TrackStream(site=site, simulated=simulated, items=tuple(items))

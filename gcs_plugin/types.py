@@ -11,6 +11,7 @@ from enum import StrEnum
 
 import numpy as np
 
+from adapters.clock import Utc
 from adapters.types import ArrayGeometry, AudioChunk
 
 __all__ = [
@@ -109,6 +110,10 @@ class Track:
         xi: temporal consistency of the last update (eq. 8), in (0, 1].
         xi_bar: smoothed xi.
         status: lifecycle status.
+        utc: UTC of `t` (the same instant on the one clock every sink uses); None only for
+            the tracker's own output, before the pipeline places it on its stream's clock.
+            Every cue sink needs it (tslc = floor(now - utc), the gimbal lead, ...) and
+            refuses a track without it.
     """
 
     track_id: int
@@ -118,3 +123,12 @@ class Track:
     xi: float
     xi_bar: float
     status: TrackStatus
+    utc: Utc | None = None
+
+    def require_utc(self) -> Utc:
+        """`utc`, or ValueError naming the track when it has none."""
+        if self.utc is None:
+            raise ValueError(f"track {self.track_id} at t={self.t:.3f} s has no UTC: place it "
+                             "on its stream's clock (Pipeline, or Track(..., utc=...)) "
+                             "before handing it to a cue sink")
+        return self.utc

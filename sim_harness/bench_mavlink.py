@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from adapters.clock import DEFAULT_SESSION_UTC_START
 from adapters.session import Site
 from gcs_plugin.mavlink_config import MavlinkConfig
 from gcs_plugin.mavlink_link import NullTransport
@@ -48,7 +49,8 @@ def _sink_us(cfg: MavlinkConfig, n: int, repeats: int) -> float:
 
     def call(k: int) -> None:
         t = k * 1.0  # 1 s apart: ADSB due on every call at 4 Hz
-        sink.on_track("rig1", Track(1, t, x, P, 0.9, 0.9, TrackStatus.CONFIRMED), t)
+        utc = DEFAULT_SESSION_UTC_START + t
+        sink.on_track("rig1", Track(1, t, x, P, 0.9, 0.9, TrackStatus.CONFIRMED, utc=utc), utc)
 
     try:
         return _per_call_us(call, n, repeats)

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from adapters.clock import Utc
 from adapters.session import SAMPLE_FORMATS, write_session
 from sim_harness.arrays import ARRAY_PRESETS
 from sim_harness.scenes import SCENES
@@ -40,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sample-format", default="int16", choices=sorted(SAMPLE_FORMATS))
     parser.add_argument("--range-scale", type=float, default=1.0,
                         help="scale the trajectory about the array origin")
+    parser.add_argument("--utc-start", default=None, metavar="RFC3339",
+                        help="UTC of sample 0, written to meta.toml [stream] utc_start "
+                             "(default 2025-01-01T00:00:00Z, the documented session default)")
     parser.add_argument("--out", type=Path, required=True, help="session directory to write")
 
 
@@ -48,7 +53,10 @@ def run(args: argparse.Namespace) -> int:
                     trajectory=args.trajectory, start_s=args.start, duration_s=args.duration,
                     seed=args.seed, fs=args.fs, sample_format=args.sample_format,
                     range_scale=args.range_scale, array_id=args.array_id)
+    utc_start = None if args.utc_start is None else Utc.parse(args.utc_start)
     session = simulate_session(cfg, progress=True)
+    if utc_start is not None:
+        session = replace(session, utc_start=utc_start)
     out = write_session(session, args.out)
     truth = session.truth
     present = 0.0 if truth is None else float(np.mean(truth.present))

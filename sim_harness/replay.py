@@ -20,9 +20,9 @@ Outputs go to `--out` (default SESSION/replay), never over the session's files:
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,8 +34,11 @@ from gcs_plugin.cli import CliError
 from gcs_plugin.cue_sink import CueSink, LoggingCueSink
 from gcs_plugin.localizer import CLASSICAL_NAMES, LOCALIZER_NAMES
 from gcs_plugin.localizer import REFLECTION_LOCALIZER as REFLECTION_LOCALIZER  # re-exported
+from gcs_plugin.mavlink_config import CameraConfig, MavlinkConfig
 from gcs_plugin.pipeline import StepResult, make_pipeline
 from gcs_plugin.reflection_ranging import ReflectorSite, site_from_scene, speed_of_sound
+from gcs_plugin.tracks_csv import TRACKS_HEADER as TRACKS_HEADER  # re-exported
+from gcs_plugin.tracks_csv import write_tracks_csv
 from gcs_plugin.types import AudioChunk, TrackStatus
 from sim_harness.metrics import (
     CueMetrics,
@@ -46,11 +49,8 @@ from sim_harness.metrics import (
     format_table,
 )
 
-TRACKS_HEADER = ["t_k", "W", "alpha", "Q", "D", "C_clo", "xi_bar", "x_hat", "y_hat", "z_hat",
-                 "x", "y", "z", "vx", "vy", "vz", "t_out", "L_i", "status", "x_gt", "y_gt",
-                 "z_gt", "x_cue", "y_cue", "z_cue"]
-"""tracks.csv columns: these keep their order; new columns are only appended (x_cue, y_cue,
-z_cue came after z_gt: the emitted cue, see the module docstring)."""
+# TRACKS_HEADER and the writer live in gcs_plugin.tracks_csv (`cuas run --tracks-csv`
+# writes the same file); their columns keep their order, new ones are only appended.
 CHUNK_S = 0.02
 STEP_RATE_HZ = 10.0
 
@@ -102,21 +102,23 @@ class ReplayResult:
         return None
 
 
-def build_sinks(out_dir: Path, session: Session) -> list[CueSink]:
+def build_sinks(out_dir: Path, session: Session, mavlink: MavlinkConfig | None = None,
+                cameras: Sequence[CameraConfig] = ()) -> list[CueSink]:
     """The cue sinks of a replay (the one place they are made): a LoggingCueSink and the
-    MAVLink cues written to out_dir/cues.tlog (nothing sent on the network)."""
-    from gcs_plugin.mavlink_config import MavlinkConfig
+    MAVLink cues written to out_dir/cues.tlog (nothing sent on the network), told whether
+    the session is simulated (`on_stream`), as a live runner tells them from the mic
+    node's `info` reply. `mavlink`/`cameras`: a site's [mavlink] table (ids, rates,
+    interceptor; its url is not used) and cameras, so that a replay sends what `cuas run`
+    with that site.toml sends (default: MavlinkConfig() and no camera)."""
     from gcs_plugin.mavlink_link import NullTransport
-    from gcs_plugin.mavlink_out import REPLAY_EPOCH_S, MavlinkCueSink
+    from gcs_plugin.mavlink_out import MavlinkCueSink
 
-    mav = MavlinkCueSink(MavlinkConfig(simulated="sim_version" in session.scene), session.site,
-                         tlog_path=out_dir / "cues.tlog", transport=NullTransport(),
-                         replay_epoch_s=REPLAY_EPOCH_S)
-    return [LoggingCueSink(), mav]
-
-
-def _fmt(v: float) -> str:
-    return "nan" if not np.isfinite(v) else f"{v:.6g}"
+    mav = MavlinkCueSink(mavlink or MavlinkConfig(), session.site, cameras=cameras,
+                         tlog_path=out_dir / "cues.tlog", transport=NullTransport())
+    sinks: list[CueSink] = [LoggingCueSink(), mav]
+    for s in sinks:
+        s.on_stream(session.geometry.array_id, session.simulated)
+    return sinks
 
 
 def confirmed_mask(steps: list[StepResult]) -> np.ndarray:
@@ -134,23 +136,6 @@ def cue_positions(steps: list[StepResult]) -> np.ndarray:
                             np.array([s.estimate.t_out for s in steps], dtype=np.float64))
     cue[~confirmed_mask(steps)] = np.nan
     return cue
-
-
-def write_tracks_csv(path: Path, steps: list[StepResult], truth: np.ndarray | None) -> Path:
-    """Write steps as tracks.csv (header TRACKS_HEADER); truth (K, 3) or None."""
-    cues = cue_positions(steps)
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(TRACKS_HEADER)
-        for k, s in enumerate(steps):
-            e, tr = s.estimate, s.track
-            gt = ["", "", ""] if truth is None else [f"{v:.6g}" for v in truth[k]]
-            w.writerow([f"{s.t_k:.6f}", f"{e.W:.6g}", f"{e.alpha:.6g}", f"{s.cues.Q:.6g}",
-                        f"{s.cues.D:.6g}", f"{s.cues.C_clo:.6g}", f"{tr.xi_bar:.6g}",
-                        *[_fmt(v) for v in e.p], *[_fmt(v) for v in tr.x],
-                        f"{e.t_out:.6f}", f"{e.L_i:.6g}", tr.status.value, *gt,
-                        *[_fmt(v) for v in cues[k]]])
-    return path
 
 
 def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alpha: float = 1.0,
@@ -212,9 +197,11 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
     def deliver(new: list[StepResult]) -> None:
         for s in new:
             for sink in sink_list:
-                sink.on_track(geom.array_id, s.track, s.estimate.t_out)
-                sink.tick(s.estimate.t_out)
+                sink.on_track(geom.array_id, s.track, s.utc_out)
+                sink.tick(s.utc_out)
         steps.extend(new)
+
+    utc0_ns = session.utc0.ns
 
     n = int(round(chunk_s * geom.fs))
     total = session.audio.shape[1]
@@ -222,7 +209,8 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
         for seq, a in enumerate(tqdm(range(0, total, n), desc=f"replay {sdir.name}",
                                      unit="chunk", disable=not progress, file=sys.stderr)):
             chunk = AudioChunk(array_id=geom.array_id, seq=seq & 0xFFFFFFFF, first_sample=a,
-                               capture_time_ns=0, fs=geom.fs,
+                               capture_time_ns=utc0_ns + a * 1_000_000_000 // geom.fs,
+                               fs=geom.fs,
                                data=session.audio[:, a:a + n])
             deliver(pipe.push(chunk))
         deliver(pipe.flush())

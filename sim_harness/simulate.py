@@ -26,6 +26,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from tqdm import tqdm
 
+from adapters.clock import DEFAULT_SESSION_UTC_START
 from adapters.session import SAMPLE_FORMATS, Session, Truth
 from adapters.types import ArrayGeometry
 from sim_harness.acoustics import PathSpec, propagate, speed_of_sound
@@ -283,7 +284,7 @@ def simulate_session(cfg: SimConfig, progress: bool = False) -> Session:
     geometry = ArrayGeometry(mic_positions=mics, fs=fs, array_id=cfg.array_id or cfg.array)
     return Session(geometry=geometry, audio=audio, sample_format=cfg.sample_format,
                    full_scale_pa=scene.full_scale_pa, site=scene.site, scene=scene_meta,
-                   truth=truth)
+                   truth=truth, utc_start=DEFAULT_SESSION_UTC_START, simulated=True)
 
 
 def _toml_value(v: Any) -> Any:

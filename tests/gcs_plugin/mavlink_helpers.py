@@ -9,9 +9,17 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from adapters.clock import DEFAULT_SESSION_UTC_START, Utc
 from adapters.session import Site
 
 SITE = Site(name="testfield", lat=47.397742, lon=8.545594, alt_amsl=488.0, yaw_deg=30.0)
+T0 = DEFAULT_SESSION_UTC_START
+"""UTC of t = 0 of straight_flight streams (their tracks' utc = T0 + t)."""
+
+
+def at(t_s: float) -> Utc:
+    """The UTC instant of stream time t_s (s) of a straight_flight stream."""
+    return T0 + float(t_s)
 
 
 def free_udp_port() -> int:
@@ -106,10 +114,11 @@ P0 = np.array([-50.0, 20.0, 30.0])
 V0 = np.array([5.0, 1.0, 0.5])
 
 
-def subscribe_transponder(gcs: Any, tick: Any, t0: float, tries: int, got: list[Any]) -> Any:
-    """Heartbeats (tick(t0 + 0.05 k), 20 ms apart) until the MAVSDK `gcs` knows our system,
-    which must be the single system 200; then subscribe its Transponder so that every
-    AdsbVehicle MAVSDK reads is appended to `got`. Returns the Transponder (keep it alive)."""
+def subscribe_transponder(gcs: Any, tick: Any, t0: Utc, tries: int, got: list[Any]) -> Any:
+    """Heartbeats (tick(t0 + 0.05 k), t0 a UTC instant, 20 ms apart) until the MAVSDK `gcs`
+    knows our system, which must be the single system 200; then subscribe its Transponder so
+    that every AdsbVehicle MAVSDK reads is appended to `got`. Returns the Transponder (keep
+    it alive)."""
     from mavsdk.plugins.transponder import Transponder
 
     for k in range(tries):

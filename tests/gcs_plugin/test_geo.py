@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pymap3d
 import pytest
 
+from adapters.clock import Utc
 from adapters.session import Site
 from gcs_plugin.geo import (
     array_to_enu,
@@ -60,11 +63,14 @@ def test_track_to_fix_predicts_and_rotates():
     site = Site(name="s", lat=SITE0.lat, lon=SITE0.lon, alt_amsl=488.0, yaw_deg=90.0)
     P = np.diag([1.0, 4.0, 9.0, 0.25, 0.25, 0.25])
     tr = Track(track_id=1, t=2.0, x=np.array([0.0, 10.0, 20.0, 0.0, 2.0, 1.0]), P=P, xi=1.0,
-               xi_bar=1.0, status=TrackStatus.CONFIRMED)
-    fix = track_to_fix(tr, site, at_s=3.0)
+               xi_bar=1.0, status=TrackStatus.CONFIRMED, utc=Utc.parse("2026-05-01T12:00:02Z"))
+    fix = track_to_fix(tr, site, at=Utc.parse("2026-05-01T12:00:03Z"))  # 1 s ahead
     want = enu_to_geodetic(np.array([0.0, 12.0, 21.0]), site)
     assert np.allclose([fix.lat_deg, fix.lon_deg, fix.alt_amsl_m], want, atol=1e-9)
     assert np.allclose(fix.vel_enu_m_s, [2.0, 0.0, 1.0])
     # array x (var 1 + 0.25) is south-north in ENU, array y (var 4 + 0.25) is east
     assert np.allclose(np.diag(fix.pos_cov_enu_m2), [4.25, 1.25, 9.25])
-    assert fix.age_s == 1.0
+    assert fix.age_s == 1.0 and fix.t_s == 3.0
+    assert fix.utc == Utc.parse("2026-05-01T12:00:03Z")
+    with pytest.raises(ValueError, match="no UTC"):
+        track_to_fix(dataclasses.replace(tr, utc=None), site)

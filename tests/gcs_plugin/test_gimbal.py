@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Any
 
 import numpy as np
-from mavlink_helpers import P0, SITE, V0, UdpPeer, flight_truth, settle
+from mavlink_helpers import P0, SITE, T0, V0, UdpPeer, at, flight_truth, settle
 from pymavlink.dialects.v20 import common as mavlink2
 
+from adapters.clock import Utc
 from gcs_plugin.geo import enu_to_geodetic
 from gcs_plugin.gimbal import pitch_yaw_to
 from gcs_plugin.mavlink_config import CameraConfig, MavlinkConfig
@@ -23,10 +25,11 @@ class FakeGimbalManager(UdpPeer):
     """Announces itself, grants control on MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE (1001),
     records pitch/yaw."""
 
-    def __init__(self) -> None:
+    def __init__(self, primary: tuple[int, int] = (0, 0)) -> None:
         super().__init__(sysid=MANAGER_SYS, compid=MANAGER_COMP)
-        self.primary = (0, 0)
-        self.pitchyaw: list[tuple[float, Any]] = []
+        self.primary = primary
+        self.pitchyaw: list[tuple[Utc, Any]] = []
+        self.roi: list[tuple[Utc, Any]] = []
 
     def announce(self) -> None:
         self.send(mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_GIMBAL,
@@ -42,7 +45,7 @@ class FakeGimbalManager(UdpPeer):
         self.send(mavlink2.MAVLink_gimbal_manager_status_message(0, 0, 1, self.primary[0],
                                                                  self.primary[1], 0, 0))
 
-    def serve(self, now_s: float) -> None:
+    def serve(self, now: Utc) -> None:
         for m in self.poll():
             if m.get_type() == "COMMAND_LONG" and \
                     m.command == mavlink2.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE:
@@ -52,7 +55,9 @@ class FakeGimbalManager(UdpPeer):
                                                                mavlink2.MAV_RESULT_ACCEPTED))
                 self.status()
             elif m.get_type() == "GIMBAL_MANAGER_SET_PITCHYAW":
-                self.pitchyaw.append((now_s, m))
+                self.pitchyaw.append((now, m))
+            elif m.get_type() == "COMMAND_INT":
+                self.roi.append((now, m))
 
 
 CAM = CameraConfig(name="cam1", lat=SITE.lat + 0.0002, lon=SITE.lon - 0.0003,
@@ -61,22 +66,22 @@ CAM = CameraConfig(name="cam1", lat=SITE.lat + 0.0002, lon=SITE.lon - 0.0003,
                    latency_s=0.3)
 
 
-def _run(stream, manager):
+def _run(stream, manager, cam=CAM):
     sink = MavlinkCueSink(MavlinkConfig(url=f"udpout:127.0.0.1:{manager.port}"), SITE,
-                          cameras=[CAM])
+                          cameras=[cam])
     try:
-        sink.tick(-1.0)
+        sink.tick(at(-1.0))
         settle(manager, 0.05)
         manager.announce()
         for array_id, tr in stream.items:
-            now = tr.t + 0.1
+            now = tr.utc + 0.1  # the command's send time, UTC
             sink.on_track(array_id, tr, now)
             time.sleep(0.003)
             manager.serve(now)
     finally:
         sink.close()
     settle(manager, 0.1)
-    manager.serve(99.0)
+    manager.serve(at(99.0))
     return sink
 
 
@@ -100,7 +105,7 @@ def test_pitch_yaw_point_at_the_led_target_after_taking_control():
     for now, m in manager.pitchyaw:
         assert m.flags & mavlink2.GIMBAL_MANAGER_FLAGS_YAW_IN_VEHICLE_FRAME
         # where the target will be when the camera looks: now + latency (constant velocity)
-        lat, lon, alt = enu_to_geodetic(flight_truth(now + CAM.latency_s), SITE)
+        lat, lon, alt = enu_to_geodetic(flight_truth((now - T0) + CAM.latency_s), SITE)
         want = pitch_yaw_to(CAM, float(lat), float(lon), float(alt))
         yaw_err = (math.degrees(m.yaw) - want.yaw_deg + 180.0) % 360.0 - 180.0
         assert abs(math.degrees(m.pitch) - want.pitch_deg) < 0.5
@@ -131,3 +136,54 @@ def test_pitch_yaw_geometry_known_offsets():
     assert abs(a.pitch_deg - 45.0) < 0.2
     assert abs(a.yaw_deg + 90.0) < 0.01
     assert np.isclose(a.range_m, math.hypot(100.0, 100.0), rtol=3e-3)
+
+
+def test_when_free_respects_an_operator_in_control_and_counts_refusals():
+    operator = (250, 190)
+    manager = FakeGimbalManager(primary=operator)
+    stream = straight_flight(SITE, P0, V0, duration_s=3.0, tentative_s=0.5)
+    try:
+        sink = _run(stream, manager)
+    finally:
+        manager.close()
+    g = sink.gimbals[0]
+    assert not [m for m in manager.msgs if m.get_type() == "COMMAND_LONG"]
+    assert not manager.pitchyaw
+    # one refusal per second of confirmed track while the operator holds control (2.5 s)
+    assert g.refusals == 3 and g.commands_sent == 0
+    assert sink.counters()["mavlink"]["gimbal_refusals"] == 3
+
+
+def test_always_takes_control_from_an_operator():
+    manager = FakeGimbalManager(primary=(250, 190))
+    cam = dataclasses.replace(CAM, take_control="always")
+    stream = straight_flight(SITE, P0, V0, duration_s=3.0, tentative_s=0.5)
+    try:
+        sink = _run(stream, manager, cam)
+    finally:
+        manager.close()
+    configures = [m for m in manager.msgs if m.get_type() == "COMMAND_LONG"]
+    assert configures[0].param1 == 200 and sink.gimbals[0].refusals == 0
+    assert len(manager.pitchyaw) >= 5
+
+
+def test_roi_mode_sends_set_roi_location_to_the_vehicle_and_clears_it():
+    manager = FakeGimbalManager()
+    cam = dataclasses.replace(CAM, mode="roi", target_component=1)
+    manager.mav.srcComponent = 1
+    stream = straight_flight(SITE, P0, V0, duration_s=3.0, tentative_s=0.5)
+    try:
+        _run(stream, manager, cam)
+    finally:
+        manager.close()
+    assert not [m for m in manager.msgs if m.get_type() == "COMMAND_LONG"]  # no handshake
+    rois = [(now, m) for now, m in manager.roi if m.command == mavlink2.MAV_CMD_DO_SET_ROI_LOCATION]
+    assert len(rois) >= 10
+    for now, m in rois:
+        assert (m.target_system, m.target_component) == (MANAGER_SYS, 1)
+        assert m.frame == mavlink2.MAV_FRAME_GLOBAL
+        lat, lon, alt = enu_to_geodetic(flight_truth((now - T0) + cam.latency_s), SITE)
+        assert abs(m.x - float(lat) * 1e7) <= 1 and abs(m.y - float(lon) * 1e7) <= 1
+        assert abs(m.z - float(alt)) < 1e-3
+    last = [m for m in manager.msgs if m.get_type() == "COMMAND_INT"][-1]
+    assert last.command == mavlink2.MAV_CMD_DO_SET_ROI_NONE  # cleared on close

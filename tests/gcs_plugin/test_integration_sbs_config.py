@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from adapters.clock import DEFAULT_SESSION_UTC_START as T0
 from gcs_plugin.config import EXAMPLE_TOML, SbsConfig, parse_config
 from gcs_plugin.live import make_sinks
 from gcs_plugin.sbs import parse_sbs_line
@@ -55,13 +56,14 @@ def test_make_sinks_serves_sbs_lines_for_confirmed_tracks() -> None:
     x = np.array([30.0, 40.0, 20.0, 1.0, 0.0, 0.0])
     buf = b""
     try:
-        sink.tick(0.0)
+        sink.tick(T0)
         for k in range(5):
             st = TrackStatus.TENTATIVE if k < 2 else TrackStatus.CONFIRMED
-            sink.on_track("rig1", Track(1, k * 0.2, x, np.eye(6), 0.9, 0.9, st), k * 0.2)
+            sink.on_track("rig1", Track(1, k * 0.2, x, np.eye(6), 0.9, 0.9, st,
+                                        utc=T0 + k * 0.2), T0 + k * 0.2)
         end = time.monotonic() + 0.5
         while time.monotonic() < end:
-            sink.tick(1.0)
+            sink.tick(T0 + 1.0)
             with contextlib.suppress(TimeoutError):
                 buf += client.recv(65536)
     finally:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from mavlink_helpers import P0, SITE, V0, UdpPeer, settle
+from mavlink_helpers import P0, SITE, V0, UdpPeer, at, settle
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_plugin.geo import array_to_enu
@@ -18,11 +18,11 @@ def _run(inter: InterceptorConfig, stream):
     sink = MavlinkCueSink(cfg, SITE)
     try:
         for a, tr in stream.items:
-            sink.on_track(a, tr, tr.t)
-            sink.tick(tr.t)
+            sink.on_track(a, tr, tr.utc)
+            sink.tick(tr.utc)
             peer.poll()
         for k in range(30):
-            sink.tick(10.0 + 0.1 * k)
+            sink.tick(at(10.0 + 0.1 * k))
         settle(peer)
     finally:
         sink.close()

@@ -46,7 +46,16 @@ def test_errors_name_the_key(table, match):
 def test_cameras():
     cams = parse_cameras([{"name": "c1", "lat": 1.0, "lon": 2.0, "alt_amsl": 3,
                            "mount_yaw_deg": 90, "target_system": 5, "latency_s": 0.2}])
-    assert cams[0].alt_amsl == 3.0 and cams[0].target_component == 154
+    # default manager: component 1 (PX4 and ArduPilot run the gimbal manager in the autopilot)
+    assert cams[0].alt_amsl == 3.0 and cams[0].target_component == 1
+    assert cams[0].mode == "pitchyaw" and cams[0].take_control == "when-free"
+    roi = parse_cameras([{"name": "c2", "lat": 1.0, "lon": 2.0, "alt_amsl": 3, "mode": "roi",
+                          "take_control": "always"}])
+    assert roi[0].mode == "roi" and roi[0].take_control == "always"
+    for bad, msg in [({"mode": "point"}, "mode must be one of pitchyaw, roi"),
+                     ({"take_control": "never"}, "take_control must be one of when-free")]:
+        with pytest.raises(ValueError, match=msg):
+            parse_cameras([{"name": "c3", "lat": 1.0, "lon": 2.0, "alt_amsl": 3} | bad])
     with pytest.raises(ValueError, match=r"\[\[cameras\]\]\[0\].lat: missing"):
         parse_cameras([{"name": "c1", "lon": 2.0, "alt_amsl": 3}])
     with pytest.raises(ValueError, match=r"lat must be in \[-90, 90\]"):

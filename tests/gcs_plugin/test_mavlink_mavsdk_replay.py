@@ -3,7 +3,7 @@
 An 8 s simulated rooftop session (Avata on the MMAUD trajectory, seed 200) is
 replayed with the classical localizer and `fixed:1.0`; the replay's cue sink is a
 real `MavlinkCueSink` sending over UDP on 127.0.0.1 to MAVSDK 4.x. Replay time
-drives the sink (now_s = t_out); the wall pace is the replay's own plus 15 ms
+drives the sink (now = t_out in UTC); the wall pace is the replay's own plus 15 ms
 after each ADSB_VEHICLE, so that MAVSDK gets every message.
 
 Checks:
@@ -34,8 +34,9 @@ from typing import Any
 import mavsdk
 import numpy as np
 import pymap3d
-from mavlink_helpers import free_udp_port, subscribe_transponder
+from mavlink_helpers import T0, free_udp_port, subscribe_transponder
 
+from adapters.clock import Utc
 from adapters.session import Site, read_session, write_session
 from gcs_plugin.cue_sink import CueSink
 from gcs_plugin.geo import enu_to_geodetic, track_to_fix
@@ -68,15 +69,15 @@ class _PacedSpySink(CueSink):
 
         inner.link.send = spy  # type: ignore[method-assign]
 
-    def on_track(self, array_id: str, track: Track, now_s: float) -> None:
+    def on_track(self, array_id: str, track: Track, now: Utc) -> None:
         self._last_msg = None
-        self.inner.on_track(array_id, track, now_s)
+        self.inner.on_track(array_id, track, now)
         if self._last_msg is not None:
             self.sent.append((track, self._last_msg))
             time.sleep(self.pace_s)
 
-    def tick(self, now_s: float) -> None:
-        self.inner.tick(now_s)
+    def tick(self, now: Utc) -> None:
+        self.inner.tick(now)
 
     def close(self) -> None:
         self.inner.close()
@@ -112,7 +113,7 @@ def test_mavsdk_reads_adsb_of_a_replayed_session_and_it_lies_near_the_truth(tmp_
         sink = _PacedSpySink(mav, PACE_S)
         # heartbeats (caller time before the session) until MAVSDK knows the system
         _tp = subscribe_transponder(  # kept alive: it holds the subscription
-            gcs, mav.tick, -3.0, 60, got)
+            gcs, mav.tick, T0 - 3.0, 60, got)
         res = replay_session(sess, policy_spec="fixed:1.0", localizer_name="classical",
                              out_dir=tmp_path / "replay", sinks=[sink])
         _wait(lambda: len(got) >= len(sink.sent), 3.0)

@@ -12,6 +12,7 @@ from mavlink_helpers import (
     SITE,
     V0,
     UdpPeer,
+    at,
     flight_truth,
     settle,
     subscribe_transponder,
@@ -30,8 +31,8 @@ SIGMA = 0.3
 
 def _play(sink, stream, peer=None, realtime_s: float = 0.0):
     for array_id, tr in stream.items:
-        sink.on_track(array_id, tr, tr.t + 0.15)
-        sink.tick(tr.t + 0.15)
+        sink.on_track(array_id, tr, tr.utc + 0.15)
+        sink.tick(tr.utc + 0.15)
         if peer is not None:
             peer.poll()
         if realtime_s:
@@ -56,7 +57,7 @@ def test_mavsdk_transponder_reads_back_what_was_sent_and_it_matches_truth():
     try:
         # heartbeats first so that MAVSDK discovers the system, then subscribe
         _tp = subscribe_transponder(  # kept alive: it holds the subscription
-            gcs, sink.tick, -2.0, 40, got)
+            gcs, sink.tick, at(-2.0), 40, got)
         orig_send = sink.link.send
 
         def spy(msg, *a, **kw):
@@ -104,7 +105,7 @@ def test_wire_fields_rate_heartbeat_and_lifecycle():
         _play(sink, stream, peer)
         # after deletion: ticks go on, only heartbeats follow
         for k in range(30):
-            sink.tick(6.0 + 0.1 * k)
+            sink.tick(at(6.0 + 0.1 * k))
         settle(peer)
     finally:
         sink.close()
@@ -147,7 +148,7 @@ def test_no_adsb_for_tentative_tracks_or_a_session_with_no_drone():
     try:
         _play(sink, stream, peer)
         for k in range(20):  # then a stretch with no tracks at all
-            sink.tick(3.0 + 0.1 * k)
+            sink.tick(at(3.0 + 0.1 * k))
         settle(peer)
     finally:
         sink.close()
@@ -181,13 +182,13 @@ def test_use_vehicle_sysid_takes_the_first_vehicle_heard():
                                         use_vehicle_sysid=True), SITE)
     stream = straight_flight(SITE, P0, V0, duration_s=2.0, tentative_s=0.0)
     try:
-        sink.tick(0.0)
+        sink.tick(at(0.0))
         settle(peer, 0.1)
         # a GCS heartbeat is not a vehicle
         peer.send(mavlink2.MAVLink_heartbeat_message(mavlink2.MAV_TYPE_GCS,
                                                      mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
         time.sleep(0.05)
-        sink.tick(0.05)
+        sink.tick(at(0.05))
         assert sink.vehicle_sysid is None
         peer.send(vehicle_heartbeat())
         time.sleep(0.05)

@@ -7,8 +7,9 @@ import time
 
 import numpy as np
 import pytest
-from mavlink_helpers import P0, SITE, V0
+from mavlink_helpers import P0, SITE, V0, at
 
+from adapters.clock import Utc
 from gcs_plugin.geo import array_to_enu, enu_to_geodetic
 from gcs_plugin.sbs import SbsCueSink, parse_sbs_line
 from gcs_plugin.track_stream import straight_flight
@@ -19,7 +20,7 @@ def _read_lines(sock: socket.socket, sink: SbsCueSink, seconds: float) -> list[s
     buf = b""
     end = time.monotonic() + seconds
     while time.monotonic() < end:
-        sink.tick(0.0)
+        sink.tick(at(0.0))
         try:
             data = sock.recv(65536)
             if not data:
@@ -31,13 +32,15 @@ def _read_lines(sock: socket.socket, sink: SbsCueSink, seconds: float) -> list[s
 
 
 def test_sbs_client_parses_position_and_velocity():
-    sink = SbsCueSink(SITE, port=0, rate_hz=2.0, wall_clock=lambda: 1_700_000_000.25)
-    stream = straight_flight(SITE, P0, V0, duration_s=3.0, tentative_s=0.5)
+    sink = SbsCueSink(SITE, port=0, rate_hz=2.0)
+    # the first confirmed track (t = 0.5 s) is sent at now = its UTC: 2023-11-14T22:13:20.250Z
+    stream = straight_flight(SITE, P0, V0, duration_s=3.0, tentative_s=0.5,
+                             utc0=Utc.from_s(1_700_000_000.25 - 0.5))
     client = socket.create_connection(("127.0.0.1", sink.port), timeout=2)
     try:
-        sink.tick(0.0)
+        sink.tick(at(0.0))
         for a, tr in stream.items:
-            sink.on_track(a, tr, tr.t)
+            sink.on_track(a, tr, tr.utc)
         lines = _read_lines(client, sink, 0.3)
     finally:
         client.close()
@@ -65,18 +68,18 @@ def test_clients_come_and_go_and_tentative_gives_nothing():
     try:
         quiet = straight_flight(SITE, P0, V0, duration_s=1.0, tentative_s=99.0)
         c1 = socket.create_connection(("127.0.0.1", sink.port), timeout=2)
-        sink.tick(0.0)
+        sink.tick(at(0.0))
         for a, tr in quiet.items:
-            sink.on_track(a, tr, tr.t)
+            sink.on_track(a, tr, tr.utc)
         assert _read_lines(c1, sink, 0.1) == []
         c1.close()
         stream = straight_flight(SITE, P0, V0, duration_s=1.0, tentative_s=0.0, track_id=2)
         for a, tr in stream.items[:3]:
-            sink.on_track(a, tr, tr.t)  # c1 is gone: must not raise
+            sink.on_track(a, tr, tr.utc)  # c1 is gone: must not raise
         c2 = socket.create_connection(("127.0.0.1", sink.port), timeout=2)
-        sink.tick(0.0)
+        sink.tick(at(0.0))
         for a, tr in stream.items[3:]:
-            sink.on_track(a, tr, tr.t)
+            sink.on_track(a, tr, tr.utc)
         lines = _read_lines(c2, sink, 0.2)
         c2.close()
         assert sink.n_clients <= 1

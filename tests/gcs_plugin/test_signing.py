@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 import pytest
-from mavlink_helpers import P0, SITE, V0, UdpPeer, settle, vehicle_heartbeat
+from mavlink_helpers import P0, SITE, V0, UdpPeer, at, settle, vehicle_heartbeat
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_plugin.mavlink_config import MavlinkConfig
@@ -32,7 +32,7 @@ def test_signed_cues_verify_and_a_wrong_key_rejects_them(tmp_path):
     try:
         for a, tr in stream.items:
             for s in (sink_a, sink_b):
-                s.on_track(a, tr, tr.t)
+                s.on_track(a, tr, tr.utc)
         settle(good)
         settle(bad)
     finally:
@@ -52,16 +52,16 @@ def test_unsigned_input_is_ignored_when_signing_is_required(tmp_path):
     peer = UdpPeer(sysid=1, compid=1, key=KEY)
     sink = _sink(tmp_path, peer.port, require_signed=True)
     try:
-        sink.tick(0.0)
+        sink.tick(at(0.0))
         settle(peer, 0.1)
         peer.send(vehicle_heartbeat(), sign=False)
         time.sleep(0.05)
-        sink.tick(0.1)
+        sink.tick(at(0.1))
         assert sink.vehicle_sysid is None
         assert sink.link.rejected == 1
         peer.send(vehicle_heartbeat(), sign=True)
         time.sleep(0.05)
-        sink.tick(0.2)
+        sink.tick(at(0.2))
         assert sink.vehicle_sysid == 1
     finally:
         sink.close()
@@ -72,11 +72,11 @@ def test_unsigned_input_is_accepted_when_not_required(tmp_path):
     peer = UdpPeer(sysid=3, compid=1, key=KEY)
     sink = _sink(tmp_path, peer.port, require_signed=False)
     try:
-        sink.tick(0.0)
+        sink.tick(at(0.0))
         settle(peer, 0.1)
         peer.send(vehicle_heartbeat(), sign=False)
         time.sleep(0.05)
-        sink.tick(0.1)
+        sink.tick(at(0.1))
         assert sink.vehicle_sysid == 3
     finally:
         sink.close()

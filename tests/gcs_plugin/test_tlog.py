@@ -9,6 +9,7 @@ import sys
 import pytest
 from mavlink_helpers import P0, SITE, V0, UdpPeer, settle
 
+from adapters.clock import Utc
 from gcs_plugin.mavlink_config import InterceptorConfig, MavlinkConfig
 from gcs_plugin.mavlink_out import MavlinkCueSink
 from gcs_plugin.tlog import TlogWriter, read_tlog
@@ -17,21 +18,16 @@ from gcs_plugin.track_stream import straight_flight
 
 def test_tlog_round_trips_every_sent_packet(tmp_path):
     peer = UdpPeer()
-    wall = [1_700_000_000.0]
-
-    def clock() -> float:
-        wall[0] += 0.01
-        return wall[0]
-
     path = tmp_path / "cues.tlog"
     cfg = MavlinkConfig(url=f"udpout:127.0.0.1:{peer.port}",
                         interceptor=InterceptorConfig(follow_target=True, virtual_systems=True))
-    sink = MavlinkCueSink(cfg, SITE, tlog_path=path, wall_clock=clock)
-    stream = straight_flight(SITE, P0, V0, duration_s=2.0, tentative_s=0.2)
+    sink = MavlinkCueSink(cfg, SITE, tlog_path=path)
+    stream = straight_flight(SITE, P0, V0, duration_s=2.0, tentative_s=0.2,
+                             utc0=Utc.from_s(1_700_000_000.0))
     try:
         for a, tr in stream.items:
-            sink.on_track(a, tr, tr.t)
-            sink.tick(tr.t)
+            sink.on_track(a, tr, tr.utc)
+            sink.tick(tr.utc)
         settle(peer)
     finally:
         sink.close()
@@ -47,7 +43,9 @@ def test_tlog_round_trips_every_sent_packet(tmp_path):
         stamps.append(us)
         packets.append(raw[off + 8:off + 8 + n])
         off += 8 + n
-    assert stamps == sorted(stamps) and stamps[0] > 1_700_000_000 * 10**6
+    assert stamps == sorted(stamps) and stamps[0] >= 1_700_000_000 * 10**6
+    # every stamp is the `now` of the call that sent the packet (the tracks' UTC here)
+    assert set(stamps) <= {tr.utc.ns // 1000 for _, tr in stream.items}
     assert packets == peer.raw  # exactly what went on the wire, in order
     msgs = read_tlog(path)
     assert len(msgs) == len(packets) == sink.link.sent
@@ -65,11 +63,13 @@ def test_tlog_round_trips_every_sent_packet(tmp_path):
 def test_tlog_writer_rejects_bad_time_and_closed_file(tmp_path):
     w = TlogWriter(tmp_path / "x.tlog")
     try:
-        w.write(b"\xfd", 1.0)
-        with pytest.raises(ValueError, match="time_s"):
-            w.write(b"\xfd", -1.0)
+        w.write(b"\xfd", Utc(1_000_000_000))
+        with pytest.raises(ValueError, match="1970"):
+            w.write(b"\xfd", Utc(-1_000))
+        with pytest.raises(TypeError, match="Utc"):
+            w.write(b"\xfd", 1.0)
     finally:
         w.close()
     with pytest.raises(ValueError, match="closed"):
-        w.write(b"\xfd", 2.0)
+        w.write(b"\xfd", Utc(2_000_000_000))
     assert (tmp_path / "x.tlog").read_bytes() == struct.pack(">Q", 1_000_000) + b"\xfd"

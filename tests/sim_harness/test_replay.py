@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from adapters.clock import DEFAULT_SESSION_UTC_START, Utc
 from adapters.session import write_session
 from gcs_plugin.cli import main
 from sim_harness.metrics import CUE_METRIC_KEYS, METRIC_KEYS, direction_error_deg
@@ -51,8 +52,15 @@ def test_anechoic_direction_error_under_two_degrees(sessions: dict[str, Path],
     header, rows = read_tracks(sdir / "replay" / "tracks.csv")
     assert header == TRACKS_HEADER
     assert ",".join(header) == ("t_k,W,alpha,Q,D,C_clo,xi_bar,x_hat,y_hat,z_hat,x,y,z,vx,vy,vz,"
-                                "t_out,L_i,status,x_gt,y_gt,z_gt,x_cue,y_cue,z_cue")
+                                "t_out,L_i,status,x_gt,y_gt,z_gt,x_cue,y_cue,z_cue,"
+                                "utc_k,utc_out")
     assert len(rows) == 99
+    # UTC columns: the session's utc_start (cuas sim: 2025-01-01T00:00:00Z) + t_k / t_out
+    for r in rows:
+        assert Utc.parse(r["utc_k"]).seconds_since(DEFAULT_SESSION_UTC_START) \
+            == pytest.approx(float(r["t_k"]), abs=1e-6)
+        assert Utc.parse(r["utc_out"]).seconds_since(DEFAULT_SESSION_UTC_START) \
+            == pytest.approx(float(r["t_out"]), abs=2e-6)
     assert {r["status"] for r in rows} <= STATUSES
     err = direction_error_deg(col(rows, "x_hat", "y_hat", "z_hat"),
                               col(rows, "x_gt", "y_gt", "z_gt"))
