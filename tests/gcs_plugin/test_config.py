@@ -161,3 +161,14 @@ def test_cli_config_example_and_check(tmp_path: Path) -> None:
                          cwd=tmp_path, capture_output=True, text=True, env=env, timeout=60)
     assert bad.returncode == 2
     assert bad.stderr.strip().count("\n") == 0 and "[arrays][0].fs = -1" in bad.stderr
+
+
+def test_cuas_sim_names_its_array_as_the_example_config_does() -> None:
+    import argparse
+
+    from sim_harness.cli_sim import add_arguments
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    sim_id = p.parse_args(["--out", "x"]).array_id
+    assert [a.array_id for a in parse_config(tomllib.loads(EXAMPLE_TOML)).arrays] == [sim_id]
