@@ -212,3 +212,46 @@ def test_unknown_array_site_is_a_clear_error():
     finally:
         sink.close()
         peer.close()
+
+
+def test_tslc_is_the_age_on_the_one_clock_and_a_float_now_is_refused():
+    """tslc = floor(now - track UTC): the caller's clock and the track's are both Utc."""
+    peer = UdpPeer()
+    sink = MavlinkCueSink(MavlinkConfig(url=f"udpout:127.0.0.1:{peer.port}",
+                                        adsb_rate_hz=100.0), SITE)
+    stream = straight_flight(SITE, P0, V0, duration_s=1.0, tentative_s=0.0)
+    (a, tr0), (_, tr1), (_, tr2) = stream.items[:3]
+    try:
+        sink.on_track(a, tr0, tr0.utc + 0.4)
+        sink.on_track(a, tr1, tr1.utc + 1.7)   # an estimate 1.7 s old when sent
+        sink.on_track(a, tr2, tr2.utc + 20.0)
+        with pytest.raises(TypeError, match="Utc"):
+            sink.on_track(a, tr2, 1_767_225_600.0)  # Unix seconds: refused
+        with pytest.raises(TypeError, match="Utc"):
+            sink.tick(tr2.t)  # stream seconds: refused
+        settle(peer)
+    finally:
+        sink.close()
+        peer.close()
+    assert [m.tslc for m in peer.of_type("ADSB_VEHICLE")] == [0, 1, 20]
+
+
+def test_simulated_flag_follows_the_stream_and_counters_count():
+    peer = UdpPeer()
+    sink = MavlinkCueSink(MavlinkConfig(url=f"udpout:127.0.0.1:{peer.port}"), SITE)
+    stream = straight_flight(SITE, P0, V0, duration_s=1.0, tentative_s=0.0)
+    try:
+        a, tr = stream.items[0]
+        sink.on_track(a, tr, tr.utc)  # stream not (yet) known as simulated
+        sink.on_stream(a, True)       # its mic node's info says simulated
+        _, tr = stream.items[5]
+        sink.on_track(a, tr, tr.utc)
+        settle(peer)
+        counters = sink.counters()["mavlink"]
+    finally:
+        sink.close()
+        peer.close()
+    flags = [m.flags & mavlink2.ADSB_FLAGS_SIMULATED for m in peer.of_type("ADSB_VEHICLE")]
+    assert flags == [0, mavlink2.ADSB_FLAGS_SIMULATED]
+    assert counters["sent_by_type"] == {"ADSB_VEHICLE": 2, "HEARTBEAT": 1}
+    assert counters["adsb_sent"] == 2 and counters["signing_rejected"] == 0

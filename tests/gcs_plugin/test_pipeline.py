@@ -7,6 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
+from adapters.clock import Utc
 from gcs_plugin.aacs import AcousticStateExtractor
 from gcs_plugin.localizer import ClassicalLocalizer
 from gcs_plugin.pipeline import Pipeline, StepResult
@@ -149,3 +150,26 @@ def test_ring_buffer_knows_gaps_and_start() -> None:
 def test_rejects_chunk_of_wrong_shape() -> None:
     with pytest.raises(ValueError, match="M=3"):
         make_pipe().push(AudioChunk("rig1", 0, 0, 0, FS, np.zeros((3, 960), np.float32)))
+
+
+def test_steps_carry_utc_from_the_chunks_capture_time_and_a_reset_takes_a_new_clock():
+    """UTC of t = capture_time_ns of the first chunk - first_sample / fs + t (one clock)."""
+    audio = stream(2.0)
+    utc_a = Utc.parse("2026-12-17T11:26:07Z")
+    pipe = make_pipe()
+    n = 960
+    steps = []
+    for a in range(0, audio.shape[1], n):  # first chunk at sample 0 captured at utc_a
+        steps += pipe.push(AudioChunk("rig1", a // n, a, utc_a.ns + a * 10**9 // FS, FS,
+                                      audio[:, a:a + n]))
+    assert steps
+    for s in steps:
+        assert s.utc_k.seconds_since(utc_a) == pytest.approx(s.t_k, abs=1e-9)
+        assert s.utc_out.seconds_since(utc_a) == pytest.approx(s.estimate.t_out, abs=1e-9)
+        assert s.track.utc is not None
+        assert s.track.utc.seconds_since(utc_a) == pytest.approx(s.track.t, abs=1e-9)
+    pipe.reset()  # a new stream: starts at sample 96000, captured at utc_b
+    utc_b = Utc.parse("2026-12-17T12:00:00Z")
+    after = pipe.push(AudioChunk("rig1", 0, 96_000, utc_b.ns, FS, audio))
+    assert after and after[0].utc_k.seconds_since(utc_b) == pytest.approx(after[0].t_k - 2.0,
+                                                                           abs=1e-9)

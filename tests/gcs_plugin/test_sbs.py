@@ -93,3 +93,23 @@ def test_bad_lines_and_bad_settings():
         parse_sbs_line("MSG,3,1")
     with pytest.raises(ValueError, match="rate_hz"):
         SbsCueSink(SITE, port=0, rate_hz=0.0)
+
+
+def test_simulated_stream_says_so_in_the_callsign_and_counters_count():
+    sink = SbsCueSink(SITE, port=0, rate_hz=2.0)
+    stream = straight_flight(SITE, P0, V0, duration_s=1.0, tentative_s=0.0)
+    client = socket.create_connection(("127.0.0.1", sink.port), timeout=2)
+    try:
+        sink.tick(at(0.0))
+        sink.on_stream("rig1", True)
+        for a, tr in stream.items:
+            sink.on_track(a, tr, tr.utc)
+        lines = _read_lines(client, sink, 0.3)
+        counters = sink.counters()["sbs"]
+    finally:
+        client.close()
+        sink.close()
+    rows = [parse_sbs_line(ln) for ln in lines]
+    assert rows[0]["type"] == "1" and rows[0]["callsign"] == "SIM0001"
+    assert counters["clients_accepted"] == 1 and counters["clients"] == 1
+    assert counters["lines_sent"] == len(rows)
