@@ -26,7 +26,6 @@ import argparse
 import json
 import logging
 import signal
-import sys
 import threading
 import time
 from pathlib import Path
@@ -199,8 +198,6 @@ def capture(cfg: Any, acfg: ArrayConfig, session: Any, device_spec: str | None,
 
 
 def run(args: argparse.Namespace) -> int:
-    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
-                        format="ts=%(asctime)s level=%(levelname)s logger=%(name)s %(message)s")
     cfg = load_config(args.config)
     acfg = cfg.array(args.array)
     if args.duration is not None and not args.duration > 0:
