@@ -194,8 +194,7 @@ class ArrayRunner:
         if simulated is not None and simulated != self._simulated:
             self._simulated = simulated
             self.sink.on_stream(self.config.array_id, simulated)
-            _log.info("array=%s event=stream_info simulated=%s", self.config.array_id,
-                      str(simulated).lower())
+            log_event(_log, "stream_info", array=self.config.array_id, simulated=simulated)
 
     def close(self) -> None:
         """Close the tracks.csv. Idempotent."""
