@@ -163,17 +163,20 @@ class GimbalCue:
             return False
         period = 1.0 / self.camera.rate_hz
         nxt = self._next_cmd
-        self._next_cmd = now + period if nxt is None or now - nxt > period else nxt + period
+        late = nxt is None or now.seconds_since(nxt) > period
+        self._next_cmd = now + period if late or nxt is None else nxt + period
         return True
 
     def _take_control(self, now: Utc) -> None:
         """Ask for control at 1 Hz, unless someone else holds it and we respect that."""
         if self.other_primary is not None and self.camera.take_control == "when-free":
-            if self._last_refusal is None or now - self._last_refusal >= _CONFIGURE_PERIOD_S:
+            last = self._last_refusal
+            if last is None or now.seconds_since(last) >= _CONFIGURE_PERIOD_S:
                 self.refusals += 1
                 self._last_refusal = now
             return
-        if self._last_configure is None or now - self._last_configure >= _CONFIGURE_PERIOD_S:
+        last = self._last_configure
+        if last is None or now.seconds_since(last) >= _CONFIGURE_PERIOD_S:
             self._configure(now, float(self._link.source_system),
                             float(self._link.source_component))
 

@@ -79,7 +79,7 @@ class InterceptorCue:
         if due is not None and now < due:
             return
         period = 1.0 / self.cfg.rate_hz
-        self._next_due[key] = now + period if due is None or now - due > period \
+        self._next_due[key] = now + period if due is None or now.seconds_since(due) > period \
             else due + period
         vsys = self.virtual_sysid(tid) if self.cfg.virtual_systems else None
         if vsys is not None and key not in self._active:

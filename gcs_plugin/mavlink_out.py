@@ -182,7 +182,8 @@ class MavlinkCueSink(CueSink):
         if nxt is not None and now < nxt:
             return
         period = 1.0 / self.config.heartbeat_hz
-        self._next_hb = now + period if nxt is None or now - nxt > period else nxt + period
+        late = nxt is None or now.seconds_since(nxt) > period
+        self._next_hb = now + period if late or nxt is None else nxt + period
         self.link.send(mavlink2.MAVLink_heartbeat_message(
             mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0,
             mavlink2.MAV_STATE_ACTIVE, 3))
@@ -223,7 +224,7 @@ class MavlinkCueSink(CueSink):
         due = self._next_adsb.get(key)
         if due is None or now >= due:
             period = 1.0 / self.config.adsb_rate_hz
-            self._next_adsb[key] = now + period if due is None or now - due > period \
+            self._next_adsb[key] = now + period if due is None or now.seconds_since(due) > period \
                 else due + period
             self.link.send(adsb_message(tid, fix, now, self.simulated(array_id)))
             self.adsb_sent += 1

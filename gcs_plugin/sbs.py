@@ -218,8 +218,8 @@ class SbsCueSink(CueSink):
             due = self._next_due.get(key)
             if due is None or now >= due:
                 period = 1.0 / self._rate_hz
-                self._next_due[key] = now + period if due is None or now - due > period \
-                    else due + period
+                late = due is None or now.seconds_since(due) > period
+                self._next_due[key] = now + period if late or due is None else due + period
                 tid = self.identities.get(array_id, track.track_id)
                 if self._force_simulated or self._simulated.get(array_id, False):
                     tid = replace(tid, callsign=SIMULATED_CALLSIGN_PREFIX + tid.callsign[-4:])

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import tomli_w
 
+from adapters.clock import Utc
 from adapters.session import Session, Site, read_meta, read_session, write_session
 from adapters.types import ArrayGeometry, AudioChunk
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
@@ -85,6 +86,11 @@ def test_publish_record_round_trip_int16_sample_for_sample(tmp_path: Path) -> No
     meta = read_meta(tmp_path / "rec" / "rig1")
     assert meta["recording"]["gaps"] == [] and meta["recording"]["first_sample"] == 0
     assert meta["array"]["fs"] == FS and meta["site"]["name"] == "lab"
+    # the recorded session's sample 0 is on UTC: the first chunk's capture time
+    assert rec.utc_start is not None  # RFC 3339 in meta.toml: read back to the microsecond
+    assert abs(rec.utc_start.seconds_since(Utc(int(meta["recording"]["capture_time_ns"])))) \
+        < 1e-6
+    assert abs(Utc.now().seconds_since(rec.utc0)) < 120.0
 
 
 def test_gaps_zero_filled_and_listed_restart_new_session(tmp_path: Path) -> None:
