@@ -1,28 +1,13 @@
 """Sound cards through PortAudio (the `sounddevice` package): input devices and a capture
-stream that hands out `AudioChunk`s with continuous sample indices and UTC stamps.
+stream that hands out `Block`s with continuous sample indices and UTC stamps.
 
-Time. PortAudio stamps each callback's first frame with `inputBufferAdcTime` on the
-stream's clock (seconds). The first callback maps that clock to the system's UTC
-once: utc0 = now_utc - (stream.time - adc_time). Every later sample n has UTC
-utc0 + n / fs (advanced by the sample count, so stamps never jitter); the drift
-between that and the ADC clock mapped afresh (`drift_s`, positive: the sample
-clock runs slow against the system clock) is measured on every callback and
-reported by the caller (each minute). Where a host API gives no ADC time (0), the
-system clock minus one block is used for the mapping and the drift.
-
-Xruns. A block whose ADC time is later than the previous block's end by 1.5
-blocks or more (0.5 when PortAudio also flags `input_overflow`; the flag alone
-counts one block only where the host gives no ADC time: JACK raises it on every
-server xrun, lost frames or not), follows lost frames. Host
-APIs lose whole blocks, so the lost count is the ADC gap rounded to whole blocks
-(at least one block when only the flag says so); the next chunk's `first_sample`
-jumps by it, never silently. The 1.5-block threshold is measured, not chosen: on
-JACK, PortAudio's ADC time is interpolated from the system clock and jitters by up
-to a block on a loaded 2-core machine (half a block gave dozens of false one-block
-gaps in tests/gcs_plugin/test_capture_jack.py); so a loss of a single block that
-the host does not flag is not detected. The queue between the audio thread and the
-publisher is bounded (`queue_s`); a full queue drops the block and counts it the
-same way.
+The audio callback only copies the selected channels and PortAudio's times and status
+into a bounded queue (`queue_s`); the reading side turns them into `Block`s with
+`adapters.capture_timeline.CaptureTimeline`: indices advance by the frames delivered, a
+gap is declared only from PortAudio's `input_overflow` flag (its length from the ADC
+time jump, in whole blocks) or from blocks the full queue dropped (exact), and UTC is
+utc0 + index / fs with utc0 mapped from the ADC time once (see that module for why
+the ADC time's jitter never makes a gap, and what the drift means).
 
 Glossary: C device channels, M selected channels (mics), n frames in a block.
 """
@@ -37,6 +22,11 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+from adapters.capture_timeline import Block, CaptureTimeline, RawBlock, TimelineCounters
+
+__all__ = ["Block", "InputDevice", "SoundCardStream", "TimelineCounters", "find_input_device",
+           "list_input_devices", "reinitialize_portaudio"]
 
 SD_DTYPES = {"int16": "int16", "int32": "int32", "float32": "float32"}
 _SCALE = {"int16": 1.0 / 32768.0, "int32": 1.0 / 2147483648.0, "float32": 1.0}
@@ -105,42 +95,6 @@ def find_input_device(spec: str | int | None) -> InputDevice:
     return match[0]
 
 
-@dataclass
-class CaptureCounters:
-    """What a capture stream saw.
-
-    Attributes:
-        blocks: callbacks delivered.
-        frames: frames captured (delivered to the queue).
-        xruns: overflows (host-reported or found in the ADC times, or queue full).
-        lost_frames: frames lost in those overflows.
-        drift_s: last measured drift of the sample clock against the system clock, s.
-    """
-
-    blocks: int = 0
-    frames: int = 0
-    xruns: int = 0
-    lost_frames: int = 0
-    drift_s: float = 0.0
-
-
-@dataclass(frozen=True)
-class Block:
-    """One callback's selected channels.
-
-    Attributes:
-        first_sample: absolute index of its first frame (gaps included).
-        utc_ns: UTC of that frame, ns (utc0 + first_sample / fs).
-        data: (M, n) float32 full-scale units.
-        lost_before: frames lost right before it.
-    """
-
-    first_sample: int
-    utc_ns: int
-    data: np.ndarray
-    lost_before: int
-
-
 class SoundCardStream:
     """A PortAudio input stream: device channels -> selected mics as `Block`s on a queue.
 
@@ -169,15 +123,12 @@ class SoundCardStream:
         self.fs = int(fs)
         self.channels = tuple(channels)
         self.sample_format = sample_format
-        self.counters = CaptureCounters()
-        self._q: queue.Queue[Block] = queue.Queue(maxsize=max(4, int(queue_s * fs / 256)))
+        self._timeline = CaptureTimeline(self.fs)
+        self._q: queue.Queue[RawBlock] = queue.Queue(maxsize=max(4, int(queue_s * fs / 256)))
+        self._ready: list[Block] = []
         self._scale = _SCALE[sample_format]
-        self._next = 0  # absolute index of the next frame
-        self._utc0_ns: int | None = None
-        self._adc_next: float | None = None
-        self._lost_pending = 0
+        self._dropped = 0  # frames the full queue dropped since the last queued block
         self._finished = threading.Event()
-        self._lock = threading.Lock()
         sd = _sd()
         try:
             self._stream = sd.InputStream(device=device.index, samplerate=self.fs,
@@ -194,44 +145,23 @@ class SoundCardStream:
             raise ValueError(f"device {device.name!r} runs at {real:g} Hz, the config says fs = "
                              f"{self.fs} (set the device's rate or fs)")
 
+    @property
+    def counters(self) -> TimelineCounters:
+        """Blocks, frames, xruns (flags), gaps and lost frames so far, and the drift."""
+        return self._timeline.counters
+
     def _callback(self, indata: np.ndarray, frames: int, time_info: Any, status: Any) -> None:
+        """The audio thread: copy, stamp, queue; nothing that can block or jitter more."""
         now_ns = time.time_ns()
-        stream_now = self._stream.time
-        adc = float(time_info.inputBufferAdcTime)
-        has_adc = adc > 0.0
-        if not has_adc:
-            adc = stream_now - frames / self.fs
-        lost = 0
-        if self._adc_next is not None:
-            gap = (adc - self._adc_next) * self.fs
-            if gap >= 1.5 * frames or (status.input_overflow and gap >= 0.5 * frames):
-                lost = int(round(gap / frames)) * frames
-            elif status.input_overflow and not has_adc:
-                lost = frames
-        if self._utc0_ns is None:
-            self._utc0_ns = now_ns - int(round((stream_now - adc) * 1e9))
-        self._adc_next = adc + frames / self.fs
-        c = self.counters
-        if lost:
-            c.xruns += 1
-            c.lost_frames += lost
-            self._next += lost
-            self._lost_pending += lost
-        first = self._next
-        utc_ns = self._utc0_ns + int(round(first * 1e9 / self.fs))
-        mapped_ns = now_ns - int(round((stream_now - adc) * 1e9))
-        c.drift_s = (mapped_ns - utc_ns) / 1e9
+        stream_now = float(self._stream.time)
         data = (indata[:, list(self.channels)].T * self._scale).astype(np.float32)
-        self._next += frames
+        raw = RawBlock(int(frames), float(time_info.inputBufferAdcTime), stream_now, now_ns,
+                       bool(status.input_overflow), self._dropped, data)
         try:
-            self._q.put_nowait(Block(first, utc_ns, data, self._lost_pending))
-            self._lost_pending = 0
-            c.blocks += 1
-            c.frames += frames
+            self._q.put_nowait(raw)
+            self._dropped = 0
         except queue.Full:
-            c.xruns += 1
-            c.lost_frames += frames
-            self._lost_pending += frames
+            self._dropped += int(frames)
 
     def start(self) -> None:
         self._stream.start()
@@ -242,11 +172,19 @@ class SoundCardStream:
         return not self._finished.is_set() and bool(self._stream.active)
 
     def get(self, timeout_s: float) -> Block | None:
-        """The next block, or None after `timeout_s`."""
-        try:
-            return self._q.get(timeout=timeout_s)
-        except queue.Empty:
-            return None
+        """The next block, or None after `timeout_s` (a block waits for the next one, and
+        after an xrun for the timeline's lookahead, before it is handed out)."""
+        t_end = time.monotonic() + timeout_s
+        while not self._ready:
+            try:
+                raw = self._q.get(timeout=max(0.0, t_end - time.monotonic()))
+            except queue.Empty:
+                if not self.active:
+                    self._ready += self._timeline.flush()
+                    break
+                return None
+            self._ready += self._timeline.push(raw)
+        return self._ready.pop(0) if self._ready else None
 
     def close(self) -> None:
         with contextlib.suppress(Exception):

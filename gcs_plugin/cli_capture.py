@@ -4,10 +4,12 @@ card onto zenoh as a mic node, exactly as `cuas publish` puts a session there (t
 liveliness token, the array's keys), so `cuas run` cannot tell the difference.
 
 Chunks of `--chunk-frames` frames (default 20 ms at the configured fs) carry
-continuous sample indices and the UTC of their first sample (adapters.soundcard:
+continuous sample indices and the UTC of their first sample (adapters.capture_timeline:
 PortAudio's ADC time mapped to the system clock once, then advanced by the sample
-count). An xrun is counted and published as a gap: the next chunk's first_sample
-jumps by the frames lost. The clock drift is logged each minute.
+count). An xrun (PortAudio's input_overflow flag) is counted and published as a gap:
+the next chunk's first_sample jumps by the frames lost, estimated from the ADC time in
+whole blocks; jitter of the ADC time never makes a gap. The clock drift is logged each
+minute. The summary line counts `xruns` (flags), `gaps` and `lost_frames`.
 
 Channels: `channels = [...]` of the array in site.toml (0-based device channels, in
 mic order), else the preset's map (e.g. respeaker-usb: [1, 2, 3, 4] of 6), else
@@ -132,7 +134,7 @@ def capture(cfg: Any, acfg: ArrayConfig, session: Any, device_spec: str | None,
     n_dev = device_channels or preset_dev or max(chans) + 1
     n_chunk = chunk_frames or max(1, fs // 50)
     t0 = time.monotonic()
-    totals = {"chunks": 0, "frames": 0, "xruns": 0, "lost_frames": 0, "restarts": 0}
+    totals = {"chunks": 0, "frames": 0, "xruns": 0, "gaps": 0, "lost_frames": 0, "restarts": 0}
     attempt = 0
     while not stop.is_set():
         try:
@@ -179,11 +181,13 @@ def capture(cfg: Any, acfg: ArrayConfig, session: Any, device_spec: str | None,
                 if time.monotonic() >= next_drift:
                     next_drift += DRIFT_LOG_S
                     c = stream.counters
-                    _log.info("event=drift drift_ms=%.3f frames=%d xruns=%d lost_frames=%d",
-                              c.drift_s * 1e3, c.frames, c.xruns, c.lost_frames)
+                    _log.info("event=drift drift_ms=%.3f frames=%d xruns=%d gaps=%d "
+                              "lost_frames=%d", c.drift_s * 1e3, c.frames, c.xruns, c.gaps,
+                              c.lost_frames)
         finally:
             c = stream.counters
             totals["xruns"] += c.xruns
+            totals["gaps"] += c.gaps
             totals["lost_frames"] += c.lost_frames
             stream.close()
             pub.close()
