@@ -4,7 +4,13 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench lint install clean
+.PHONY: demo test bench lint install sysdeps clean
+
+# System packages the tests need: PortAudio (`cuas capture`, `cuas devices`) and a JACK
+# server (the capture tests play audio through `jackd -d dummy`). Installed with apt-get
+# when this runs as root on a Debian/Ubuntu machine and one is missing; otherwise one line
+# says what is missing and set-up goes on (those tests then skip, saying why).
+SYSPKGS := libportaudio2 jackd2
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -14,12 +20,25 @@ $(STAMP): $(PY) pyproject.toml
 	$(PY) -m pip install -e ".[train,dev]"
 	touch $(STAMP)
 
-install: $(STAMP)
+sysdeps:
+	@missing=$$(for p in $(SYSPKGS); do dpkg-query -W -f='$${Status}' $$p 2>/dev/null \
+	    | grep -q "ok installed" || echo $$p; done | xargs); \
+	if [ -z "$$missing" ]; then echo "system packages present: $(SYSPKGS)"; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing system packages: $$missing"; \
+	    { DEBIAN_FRONTEND=noninteractive apt-get update -q \
+	      && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
+	         $$missing; } >/tmp/cuas-apt.log 2>&1 \
+	    && echo "installed: $$missing" \
+	    || echo "apt-get could not install $$missing (see /tmp/cuas-apt.log); the JACK capture tests will skip"; \
+	else echo "system packages missing: $$missing (not root or no apt-get; the JACK capture tests will skip; apt-get install $$missing installs them)"; fi
+
+install: sysdeps $(STAMP)
 
 demo: $(STAMP)
 	$(PY) -m sim_harness.demo
 
-test: $(STAMP)
+test: sysdeps $(STAMP)
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
