@@ -85,7 +85,19 @@ def _top_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("command", choices=sorted(COMMANDS), metavar="COMMAND", help="subcommand")
+    p.add_argument("-V", "--version", action="version", version=f"cuas {package_version()}")
     return p
+
+
+def package_version() -> str:
+    """The installed cuas distribution's version (pyproject.toml's), "unknown" if it is not
+    installed (run from a source tree without `pip install`)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("cuas")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -95,6 +107,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     debug = bool(args_in) and args_in[0] == "--debug"
     if debug:
         args_in = args_in[1:]
+    if args_in and args_in[0] in ("-V", "--version"):
+        print(f"cuas {package_version()}")
+        return 0
     if not args_in or args_in[0] in ("-h", "--help"):
         top.print_help()
         return 0 if args_in else 2
