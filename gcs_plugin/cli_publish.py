@@ -129,7 +129,8 @@ def run(args: argparse.Namespace) -> int:
         pub = MicNodePublisher(session, cfg.site.name, geometry,
                                sample_format=args.sample_format or acfg.sample_format,
                                chunk_frames=args.chunk_frames,
-                               extra_info={"site": cfg.site.name})
+                               extra_info={"site": cfg.site.name},
+                               simulated=sess.simulated)
         time.sleep(0.2)  # let the subscribers' declarations reach us
         log_event(_log, "publishing", session=str(args.session),
                   key=f"cuas/{cfg.site.name}/array/{array_id}/audio", speed=args.speed,
