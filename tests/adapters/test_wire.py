@@ -151,3 +151,77 @@ def test_single_byte_corruption_never_crashes(data: st.DataObject) -> None:
         assert exc.field in REJECT_REASONS
     else:
         assert np.all(np.isfinite(c.data))
+
+
+# -- version 2: CRC-32 ---------------------------------------------------------------------
+
+def test_v2_round_trip_and_version() -> None:
+    from adapters.wire import HEADER_LEN_V2, check_header, decode_payload
+
+    c = _chunk(m=3, n=17, seq=9, first=123)
+    for fmt in ("int16", "float32", "int32"):
+        p = encode_chunk(c, fmt, version=2)
+        assert len(p) == HEADER_LEN_V2 + len(encode_chunk(c, fmt)) - HEADER_LEN
+        d = decode_payload(p, expected_channels=3, array_id="a")
+        assert d.version == 2 and d.chunk.seq == 9 and d.chunk.first_sample == 123
+        np.testing.assert_array_equal(d.chunk.data, decode_chunk(encode_chunk(c, fmt)).data)
+        assert check_header(p).version == 2
+    assert decode_payload(encode_chunk(c)).version == 1
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.data())
+def test_v2_any_single_bit_flip_rejected(data: st.DataObject) -> None:
+    payload = bytearray(encode_chunk(_chunk(m=2, n=8), "int16", version=2))
+    pos = data.draw(st.integers(0, len(payload) - 1))
+    payload[pos] ^= 1 << data.draw(st.integers(0, 7))
+    with pytest.raises(WireError) as ei:
+        decode_chunk(bytes(payload))
+    assert ei.value.field in REJECT_REASONS
+
+
+@pytest.mark.parametrize("offset,field", [(16, "first_sample"), (24, "capture_time_ns"),
+                                          (32, "seq"), (60, "pcm")])
+def test_v2_flips_in_stream_fields_fail_the_crc(offset: int, field: str) -> None:
+    payload = bytearray(encode_chunk(_chunk(), "int16", version=2))
+    payload[offset] ^= 0x01
+    with pytest.raises(WireError) as ei:
+        decode_chunk(bytes(payload))
+    assert ei.value.field == "crc", field
+
+
+def test_absurd_float_samples_rejected_with_their_kind() -> None:
+    from adapters.wire import MAX_ABS_SAMPLE
+
+    payload = bytearray(encode_chunk(_chunk(), "float32", version=2))
+    struct.pack_into("<f", payload, 44 + 4 * 3, 1e37)
+    with pytest.raises(WireError) as ei:  # CRC first: the value was changed after encoding
+        decode_chunk(bytes(payload))
+    assert ei.value.field == "crc"
+    p1 = bytearray(encode_chunk(_chunk(), "float32"))
+    struct.pack_into("<f", p1, HEADER_LEN + 4 * 3, 1e37)
+    struct.pack_into("<f", p1, HEADER_LEN + 4 * 4, -2 * MAX_ABS_SAMPLE)
+    with pytest.raises(WireError) as ei:
+        decode_chunk(bytes(p1))
+    assert (ei.value.field, ei.value.value, ei.value.kind) == ("samples", 2, "range")
+    struct.pack_into("<f", p1, HEADER_LEN + 4 * 4, float("nan"))
+    with pytest.raises(WireError) as ei:
+        decode_chunk(bytes(p1))
+    assert (ei.value.field, ei.value.kind) == ("samples", "nonfinite")
+    struct.pack_into("<f", p1, HEADER_LEN + 4 * 3, MAX_ABS_SAMPLE)
+    struct.pack_into("<f", p1, HEADER_LEN + 4 * 4, -1.5)
+    assert decode_chunk(bytes(p1)).data.max() == MAX_ABS_SAMPLE  # within the bound: kept
+
+
+def test_max_frames_bound_rejects_before_touching_samples() -> None:
+    big = HEADER_LEN  # a header that declares 2^20 frames but carries none: O(1) rejection
+    hdr = bytearray(encode_chunk(_chunk(m=4, n=1)))[:big]
+    struct.pack_into("<I", hdr, 12, 1 << 20)
+    with pytest.raises(WireError) as ei:
+        decode_chunk(bytes(hdr), max_frames=48000)
+    assert (ei.value.field, ei.value.value) == ("frames", 1 << 20)
+    ok = encode_chunk(_chunk(m=1, n=100))
+    with pytest.raises(WireError) as ei:
+        decode_chunk(ok, max_frames=99)
+    assert ei.value.field == "frames"
+    assert decode_chunk(ok, max_frames=100).n_frames == 100
