@@ -186,16 +186,33 @@ class SoundCardStream:
             self._ready += self._timeline.push(raw)
         return self._ready.pop(0) if self._ready else None
 
-    def close(self) -> None:
-        with contextlib.suppress(Exception):
-            self._stream.abort()
-        with contextlib.suppress(Exception):
-            self._stream.close()
+    def close(self, timeout_s: float = 3.0) -> bool:
+        """Abort and close the stream; False if PortAudio did not return within `timeout_s`
+        (its JACK host API waits up to 10 minutes for a process callback that never
+        comes once the server died; the call is then left in a daemon thread)."""
+        def _close() -> None:
+            with contextlib.suppress(Exception):
+                self._stream.abort()
+            with contextlib.suppress(Exception):
+                self._stream.close()
+        return _bounded(_close, timeout_s)
 
 
-def reinitialize_portaudio() -> None:
-    """Terminate and re-initialise PortAudio so that a re-plugged device is found again."""
+def _bounded(fn: Any, timeout_s: float) -> bool:
+    """Run fn() in a daemon thread; True if it returned within `timeout_s`."""
+    t = threading.Thread(target=fn, daemon=True, name="portaudio-call")
+    t.start()
+    t.join(timeout_s)
+    return not t.is_alive()
+
+
+def reinitialize_portaudio(timeout_s: float = 3.0) -> bool:
+    """Terminate and re-initialise PortAudio so that a re-plugged device is found again;
+    False if PortAudio did not return within `timeout_s` (wedged, see `close`)."""
     sd = _sd()
-    with contextlib.suppress(Exception):
-        sd._terminate()
-    sd._initialize()
+
+    def _reinit() -> None:
+        with contextlib.suppress(Exception):
+            sd._terminate()
+        sd._initialize()
+    return _bounded(_reinit, timeout_s)

@@ -18,8 +18,11 @@ the first M channels.
 A lost device (unplugged, audio server gone) is a documented restart: the publisher
 is closed (its liveliness token goes), PortAudio is re-initialised and the device
 opened again after 1, 2, 4 ... 30 s; the new stream starts at sample 0 with a new
-token, which `cuas run`/`cuas record` see as a publisher restart. Ends with one JSON
-line of what was captured.
+token, which `cuas run`/`cuas record` see as a publisher restart. Where PortAudio
+itself does not come back (its JACK host API blocks for 10 minutes in abort once the
+JACK server died), the node logs `event=exit reason=portaudio_wedged` and exits with
+status 75 (EX_TEMPFAIL) for the service manager to restart it (deploy/: Restart=
+on-failure). Ends with one JSON line of what was captured.
 """
 
 from __future__ import annotations
@@ -27,7 +30,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
+import sys
 import threading
 import time
 from pathlib import Path
@@ -48,6 +53,7 @@ from gcs_plugin.config import ArrayConfig, load_config
 _log = logging.getLogger("cuas.capture")
 DRIFT_LOG_S = 60.0
 BACKOFF_S = (1.0, 2.0, 4.0, 8.0, 16.0, 30.0)
+EXIT_WEDGED = 75  # EX_TEMPFAIL: PortAudio wedged after a device loss; systemd restarts us
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -67,6 +73,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="connect to ENDPOINT instead of the config's (repeatable)")
     parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                         help="listen on ENDPOINT instead (repeatable)")
+    parser.add_argument("--drift-log-s", type=float, default=DRIFT_LOG_S, metavar="S",
+                        help="log the clock drift and the xrun counters every S seconds "
+                             "(default 60)")
     parser.add_argument("--wait-peer", type=float, default=5.0,
                         help="wait up to this many seconds for a peer before capturing")
 
@@ -120,7 +129,8 @@ class ChunkAssembler:
 
 def capture(cfg: Any, acfg: ArrayConfig, session: Any, device_spec: str | None,
             stop: threading.Event, duration_s: float | None, chunk_frames: int | None,
-            block_frames: int, device_channels: int | None) -> dict[str, Any]:
+            block_frames: int, device_channels: int | None,
+            drift_log_s: float = DRIFT_LOG_S) -> dict[str, Any]:
     """Capture until `stop`/`duration_s`, restarting on device loss; returns the summary."""
     if acfg.geometry is None:
         raise CliError(f"[arrays] {acfg.array_id!r}: capture needs the geometry in site.toml "
@@ -136,6 +146,7 @@ def capture(cfg: Any, acfg: ArrayConfig, session: Any, device_spec: str | None,
     t0 = time.monotonic()
     totals = {"chunks": 0, "frames": 0, "xruns": 0, "gaps": 0, "lost_frames": 0, "restarts": 0}
     attempt = 0
+    wedged = False
     while not stop.is_set():
         try:
             device = find_input_device(int(device_spec) if device_spec and device_spec.isdigit()
@@ -149,7 +160,9 @@ def capture(cfg: Any, acfg: ArrayConfig, session: Any, device_spec: str | None,
             attempt += 1
             if stop.wait(wait):
                 break
-            reinitialize_portaudio()
+            if not reinitialize_portaudio():
+                wedged = True
+                break
             continue
         attempt = 0
         pub = MicNodePublisher(session, cfg.site.name, geometry, sample_format=acfg.sample_format,
@@ -160,7 +173,7 @@ def capture(cfg: Any, acfg: ArrayConfig, session: Any, device_spec: str | None,
         _log.info("event=capturing device=%r host_api=%r fs=%d channels=%s key=cuas/%s/array/%s"
                   "/audio", device.name, device.host_api, fs, list(chans), cfg.site.name,
                   acfg.array_id)
-        next_drift = time.monotonic() + DRIFT_LOG_S
+        next_drift = time.monotonic() + drift_log_s
         lost = False
         stream.start()
         try:
@@ -179,7 +192,7 @@ def capture(cfg: Any, acfg: ArrayConfig, session: Any, device_spec: str | None,
                     totals["chunks"] += 1
                     totals["frames"] += ch.n_frames
                 if time.monotonic() >= next_drift:
-                    next_drift += DRIFT_LOG_S
+                    next_drift += drift_log_s
                     c = stream.counters
                     _log.info("event=drift drift_ms=%.3f frames=%d xruns=%d gaps=%d "
                               "lost_frames=%d", c.drift_s * 1e3, c.frames, c.xruns, c.gaps,
@@ -189,16 +202,23 @@ def capture(cfg: Any, acfg: ArrayConfig, session: Any, device_spec: str | None,
             totals["xruns"] += c.xruns
             totals["gaps"] += c.gaps
             totals["lost_frames"] += c.lost_frames
-            stream.close()
+            closed = stream.close()
             pub.close()
         if lost and not stop.is_set():
             totals["restarts"] += 1
             _log.warning("event=restart reason=device_lost device=%r after_frames=%d",
                          device.name, c.frames)
-            reinitialize_portaudio()
+            if not closed or not reinitialize_portaudio():
+                wedged = True
+                break
+    if wedged:
+        _log.error("event=exit reason=portaudio_wedged exit_status=%d action=%r", EXIT_WEDGED,
+                   "PortAudio did not return after the device was lost (e.g. the JACK server "
+                   "died); exiting so that the service manager restarts the node")
     return totals | {"array": acfg.array_id, "wall_s": round(time.monotonic() - t0, 3),
                      "drift_ms": round(stream.counters.drift_s * 1e3, 3)
-                     if "stream" in locals() else None}
+                     if "stream" in locals() else None,
+                     "exit_status": EXIT_WEDGED if wedged else 0}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -206,6 +226,8 @@ def run(args: argparse.Namespace) -> int:
     acfg = cfg.array(args.array)
     if args.duration is not None and not args.duration > 0:
         raise CliError(f"--duration {args.duration}: expected a positive number of seconds")
+    if not args.drift_log_s > 0:
+        raise CliError(f"--drift-log-s {args.drift_log_s}: expected a positive number of seconds")
     zs = cfg.zenoh.as_node()
     if args.listen is not None or args.connect is not None:
         zs = cfg.zenoh.with_overrides(listen=args.listen or [], connect=args.connect or [])
@@ -222,9 +244,15 @@ def run(args: argparse.Namespace) -> int:
             _log.warning("no zenoh peer after %.1f s (connect=%s); capturing anyway",
                          args.wait_peer, list(zs.connect))
         result = capture(cfg, acfg, session, args.device, stop, args.duration,
-                         args.chunk_frames, args.block_frames, args.device_channels)
+                         args.chunk_frames, args.block_frames, args.device_channels,
+                         args.drift_log_s)
         time.sleep(0.1)
     finally:
         session.close()
     print(json.dumps(result), flush=True)
+    if result["exit_status"]:
+        # a daemon thread is stuck inside PortAudio, and so would interpreter shutdown be
+        # (sounddevice terminates PortAudio at exit): leave without it
+        sys.stderr.flush()
+        os._exit(result["exit_status"])
     return 0

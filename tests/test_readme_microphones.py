@@ -31,7 +31,7 @@ from adapters.zenoh_config import free_loopback_endpoint
 from gcs_plugin.config import load_config
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "gcs_plugin"))
-from jack_helpers import drain, jack_dummy_server, wait_for_line  # noqa: E402
+from jack_helpers import drain, jack_dummy_server, wait_and_read, wait_for_line  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -79,13 +79,13 @@ def test_readme_microphone_lines_run_under_jack(tmp_path: Path) -> None:
             run = subprocess.Popen(run_cmd, cwd=tmp_path, env=env, text=True,
                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE)
             wait_for_line(run, "event=ready", 60, run_lines)
-            drain(run, run_lines)
+            run_drain = drain(run, run_lines)
             cap = subprocess.run(cap_cmd, cwd=tmp_path, env=env, capture_output=True,
                                  text=True, timeout=90)
             assert cap.returncode == 0, cap.stderr[-3000:]
             time.sleep(1.0)
             run.send_signal(signal.SIGTERM)
-            run_out, _ = run.communicate(timeout=60)
+            run_out = wait_and_read(run, run_drain, 60)
             assert run.returncode == 0, "".join(run_lines)[-3000:]
         finally:
             if run is not None and run.poll() is None:

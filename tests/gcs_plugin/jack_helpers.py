@@ -13,17 +13,31 @@ import threading
 import time
 import uuid
 from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pytest
 
 
+@dataclass
+class JackServer:
+    """A running `jackd`: its server name and process."""
+
+    name: str
+    proc: subprocess.Popen[str]
+
+    def kill(self) -> None:
+        """End the server now (as if it crashed)."""
+        self.proc.kill()
+        self.proc.wait(5)
+
+
 @contextlib.contextmanager
-def jack_dummy_server(fs: int, period: int, channels: int) -> Iterator[str]:
+def jack_dummy_server(fs: int, period: int, channels: int) -> Iterator[JackServer]:
     """`jackd --no-realtime -d dummy` at `fs` Hz, `period` frames, `channels` capture and
     playback ports, under a fresh server name (also put in JACK_DEFAULT_SERVER, which
-    PortAudio in child processes reads). Yields the server name; stops it after."""
+    PortAudio in child processes reads). Yields the server; stops it after."""
     if shutil.which("jackd") is None:
         pytest.skip("jackd not installed (Debian/Ubuntu package jackd2; `make install` "
                     "installs it when run as root)")
@@ -54,15 +68,16 @@ def jack_dummy_server(fs: int, period: int, channels: int) -> Iterator[str]:
                     out = proc.stdout.read()[-500:] if proc.stdout else ""
                     pytest.skip(f"jackd -d dummy could not be started: {out}")
                 time.sleep(0.1)
-        yield name
+        yield JackServer(name, proc)
     finally:
         if old is None:
             os.environ.pop("JACK_DEFAULT_SERVER", None)
         else:
             os.environ["JACK_DEFAULT_SERVER"] = old
-        proc.terminate()
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            proc.wait(5)
+        if proc.poll() is None:
+            proc.terminate()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                proc.wait(5)
         if proc.poll() is None:
             proc.kill()
             proc.wait(5)
@@ -76,12 +91,13 @@ class JackPlayer:
     ADC would: cycles that a client misses skip signal, they do not pause it.
     """
 
-    def __init__(self, server: str, audio: np.ndarray) -> None:
+    def __init__(self, server: JackServer, audio: np.ndarray) -> None:
         import jack
 
         self.audio = np.ascontiguousarray(audio, dtype=np.float32)
         self.n, self.c = self.audio.shape
-        self._client = jack.Client("player", no_start_server=True, servername=server)
+        self._client = jack.Client("player", no_start_server=True,
+                                   servername=server.name)
         self._outs = [self._client.outports.register(f"out_{i + 1}") for i in range(self.c)]
         self._go = threading.Event()
         self._start: int | None = None
@@ -162,3 +178,13 @@ def drain(proc: subprocess.Popen[str], lines: list[str]) -> threading.Thread:
     t = threading.Thread(target=run, daemon=True)
     t.start()
     return t
+
+
+def wait_and_read(proc: subprocess.Popen[str], drainer: threading.Thread,
+                  timeout_s: float) -> str:
+    """Wait for proc to exit, let `drainer` finish reading its stderr, return its stdout
+    (a few lines: the commands print one JSON line)."""
+    proc.wait(timeout_s)
+    drainer.join(5)
+    assert proc.stdout is not None
+    return proc.stdout.read()

@@ -25,6 +25,7 @@ Skipped (with the reason) where jackd, PortAudio or the JACK-Client package is m
 from __future__ import annotations
 
 import json
+import re
 import signal
 import socket
 import subprocess
@@ -36,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import soundfile as sf
 import zenoh
-from jack_helpers import JackPlayer, drain, jack_dummy_server, wait_for_line
+from jack_helpers import JackPlayer, drain, jack_dummy_server, wait_and_read, wait_for_line
 
 from adapters.session import read_session
 from adapters.wire import decode_chunk
@@ -99,10 +100,10 @@ sample_format = "float32"   # JACK's own format: no conversion anywhere
             t_wall0 = time.time_ns()
             cap = subprocess.Popen([*cuas, "capture", "--config", str(site), "--array", "mic",
                                     "--block-frames", str(PERIOD), "--connect", rec_ep,
-                                    "--connect", sub_ep],
+                                    "--connect", sub_ep, "--drift-log-s", "1"],
                                    stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
             wait_for_line(cap, "event=capturing", 30, cap_lines)
-            drain(cap, cap_lines)
+            cap_drain = drain(cap, cap_lines)
             player = JackPlayer(server, played)
             player.connect()
             time.sleep(0.3)
@@ -114,7 +115,7 @@ sample_format = "float32"   # JACK's own format: no conversion anywhere
             player.wait_done(30)
             time.sleep(0.5)
             cap.send_signal(signal.SIGTERM)
-            out, _ = cap.communicate(timeout=30)
+            out = wait_and_read(cap, cap_drain, 30)
             assert cap.returncode == 0, "".join(cap_lines)[-3000:]
             time.sleep(0.5)
             rec.send_signal(signal.SIGTERM)
@@ -130,7 +131,7 @@ sample_format = "float32"   # JACK's own format: no conversion anywhere
             sub_session.close()
 
     summary = json.loads(out.strip().splitlines()[-1])
-    sessions = sorted((tmp_path / "rec").iterdir())
+    sessions = sorted(p for p in (tmp_path / "rec").iterdir() if p.is_dir())
     assert len(sessions) == 1, sessions
     s = read_session(sessions[0])
     got = s.audio.T  # (N, 4)
@@ -171,6 +172,12 @@ sample_format = "float32"   # JACK's own format: no conversion anywhere
     assert [b - a for a, b in jumps] == lens, (jumps, gaps)
     assert abs(u0 - t_wall0) < 10e9, (u0, t_wall0)  # the wall clock, not another epoch
 
+    # the drift, logged each --drift-log-s: the sample clock against the system clock,
+    # under half a block after the xrun too (a gap a block off would show as one block)
+    drifts = [float(m.group(1)) for ln in cap_lines
+              if (m := re.search(r"event=drift drift_ms=(-?[0-9.]+)", ln))]
+    assert len(drifts) >= 3 and all(abs(d) < 0.5 * PERIOD / FS * 1e3 for d in drifts), drifts
+
 
 
 def test_cuas_run_confirms_the_drone_of_a_simulated_session_played_through_jack(
@@ -199,23 +206,23 @@ def test_cuas_run_confirms_the_drone_of_a_simulated_session_played_through_jack(
             run = subprocess.Popen([*cuas, "run", "--config", str(site), "--duration", "60"],
                                    stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
             wait_for_line(run, "event=ready", 60, run_lines)
-            drain(run, run_lines)
+            run_drain = drain(run, run_lines)
             cap = subprocess.Popen([*cuas, "capture", "--config", str(site), "--array", "rig1",
                                     "--block-frames", str(PERIOD)],
                                    stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
             wait_for_line(cap, "event=capturing", 30, cap_lines)
-            drain(cap, cap_lines)
+            cap_drain = drain(cap, cap_lines)
             player = JackPlayer(server, sess.audio.T)
             player.connect()
             player.play()
             player.wait_done(60)
             time.sleep(0.5)
             cap.send_signal(signal.SIGTERM)
-            cap_out, _ = cap.communicate(timeout=30)
+            cap_out = wait_and_read(cap, cap_drain, 30)
             assert cap.returncode == 0, "".join(cap_lines)[-3000:]
             time.sleep(1.0)
             run.send_signal(signal.SIGTERM)
-            run_out, _ = run.communicate(timeout=60)
+            run_out = wait_and_read(run, run_drain, 60)
             assert run.returncode == 0, "".join(run_lines)[-3000:]
     finally:
         if player is not None:
@@ -231,3 +238,49 @@ def test_cuas_run_confirms_the_drone_of_a_simulated_session_played_through_jack(
     rig = stopped[-1]["arrays"]["rig1"]
     assert rig["steps"] >= 70 and rig["confirmed_steps"] >= 0.5 * rig["steps"], rig
     assert "status=confirmed" in "".join(run_lines)
+
+
+def test_capture_exits_for_its_service_manager_when_the_jack_server_dies(
+        tmp_path: Path) -> None:
+    """The device goes away with its server: PortAudio's JACK host API then blocks in
+    abort for 10 minutes, so the node logs the device loss and exits with status 75
+    (EX_TEMPFAIL: deploy/'s units restart it) within seconds, its summary printed."""
+    site = tmp_path / "site.toml"
+    site.write_text(f"""[site]
+name = "lab"
+lat = 47.3977
+lon = 8.5456
+alt_amsl = 488.0
+
+[zenoh]
+listen = ["{free_loopback_endpoint()}"]
+
+[[arrays]]
+id = "mic"
+preset = "compact-4"
+fs = {FS}
+""")
+    lines: list[str] = []
+    with jack_dummy_server(FS, PERIOD, 4) as server:
+        cap = subprocess.Popen([sys.executable, "-m", "gcs_plugin.cli", "capture", "--config",
+                                str(site), "--array", "mic", "--block-frames", str(PERIOD),
+                                "--wait-peer", "0"],
+                               stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        try:
+            wait_for_line(cap, "event=capturing", 30, lines)
+            cap_drain = drain(cap, lines)
+            time.sleep(1.0)
+            server.kill()
+            t0 = time.monotonic()
+            out = wait_and_read(cap, cap_drain, 30)
+            took = time.monotonic() - t0
+        finally:
+            if cap.poll() is None:
+                cap.kill()
+                cap.wait(5)
+    assert cap.returncode == 75, "".join(lines)[-3000:]
+    assert took < 15, took
+    log = "".join(lines)
+    assert "event=restart reason=device_lost" in log and "reason=portaudio_wedged" in log
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["restarts"] == 1 and summary["exit_status"] == 75 and summary["chunks"] > 0
