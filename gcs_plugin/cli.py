@@ -44,6 +44,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "import": ("gcs_plugin.cli_import", "a field recording (WAV/FLAC/RF64) into a session"),
     "capture": ("gcs_plugin.cli_capture", "a sound card onto zenoh, as a mic node"),
     "devices": ("gcs_plugin.cli_devices", "the sound cards' inputs"),
+    "certs": ("gcs_plugin.cli_certs", "a site CA and node certificates (zenoh mutual TLS)"),
 }
 
 

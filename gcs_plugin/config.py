@@ -3,7 +3,9 @@
 Tables:
 
     [site]        name, lat, lon (deg WGS84), alt_amsl (m), yaw_deg
-    [zenoh]       mode, listen, connect (endpoint lists), multicast_scouting
+    [zenoh]       mode, listen, connect (endpoint lists), multicast_scouting,
+                  allow_insecure_remote; [zenoh.tls] (mutual TLS) and [zenoh.access]
+                  (who may put what): adapters.zenoh_config, gcs_plugin.exposure
     [[arrays]]    id; preset or mic_positions (or neither: geometry from the node's
                   `info` queryable); fs, full_scale_pa, sample_format; optional
                   lat/lon/alt_amsl/yaw_deg where the array stands apart from the site;
@@ -36,8 +38,9 @@ import numpy as np
 from adapters.arrays import ARRAY_PRESETS
 from adapters.session import SAMPLE_FORMATS, Site
 from adapters.types import ArrayGeometry
-from adapters.zenoh_config import MODES, ZenohSettings
+from adapters.zenoh_config import MODES, ZenohAccess, ZenohSettings, ZenohTls
 from adapters.zenoh_publisher import check_key_name
+from gcs_plugin.exposure import check_site_security
 from gcs_plugin.localizer import LOCALIZER_NAMES, REFLECTION_LOCALIZER
 from gcs_plugin.mavlink_config import (
     CameraConfig,
@@ -209,14 +212,44 @@ def _endpoints(t: dict[str, Any], key: str, where: str) -> tuple[str, ...]:
     return tuple(v)
 
 
-def _parse_zenoh(t: dict[str, Any], where: str = "[zenoh]") -> ZenohSettings:
-    _unknown(t, {"mode", "listen", "connect", "multicast_scouting"}, where)
+def _parse_zenoh_tls(t: Any, base: Path, where: str = "[zenoh.tls]") -> ZenohTls:
+    if not isinstance(t, dict):
+        raise ValueError(f"{where} must be a table, got {t!r}")
+    _unknown(t, {"root_ca_certificate", "certificate", "private_key",
+                 "verify_name_on_connect"}, where)
+    paths = {k: base / _get(t, k, where, (str,), "a PEM file path (`cuas certs`)")
+             for k in ("root_ca_certificate", "certificate", "private_key")}
+    return ZenohTls(**paths, verify_name_on_connect=_get(
+        t, "verify_name_on_connect", where, (bool,), "true or false", True))
+
+
+def _parse_zenoh_access(t: Any, site: str, where: str = "[zenoh.access]") -> ZenohAccess:
+    if not isinstance(t, dict):
+        raise ValueError(f"{where} must be a table, got {t!r}")
+    _unknown(t, {"plugin", "nodes"}, where)
+    plugin = _get(t, "plugin", where, (str,), "the common name of the plugin's certificate")
+    nodes = _get(t, "nodes", where, (dict,), "a table array id = \"certificate name\"")
+    if not nodes or not all(isinstance(v, str) for v in nodes.values()):
+        raise ValueError(f"{where}.nodes = {nodes!r}: expected a table array id = "
+                         "\"certificate common name\" (one per array)")
+    return ZenohAccess(site=site, nodes=tuple(nodes.items()), plugin=plugin)
+
+
+def _parse_zenoh(t: dict[str, Any], site: str = "", base: Path = Path("."),
+                 where: str = "[zenoh]") -> ZenohSettings:
+    _unknown(t, {"mode", "listen", "connect", "multicast_scouting", "allow_insecure_remote",
+                 "tls", "access"}, where)
     mode = _get(t, "mode", where, (str,), f"one of {MODES}", "peer")
+    tls = None if "tls" not in t else _parse_zenoh_tls(t["tls"], base)
+    access = None if "access" not in t else _parse_zenoh_access(t["access"], site)
     try:
         return ZenohSettings(mode=mode, listen=_endpoints(t, "listen", where),
                              connect=_endpoints(t, "connect", where),
                              multicast_scouting=_get(t, "multicast_scouting", where, (bool,),
-                                                     "true or false", False))
+                                                     "true or false", False),
+                             tls=tls, access=access,
+                             allow_insecure_remote=_get(t, "allow_insecure_remote", where,
+                                                        (bool,), "true or false", False))
     except ValueError as exc:
         raise ValueError(f"{where}: {exc}") from None
 
@@ -345,7 +378,8 @@ def parse_config(doc: dict[str, Any], source: str = "") -> SiteConfig:
         _unknown(doc, {"site", "zenoh", "arrays", "models", "mavlink", "cameras", "sbs", "log"},
                  "site.toml")
         site = _parse_site(_table(doc, "site", True))
-        zenoh = _parse_zenoh(_table(doc, "zenoh", False))
+        zenoh = _parse_zenoh(_table(doc, "zenoh", False), site.name,
+                             Path(source).parent if source else Path("."))
         raw_arrays = doc.get("arrays")
         if not isinstance(raw_arrays, list) or not raw_arrays:
             raise ValueError("[[arrays]]: expected at least one [[arrays]] table")
@@ -367,8 +401,13 @@ def parse_config(doc: dict[str, Any], source: str = "") -> SiteConfig:
         tracks_csv = _parse_log_tracks_csv(_table(doc, "log", False))
     except ValueError as exc:
         raise ValueError(f"{source}: {exc}" if source else str(exc)) from None
-    return SiteConfig(site=site, zenoh=zenoh, arrays=arrays, models=models, mavlink=mav,
-                      cameras=cams, sbs=sbs, source=source, tracks_csv=tracks_csv)
+    cfg = SiteConfig(site=site, zenoh=zenoh, arrays=arrays, models=models, mavlink=mav,
+                     cameras=cams, sbs=sbs, source=source, tracks_csv=tracks_csv)
+    try:
+        check_site_security(cfg)  # gcs_plugin.exposure: unauthenticated listeners, [zenoh.access]
+    except ValueError as exc:
+        raise ValueError(f"{source}: {exc}" if source else str(exc)) from None
+    return cfg
 
 
 def load_config(path: str | Path) -> SiteConfig:
@@ -405,10 +444,24 @@ yaw_deg = 0.0             # compass bearing of the array frame's +y axis (0 = EN
 [zenoh]
 mode = "peer"
 # Where `cuas run` / `cuas record` listen. Mic nodes (`cuas publish`) connect here.
-# Use a LAN address only on a trusted network; 127.0.0.1 keeps everything on this machine.
+# 127.0.0.1 keeps everything on this machine. Across a network use mutual TLS: tls/
+# endpoints and the [zenoh.tls] + [zenoh.access] tables below (docs/live.md, Security).
 listen = ["tcp/127.0.0.1:7447"]
-connect = []              # e.g. ["tcp/192.168.1.20:7447"] for mic nodes that listen
-multicast_scouting = false
+connect = []              # e.g. ["tls/192.168.1.20:7447"] for mic nodes that listen
+multicast_scouting = false  # true answers scouts on every interface (refused unless allowed)
+allow_insecure_remote = false  # true accepts listeners off loopback without TLS: zenoh
+                          # tcp/, multicast scouting, [sbs] and [mavlink] udpin/tcpin
+# Mutual TLS (make the files with `cuas certs init --out certs` and
+# `cuas certs node plugin --out certs --san 192.168.1.10`); then every endpoint is tls/...:
+# [zenoh.tls]
+# root_ca_certificate = "certs/ca.pem"   # paths relative to this file's directory
+# certificate = "certs/plugin.pem"       # this machine's certificate (a mic node: its own)
+# private_key = "certs/plugin.key"
+# Access control by certificate name (needs [zenoh.tls]): only the node named for an
+# array may publish it, only the plugin may put cuas/<site>/tracks/**:
+# [zenoh.access]
+# plugin = "plugin"
+# nodes = { rig1 = "node-rig1" }         # array id = its mic node's certificate name
 
 [[arrays]]
 id = "rig1"               # cuas/lab/array/rig1/{audio,info,alive}; `cuas sim` names its array
