@@ -5,7 +5,13 @@ Key expressions (DESIGN section 5), `<site>`/`<array>` from the config:
     cuas/<site>/array/<array>/audio   chunks (adapters.wire payloads)
     cuas/<site>/array/<array>/info    queryable: geometry + fs + sample format + whether the
                                       audio is simulated (`simulated`: true/false) as JSON
-    cuas/<site>/array/<array>/alive   liveliness token while the node runs
+    cuas/<site>/array/<array>/alive/<source>   liveliness token while the node runs
+
+Ownership (adapters.zenoh_source): every put carries zenoh's `source_info` (the
+publisher's entity id: session zid + entity id, and a sequence number) and the token's
+last chunk names the same source (`source_name`), so a receiver knows which publisher
+a chunk came from and whether that publisher is still alive. Chunks are wire version 2
+(CRC-32; adapters.wire).
 
 `MicNodePublisher.play` plays an (M, N) recording as 20 ms chunks paced on an
 absolute schedule (chunk i leaves at start + (i+1) * chunk / speed, the time
@@ -33,7 +39,7 @@ import numpy as np
 import zenoh
 
 from adapters.types import ArrayGeometry, AudioChunk
-from adapters.wire import FORMAT_CODES, encode_chunk
+from adapters.wire import FORMAT_CODES, WIRE_VERSION, encode_chunk
 
 DEFAULT_CHUNK_FRAMES = 960
 
@@ -49,8 +55,18 @@ def info_key(site: str, array_id: str) -> str:
 
 
 def alive_key(site: str, array_id: str) -> str:
-    """`cuas/<site>/array/<array>/alive`."""
+    """`cuas/<site>/array/<array>/alive` (a node's token adds `/<source>`: `alive_token_key`)."""
     return f"cuas/{site}/array/{array_id}/alive"
+
+
+def source_name(source_id: zenoh.EntityGlobalId) -> str:
+    """A publisher's source id as one key chunk: `<zid>-<eid>` (hex zid, decimal eid)."""
+    return f"{source_id.zid}-{source_id.eid}"
+
+
+def alive_token_key(site: str, array_id: str, source: str) -> str:
+    """`cuas/<site>/array/<array>/alive/<source>`: the token of the publisher `source`."""
+    return f"{alive_key(site, array_id)}/{source}"
 
 
 def tracks_key(site: str, track: str) -> str:
@@ -95,12 +111,14 @@ class MicNodePublisher:
         extra_info: more JSON fields for the `info` reply (e.g. site position).
         simulated: the audio is simulated (the `info` reply's `simulated` field; receivers
             mark the targets as simulated, e.g. ADSB_FLAGS_SIMULATED).
+        wire_version: wire format of `publish_chunk` (default 2, with CRC-32; 1 for a
+            receiver that predates it).
     """
 
     def __init__(self, session: zenoh.Session, site: str, geometry: ArrayGeometry, *,
                  sample_format: str = "int16", chunk_frames: int = DEFAULT_CHUNK_FRAMES,
                  extra_info: dict[str, object] | None = None,
-                 simulated: bool = False) -> None:
+                 simulated: bool = False, wire_version: int = WIRE_VERSION) -> None:
         if sample_format not in FORMAT_CODES:
             raise ValueError(f"sample_format {sample_format!r} not one of {sorted(FORMAT_CODES)}")
         if chunk_frames < 1:
@@ -109,20 +127,27 @@ class MicNodePublisher:
         self.geometry = geometry
         check_key_name("array", geometry.array_id)
         self.sample_format = sample_format
+        self.wire_version = int(wire_version)
         self.chunk_frames = int(chunk_frames)
-        self._info = json.dumps(geometry.to_json_dict() | {
+        info: dict[str, object] = geometry.to_json_dict() | {
             "sample_format": sample_format, "chunk_frames": self.chunk_frames,
             "simulated": bool(simulated),
-        } | dict(extra_info or {}))
+        } | dict(extra_info or {})
         self._session = session
         # BLOCK: a slow subscriber slows the node down instead of losing audio; express:
         # no batching delay. Real-time priority over the tracks and queries.
         self._pub = session.declare_publisher(audio_key(site, geometry.array_id),
                                               congestion_control=zenoh.CongestionControl.BLOCK,
                                               priority=zenoh.Priority.REAL_TIME, express=True)
+        self.source_id = self._pub.id
+        self.source = source_name(self.source_id)
+        # the reply names its publisher: a receiver takes geometry only from the owner
+        self._info = json.dumps(info | {"source": self.source})
         self._queryable = session.declare_queryable(info_key(site, geometry.array_id),
                                                     self._on_query)
-        self._token = session.liveliness().declare_token(alive_key(site, geometry.array_id))
+        self._token = session.liveliness().declare_token(
+            alive_token_key(site, geometry.array_id, self.source))
+        self._sn = 0
         self._seq = 0
         self._closed = False
 
@@ -131,11 +156,13 @@ class MicNodePublisher:
 
     def publish_chunk(self, chunk: AudioChunk) -> None:
         """Encode and put one chunk (seq and first_sample as given)."""
-        self._pub.put(encode_chunk(chunk, self.sample_format))
+        self.publish_raw(encode_chunk(chunk, self.sample_format, self.wire_version))
 
     def publish_raw(self, payload: bytes) -> None:
-        """Put an already-encoded (or deliberately malformed) payload on the audio key."""
-        self._pub.put(payload)
+        """Put an already-encoded (or deliberately malformed) payload on the audio key,
+        with this publisher's source info."""
+        self._sn = (self._sn + 1) % (1 << 32)
+        self._pub.put(payload, source_info=zenoh.SourceInfo(self.source_id, self._sn))
 
     def play(self, audio: np.ndarray, *, speed: float = 1.0, loop: bool = False,
              first_sample: int = 0, stop: threading.Event | None = None,

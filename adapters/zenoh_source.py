@@ -42,8 +42,8 @@ import numpy as np
 import zenoh
 
 from adapters.types import ArrayGeometry, AudioChunk
-from adapters.wire import WireError, decode_chunk
-from adapters.zenoh_publisher import alive_key, audio_key, info_key
+from adapters.wire import HEADER_LEN_V2, MAX_FS, WireError, check_header, decode_payload
+from adapters.zenoh_publisher import alive_key, info_key, source_name
 
 _log = logging.getLogger("cuas.source")
 
@@ -69,31 +69,47 @@ class Delivery:
     new_stream: bool = False
 
 
+COUNTER_MAX = (1 << 63) - 1
+"""Every counter saturates here (a bounded integer, whatever the input)."""
+
+
 @dataclass
 class StreamCounters:
-    """Counters of one array's stream (mutable, owned by its worker thread)."""
+    """Counters of one array's stream (mutable, owned by its worker thread; the ones the
+    zenoh callback bumps under the worker's lock). See the module docstring."""
 
     arrived: int = 0
     received: int = 0
     delivered: int = 0
     rejected: dict[str, int] = field(default_factory=dict)
+    unchecked: int = 0
+    nonfinite: int = 0
+    absurd: int = 0
+    foreign: int = 0
+    too_big: int = 0
+    owner_changes: int = 0
     gaps: int = 0
     gap_frames: int = 0
+    jumps: int = 0
     duplicates: int = 0
     reordered: int = 0
     late: int = 0
     restarts: int = 0
     queue_dropped: int = 0
+    queue_bytes_dropped: int = 0
+    hold_bytes_dropped: int = 0
     handler_errors: int = 0
     geometry_mismatch: int = 0
+    info_foreign: int = 0
     appeared: int = 0
     disappeared: int = 0
     unprocessed_at_stop: int = 0
 
     def as_dict(self) -> dict[str, Any]:
-        d = dict(self.__dict__)
-        d["rejected"] = dict(sorted(self.rejected.items()))
-        d["rejected_total"] = sum(self.rejected.values())
+        d = {k: min(v, COUNTER_MAX) if isinstance(v, int) else v
+             for k, v in self.__dict__.items()}
+        d["rejected"] = {k: min(v, COUNTER_MAX) for k, v in sorted(self.rejected.items())}
+        d["rejected_total"] = min(sum(self.rejected.values()), COUNTER_MAX)
         return d
 
 
@@ -109,17 +125,25 @@ class ArrayStream:
         restart_frames: a chunk starting this many frames before the expected one
             starts a new stream (default 48000 = 1 s at 48 kHz).
         reorder_timeout_s: waiting chunks are released (with a gap) after this long.
+        max_chunk_s: a chunk longer than this (frames > max_chunk_s * fs) is rejected
+            ("frames") before any sample is decoded (default 1 s).
+        max_jump_s: a chunk starting more than this after the expected frame starts a new
+            stream (counted `jumps`, its frames not added to gap_frames) instead of being
+            a gap that consumers coast through step by step (default 3 s).
     """
 
     def __init__(self, array_id: str, *, expected_channels: int | None = None,
                  expected_fs: int | None = None, reorder_frames: int = 2880,
-                 restart_frames: int = 48000, reorder_timeout_s: float = 0.1) -> None:
+                 restart_frames: int = 48000, reorder_timeout_s: float = 0.1,
+                 max_chunk_s: float = 1.0, max_jump_s: float = 3.0) -> None:
         self.array_id = array_id
         self.expected_channels = expected_channels
         self.expected_fs = expected_fs
         self.reorder_frames = int(reorder_frames)
         self.restart_frames = int(restart_frames)
         self.reorder_timeout_s = float(reorder_timeout_s)
+        self.max_chunk_s = float(max_chunk_s)
+        self.max_jump_s = float(max_jump_s)
         self.counters = StreamCounters()
         self._expect: int | None = None
         self._pending: dict[int, tuple[AudioChunk, float]] = {}
@@ -131,6 +155,29 @@ class ArrayStream:
         """Demand M and fs from now on (once the geometry is known)."""
         self.expected_channels = channels
         self.expected_fs = fs
+
+    def _max_frames(self) -> int:
+        return max(1, int(self.max_chunk_s * (self.expected_fs or MAX_FS)))
+
+    def _reject(self, exc: WireError) -> None:
+        c = self.counters
+        c.rejected[exc.field] = c.rejected.get(exc.field, 0) + 1
+        if exc.kind == "nonfinite":
+            c.nonfinite += 1
+        elif exc.kind == "range":
+            c.absurd += 1
+        _log.debug("array=%s rejected %s", self.array_id, exc)
+
+    def precheck(self, payload: bytes | memoryview) -> bool:
+        """Count and validate a payload's header, length and CRC without decoding it (for
+        payloads held while the geometry is unknown); False (counted) if malformed."""
+        self.counters.received += 1
+        try:
+            check_header(payload, self.expected_channels, self.expected_fs, self._max_frames())
+        except WireError as exc:
+            self._reject(exc)
+            return False
+        return True
 
     def _remember(self, chunk: AudioChunk) -> None:
         if len(self._recent) == self._recent.maxlen:
@@ -167,15 +214,28 @@ class ArrayStream:
         out.extend(self._drain(now, reordered=False))
         return out
 
-    def feed(self, payload: bytes | memoryview, arrival_s: float) -> list[Delivery]:
-        """Take one payload; returns the chunks that are now deliverable, in order."""
-        self.counters.received += 1
+    def _new(self, c: AudioChunk, arrival_s: float, now: float) -> list[Delivery]:
+        out = self.flush(now, force=True)
+        self._recent.clear()
+        self._recent_id.clear()
+        self._new_stream = True
+        out.append(self._deliver(c, arrival_s, now, 0))
+        return out
+
+    def feed(self, payload: bytes | memoryview, arrival_s: float,
+             prechecked: bool = False) -> list[Delivery]:
+        """Take one payload; returns the chunks that are now deliverable, in order.
+        `prechecked`: the payload was counted by `precheck` already."""
+        if not prechecked:
+            self.counters.received += 1
         try:
-            c = decode_chunk(payload, self.expected_channels, self.expected_fs, self.array_id)
+            dec = decode_payload(payload, self.expected_channels, self.expected_fs,
+                                 self.array_id, self._max_frames())
         except WireError as exc:
-            self.counters.rejected[exc.field] = self.counters.rejected.get(exc.field, 0) + 1
-            _log.debug("array=%s rejected %s", self.array_id, exc)
+            self._reject(exc)
             return []
+        c = dec.chunk
+        self.counters.unchecked += int(dec.version == 1)
         now = arrival_s
         if self._expect is None:
             return [self._deliver(c, arrival_s, now, 0)]
@@ -185,15 +245,13 @@ class ArrayStream:
             return []
         if f < self._expect:
             if self._expect - f > self.restart_frames or (f == 0 and c.seq == 0):
-                out = self.flush(now, force=True)
                 self.counters.restarts += 1
-                self._recent.clear()
-                self._recent_id.clear()
-                self._new_stream = True
-                out.append(self._deliver(c, arrival_s, now, 0))
-                return out
+                return self._new(c, arrival_s, now)
             self.counters.late += 1
             return []
+        if f - self._expect > self.max_jump_s * c.fs:
+            self.counters.jumps += 1
+            return self._new(c, arrival_s, now)
         if f == self._expect:
             out = [self._deliver(c, arrival_s, now, 0)]
             out.extend(self._drain(now))
@@ -238,7 +296,12 @@ def geometry_matches(a: ArrayGeometry, b: ArrayGeometry, tol_m: float = 1e-6) ->
 
 
 class _Worker:
-    """One array: queue, stream, geometry, thread."""
+    """One array: ownership, byte-bounded queue and hold, stream, geometry, thread.
+
+    The zenoh callbacks (any thread) call `admit`/`put`/`token`; the rest runs on the
+    worker thread. `lock` guards the ownership state, the queue's byte count and the
+    counters the callbacks bump.
+    """
 
     def __init__(self, src: ZenohSource, spec: SourceArray) -> None:
         self.src = src
@@ -251,35 +314,111 @@ class _Worker:
                                   expected_fs=None if g is None else g.fs,
                                   reorder_frames=src.reorder_frames,
                                   restart_frames=src.restart_frames,
-                                  reorder_timeout_s=src.reorder_timeout_s)
+                                  reorder_timeout_s=src.reorder_timeout_s,
+                                  max_chunk_s=src.max_chunk_s, max_jump_s=src.max_jump_s)
         self.need_check = True
         self.simulated: bool | None = None
         self.next_query_s = 0.0
-        self.arrived_lock = threading.Lock()
+        self.lock = threading.Lock()
+        self.queued_bytes = 0
+        self.owner: str | None = None  # source name of the stream's publisher ("" anonymous)
+        self.owner_token_seen = False
+        self.owner_last_s = 0.0
+        self.alive: set[str] = set()  # sources with a token ("" = a token without source)
+        self.max_payload_bytes = self._payload_bound()
         self.thread = threading.Thread(target=self.loop, name=f"cuas-src-{spec.array_id}",
                                        daemon=True)
 
-    def put(self, kind: str, obj: Any, t: float) -> None:
-        if kind == "audio":
-            with self.arrived_lock:
-                self.stream.counters.arrived += 1
+    def _payload_bound(self) -> int:
+        """Largest payload a valid chunk can have: header + max_chunk_s of float32 samples
+        at the known (else the default) fs and M (else max_channels)."""
+        g = self.geometry
+        m = self.src.max_channels if g is None else g.n_mics
+        fs = 48000 if g is None else g.fs
+        return HEADER_LEN_V2 + int(self.src.max_chunk_s * fs) * m * 4
+
+    # -- zenoh callback side ----------------------------------------------------------------
+    def _owner_alive(self, now: float) -> bool:
+        if self.owner in self.alive:
+            return True
+        # an owner that never showed a token is alive while it keeps sending
+        return not self.owner_token_seen and now - self.owner_last_s < self.src.owner_timeout_s
+
+    def admit(self, source: str, size: int, now: float) -> bool:
+        """Decide, before copying a byte, whether a payload from `source` of `size` bytes
+        is taken: counts arrived and foreign / too_big / queue_bytes_dropped."""
+        c = self.stream.counters
+        with self.lock:
+            c.arrived += 1
+            if self.owner != source:
+                if self.owner is not None and self._owner_alive(now):
+                    c.foreign += 1
+                    return False
+                if self.owner is not None:
+                    c.owner_changes += 1
+                    _log.info("array=%s stream owner %s -> %s", self.spec.array_id,
+                              self.owner or "anonymous", source or "anonymous")
+                self.owner = source
+                self.owner_token_seen = source in self.alive
+            self.owner_last_s = now
+            if size > self.max_payload_bytes:
+                c.too_big += 1
+                return False
+            if self.queued_bytes + size > self.src.queue_bytes:
+                c.queue_bytes_dropped += 1
+                return False
+            self.queued_bytes += size
+        return True
+
+    def put(self, kind: str, obj: Any, t: float, size: int = 0) -> None:
         try:
             self.q.put_nowait((kind, obj, t))
         except queue.Full:
-            self.stream.counters.queue_dropped += 1
+            with self.lock:
+                self.stream.counters.queue_dropped += 1
+                self.queued_bytes -= size
 
+    def token(self, source: str, present: bool, t: float) -> None:
+        with self.lock:
+            if present:
+                self.alive.add(source)
+                if source == self.owner:
+                    self.owner_token_seen = True
+            else:
+                self.alive.discard(source)
+        self.put("alive", present, t)
+
+    # -- worker side ---------------------------------------------------------------------------
     def query_info(self) -> ArrayGeometry | None:
+        """Ask `info`; take the reply of the stream's owner only (its `source` field, and
+        zenoh's replier id, name the owner); others are counted info_foreign."""
         key = info_key(self.src.site, self.spec.array_id)
         try:
             replies = self.src.session.get(key, timeout=self.src.info_timeout_s)
+            found = None
             for r in replies:
                 if r.ok is None:
                     continue
                 d = json.loads(r.ok.payload.to_bytes())
-                self.simulated = bool(d.get("simulated", False))
+                source = str(d.get("source", ""))
+                rid = "" if r.replier_id is None else str(r.replier_id.zid)
+                with self.lock:
+                    if self.owner is None and source in self.alive and found is None:
+                        # no chunk yet: a live node's reply claims the stream
+                        self.owner = source
+                        self.owner_token_seen = True
+                        self.owner_last_s = self.src.clock()
+                    owner = self.owner
+                if source != owner or (source and rid and not source.startswith(rid + "-")):
+                    self.stream.counters.info_foreign += 1
+                    continue
+                if found is not None:
+                    continue
                 d["array_id"] = self.spec.array_id
-                return ArrayGeometry.from_json_dict(d)
-        except (zenoh.ZError, ValueError, TypeError, KeyError) as exc:
+                found = ArrayGeometry.from_json_dict(d)
+                self.simulated = bool(d.get("simulated", False))
+            return found
+        except (zenoh.ZError, ValueError, TypeError, KeyError, AttributeError) as exc:
             _log.warning("array=%s bad info reply: %s", self.spec.array_id, exc)
         return None
 
@@ -287,6 +426,10 @@ class _Worker:
         if not self.need_check or now < self.next_query_s:
             return
         self.next_query_s = now + self.src.info_retry_s
+        with self.lock:
+            asked_for = self.owner is not None or bool(self.alive)
+        if not asked_for:  # no chunk and no token yet: nobody to ask
+            return
         info = self.query_info()
         if self.geometry is not None:
             # configured: one check per appearance of the node, so that a node without an
@@ -296,8 +439,16 @@ class _Worker:
             return
         self.need_check = False
         if self.geometry is None:
+            if info.n_mics > self.src.max_channels:
+                self.stream.counters.geometry_mismatch += 1
+                self.need_check = True
+                _log.error("array=%s info geometry M=%d exceeds %d channels: ignored",
+                           self.spec.array_id, info.n_mics, self.src.max_channels)
+                return
             self.geometry = info
             self.stream.set_expected(info.n_mics, info.fs)
+            with self.lock:
+                self.max_payload_bytes = self._payload_bound()
             _log.info("array=%s geometry from info: M=%d fs=%d", self.spec.array_id,
                       info.n_mics, info.fs)
         elif not geometry_matches(self.geometry, info):
@@ -317,7 +468,8 @@ class _Worker:
                 _log.exception("array=%s handler failed", self.spec.array_id)
 
     def loop(self) -> None:
-        held: deque[tuple[Any, float]] = deque(maxlen=self.src.queue_chunks)
+        held: deque[tuple[bytes, float]] = deque()
+        held_bytes = 0
         while not self.src.stopping.is_set():
             now = self.src.clock()
             if self.geometry is None or self.need_check:
@@ -337,46 +489,100 @@ class _Worker:
                         self.handle(self.stream.flush(now, force=True))
                 _log.info("array=%s node %s", self.spec.array_id, "alive" if obj else "gone")
             elif kind == "audio":
+                with self.lock:
+                    self.queued_bytes -= len(obj)
                 if self.geometry is None:
-                    if len(held) == held.maxlen:
-                        self.stream.counters.queue_dropped += 1
-                    held.append((obj, t))
+                    # hold only well-formed payloads, at most hold_bytes of them
+                    if self.stream.precheck(obj):
+                        while held and held_bytes + len(obj) > self.src.hold_bytes:
+                            held_bytes -= len(held.popleft()[0])
+                            self.stream.counters.hold_bytes_dropped += 1
+                        if len(obj) <= self.src.hold_bytes:
+                            held.append((obj, t))
+                            held_bytes += len(obj)
+                        else:
+                            self.stream.counters.hold_bytes_dropped += 1
                     continue
                 while held:
                     p, ta = held.popleft()
-                    self.handle(self.stream.feed(p, ta))
+                    self.handle(self.stream.feed(p, ta, prechecked=True))
+                held_bytes = 0
                 self.handle(self.stream.feed(obj, t))
             if self.geometry is not None and self.stream.has_pending and self.q.empty():
                 # only when nothing queued could still fill the hole
                 self.handle(self.stream.flush(self.src.clock()))
+        self.stream.counters.unprocessed_at_stop += len(held)
+
+
+UNKNOWN_IDS_KEPT = 16
+"""How many distinct unknown array ids the source remembers (the count has no such cap)."""
 
 
 class ZenohSource:
-    """Subscribes to every configured array of a site and feeds `handler` per array.
+    """Subscribes to every array of a site and feeds `handler` per configured array.
+
+    One subscriber on `cuas/<site>/array/*/audio`: a chunk on an array id that is not
+    configured is counted (`unknown_array`, site_counters) and dropped without copying it.
+
+    Ownership: the publisher of an array's first chunk owns its stream (zenoh's
+    source_info of the sample, `<zid>-<eid>`; "" for a publisher that sets none). While
+    the owner is alive (its token `alive/<source>` is present, or, for an owner that never
+    showed one, it sent within `owner_timeout_s`) chunks from any other source are counted
+    `foreign` and dropped before they are copied; once its token is gone the next source
+    to send owns the stream (counted owner_changes; the stream rules decide whether that is
+    a restart). `info` is taken only from the owner.
 
     Args:
         session: open zenoh session (the caller owns it).
         site: site name.
         arrays: the arrays to subscribe to.
         handler: called on the array's worker thread as handler(geometry, delivery).
-        queue_chunks: per-array queue bound (chunks); overflow is counted, not blocking.
+        queue_chunks: per-array queue bound in chunks (counted queue_dropped).
+        queue_bytes: per-array queue bound in payload bytes (default 8 MiB; a payload that
+            would pass it is dropped before it is copied: queue_bytes_dropped).
+        hold_bytes: bytes of well-formed payloads held while the geometry is unknown
+            (default 4 MiB; the oldest go first: hold_bytes_dropped).
+        max_chunk_s: longest chunk taken (default 1 s); a payload larger than such a
+            chunk can be is dropped uncopied (too_big), a longer declared one rejected
+            ("frames") before decoding.
+        max_channels: M assumed for the size bound while the geometry is unknown, and the
+            most an `info` geometry may have (default 64).
+        max_jump_s: a forward jump beyond this starts a new stream (ArrayStream).
+        owner_timeout_s: see Ownership (default 1 s).
         info_timeout_s: timeout of one `info` query.
         info_retry_s: interval between `info` queries while a geometry is unknown.
         clock: monotonic clock for arrival times (s).
     """
 
     def __init__(self, session: zenoh.Session, site: str, arrays: list[SourceArray],
-                 handler: Handler, *, queue_chunks: int = 1000, info_timeout_s: float = 1.0,
+                 handler: Handler, *, queue_chunks: int = 1000, queue_bytes: int = 8 << 20,
+                 hold_bytes: int = 4 << 20, max_chunk_s: float = 1.0, max_channels: int = 64,
+                 max_jump_s: float = 3.0, owner_timeout_s: float = 1.0,
+                 info_timeout_s: float = 1.0,
                  info_retry_s: float = 0.5, reorder_frames: int = 2880,
                  restart_frames: int = 48000, reorder_timeout_s: float = 0.1,
                  clock: Callable[[], float] = time.perf_counter) -> None:
         ids = [a.array_id for a in arrays]
         if len(set(ids)) != len(ids) or not ids:
             raise ValueError(f"arrays must be a non-empty list of distinct ids, got {ids}")
+        for name, v in (("queue_chunks", queue_chunks), ("queue_bytes", queue_bytes),
+                        ("hold_bytes", hold_bytes), ("max_channels", max_channels)):
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        for name, f in (("max_chunk_s", max_chunk_s), ("max_jump_s", max_jump_s),
+                        ("owner_timeout_s", owner_timeout_s)):
+            if not 0 < f < float("inf"):
+                raise ValueError(f"{name} must be a positive number of seconds, got {f!r}")
         self.session = session
         self.site = site
         self.handler = handler
         self.queue_chunks = int(queue_chunks)
+        self.queue_bytes = int(queue_bytes)
+        self.hold_bytes = int(hold_bytes)
+        self.max_chunk_s = float(max_chunk_s)
+        self.max_channels = int(max_channels)
+        self.max_jump_s = float(max_jump_s)
+        self.owner_timeout_s = float(owner_timeout_s)
         self.info_timeout_s = float(info_timeout_s)
         self.info_retry_s = float(info_retry_s)
         self.reorder_frames = int(reorder_frames)
@@ -387,32 +593,44 @@ class ZenohSource:
         self._workers = {a.array_id: _Worker(self, a) for a in arrays}
         self._subs: list[Any] = []
         self._array_prefix = f"cuas/{site}/array/"
+        self._unknown_lock = threading.Lock()
+        self._unknown = 0
+        self._unknown_ids: set[str] = set()
 
     def start(self) -> None:
         """Declare the subscribers and start the worker threads."""
-        for aid, w in self._workers.items():
-            self._subs.append(self.session.declare_subscriber(
-                audio_key(self.site, aid), self._audio_cb(w)))
+        self._subs.append(self.session.declare_subscriber(
+            f"{self._array_prefix}*/audio", self._on_audio))
         self._subs.append(self.session.liveliness().declare_subscriber(
-            alive_key(self.site, "*"), self._on_alive, history=True))
+            f"{alive_key(self.site, '*')}/**", self._on_alive, history=True))
         for w in self._workers.values():
             w.thread.start()
 
-    def _audio_cb(self, w: _Worker) -> Callable[[zenoh.Sample], None]:
-        clock = self.clock
+    def _key_parts(self, key: str) -> list[str]:
+        return key[len(self._array_prefix):].split("/") \
+            if key.startswith(self._array_prefix) else [""]
 
-        def cb(sample: zenoh.Sample) -> None:
-            w.put("audio", sample.payload.to_bytes(), clock())
-
-        return cb
+    def _on_audio(self, sample: zenoh.Sample) -> None:
+        t = self.clock()
+        aid = self._key_parts(str(sample.key_expr))[0]
+        w = self._workers.get(aid)
+        if w is None:
+            with self._unknown_lock:
+                self._unknown = min(self._unknown + 1, COUNTER_MAX)
+                if len(self._unknown_ids) < UNKNOWN_IDS_KEPT:
+                    self._unknown_ids.add(aid[:64])
+            return
+        info = sample.source_info
+        source = "" if info is None else source_name(info.source_id)
+        size = len(sample.payload)
+        if w.admit(source, size, t):
+            w.put("audio", sample.payload.to_bytes(), t, size)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        aid = key[len(self._array_prefix):].split("/")[0] \
-            if key.startswith(self._array_prefix) else ""
-        w = self._workers.get(aid)
-        if w is not None:
-            w.put("alive", sample.kind == zenoh.SampleKind.PUT, self.clock())
+        parts = self._key_parts(str(sample.key_expr))
+        w = self._workers.get(parts[0])
+        if w is not None and len(parts) >= 2 and parts[1] == "alive":
+            w.token("/".join(parts[2:]), sample.kind == zenoh.SampleKind.PUT, self.clock())
 
     def simulated(self, array_id: str) -> bool | None:
         """Whether the array's node says its audio is simulated (None: no `info` reply yet)."""
@@ -422,12 +640,31 @@ class ZenohSource:
         """The array's geometry (configured or from `info`), None until known."""
         return self._workers[array_id].geometry
 
+    def owner(self, array_id: str) -> str | None:
+        """The source that owns the array's stream (`<zid>-<eid>`, "" anonymous, None yet)."""
+        w = self._workers[array_id]
+        with w.lock:
+            return w.owner
+
     def counters(self) -> dict[str, dict[str, Any]]:
         """Per-array counter dicts (a snapshot)."""
-        return {aid: w.stream.counters.as_dict() for aid, w in self._workers.items()}
+        out = {}
+        for aid, w in self._workers.items():
+            with w.lock:
+                out[aid] = w.stream.counters.as_dict()
+        return out
+
+    def site_counters(self) -> dict[str, Any]:
+        """Counters not of one array: unknown_array (chunks on an id not configured) and
+        up to UNKNOWN_IDS_KEPT of those ids."""
+        with self._unknown_lock:
+            return {"unknown_array": self._unknown,
+                    "unknown_array_ids": sorted(self._unknown_ids)}
 
     def close(self, timeout_s: float = 5.0) -> None:
         """Undeclare subscribers, stop and join the workers (idempotent)."""
+        if self.stopping.is_set():
+            return
         for s in self._subs:
             with contextlib.suppress(zenoh.ZError):
                 s.undeclare()
@@ -436,5 +673,5 @@ class ZenohSource:
         for w in self._workers.values():
             if w.thread.is_alive():
                 w.thread.join(timeout_s)
-            w.stream.counters.unprocessed_at_stop = sum(
+            w.stream.counters.unprocessed_at_stop += sum(
                 1 for kind, _, _ in list(w.q.queue) if kind == "audio")
