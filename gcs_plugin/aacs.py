@@ -63,7 +63,9 @@ def _sinc_offset(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
 class AcousticStateExtractor:
     """Computes the label-free probe cues of eqs. 1-7 for one array.
 
-    (`STREAM_BINS`: spectra with at least this many bins are correlated pair by pair.)
+    (`STREAM_BINS`: spectra with at least this many bins are correlated pair by pair;
+    shorter ones in blocks of pairs whose cross-spectra and irfft outputs take at most
+    `CORR_BLOCK_BYTES`, so that memory grows as M F + P L, never as P F.)
 
     Args:
         mic_positions: (M, 3) metres, array frame.
@@ -76,6 +78,7 @@ class AcousticStateExtractor:
     """
 
     STREAM_BINS = 16384
+    CORR_BLOCK_BYTES = 16 << 20
 
     def __init__(self, mic_positions: np.ndarray, fs: int, c: float = 343.0,
                  eta_c: float = DEFAULT_ETA_C, peak_exclusion_s: float | None = None,
@@ -199,8 +202,10 @@ class AcousticStateExtractor:
         Long blocks (F >= STREAM_BINS, a 2-D X; windows from about 0.7 s at 48 kHz) go
         pair by pair: one cross-spectrum row and its irfft at a time, which stays in cache
         (thread CPU on the loaded 2-core machine: 2 s windows 5.3-7.3 ms against 7.7-11.3
-        ms batched); shorter ones in one batched irfft (0.5 s: 0.93-1.23 ms against
-        1.19-1.64 ms pair by pair; 1 s is a draw).
+        ms batched); shorter ones in batched irffts (0.5 s: 0.93-1.23 ms against
+        1.19-1.64 ms pair by pair; 1 s is a draw), in blocks of pairs of at most
+        CORR_BLOCK_BYTES (one block for up to 87 pairs, 13 mics, at 0.5 s; memory stays
+        O(M F + P L) where one batch of all P pairs would take O(P F)).
         `overwrite`: whiten X in place (the caller does not need it afterwards).
         """
         w = np.abs(X)
@@ -212,13 +217,21 @@ class AcousticStateExtractor:
         else:
             U = X * w
         idx = self._lag_idx(nfft)
+        out = np.empty((len(self.pairs), *X.shape[1:-1], idx.size),
+                       dtype=np.float32 if U.dtype == np.complex64 else np.float64)
         if X.ndim != 2 or X.shape[-1] < self.STREAM_BINS:
-            cross = np.conj(U)[self._pi]
-            cross *= U[self._pj]
-            g = sfft.irfft(cross, n=nfft, axis=-1, workers=1, overwrite_x=True)
-            return np.take(g, idx, axis=-1)
-        out = np.empty((len(self.pairs), idx.size), dtype=np.float32 if U.dtype ==
-                       np.complex64 else np.float64)
+            # pairs in blocks whose cross-spectra take at most CORR_BLOCK_BYTES (with their
+            # irfft output): memory O(M F + P L), not O(P F)
+            row_bytes = U[0].nbytes + out.itemsize * nfft * math.prod(X.shape[1:-1])
+            block = max(1, self.CORR_BLOCK_BYTES // row_bytes)
+            Uc = np.conj(U)
+            for p0 in range(0, len(self.pairs), block):
+                sl = slice(p0, p0 + block)
+                cross = Uc[self._pi[sl]]
+                cross *= U[self._pj[sl]]
+                g = sfft.irfft(cross, n=nfft, axis=-1, workers=1, overwrite_x=True)
+                out[sl] = np.take(g, idx, axis=-1)
+            return out
         row = np.empty_like(U[0])
         for p, (i, j) in enumerate(self.pairs):
             np.conjugate(U[i], out=row)

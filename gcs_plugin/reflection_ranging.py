@@ -147,7 +147,13 @@ class ReflectionRanger:
         upsample: lag upsampling factor of the inverse FFT.
         ranges_m: (lo, hi, n) log-spaced range grid, m.
         el_half_deg, el_step_deg, az_half_deg, az_step_deg: direction offsets searched, deg.
+
+    `profile` correlates the M(M-1) ordered pairs in blocks whose buffers take at most
+    `BLOCK_BYTES` and sums their cross-terms block by block: memory O(M F K + G M + block),
+    never the P x frame*upsample correlations of all pairs at once (time stays O(P)).
     """
+
+    BLOCK_BYTES = 16 << 20
 
     def __init__(self, mic_positions: np.ndarray, fs: int, site: ReflectorSite,
                  band_hz: tuple[float, float] = (400.0, 6000.0), frame: int = 4096,
@@ -180,10 +186,8 @@ class ReflectionRanger:
         self._pi = np.array([i for i, _ in pairs])
         self._pj = np.array([j for _, j in pairs])
 
-    def correlations(self, window: np.ndarray) -> np.ndarray:
-        """window (M, N) -> (P, L) PHAT correlations; lag k is k / (fs * upsample) s
-        (circular: negative lags at the end). Row p is x_j against x_i for the p-th
-        ordered pair (i, j): it peaks at t_j - t_i."""
+    def _spectra(self, window: np.ndarray) -> np.ndarray:
+        """window (M, N) -> (M, F, K_band) Hann-windowed STFT frames, in band."""
         x = np.asarray(window, dtype=np.float64)
         if x.ndim != 2 or x.shape[0] != self.mics.shape[0]:
             raise ValueError(f"window must have shape (M={self.mics.shape[0]}, N), "
@@ -194,12 +198,31 @@ class ReflectionRanger:
             fr = fr[:, ::self.frame // 2] * self._window
         else:
             fr = (x * np.hanning(n))[:, None, :]
-        X = np.fft.rfft(fr, n=self.frame, axis=-1)[..., self._band]  # M, F, K_band
-        S = np.einsum("pfk,pfk->pk", X[self._pi].conj(), X[self._pj]) / X.shape[1]
+        return np.fft.rfft(fr, n=self.frame, axis=-1)[..., self._band]
+
+    def _blocks(self, X: np.ndarray) -> list[slice]:
+        """Slices of the P ordered pairs, each block's buffers at most BLOCK_BYTES."""
+        per_pair = 16 * (2 * X.shape[1] * X.shape[2] + self.frame // 2 + 1) \
+            + 8 * self.frame * self.upsample
+        b = max(1, self.BLOCK_BYTES // per_pair)
+        return [slice(p0, p0 + b) for p0 in range(0, len(self._pi), b)]
+
+    def _pair_correlations(self, X: np.ndarray, sl: slice) -> np.ndarray:
+        """Spectra (M, F, K_band) -> (B, L) PHAT correlations of the pairs in `sl`."""
+        pi, pj = self._pi[sl], self._pj[sl]
+        S = np.einsum("pfk,pfk->pk", X[pi].conj(), X[pj]) / X.shape[1]
         S /= np.abs(S) + 1e-30
         full = np.zeros((S.shape[0], self.frame // 2 + 1), dtype=np.complex128)
         full[:, self._band] = S
         return np.fft.irfft(full, n=self.frame * self.upsample, axis=-1) * self.upsample
+
+    def correlations(self, window: np.ndarray) -> np.ndarray:
+        """window (M, N) -> (P, L) PHAT correlations; lag k is k / (fs * upsample) s
+        (circular: negative lags at the end). Row p is x_j against x_i for the p-th
+        ordered pair (i, j): it peaks at t_j - t_i. (P L floats: `profile` never holds
+        them all; this is for callers that reuse them, such as the survey.)"""
+        X = self._spectra(window)
+        return np.concatenate([self._pair_correlations(X, sl) for sl in self._blocks(X)])
 
     def candidates(self, direction: np.ndarray) -> np.ndarray:
         """(3,) unit vector -> (G, 3) grid positions, m: ranges (from the array centroid)
@@ -212,20 +235,28 @@ class ReflectionRanger:
         U = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1)
         return self.centre + (U * R[..., None]).reshape(-1, 3)
 
-    def scores(self, cc: np.ndarray, positions: np.ndarray) -> np.ndarray:
-        """(P, L) correlations, (G, 3) positions -> (G,) mean cross-term correlation."""
-        c = self.site.speed_of_sound_m_s
+    def _path_lags(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(G, 3) positions -> direct (G, M) and image (G, M) paths in lag units."""
+        scale = self.fs * self.upsample / self.site.speed_of_sound_m_s
         img = positions.copy()
         img[:, 2] = 2.0 * self.site.plane_z_m - img[:, 2]
-        d = np.linalg.norm(positions[:, None, :] - self.mics[None], axis=2)  # G, M
-        e = np.linalg.norm(img[:, None, :] - self.mics[None], axis=2)
-        lag = (e[:, self._pj] - d[:, self._pi]) * (self.fs * self.upsample / c)  # G, P
+        d = np.linalg.norm(positions[:, None, :] - self.mics[None], axis=2) * scale
+        e = np.linalg.norm(img[:, None, :] - self.mics[None], axis=2) * scale
+        return d, e
+
+    def _pair_values(self, cc: np.ndarray, d: np.ndarray, e: np.ndarray,
+                     sl: slice) -> np.ndarray:
+        """(B, L) correlations of the pairs in `sl`, paths (G, M) -> (G, B) cross-terms."""
+        lag = e[:, self._pj[sl]] - d[:, self._pi[sl]]  # G, B
         k0 = np.floor(lag).astype(np.int64)
         frac = lag - k0
         n_lag = cc.shape[1]
         rows = np.arange(cc.shape[0])[None, :]
-        v = cc[rows, k0 % n_lag] * (1.0 - frac) + cc[rows, (k0 + 1) % n_lag] * frac
-        return v.mean(axis=1)
+        return cc[rows, k0 % n_lag] * (1.0 - frac) + cc[rows, (k0 + 1) % n_lag] * frac
+
+    def scores(self, cc: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        """(P, L) correlations, (G, 3) positions -> (G,) mean cross-term correlation."""
+        return self._pair_values(cc, *self._path_lags(positions), slice(None)).mean(axis=1)
 
     def delay_slope(self, position: np.ndarray) -> float:
         """|d Delta / d r| at a position (3,): metres of direct-vs-image path difference
@@ -246,7 +277,12 @@ class ReflectionRanger:
         """The cross-term scores of a window (M, N) on the grid around `direction` (3,)."""
         P = self.candidates(direction)
         n_r = len(self.ranges)
-        grid = self.scores(self.correlations(window), P).reshape(-1, n_r)
+        X = self._spectra(window)
+        d, e = self._path_lags(P)
+        total = np.zeros(len(P))
+        for sl in self._blocks(X):  # pair blocks: memory O(M + block), not O(P L)
+            total += self._pair_values(self._pair_correlations(X, sl), d, e, sl).sum(axis=1)
+        grid = (total / len(self._pi)).reshape(-1, n_r)
         return RangeProfile(positions=P.reshape(-1, n_r, 3), scores=grid)
 
     def fuse(self, window: np.ndarray, direction: np.ndarray, r_prior: float,
