@@ -16,7 +16,7 @@ Tables:
                   "classical+refl" (every array then needs reflector_z_m + air_temp_c),
                   "onnx"), localizer_path, policy (spec), actor_path, step_rate_hz
     [mavlink]     see gcs_plugin.mavlink_config (absent: no MAVLink output)
-    [sbs]         SBS-1 (BaseStation) TCP feed: enabled, host, port, rate_hz
+    [sbs]         SBS-1 (BaseStation) TCP feed: enabled, host, port, rate_hz, max_clients
                   (absent, or enabled = false: no feed)
     [[cameras]]   see gcs_plugin.mavlink_config
 
@@ -109,12 +109,15 @@ class SbsConfig:
         host: address to listen on (default loopback only).
         port: TCP port (default 30003, what QGroundControl's ADSB server setting uses).
         rate_hz: MSG,3 + MSG,4 lines per confirmed track per second.
+        max_clients: clients served at once (1..1024, default gcs_plugin.sbs
+            DEFAULT_MAX_CLIENTS = 32); more are refused and counted (clients_refused).
     """
 
     enabled: bool = True
     host: str = "127.0.0.1"
     port: int = 30003
     rate_hz: float = 2.0
+    max_clients: int = 32
 
 
 @dataclass(frozen=True)
@@ -345,7 +348,7 @@ def _parse_models(t: dict[str, Any], where: str = "[models]") -> ModelsConfig:
 
 
 def _parse_sbs(t: dict[str, Any], where: str = "[sbs]") -> SbsConfig:
-    _unknown(t, {"enabled", "host", "port", "rate_hz"}, where)
+    _unknown(t, {"enabled", "host", "port", "rate_hz", "max_clients"}, where)
     host = _get(t, "host", where, (str,), "an IPv4 address or host name like \"127.0.0.1\"",
                 "127.0.0.1")
     if not host.strip():
@@ -353,9 +356,13 @@ def _parse_sbs(t: dict[str, Any], where: str = "[sbs]") -> SbsConfig:
     port = _get(t, "port", where, (int,), "a TCP port (integer, 0..65535)", 30003)
     if not 0 <= port <= 65535:
         raise ValueError(f"{where}.port = {port!r}: expected a TCP port (0..65535)")
+    max_clients = _get(t, "max_clients", where, (int,), "an integer 1..1024", 32)
+    if isinstance(max_clients, bool) or not 1 <= max_clients <= 1024:
+        raise ValueError(f"{where}.max_clients = {max_clients!r}: expected an integer 1..1024")
     return SbsConfig(enabled=_get(t, "enabled", where, (bool,), "true or false", True),
                      host=host, port=int(port),
-                     rate_hz=_float(t, "rate_hz", where, 0.01, 100.0, 2.0))
+                     rate_hz=_float(t, "rate_hz", where, 0.01, 100.0, 2.0),
+                     max_clients=int(max_clients))
 
 
 def _parse_log_tracks_csv(t: dict[str, Any], where: str = "[log]") -> Path | None:
@@ -497,6 +504,7 @@ enabled = false           # true: serve the feed while `cuas run` runs
 host = "127.0.0.1"
 port = 30003
 rate_hz = 2.0             # MSG,3 + MSG,4 per confirmed track per second
+max_clients = 32          # clients served at once; more are refused (counted)
 
 # Pan-tilt cameras to cue (optional, repeatable).
 # [[cameras]]

@@ -274,7 +274,8 @@ def build_sinks(cfg: SiteConfig, tlog: Path | None = None,
 
             sbs = SbsCueSink(sites, host=cfg.sbs.host, port=cfg.sbs.port,
                              rate_hz=cfg.sbs.rate_hz, identities=identities,
-                             simulated=mav is not None and mav.simulated)
+                             simulated=mav is not None and mav.simulated,
+                             max_clients=cfg.sbs.max_clients)
             sinks.append(sbs)
             log_event(_log, "sbs_listen", host=cfg.sbs.host, port=sbs.port)
         if mav is not None:

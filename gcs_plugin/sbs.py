@@ -23,7 +23,18 @@ the same as in ADSB_VEHICLE (which says SIMULATED in its flags).
 
 Never blocks: the listening socket and the clients are non-blocking; a
 client that does not keep up (more than `max_backlog_bytes` queued) or
-hangs up is dropped, others keep their feed. Clients may connect at any time.
+whose connection fails is dropped, others keep their feed. Clients may connect
+at any time.
+
+Connections: the socket listens with a backlog of `LISTEN_BACKLOG` (128) and
+its own thread accepts until the queue is drained whenever it is readable (and
+every `tick`/`on_track` drains it too), so a burst of connects is answered at
+once, whatever the cue rate. At most `max_clients` (default 32, [sbs]
+max_clients) are served; a connection beyond that is accepted and closed at
+once (the client reads end of file) and counted in `clients_refused`. A client
+that half-closes (shuts down its sending side; SBS-1 clients send nothing) keeps
+its feed until a send to it fails, i.e. until it has really closed; it keeps
+its place under the cap until then.
 """
 
 from __future__ import annotations
@@ -31,7 +42,9 @@ from __future__ import annotations
 import contextlib
 import datetime as dt
 import math
+import select
 import socket
+import threading
 from collections.abc import Mapping
 from dataclasses import replace
 
@@ -46,6 +59,9 @@ from gcs_plugin.types import Track, TrackStatus
 __all__ = ["SIMULATED_CALLSIGN_PREFIX", "SbsCueSink", "sbs_lines", "parse_sbs_line"]
 
 SIMULATED_CALLSIGN_PREFIX = "SIM"
+LISTEN_BACKLOG = 128
+DEFAULT_MAX_CLIENTS = 32
+MAX_CLIENTS_LIMIT = 1024
 
 
 def _stamp(now: Utc) -> tuple[str, str]:
@@ -103,14 +119,21 @@ class SbsCueSink(CueSink):
         max_backlog_bytes: drop a client with more than this queued.
         simulated: every array's input is simulated (the site config forces it); arrays
             whose stream says so (`on_stream`) are marked too.
+        max_clients: clients served at once (1..1024); more are refused and counted.
 
-    Counters: clients_accepted, clients (connected now), clients_dropped, lines_sent.
+    Counters: clients_accepted, clients (connected now), clients_dropped, clients_refused
+    (over max_clients), clients_half_closed (connected now, half-closed), accept_errors
+    (accept failed, e.g. out of file descriptors), lines_sent.
     """
 
     def __init__(self, site: Site | Mapping[str, Site], host: str = "127.0.0.1",
                  port: int = 30003, rate_hz: float = 2.0,
                  identities: TargetIdentities | None = None,
-                 max_backlog_bytes: int = 65536, simulated: bool = False) -> None:
+                 max_backlog_bytes: int = 65536, simulated: bool = False,
+                 max_clients: int = DEFAULT_MAX_CLIENTS) -> None:
+        if not (isinstance(max_clients, int) and 1 <= max_clients <= MAX_CLIENTS_LIMIT):
+            raise ValueError(f"SBS-1 max_clients must be an integer in [1, "
+                             f"{MAX_CLIENTS_LIMIT}], got {max_clients!r}")
         if not (isinstance(rate_hz, int | float) and 0.0 < rate_hz <= 100.0):
             raise ValueError(f"SBS-1 rate_hz must be in (0, 100] Hz, got {rate_hz!r}")
         if not 0 <= port <= 65535:
@@ -128,23 +151,38 @@ class SbsCueSink(CueSink):
         except OSError as exc:
             self._server.close()
             raise ValueError(f"SBS-1 feed cannot listen on {host}:{port}: {exc}") from exc
-        self._server.listen(8)
+        self._server.listen(LISTEN_BACKLOG)
         self._server.setblocking(False)
         self.port = int(self._server.getsockname()[1])
+        self.max_clients = max_clients
         self._clients: dict[socket.socket, bytearray] = {}
+        self._half_closed: set[socket.socket] = set()
+        self._lock = threading.RLock()  # clients: the accept thread and the callers
         self._next_due: dict[tuple[str, int], Utc] = {}
         self._identified: set[tuple[str, int]] = set()
         self.lines_sent = 0
         self.clients_accepted = 0
         self.clients_dropped = 0
+        self.clients_refused = 0
+        self.accept_errors = 0
+        self._closing = threading.Event()
+        self._acceptor = threading.Thread(target=self._accept_loop, name="cuas-sbs-accept",
+                                          daemon=True)
+        self._acceptor.start()
 
     def on_stream(self, array_id: str, simulated: bool) -> None:
         self._simulated[array_id] = bool(simulated)
 
     def counters(self) -> dict[str, object]:
-        """{"sbs": clients_accepted, clients, clients_dropped, lines_sent}."""
-        return {"sbs": {"clients_accepted": self.clients_accepted, "clients": self.n_clients,
-                        "clients_dropped": self.clients_dropped, "lines_sent": self.lines_sent}}
+        """{"sbs": clients_accepted, clients, clients_dropped, clients_refused,
+        clients_half_closed, accept_errors, max_clients, lines_sent}."""
+        with self._lock:
+            return {"sbs": {"clients_accepted": self.clients_accepted,
+                            "clients": self.n_clients, "clients_dropped": self.clients_dropped,
+                            "clients_refused": self.clients_refused,
+                            "clients_half_closed": len(self._half_closed),
+                            "accept_errors": self.accept_errors,
+                            "max_clients": self.max_clients, "lines_sent": self.lines_sent}}
 
     @property
     def n_clients(self) -> int:
@@ -157,36 +195,56 @@ class SbsCueSink(CueSink):
             raise ValueError(f"no site configured for array {array_id!r}")
         return self._sites[array_id]
 
-    def _accept(self) -> None:
-        while True:
+    def _accept_loop(self) -> None:
+        """The accept thread: drain the listen queue whenever it is readable."""
+        while not self._closing.is_set():
             try:
-                conn, _ = self._server.accept()
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
-                return
-            conn.setblocking(False)
-            self._clients[conn] = bytearray()
-            self.clients_accepted += 1
+                readable, _, _ = select.select([self._server], [], [], 0.2)
+            except (OSError, ValueError):
+                return  # closed
+            if readable and not self._closing.is_set() and self._accept() == "error":
+                self._closing.wait(0.05)  # e.g. EMFILE: the connection waits in the queue
+
+    def _accept(self) -> str:
+        """Accept until the queue is empty ("drained") or accept fails ("error")."""
+        with self._lock:
+            while True:
+                try:
+                    conn, _ = self._server.accept()
+                except (BlockingIOError, InterruptedError):
+                    return "drained"
+                except OSError:
+                    self.accept_errors += 1
+                    return "error"
+                if len(self._clients) >= self.max_clients:
+                    self.clients_refused += 1
+                    with contextlib.suppress(OSError):
+                        conn.close()
+                    continue
+                conn.setblocking(False)
+                self._clients[conn] = bytearray()
+                self.clients_accepted += 1
 
     def _drop(self, conn: socket.socket) -> None:
         if self._clients.pop(conn, None) is not None:
             self.clients_dropped += 1
+        self._half_closed.discard(conn)
         with contextlib.suppress(OSError):
             conn.close()
 
     def _flush(self) -> None:
         for conn, buf in list(self._clients.items()):
-            # read and discard whatever a client sends; b"" means it hung up
-            try:
-                if conn.recv(4096) == b"":
+            if conn not in self._half_closed:
+                # read and discard whatever a client sends; b"" means it shut down its
+                # sending side (or closed): keep sending until a send fails
+                try:
+                    if conn.recv(4096) == b"":
+                        self._half_closed.add(conn)
+                except (BlockingIOError, InterruptedError):
+                    pass
+                except OSError:
                     self._drop(conn)
                     continue
-            except (BlockingIOError, InterruptedError):
-                pass
-            except OSError:
-                self._drop(conn)
-                continue
             if not buf:
                 continue
             try:
@@ -202,9 +260,10 @@ class SbsCueSink(CueSink):
 
     def _broadcast(self, lines: list[str]) -> None:
         data = "".join(lines).encode("ascii")
-        for buf in self._clients.values():
-            buf.extend(data)
-        self.lines_sent += len(lines)
+        with self._lock:
+            for buf in self._clients.values():
+                buf.extend(data)
+            self.lines_sent += len(lines)
 
     def on_track(self, array_id: str, track: Track, now: Utc) -> None:
         if not isinstance(now, Utc):
@@ -226,16 +285,23 @@ class SbsCueSink(CueSink):
                 fix = track_to_fix(track, self._site(array_id))
                 self._broadcast(sbs_lines(tid, fix, now, key not in self._identified))
                 self._identified.add(key)
-        self._flush()
+        with self._lock:
+            self._flush()
 
     def tick(self, now: Utc) -> None:
         self._accept()
-        self._flush()
+        with self._lock:
+            self._flush()
 
     def close(self) -> None:
-        for conn in list(self._clients):
-            self._clients.pop(conn, None)
+        self._closing.set()
+        if self._acceptor.is_alive() and self._acceptor is not threading.current_thread():
+            self._acceptor.join(2.0)
+        with self._lock:
+            for conn in list(self._clients):
+                self._clients.pop(conn, None)
+                with contextlib.suppress(OSError):
+                    conn.close()
+            self._half_closed.clear()
             with contextlib.suppress(OSError):
-                conn.close()
-        with contextlib.suppress(OSError):
-            self._server.close()
+                self._server.close()
