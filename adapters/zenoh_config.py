@@ -129,7 +129,7 @@ class ZenohAccess:
         site: the site name (the `cuas/<site>/...` chunk of the keys it guards).
         nodes: (array id, certificate common name of its mic node) pairs: only that
             certificate may put `cuas/<site>/array/<id>/audio`, reply on `.../info` and
-            declare the `.../alive` token.
+            declare the `.../alive/<source>` token.
         plugin: certificate common name of the plugin (`cuas run`, its workers,
             `cuas record`): the only one that may put `cuas/<site>/tracks/**` and declare
             `cuas/<site>/plugin/**` tokens.
@@ -178,7 +178,8 @@ class ZenohAccess:
             base = f"cuas/{s}/array/{array_id}"
             rules.append({"id": rid, "permission": "allow", "flows": ["ingress"],
                           "messages": ["put", "delete", "reply", "liveliness_token"],
-                          "key_exprs": [f"{base}/audio", f"{base}/info", f"{base}/alive"]})
+                          "key_exprs": [f"{base}/audio", f"{base}/info", f"{base}/alive",
+                                        f"{base}/alive/**"]})  # token alive/<source>
             subjects.append({"id": rid, "cert_common_names": [cn]})
             policies.append({"id": rid, "rules": [rid], "subjects": [rid]})
         return {"enabled": True, "default_permission": "deny", "rules": rules,
