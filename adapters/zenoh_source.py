@@ -6,19 +6,31 @@ orders them by `first_sample` (never by arrival time) in `ArrayStream`, and
 calls the handler with each in-order `Delivery`; the handler (the runner's
 pipeline, the recorder) therefore runs on that worker thread.
 
-`ArrayStream` counts: arrived (payloads the zenoh callback handed over),
-received (payloads the worker took), rejected by reason (the `WireError` field),
-gaps (and frames missing), duplicates, reordered (chunks that arrived before a
+`ArrayStream` counts: arrived (payloads the zenoh callback saw on the array's key),
+received (payloads the worker took), rejected by reason (the `WireError` field:
+"crc" for a version-2 checksum mismatch, "samples" for bad float samples, of which
+nonfinite = NaN/Inf and absurd = beyond adapters.wire.MAX_ABS_SAMPLE x full scale,
+"frames" for a chunk longer than max_chunk_s), unchecked (version-1 chunks taken: no
+CRC), gaps (and frames missing), jumps (forward jumps beyond max_jump_s: a new stream,
+not added to gap_frames), duplicates, reordered (chunks that arrived before a
 predecessor and were put back in order), late (arrived after their range was
 given up as a gap), restarts (first_sample going back by more than
 `restart_frames`, or seq 0 at frame 0: a new stream); duplicates are chunks
 whose first_sample, seq and capture time equal one already delivered. The
-source adds queue_dropped (queue full), unprocessed_at_stop (still queued at
-close: the consumer fell behind), geometry_mismatch, appeared/disappeared
-(liveliness) and handler_errors.
+source adds, before copying a payload: foreign (from a source other than the live
+owner), too_big (larger than any max_chunk_s chunk), queue_bytes_dropped (the
+queue's byte bound), queue_dropped (its chunk bound), owner_changes; and
+hold_bytes_dropped (held while the geometry is unknown, past hold_bytes),
+unprocessed_at_stop (still queued or held at close: the consumer fell behind),
+geometry_mismatch, info_foreign (info replies not from the owner),
+appeared/disappeared (liveliness tokens) and handler_errors. Every counter saturates
+at COUNTER_MAX. `ZenohSource.site_counters()`: unknown_array (chunks on an array id
+that is not configured). Balance: arrived = received + foreign + too_big +
+queue_bytes_dropped + queue_dropped + still queued.
 
-Geometry: taken from the node's `info` queryable when the config gives none,
-and checked against the config (positions within 1e-6 m, fs) when it does.
+Geometry: taken from the stream owner's `info` reply (its `source` field) when the
+config gives none, and checked against the config (positions within 1e-6 m, fs) when
+it does (the config wins; a mismatch is counted).
 The same reply says whether the node's audio is simulated (`simulated`;
 `ZenohSource.simulated(array_id)`: None until a reply has been seen).
 

@@ -59,6 +59,7 @@ from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_se
 from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
 from gcs_plugin.config import ArrayConfig, ModelsConfig, SiteConfig, load_config
 from gcs_plugin.cue_sink import CueSink, LoggingCueSink, MultiCueSink
+from gcs_plugin.latency_stats import LatencyHistogram
 from gcs_plugin.localizer import REFLECTION_LOCALIZER
 from gcs_plugin.logs import log_event
 from gcs_plugin.mavlink_config import MavlinkConfig
@@ -72,8 +73,9 @@ from gcs_plugin.types import AudioChunk, Track, TrackStatus
 
 _log = logging.getLogger("cuas.live")
 
-MAX_GAP_S = 10.0
-"""A gap longer than this resets the array's loop (a new stream) instead of coasting through it."""
+MAX_GAP_S = 3.0
+"""A forward jump longer than this is a new stream (the source's max_jump_s, counted `jumps`):
+the loop resets once instead of coasting through it one step per 0.1 s; shorter gaps coast."""
 
 
 def build_pipeline(geometry: ArrayGeometry, models: ModelsConfig, full_scale_pa: float,
@@ -125,8 +127,9 @@ class LockedSink(CueSink):
 class ArrayCounters:
     """Runner counters of one array (mutated by its worker thread only).
 
-    latency_s: added latency of each step (last needed chunk available -> track published).
-    overhead_s: the part of it that is not the step's compute L_i (queueing, decode, publish).
+    latency: added latency of the steps (last needed chunk available -> track published),
+        a fixed-size histogram (gcs_plugin.latency_stats).
+    overhead: the part of it that is not the step's compute L_i (queueing, decode, publish).
     """
 
     steps: int = 0
@@ -136,24 +139,23 @@ class ArrayCounters:
     published: int = 0
     pipeline_errors: int = 0
     stream_resets: int = 0
-    latency_s: list[float] = field(default_factory=list)
-    overhead_s: list[float] = field(default_factory=list)
+    latency: LatencyHistogram = field(default_factory=LatencyHistogram)
+    overhead: LatencyHistogram = field(default_factory=LatencyHistogram)
 
     def as_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {k: v for k, v in self.__dict__.items()
-                             if k not in ("latency_s", "overhead_s")}
-        d["latency_ms"] = percentiles_ms(self.latency_s)
-        d["overhead_ms"] = percentiles_ms(self.overhead_s)
+                             if k not in ("latency", "overhead")}
+        d["latency_ms"] = self.latency.summary_ms()
+        d["overhead_ms"] = self.overhead.summary_ms()
         return d
 
 
-def percentiles_ms(values_s: list[float]) -> dict[str, Any]:
-    """{"n", "p50", "p99", "max"} in ms of a list of seconds (None when empty)."""
-    v = np.asarray(values_s, dtype=np.float64) * 1e3
-    if v.size == 0:
-        return {"n": 0, "p50": None, "p99": None, "max": None}
-    return {"n": int(v.size), "p50": round(float(np.percentile(v, 50)), 4),
-            "p99": round(float(np.percentile(v, 99)), 4), "max": round(float(v.max()), 4)}
+def merged(hists: list[LatencyHistogram]) -> LatencyHistogram:
+    """One histogram of several."""
+    out = LatencyHistogram()
+    for h in hists:
+        out.merge(h)
+    return out
 
 
 class ArrayRunner:
@@ -234,8 +236,8 @@ class ArrayRunner:
         for s in steps:
             msg = self.publisher.publish(aid, s)
             lat = self.clock() - d.available_s
-            self.counters.latency_s.append(lat)
-            self.counters.overhead_s.append(max(lat - s.estimate.L_i, 0.0))
+            self.counters.latency.add(lat)
+            self.counters.overhead.add(max(lat - s.estimate.L_i, 0.0))
             self.counters.published += 1
             self.counters.steps += 1
             self.counters.localized += int(s.localized)
@@ -333,7 +335,7 @@ class LiveRunner:
         self.source = ZenohSource(
             self.session, config.site.name,
             [SourceArray(a.array_id, a.geometry) for a in config.arrays],
-            self._handle, clock=clock)
+            self._handle, clock=clock, max_jump_s=MAX_GAP_S)
         self.started_s = 0.0
         self._closed = False
 
@@ -369,10 +371,13 @@ class LiveRunner:
             for reason, n in d["rejected"].items():
                 totals[f"rejected_{reason}"] = totals.get(f"rejected_{reason}", 0) + n
         totals_d: dict[str, Any] = dict(totals)
-        totals_d["latency_ms"] = percentiles_ms(
-            [v for r in self.runners.values() for v in r.counters.latency_s])
-        totals_d["overhead_ms"] = percentiles_ms(
-            [v for r in self.runners.values() for v in r.counters.overhead_s])
+        site = self.source.site_counters()
+        totals_d["unknown_array"] = site["unknown_array"]
+        totals_d["unknown_array_ids"] = site["unknown_array_ids"]
+        totals_d["latency_ms"] = merged([r.counters.latency for r in self.runners.values()]
+                                        ).summary_ms()
+        totals_d["overhead_ms"] = merged([r.counters.overhead for r in self.runners.values()]
+                                         ).summary_ms()
         return {"arrays": arrays, "totals": totals_d, "cues": self.sink.counters()}
 
     def close(self) -> dict[str, Any]:
@@ -397,7 +402,8 @@ def run_live(config: SiteConfig, stop: threading.Event, duration_s: float | None
              site_array_ids: list[str] | None = None) -> dict[str, Any]:
     """Run until `stop` is set or `duration_s` passes; returns the final counters.
 
-    `latencies_out`: also write every step's added latency and overhead (s) there as JSON.
+    `latencies_out`: also write the added-latency and overhead histograms there as JSON
+    (LatencyHistogram.to_json; run_workers merges them).
     `tracks_csv`: write the steps there (default [log] tracks_csv; see tracks_csv_path).
     """
     runner = LiveRunner(config, zenoh=zenoh, tlog=tlog, sink=sink, ready_event=ready_event,
@@ -418,9 +424,10 @@ def run_live(config: SiteConfig, stop: threading.Event, duration_s: float | None
         counters = runner.close()
         if latencies_out is not None:
             latencies_out.write_text(json.dumps({
-                "latency_s": [v for r in runner.runners.values() for v in r.counters.latency_s],
-                "overhead_s": [v for r in runner.runners.values()
-                               for v in r.counters.overhead_s]}))
+                "latency": merged([r.counters.latency
+                                   for r in runner.runners.values()]).to_json(),
+                "overhead": merged([r.counters.overhead
+                                    for r in runner.runners.values()]).to_json()}))
     return {"event": "stopped", "reason": reason,
             "duration_s": round(time.monotonic() - t0, 3)} | counters
 
@@ -467,8 +474,8 @@ def _select(cfg: SiteConfig, arrays: list[str] | None) -> SiteConfig:
     return replace(cfg, arrays=tuple(cfg.array(a) for a in arrays))
 
 
-def _merge(parts: list[dict[str, Any]], latencies: list[float],
-           overheads: list[float]) -> dict[str, Any]:
+def _merge(parts: list[dict[str, Any]], latencies: LatencyHistogram,
+           overheads: LatencyHistogram) -> dict[str, Any]:
     arrays: dict[str, Any] = {}
     for p in parts:
         arrays.update(p.get("arrays", {}))
@@ -477,8 +484,8 @@ def _merge(parts: list[dict[str, Any]], latencies: list[float],
         for k, v in p.get("totals", {}).items():
             if isinstance(v, int) and not isinstance(v, bool):
                 totals[k] = totals.get(k, 0) + v
-    totals["latency_ms"] = percentiles_ms(latencies)
-    totals["overhead_ms"] = percentiles_ms(overheads)
+    totals["latency_ms"] = latencies.summary_ms()
+    totals["overhead_ms"] = overheads.summary_ms()
     return {"arrays": arrays, "totals": totals}
 
 
@@ -543,8 +550,8 @@ def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
             sink.tick(Utc.now())
     finally:
         parts: list[dict[str, Any]] = []
-        latencies: list[float] = []
-        overheads: list[float] = []
+        latencies = LatencyHistogram()
+        overheads = LatencyHistogram()
         for p, _ in procs:
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
@@ -559,8 +566,8 @@ def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
                 parts.append(json.loads(lines[-1]))
             if lat.is_file():
                 d = json.loads(lat.read_text())
-                latencies += d["latency_s"]
-                overheads += d["overhead_s"]
+                latencies.merge(LatencyHistogram.from_json(d["latency"]))
+                overheads.merge(LatencyHistogram.from_json(d["overhead"]))
         listener.close()
         cues = sink.counters()
         sink.close()
