@@ -3,9 +3,11 @@
 `cuas replay`, `cuas sim`, `cuas record` and `cuas eval` call
 `prepare_output_dir(out, command, force)` before writing anything:
 
-- `out` missing or empty: created, and a marker file `.cuas-output.json`
-  (`{"command": "replay", "created_utc": ...}`) is written into it, so that a
-  later run knows the directory is that command's own previous output;
+- `out` missing or empty (or holding only a marker: a run that failed before
+  writing): created, and a marker file `.cuas-output.json`
+  (`{"command": "replay"}`: no time stamp, so that the same run gives the same
+  bytes) is written into it, so that a later run knows the directory is that
+  command's own previous output;
 - `out` a session directory (it holds meta.toml or audio.wav): refused, even
   with `--force`, unless it is the command's own previous output and
   `sessions_ok` (only `cuas sim`, whose output is a session, passes it);
@@ -23,7 +25,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from datetime import UTC, datetime
 from pathlib import Path
 
 from adapters.session import AUDIO_FILE, META_FILE
@@ -51,7 +52,7 @@ def marker_command(path: Path) -> str | None:
 
 
 def _listing(path: Path, limit: int = 3) -> str:
-    names = sorted(p.name for p in path.iterdir())
+    names = sorted(p.name for p in path.iterdir() if p.name != OUTPUT_MARKER)
     more = f", ... ({len(names)} entries)" if len(names) > limit else ""
     return ", ".join(names[:limit]) + more
 
@@ -79,7 +80,7 @@ def prepare_output_dir(out: str | Path, command: str, force: bool, *,
     d = Path(out)
     if d.exists() and not d.is_dir():
         raise OutputDirError(f"--out {d}: exists and is not a directory")
-    nonempty = d.is_dir() and any(d.iterdir())
+    nonempty = d.is_dir() and any(p.name != OUTPUT_MARKER for p in d.iterdir())
     own = nonempty and (marker_command(d) == command or (is_own is not None and is_own(d)))
     if is_session_dir(d) and not (own and sessions_ok):
         raise OutputDirError(
@@ -96,7 +97,5 @@ def prepare_output_dir(out: str | Path, command: str, force: bool, *,
                              "choose another --out")
     d.mkdir(parents=True, exist_ok=True)
     if marker_command(d) != command:
-        marker = {"command": command,
-                  "created_utc": datetime.now(UTC).isoformat(timespec="seconds")}
-        (d / OUTPUT_MARKER).write_text(json.dumps(marker) + "\n")
+        (d / OUTPUT_MARKER).write_text(json.dumps({"command": command}) + "\n")
     return d

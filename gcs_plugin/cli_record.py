@@ -130,6 +130,7 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.max_segments <= 100_000:
         raise ValueError(f"--max-segments {args.max_segments}: expected 1..100000")
     zs = cfg.zenoh.with_overrides(listen=args.listen, connect=args.connect)
+    prepare_output_dir(args.out, "record", args.force)  # before any zenoh session or signal
     stop = threading.Event()
 
     def _stop(signum: int, frame: FrameType | None) -> None:

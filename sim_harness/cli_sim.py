@@ -3,7 +3,9 @@
     cuas sim --scene rooftop --array mmaud-rig --drone mavic2 \\
         --trajectory mmaud:Mavic2 --start 30 --duration 20 --seed 1 --out sessions/demo
 
-The same arguments and seed give the same bytes.
+The same arguments and seed give the same bytes. `--out` must be new or empty,
+or an earlier `cuas sim` session with `--force`; a session it did not write
+(recorded, imported) is refused even with `--force` (adapters.output_dir).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from adapters.clock import Utc
+from adapters.output_dir import prepare_output_dir
 from adapters.session import SAMPLE_FORMATS, write_session
 from sim_harness.arrays import ARRAY_PRESETS
 from sim_harness.scenes import SCENES
@@ -45,7 +48,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--utc-start", default=None, metavar="RFC3339",
                         help="UTC of sample 0, written to meta.toml [stream] utc_start "
                              "(default 2025-01-01T00:00:00Z, the documented session default)")
-    parser.add_argument("--out", type=Path, required=True, help="session directory to write")
+    parser.add_argument("--out", type=Path, required=True,
+                        help="session directory to write: new or empty; an earlier cuas sim "
+                             "session (or another non-empty directory that is not a "
+                             "session) only with --force")
+    parser.add_argument("--force", action="store_true",
+                        help="overwrite an earlier cuas sim session in --out (never a "
+                             "recorded or imported session)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
                     seed=args.seed, fs=args.fs, sample_format=args.sample_format,
                     range_scale=args.range_scale, array_id=args.array_id)
     utc_start = None if args.utc_start is None else Utc.parse(args.utc_start)
+    prepare_output_dir(args.out, "sim", args.force, sessions_ok=True)
     session = simulate_session(cfg, progress=True)
     if utc_start is not None:
         session = replace(session, utc_start=utc_start)

@@ -36,6 +36,10 @@ Outputs under OUT/BENCH (BENCH-quick with --quick):
                                        sessions (not a mean of per-session means)
     manifest.json                      commit, command, model cards, cells, missing cells
 
+`--out` is new, empty or an earlier `cuas eval`'s output (resumed, see below);
+another non-empty directory needs `--force`; a session directory is refused even
+with it (adapters.output_dir).
+
 Resumable: a (session, cell) whose result.json exists with the same
 fingerprint (cell spec + sha256 of every artifact file it uses) is not
 recomputed. A cell whose artifact is missing (e.g. actor.onnx before the PPO
@@ -68,6 +72,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from adapters.output_dir import OUTPUT_MARKER, prepare_output_dir
 from gcs_plugin.localizer import CLASSICAL_NAMES, LOCALIZER_NAMES, REFLECTION_LOCALIZER
 from sim_harness.metrics import (
     CUE_METRIC_KEYS,
@@ -481,6 +486,17 @@ class EvalConfig:
     exclude: tuple[str, ...] = ()
 
 
+def is_eval_output(out: Path) -> bool:
+    """True if every entry of `out` is a benchmark directory of an earlier `cuas eval`
+    (BENCH or BENCH-quick holding manifest.json or runs/): eval's own output from before
+    adapters.output_dir's marker file, which it resumes."""
+    entries = [p for p in Path(out).iterdir() if p.name != OUTPUT_MARKER]
+    names = set(EVAL_BENCHMARKS) | {f"{b}-quick" for b in EVAL_BENCHMARKS}
+    return bool(entries) and all(
+        p.is_dir() and p.name in names
+        and ((p / "manifest.json").is_file() or (p / "runs").is_dir()) for p in entries)
+
+
 def bench_dir(out: Path, benchmark: str, quick: bool) -> Path:
     """OUT/BENCH or OUT/BENCH-quick."""
     return Path(out) / (f"{benchmark}-quick" if quick else benchmark)
@@ -665,7 +681,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="where benchmark sessions are simulated/cached (default data_cache/)")
     parser.add_argument("--localizer-model", type=Path, default=ARTIFACTS / "localizer.onnx",
                         help="ONNX localizer (default models/artifacts/localizer.onnx)")
-    parser.add_argument("--force", action="store_true", help="recompute finished cells")
+    parser.add_argument("--force", action="store_true",
+                        help="recompute finished cells; also lets --out be a non-empty "
+                             "directory that is not an earlier cuas eval's output (never a "
+                             "session directory)")
 
 
 def _command(args: argparse.Namespace) -> str:
@@ -691,6 +710,7 @@ def run(args: argparse.Namespace) -> int:
     for w in args.causal_windows or ():
         if not math.isfinite(w) or not 0.1 <= w <= 2.0:
             raise ValueError(f"--causal-windows {w}: windows must lie in [0.1, 2.0] s")
+    prepare_output_dir(args.out, "eval", args.force, resumable=True, is_own=is_eval_output)
     failed = False
     for b in dict.fromkeys(args.benchmark):
         cfg = EvalConfig(benchmark=b, out=args.out, cache_dir=args.cache_dir, quick=args.quick,

@@ -13,6 +13,10 @@ Outputs go to `--out` (default SESSION/replay), never over the session's files:
     metrics.json   only with --metrics-json PATH (keys METRIC_KEYS then CUE_METRIC_KEYS
                    of sim_harness.metrics)
 
+`--out` must be new or empty; an earlier replay's output (its marker file) or any other
+non-empty directory needs `--force`; a session directory is refused even with it
+(adapters.output_dir).
+
 `replay_session(...)` is the library form (used by `cuas eval` and the e2e test);
 `build_sinks(...)` is the one place where the cue sinks of a replay are made.
 """
@@ -29,6 +33,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from adapters.output_dir import is_session_dir, prepare_output_dir
 from adapters.session import META_FILE, Session, read_session
 from gcs_plugin.cli import CliError
 from gcs_plugin.cue_sink import CueSink, LoggingCueSink
@@ -138,6 +143,11 @@ def cue_positions(steps: list[StepResult]) -> np.ndarray:
     return cue
 
 
+def default_out_dir(session_dir: Path) -> Path:
+    """Where `cuas replay SESSION` writes without --out: SESSION/replay."""
+    return Path(session_dir) / "replay"
+
+
 def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alpha: float = 1.0,
                    localizer_name: str = "classical", out_dir: str | Path | None = None,
                    sinks: list[CueSink] | None = None, model_path: str | Path | None = None,
@@ -163,7 +173,8 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
             instead of the session's (gcs_plugin.reflection_ranging); None: the session's.
 
     Raises:
-        CliError: an unknown localizer name, out_dir is the session directory,
+        CliError: an unknown localizer name, out_dir is the session directory or another
+            session directory,
             classical+refl on a session that records no reflecting plane (and no
             `reflector`), or a `reflector` with classical or onnx. SessionError: bad
             session.
@@ -179,9 +190,12 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
     session = read_session(sdir)
     site = session_reflector(session, sdir) if localizer_name == REFLECTION_LOCALIZER \
         and reflector is None else reflector
-    out = Path(out_dir) if out_dir is not None else sdir / "replay"
+    out = default_out_dir(sdir) if out_dir is None else Path(out_dir)
     if out.resolve() == sdir.resolve():
         raise CliError(f"--out {out} is the session directory; outputs go beside it")
+    if is_session_dir(out):
+        raise CliError(f"--out {out} is a session directory (holds meta.toml or audio.wav); "
+                       "replay outputs never go into one")
     out.mkdir(parents=True, exist_ok=True)
     geom = session.geometry
     pipe = make_pipeline(geom, localizer_name, policy_spec, full_scale_pa=session.full_scale_pa,
@@ -277,7 +291,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="classical+refl: air temperature at the site, degC (speed of "
                              "sound), instead of the session's")
     parser.add_argument("--out", type=Path, default=None,
-                        help="output directory (default SESSION/replay)")
+                        help="output directory (default SESSION/replay); must be new, empty "
+                             "or, with --force, an earlier output; never a session directory")
+    parser.add_argument("--force", action="store_true",
+                        help="overwrite the tracks.csv/cues.tlog of an earlier replay in --out "
+                             "(or write into another non-empty directory)")
     parser.add_argument("--metrics-json", type=Path, default=None,
                         help="also write the metrics as JSON here")
 
@@ -298,6 +316,8 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise CliError(f"--reflector-z {args.reflector_z} --air-temp {args.air_temp}: "
                            f"{exc}") from exc
+    prepare_output_dir(default_out_dir(args.session) if args.out is None else args.out,
+                       "replay", args.force)
     res = replay_session(args.session, policy_spec=args.policy, alpha=args.alpha,
                          localizer_name=args.localizer, out_dir=args.out, model_path=args.model,
                          calibration_path=args.calibration, progress=True,

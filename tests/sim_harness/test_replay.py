@@ -114,7 +114,10 @@ def test_replay_bad_input_exits_2(sessions: dict[str, Path], tmp_path: Path,
     assert "does not exist" in capsys.readouterr().err
     assert main(["replay", str(sessions["anechoic"]), "--out", str(sessions["anechoic"])]) == 2
     assert "session directory" in capsys.readouterr().err
-    assert main(["replay", str(sessions["anechoic"]), "--policy", "bogus"]) == 2
+    # its own --out: the default SESSION/replay holds an earlier test's replay, refused
+    # without --force before the policy is looked at (tests/sim_harness/test_no_overwrite.py)
+    assert main(["replay", str(sessions["anechoic"]), "--policy", "bogus", "--out",
+                 str(tmp_path / "bogus")]) == 2
     assert "unknown policy" in capsys.readouterr().err
 
 
