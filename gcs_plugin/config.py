@@ -38,6 +38,7 @@ import numpy as np
 from adapters.arrays import ARRAY_PRESETS
 from adapters.session import SAMPLE_FORMATS, Site
 from adapters.types import ArrayGeometry
+from adapters.wire import MAX_CHANNELS
 from adapters.zenoh_config import MODES, ZenohAccess, ZenohSettings, ZenohTls
 from adapters.zenoh_publisher import check_key_name
 from gcs_plugin.exposure import check_site_security
@@ -49,6 +50,14 @@ from gcs_plugin.mavlink_config import (
     parse_mavlink_config,
 )
 from gcs_plugin.reflection_ranging import ReflectorSite, speed_of_sound
+
+DEFAULT_MAX_MICS = 64
+"""Mics per array unless [[arrays]] max_mics says otherwise (at most the wire format's
+adapters.wire.MAX_CHANNELS = 256): the loop's per-step work grows with the M(M-1)/2 pairs."""
+MAX_MIC_COORD_M = 10_000.0
+"""|x|, |y|, |z| of a mic position, m (a distributed array spans metres to kilometres)."""
+MAX_CONFIG_BYTES = 1 << 20
+"""A site.toml larger than this is refused before parsing (1000 mic rows take ~40 kB)."""
 
 
 @dataclass(frozen=True)
@@ -68,6 +77,9 @@ class ArrayConfig:
             (`cuas capture`; None: the preset's map, else the first M channels).
         reflector: the reflecting plane below the array and the air's speed of sound
             (range from the ground reflection, used by `classical+refl` only), or None.
+        max_mics: the most mics this array may have (`max_mics`, default DEFAULT_MAX_MICS
+            = 64, at most the wire format's 256 channels): a configured geometry with more
+            is refused here; one from the node's `info` reply must be held to it too.
     """
 
     array_id: str
@@ -79,6 +91,7 @@ class ArrayConfig:
     reflector: ReflectorSite | None = None
     preset: str | None = None
     channels: tuple[int, ...] | None = None
+    max_mics: int = DEFAULT_MAX_MICS
 
 
 @dataclass(frozen=True)
@@ -164,17 +177,23 @@ def _get(table: dict[str, Any], key: str, where: str, kinds: tuple[type, ...], e
         return default
     v = table[key]
     if isinstance(v, bool) and bool not in kinds:
-        raise ValueError(f"{where}.{key} = {v!r}: expected {expected}")
+        raise ValueError(f"{where}.{key} = {_short(v)}: expected {expected}")
     if not isinstance(v, kinds):
-        raise ValueError(f"{where}.{key} = {v!r}: expected {expected}")
+        raise ValueError(f"{where}.{key} = {_short(v)}: expected {expected}")
     return v
+
+
+def _short(v: Any) -> str:
+    """repr of a config value, at most 60 characters (a 400-digit number stays one line)."""
+    r = repr(v)
+    return r if len(r) <= 60 else f"{r[:28]}...{r[-12:]} ({len(r)} characters)"
 
 
 def _float(table: dict[str, Any], key: str, where: str, lo: float, hi: float,
            default: Any = ...) -> float:
     v = _get(table, key, where, (int, float), f"a number in [{lo}, {hi}]", default)
-    if not (math.isfinite(v) and lo <= v <= hi):
-        raise ValueError(f"{where}.{key} = {v!r}: expected a number in [{lo}, {hi}]")
+    if not (lo <= v <= hi and math.isfinite(v)):  # compare first: a huge int is no float
+        raise ValueError(f"{where}.{key} = {_short(v)}: expected a number in [{lo}, {hi}]")
     return float(v)
 
 
@@ -191,7 +210,7 @@ def _table(doc: dict[str, Any], key: str, required: bool) -> dict[str, Any]:
         return {}
     t = doc[key]
     if not isinstance(t, dict):
-        raise ValueError(f"[{key}] must be a table, got {t!r}")
+        raise ValueError(f"[{key}] must be a table, got {_short(t)}")
     return t
 
 
@@ -211,13 +230,13 @@ def _parse_site(t: dict[str, Any], where: str = "[site]") -> Site:
 def _endpoints(t: dict[str, Any], key: str, where: str) -> tuple[str, ...]:
     v = _get(t, key, where, (list,), "a list of endpoints like \"tcp/127.0.0.1:7447\"", [])
     if not all(isinstance(e, str) for e in v):
-        raise ValueError(f"{where}.{key} = {v!r}: expected a list of endpoint strings")
+        raise ValueError(f"{where}.{key} = {_short(v)}: expected a list of endpoint strings")
     return tuple(v)
 
 
 def _parse_zenoh_tls(t: Any, base: Path, where: str = "[zenoh.tls]") -> ZenohTls:
     if not isinstance(t, dict):
-        raise ValueError(f"{where} must be a table, got {t!r}")
+        raise ValueError(f"{where} must be a table, got {_short(t)}")
     _unknown(t, {"root_ca_certificate", "certificate", "private_key",
                  "verify_name_on_connect"}, where)
     paths = {k: base / _get(t, k, where, (str,), "a PEM file path (`cuas certs`)")
@@ -228,7 +247,7 @@ def _parse_zenoh_tls(t: Any, base: Path, where: str = "[zenoh.tls]") -> ZenohTls
 
 def _parse_zenoh_access(t: Any, site: str, where: str = "[zenoh.access]") -> ZenohAccess:
     if not isinstance(t, dict):
-        raise ValueError(f"{where} must be a table, got {t!r}")
+        raise ValueError(f"{where} must be a table, got {_short(t)}")
     _unknown(t, {"plugin", "nodes"}, where)
     plugin = _get(t, "plugin", where, (str,), "the common name of the plugin's certificate")
     nodes = _get(t, "nodes", where, (dict,), "a table array id = \"certificate name\"")
@@ -259,18 +278,19 @@ def _parse_zenoh(t: dict[str, Any], site: str = "", base: Path = Path("."),
 
 def _preset(name: str, where: str) -> np.ndarray:
     if name not in ARRAY_PRESETS:
-        raise ValueError(f"{where}.preset = {name!r}: expected one of {sorted(ARRAY_PRESETS)}")
+        raise ValueError(f"{where}.preset = {_short(name)}: expected one of "
+                         f"{sorted(ARRAY_PRESETS)}")
     return np.array(ARRAY_PRESETS[name], dtype=np.float64)
 
 
 _ARRAY_KEYS = {"id", "preset", "mic_positions", "fs", "full_scale_pa", "sample_format",
                "lat", "lon", "alt_amsl", "yaw_deg", "reflector_z_m", "air_temp_c",
-               "channels"}
+               "channels", "max_mics"}
 
 
 def _parse_array(t: Any, where: str, site: Site) -> ArrayConfig:
     if not isinstance(t, dict):
-        raise ValueError(f"{where} must be a table, got {t!r}")
+        raise ValueError(f"{where} must be a table, got {_short(t)}")
     _unknown(t, _ARRAY_KEYS, where)
     aid = _get(t, "id", where, (str,), "an array name without / * $ ? # or spaces")
     try:
@@ -279,29 +299,44 @@ def _parse_array(t: Any, where: str, site: Site) -> ArrayConfig:
         raise ValueError(f"{where}.id: {exc}") from None
     fs_v = _get(t, "fs", where, (int,), "a sample rate in Hz (integer, 1..1000000)", None)
     if fs_v is not None and not 1 <= fs_v <= 1_000_000:
-        raise ValueError(f"{where}.fs = {fs_v!r}: expected a sample rate in Hz (1..1000000)")
+        raise ValueError(f"{where}.fs = {_short(fs_v)}: expected a sample rate in Hz (1..1000000)")
     if "preset" in t and "mic_positions" in t:
         raise ValueError(f"{where}: give either preset or mic_positions, not both")
+    max_mics = _get(t, "max_mics", where, (int,), f"an integer 3..{MAX_CHANNELS}",
+                    DEFAULT_MAX_MICS)
+    if not 3 <= max_mics <= MAX_CHANNELS:
+        raise ValueError(f"{where}.max_mics = {_short(max_mics)}: expected an integer "
+                         f"3..{MAX_CHANNELS} (the wire format's channel limit)")
     pos: np.ndarray | None = None
     if "preset" in t:
         pos = _preset(_get(t, "preset", where, (str,), "a preset name"), where)
     elif "mic_positions" in t:
         raw = _get(t, "mic_positions", where, (list,), "a list of [x, y, z] in metres")
+        if len(raw) > max_mics:
+            raise ValueError(f"{where}.mic_positions: {len(raw)} mics, at most max_mics = "
+                             f"{max_mics} (default {DEFAULT_MAX_MICS}, limit {MAX_CHANNELS})")
         try:
             pos = np.array(raw, dtype=np.float64)
-        except (ValueError, TypeError):
+        except (ValueError, TypeError, OverflowError):
             raise ValueError(f"{where}.mic_positions: expected a list of [x, y, z] in metres"
                              ) from None
-        if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] < 2 or not np.all(np.isfinite(pos)):
-            raise ValueError(f"{where}.mic_positions: expected at least 2 finite [x, y, z] rows "
+        if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] < 3 or not np.all(np.isfinite(pos)):
+            raise ValueError(f"{where}.mic_positions: expected at least 3 finite [x, y, z] rows "
                              f"in metres, got shape {pos.shape}")
+        if np.abs(pos).max() > MAX_MIC_COORD_M:
+            raise ValueError(f"{where}.mic_positions: a coordinate of {np.abs(pos).max():.6g} m, "
+                             f"expected |x|, |y|, |z| <= {MAX_MIC_COORD_M:g} m")
+        if len(np.unique(pos, axis=0)) != len(pos):
+            raise ValueError(f"{where}.mic_positions: two microphones share a position")
+    elif "preset" in t and len(pos) > max_mics:
+        raise ValueError(f"{where}.preset: {len(pos)} mics, at most max_mics = {max_mics}")
     geometry = None
     if pos is not None:
         geometry = ArrayGeometry(pos, 48000 if fs_v is None else fs_v, aid)
         fs_v = geometry.fs
     fmt = _get(t, "sample_format", where, (str,), f"one of {sorted(SAMPLE_FORMATS)}", "int16")
     if fmt not in SAMPLE_FORMATS:
-        raise ValueError(f"{where}.sample_format = {fmt!r}: expected one of "
+        raise ValueError(f"{where}.sample_format = {_short(fmt)}: expected one of "
                          f"{sorted(SAMPLE_FORMATS)}")
     own = {k: t[k] for k in ("lat", "lon", "alt_amsl", "yaw_deg") if k in t}
     if own:
@@ -317,31 +352,35 @@ def _parse_array(t: Any, where: str, site: Site) -> ArrayConfig:
                                   speed_of_sound(_float(t, "air_temp_c", where, -60.0, 60.0)))
     chans = _get(t, "channels", where, (list,), "a list of 0-based device channels", None)
     if chans is not None:
-        if (not chans or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0
-                                 for c in chans) or len(set(chans)) != len(chans)):
-            raise ValueError(f"{where}.channels = {chans!r}: expected distinct 0-based device "
-                             "channels like [1, 2, 3, 4]")
+        if (not chans or len(chans) > max_mics
+                or not all(isinstance(c, int) and not isinstance(c, bool)
+                           and 0 <= c < MAX_CHANNELS for c in chans)
+                or len(set(chans)) != len(chans)):
+            raise ValueError(f"{where}.channels = {_short(chans)}: expected at most {max_mics} "
+                             f"distinct 0-based device channels (0..{MAX_CHANNELS - 1}) like "
+                             "[1, 2, 3, 4]")
         if geometry is not None and len(chans) != geometry.n_mics:
-            raise ValueError(f"{where}.channels = {chans!r}: {len(chans)} channels for "
+            raise ValueError(f"{where}.channels = {_short(chans)}: {len(chans)} channels for "
                              f"{geometry.n_mics} mics")
     return ArrayConfig(array_id=aid, geometry=geometry, fs=fs_v,
                        full_scale_pa=_float(t, "full_scale_pa", where, 1e-6, 1e9, 20.0),
                        sample_format=fmt, site=site, reflector=reflector,
                        preset=t.get("preset"),
-                       channels=None if chans is None else tuple(chans))
+                       channels=None if chans is None else tuple(chans), max_mics=max_mics)
 
 
 def _parse_models(t: dict[str, Any], where: str = "[models]") -> ModelsConfig:
     _unknown(t, {"localizer", "localizer_path", "policy", "actor_path", "step_rate_hz"}, where)
     loc = _get(t, "localizer", where, (str,), f"one of {LOCALIZER_NAMES}", "classical")
     if loc not in LOCALIZER_NAMES:
-        raise ValueError(f"{where}.localizer = {loc!r}: expected one of {LOCALIZER_NAMES}")
+        raise ValueError(f"{where}.localizer = {_short(loc)}: expected one of {LOCALIZER_NAMES}")
     lp = _get(t, "localizer_path", where, (str,), "a file path", None)
     ap = _get(t, "actor_path", where, (str,), "a file path", None)
     policy = _get(t, "policy", where, (str,), "a policy spec like \"fixed:0.5\" or \"adaptive\"",
                   "fixed:0.5")
     if not policy.strip():
-        raise ValueError(f"{where}.policy = {policy!r}: expected a policy spec like \"fixed:0.5\"")
+        raise ValueError(f"{where}.policy = {_short(policy)}: expected a policy spec like "
+                         "\"fixed:0.5\"")
     return ModelsConfig(localizer=loc, localizer_path=None if lp is None else Path(lp),
                         policy=policy, actor_path=None if ap is None else Path(ap),
                         step_rate_hz=_float(t, "step_rate_hz", where, 0.1, 100.0, 10.0))
@@ -352,13 +391,14 @@ def _parse_sbs(t: dict[str, Any], where: str = "[sbs]") -> SbsConfig:
     host = _get(t, "host", where, (str,), "an IPv4 address or host name like \"127.0.0.1\"",
                 "127.0.0.1")
     if not host.strip():
-        raise ValueError(f"{where}.host = {host!r}: expected an address like \"127.0.0.1\"")
+        raise ValueError(f"{where}.host = {_short(host)}: expected an address like \"127.0.0.1\"")
     port = _get(t, "port", where, (int,), "a TCP port (integer, 0..65535)", 30003)
     if not 0 <= port <= 65535:
-        raise ValueError(f"{where}.port = {port!r}: expected a TCP port (0..65535)")
+        raise ValueError(f"{where}.port = {_short(port)}: expected a TCP port (0..65535)")
     max_clients = _get(t, "max_clients", where, (int,), "an integer 1..1024", 32)
     if isinstance(max_clients, bool) or not 1 <= max_clients <= 1024:
-        raise ValueError(f"{where}.max_clients = {max_clients!r}: expected an integer 1..1024")
+        raise ValueError(f"{where}.max_clients = {_short(max_clients)}: expected an integer "
+                         "1..1024")
     return SbsConfig(enabled=_get(t, "enabled", where, (bool,), "true or false", True),
                      host=host, port=int(port),
                      rate_hz=_float(t, "rate_hz", where, 0.01, 100.0, 2.0),
@@ -367,11 +407,12 @@ def _parse_sbs(t: dict[str, Any], where: str = "[sbs]") -> SbsConfig:
 
 def _parse_log_tracks_csv(t: dict[str, Any], where: str = "[log]") -> Path | None:
     """[log] tracks_csv (a path string) -> Path or None."""
+    _unknown(t, {"tracks_csv"}, where)
     v = t.get("tracks_csv")
     if v is None:
         return None
     if not isinstance(v, str) or not v:
-        raise ValueError(f"{where}.tracks_csv must be a file path string, got {v!r}")
+        raise ValueError(f"{where}.tracks_csv must be a file path string, got {_short(v)}")
     return Path(v)
 
 
@@ -421,16 +462,23 @@ def load_config(path: str | Path) -> SiteConfig:
     """Read and validate a site.toml file.
 
     Raises:
-        FileNotFoundError: no such file. ValueError: invalid TOML or a bad key (named).
+        FileNotFoundError: no such file. ValueError: invalid TOML (also: larger than
+        MAX_CONFIG_BYTES, or nested deeper than the parser's recursion allows) or a bad key
+        (named), always one line.
     """
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"{p}: config file not found (write one with `cuas config "
                                 "example > site.toml`)")
+    size = p.stat().st_size
+    if size > MAX_CONFIG_BYTES:
+        raise ValueError(f"{p}: {size} bytes, a site.toml may have at most {MAX_CONFIG_BYTES}")
     try:
-        doc = tomllib.loads(p.read_text())
+        doc = tomllib.loads(p.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ValueError(f"{p}: not valid TOML ({exc})") from None
+    except RecursionError:  # tomllib recurses per nesting level of arrays/inline tables
+        raise ValueError(f"{p}: not valid TOML (a value nested too deeply)") from None
     return parse_config(doc, str(p))
 
 

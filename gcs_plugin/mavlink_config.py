@@ -48,6 +48,7 @@ always (take it back from an operator)."""
 
 _URL_RE = re.compile(r"^(udpout|udpin|udp|udpbcast|tcp|tcpin):[^:]+:\d{1,5}$")
 _CALLSIGN_RE = re.compile(r"^[A-Z0-9]{1,4}$")
+_PEER_RE = re.compile(r"^[A-Za-z0-9.\-]{1,253}(:\d{1,5})?$")
 
 
 @dataclass(frozen=True)
@@ -82,11 +83,19 @@ class MavlinkConfig:
         baud: serial baud rate (ignored for network URLs).
         source_system: our MAVLink system id (1..255).
         source_component: our component id (1..255); 191 = MAV_COMP_ID_ONBOARD_COMPUTER.
-        use_vehicle_sysid: take the system id of the first vehicle heard.
+        use_vehicle_sysid: take the system id of the first vehicle heard from the configured
+            peer: the udpout target, the other end of a tcp/serial link, or `vehicle_address`
+            (udpin/udp/tcpin have no peer without it, so nothing is latched there).
+        vehicle_sysid: the vehicle's system id, given (1..255): the cues use it from the
+            start and nothing heard changes it (None: use_vehicle_sysid decides).
+        vehicle_address: "HOST" or "HOST:PORT" of the vehicle (or its router) on a
+            udpin/udp/tcpin link: only its heartbeats may set the system id.
         adsb_rate_hz: ADSB_VEHICLE rate per confirmed track, Hz.
         heartbeat_hz: HEARTBEAT rate, Hz.
         signing_key_file: path of a 32-byte MAVLink 2 signing key, or None for no signing.
-        require_signed: drop incoming messages that are not correctly signed (needs a key).
+        require_signed: drop incoming messages that are not correctly signed (needs a key);
+            None (the default) means true when signing_key_file is set. With false, unsigned
+            messages are accepted but a wrong signature is still dropped (and counted).
         signing_link_id: link id written into signatures (0..255).
         icao_base: first ICAO address of the range handed to tracks (24-bit).
         icao_count: size of that range.
@@ -100,10 +109,12 @@ class MavlinkConfig:
     source_system: int = 200
     source_component: int = 191
     use_vehicle_sysid: bool = False
+    vehicle_sysid: int | None = None
+    vehicle_address: str | None = None
     adsb_rate_hz: float = 4.0
     heartbeat_hz: float = 1.0
     signing_key_file: Path | None = None
-    require_signed: bool = False
+    require_signed: bool | None = None
     signing_link_id: int = 0
     icao_base: int = 0xF0C000
     icao_count: int = 256
@@ -129,6 +140,13 @@ class MavlinkConfig:
                              f"{self.callsign_prefix!r}")
         if self.require_signed and self.signing_key_file is None:
             raise ValueError("require_signed = true needs signing_key_file")
+        if self.require_signed is None:  # the default: signatures required with a key
+            object.__setattr__(self, "require_signed", self.signing_key_file is not None)
+        if self.vehicle_sysid is not None:
+            _check_int(self.vehicle_sysid, "vehicle_sysid", 1, 255)
+        if self.vehicle_address is not None and not _PEER_RE.match(self.vehicle_address):
+            raise ValueError(f"vehicle_address must be HOST or HOST:PORT, got "
+                             f"{self.vehicle_address!r}")
         ic = self.interceptor
         _check_int(ic.virtual_sysid_base, "interceptor.virtual_sysid_base", 1, 255)
         _check_int(ic.virtual_sysid_count, "interceptor.virtual_sysid_count", 1, 255)
@@ -199,30 +217,37 @@ class CameraConfig:
         _check_rate(self.rate_hz, f"{where}: rate_hz")
 
 
+def _short(v: Any) -> str:
+    """repr of a config value, at most 60 characters (a 400-digit number stays one line)."""
+    r = repr(v)
+    return r if len(r) <= 60 else f"{r[:28]}...{r[-12:]} ({len(r)} characters)"
+
+
 def _check_int(value: Any, name: str, lo: int, hi: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {value!r}")
+        raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {_short(value)}")
 
 
 def _check_rate(value: Any, name: str) -> None:
     if isinstance(value, bool) or not isinstance(value, int | float) or \
-            not math.isfinite(value) or not 0.0 < value <= 100.0:
-        raise ValueError(f"{name} must be a rate in (0, 100] Hz, got {value!r}")
+            not (0.0 < value <= 100.0 and math.isfinite(value)):
+        raise ValueError(f"{name} must be a rate in (0, 100] Hz, got {_short(value)}")
 
 
 def _check_url(url: Any, name: str) -> None:
     if not isinstance(url, str) or not url:
         raise ValueError(f"{name} must be a connection string such as "
-                         f"'udpout:127.0.0.1:14550', got {url!r}")
+                         f"'udpout:127.0.0.1:14550', got {_short(url)}")
     if _URL_RE.match(url) or url.startswith("/dev/") or re.match(r"^COM\d+$", url):
         return
     raise ValueError(f"{name} must be udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, "
-                     f"tcpin:HOST:PORT or a serial device (/dev/..., COMn), got {url!r}")
+                     f"tcpin:HOST:PORT or a serial device (/dev/..., COMn), got {_short(url)}")
 
 
 _TYPES: dict[str, tuple[type, ...]] = {
     "url": (str,), "baud": (int,), "source_system": (int,), "source_component": (int,),
-    "use_vehicle_sysid": (bool,), "adsb_rate_hz": (int, float), "heartbeat_hz": (int, float),
+    "use_vehicle_sysid": (bool,), "vehicle_sysid": (int,), "vehicle_address": (str,),
+    "adsb_rate_hz": (int, float), "heartbeat_hz": (int, float),
     "signing_key_file": (str,), "require_signed": (bool,), "signing_link_id": (int,),
     "icao_base": (int,), "icao_count": (int,), "callsign_prefix": (str,), "simulated": (bool,),
 }
@@ -248,8 +273,16 @@ def _typed(table: dict[str, Any], types: dict[str, tuple[type, ...]], where: str
         ok = isinstance(value, want) and not (isinstance(value, bool) and bool not in want)
         if not ok:
             names = " or ".join(t.__name__ for t in want)
-            raise ValueError(f"{where}.{key} must be {names}, got {value!r}")
-        out[key] = float(value) if float in want and not isinstance(value, bool) else value
+            raise ValueError(f"{where}.{key} must be {names}, got {_short(value)}")
+        if float in want and not isinstance(value, bool):
+            try:
+                value = float(value)
+            except OverflowError:  # a 400-digit integer
+                raise ValueError(f"{where}.{key} = {_short(value)}: too large a number"
+                                 ) from None
+        elif isinstance(value, int) and not isinstance(value, bool) and abs(value) > 1 << 64:
+            raise ValueError(f"{where}.{key} = {_short(value)}: too large an integer")
+        out[key] = value
     return out
 
 
