@@ -9,12 +9,25 @@ the cue system and, for the interceptor, one virtual system per target);
 Transports: `MavutilTransport` opens a pymavlink connection string
 (udpout/udpin/tcp/tcpin/serial); the MAVProxy module uses its own transport
 that writes to MAVProxy's outputs.
+
+Inbound (what anyone who can reach our port may send):
+- udpout: the reply socket is bound to 127.0.0.1 when the target is a loopback address
+  (pymavlink leaves it unbound, so the first send binds it to 0.0.0.0), and only
+  datagrams from the target address are read; others are dropped and counted
+  (`MavutilTransport.foreign_dropped`).
+- Every packet read says whether it came from the configured peer (`Transport.read_from`):
+  the udpout target; the other end of a tcp client or serial link; for udpin/udp/tcpin
+  only the `peer` address given (`[mavlink] vehicle_address`). The cue sink latches a
+  vehicle system id only from the peer.
 """
 
 from __future__ import annotations
 
 import abc
 import contextlib
+import ipaddress
+import socket
+import time
 from collections import Counter
 from collections.abc import Callable
 from typing import Any
@@ -39,6 +52,12 @@ class Transport(abc.ABC):
         """Whatever bytes have arrived (b"" if none)."""
         return b""
 
+    def read_from(self) -> list[tuple[bytes, bool]]:
+        """What arrived, each piece with whether it came from the configured peer (default:
+        `read()`, from the peer: a transport with one peer, like MAVProxy's master)."""
+        data = self.read()
+        return [(data, True)] if data else []
+
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release the port. Idempotent."""
 
@@ -50,23 +69,69 @@ class NullTransport(Transport):
         return None
 
 
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _parse_peer(peer: str) -> tuple[str, int | None]:
+    """"HOST" or "HOST:PORT" -> (IPv4 address, port or None); ValueError naming it."""
+    host, _, port = peer.partition(":")
+    try:
+        ip = socket.gethostbyname(host)
+        return ip, (int(port) if port else None)
+    except (OSError, ValueError, UnicodeError):
+        raise ValueError(f"MAVLink peer address {peer!r}: expected HOST or HOST:PORT") from None
+
+
 class MavutilTransport(Transport):
     """A pymavlink connection string as a transport.
 
     Args:
         url: udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, tcpin:HOST:PORT or a serial device.
         baud: serial baud rate.
+        peer: "HOST" or "HOST:PORT" whose packets count as from the configured peer on a
+            udpin/udp/tcpin link (None: none there). A udpout's peer is its target, a tcp
+            client's or serial link's the other end.
+
+    Counters: `foreign_dropped`: udpout datagrams from an address other than the target.
     """
 
-    def __init__(self, url: str, baud: int = 57600) -> None:
+    def __init__(self, url: str, baud: int = 57600, peer: str | None = None) -> None:
         from pymavlink import mavutil
 
+        self.kind = url.split(":", 1)[0] if ":" in url else "serial"
+        self._peer = _parse_peer(peer) if peer is not None else None
+        self._target: tuple[str, int] | None = None
+        if self.kind == "udpout":
+            host, _, port = url[len("udpout:"):].rpartition(":")
+            try:
+                self._target = (socket.gethostbyname(host), int(port))
+            except (OSError, ValueError, UnicodeError) as exc:
+                raise ValueError(f"cannot open MAVLink connection {url!r}: {exc}") from exc
         try:
             self._conn: Any = mavutil.mavlink_connection(url, baud=baud, dialect="common",
                                                          autoreconnect=True)
+            if self._target is not None and _is_loopback(self._target[0]):
+                # replies only from this machine (pymavlink's first sendto binds 0.0.0.0)
+                self._conn.port.bind(("127.0.0.1", 0))
         except OSError as exc:
             raise ValueError(f"cannot open MAVLink connection {url!r}: {exc}") from exc
         self.url = url
+        self.foreign_dropped = 0
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """The bound local (host, port) of a UDP/TCP connection (None for serial or before a
+        udpout to a non-loopback target has sent)."""
+        port = getattr(self._conn, "port", None)
+        try:
+            addr = port.getsockname() if port is not None else None
+        except (AttributeError, OSError):
+            return None
+        return (str(addr[0]), int(addr[1])) if isinstance(addr, tuple) else None
 
     @property
     def local_port(self) -> int | None:
@@ -82,16 +147,49 @@ class MavutilTransport(Transport):
             self._conn.write(packet)
 
     def read(self) -> bytes:
-        chunks: list[bytes] = []
+        return b"".join(data for data, _ in self.read_from())
+
+    def _from_peer(self, addr: Any) -> bool:
+        if self._peer is None or not isinstance(addr, tuple):
+            return False
+        return addr[0] == self._peer[0] and self._peer[1] in (None, addr[1])
+
+    def _recv_udp(self) -> tuple[bytes, Any] | None:
+        try:
+            data, addr = self._conn.port.recvfrom(65535)
+        except OSError:  # nothing waiting (or ICMP port unreachable of a udpout)
+            return None
+        if self._conn.udp_server:  # udpin: pymavlink replies to every client heard
+            self._conn.clients.add(addr)
+            self._conn.clients_last_alive[addr] = time.time()
+        return bytes(data), addr
+
+    def read_from(self) -> list[tuple[bytes, bool]]:
+        out: list[tuple[bytes, bool]] = []
+        udp = self.kind in ("udpout", "udpin", "udp")
         for _ in range(64):
+            if udp:
+                got = self._recv_udp()
+                if got is None:
+                    break
+                data, addr = got
+                if self._target is not None:
+                    if addr != self._target:
+                        self.foreign_dropped += 1
+                        continue
+                    out.append((data, True))
+                else:
+                    out.append((data, self._from_peer(addr)))
+                continue
             try:
                 data = self._conn.recv(65535)
             except OSError:
                 break
             if not data:
                 break
-            chunks.append(bytes(data))
-        return b"".join(chunks)
+            # tcp client / serial: the one other end; tcpin/udpbcast: whoever connected
+            out.append((bytes(data), self.kind not in ("tcpin", "udpbcast")))
+        return out
 
     def close(self) -> None:
         if self._conn is not None:
@@ -113,7 +211,8 @@ class MavlinkLink:
             signing time is the wall clock's, even in a replay that sends on the network.
 
     Counters: `sent` (packets), `sent_by_type` (message name -> packets), `rejected`
-    (incoming packets dropped for a missing or bad signature).
+    (incoming packets dropped for a missing or bad signature: with a key, a packet with a
+    wrong signature is always dropped, an unsigned one unless require_signed is false).
     """
 
     def __init__(self, transport: Transport, source_system: int, source_component: int,
@@ -164,17 +263,19 @@ class MavlinkLink:
     def poll(self) -> list[Any]:
         """Messages that arrived since the last poll; unsigned/badly signed ones are dropped
         (and counted in `rejected`) when signing is required."""
-        data = self.transport.read()
-        if not data:
-            return []
-        out: list[Any] = []
-        msgs = self._rx.parse_buffer(data) or []
-        for m in msgs:
-            if m.get_type() == "BAD_DATA":
-                if "signature" in str(getattr(m, "reason", "")).lower():
-                    self.rejected += 1
-                continue
-            out.append(m)
+        return [m for m, _ in self.poll_from()]
+
+    def poll_from(self) -> list[tuple[Any, bool]]:
+        """As `poll`, each message with whether it came from the configured peer
+        (Transport.read_from)."""
+        out: list[tuple[Any, bool]] = []
+        for data, from_peer in self.transport.read_from():
+            for m in self._rx.parse_buffer(data) or []:
+                if m.get_type() == "BAD_DATA":
+                    if "signature" in str(getattr(m, "reason", "")).lower():
+                        self.rejected += 1
+                    continue
+                out.append((m, from_peer))
         return out
 
     def close(self) -> None:

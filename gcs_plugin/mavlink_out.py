@@ -35,7 +35,11 @@ on the session's UTC timeline (signing timestamps follow the system clock, as
 receivers demand: see gcs_plugin.mavlink_link).
 In use_vehicle_sysid mode, the system id switches to that of the first
 vehicle heard (a HEARTBEAT whose autopilot is not MAV_AUTOPILOT_INVALID and
-whose type is not GCS/onboard controller/gimbal/ADSB).
+whose type is not GCS/onboard controller/gimbal/ADSB) from the configured peer
+(gcs_plugin.mavlink_link: the udpout target, a tcp/serial link's other end, or
+[mavlink] vehicle_address); a vehicle heartbeat from anywhere else is counted
+(`sysid_refused`) and changes nothing. [mavlink] vehicle_sysid fixes the id
+from the start and nothing heard changes it.
 """
 
 from __future__ import annotations
@@ -111,11 +115,12 @@ class MavlinkCueSink(CueSink):
         signing = None
         if config.signing_key_file is not None:
             signing = SigningConfig(key=load_signing_key(config.signing_key_file),
-                                    require_signed=config.require_signed,
+                                    require_signed=bool(config.require_signed),
                                     link_id=config.signing_link_id)
         tlog = TlogWriter(tlog_path) if tlog_path is not None else None
         try:
-            tr = transport if transport is not None else MavutilTransport(config.url, config.baud)
+            tr = transport if transport is not None else MavutilTransport(
+                config.url, config.baud, peer=config.vehicle_address)
         except Exception:
             if tlog is not None:
                 tlog.close()
@@ -130,7 +135,10 @@ class MavlinkCueSink(CueSink):
         self._next_adsb: dict[tuple[str, int], Utc] = {}
         self._next_hb: Utc | None = None
         self._simulated: dict[str, bool] = {}
-        self.vehicle_sysid: int | None = None
+        self.vehicle_sysid: int | None = config.vehicle_sysid
+        if self.vehicle_sysid is not None:
+            self.link.source_system = self.vehicle_sysid
+        self.sysid_refused = 0
         self.adsb_sent = 0
         self._closed = False
 
@@ -145,11 +153,16 @@ class MavlinkCueSink(CueSink):
         self._simulated[array_id] = bool(simulated)
 
     def counters(self) -> dict[str, Any]:
-        """{"mavlink": sent, sent_by_type, signing_rejected, adsb_sent, gimbals: per camera
-        commands / configures / refusals / in_control}."""
+        """{"mavlink": sent, sent_by_type, signing_rejected, foreign_dropped (udpout
+        datagrams not from the target), sysid_refused (vehicle heartbeats not from the
+        configured peer), vehicle_sysid, adsb_sent, gimbals: per camera commands /
+        configures / refusals / in_control}."""
         return {"mavlink": {
             "sent": self.link.sent, "sent_by_type": dict(sorted(self.link.sent_by_type.items())),
-            "signing_rejected": self.link.rejected, "adsb_sent": self.adsb_sent,
+            "signing_rejected": self.link.rejected,
+            "foreign_dropped": int(getattr(self.link.transport, "foreign_dropped", 0)),
+            "sysid_refused": self.sysid_refused, "vehicle_sysid": self.vehicle_sysid,
+            "adsb_sent": self.adsb_sent,
             "gimbal_refusals": sum(g.refusals for g in self.gimbals),
             "gimbals": {g.camera.name: {"commands": g.commands_sent,
                                         "configures": g.configures_sent,
@@ -167,13 +180,16 @@ class MavlinkCueSink(CueSink):
                              f"(known: {sorted(self._sites)})") from None
 
     def _poll(self) -> None:
-        for msg in self.link.poll():
+        for msg, from_peer in self.link.poll_from():
             if msg.get_type() == "HEARTBEAT" and self.config.use_vehicle_sysid \
                     and self.vehicle_sysid is None \
                     and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID \
                     and msg.type not in _NOT_VEHICLES:
-                self.vehicle_sysid = int(msg.get_srcSystem())
-                self.link.source_system = self.vehicle_sysid
+                if from_peer:
+                    self.vehicle_sysid = int(msg.get_srcSystem())
+                    self.link.source_system = self.vehicle_sysid
+                else:
+                    self.sysid_refused += 1
             for g in self.gimbals:
                 g.handle(msg)
 

@@ -6,9 +6,10 @@ Mission Planner derive the key as SHA-256 of a passphrase:
 `key_from_passphrase` gives the same key, so the three can share one link.
 
 Outgoing messages are signed with the key. Incoming messages are verified by
-pymavlink; when signing is required, an unsigned or badly signed message is
-rejected by the parser (it comes out as BAD_DATA and is dropped by our link),
-otherwise unsigned messages are accepted.
+pymavlink; a badly signed message (wrong key, old or replayed timestamp) is always
+rejected by the parser (it comes out as BAD_DATA and is dropped and counted by our
+link); an unsigned one too when signing is required (the default with a key:
+[mavlink] require_signed), otherwise unsigned messages are accepted.
 """
 
 from __future__ import annotations
@@ -32,12 +33,13 @@ class SigningConfig:
 
     Attributes:
         key: 32-byte secret key.
-        require_signed: reject incoming messages without a valid signature.
+        require_signed: reject incoming messages without a valid signature (False: accept
+            unsigned ones; a wrong signature is rejected either way).
         link_id: link id written into outgoing signatures (0..255).
     """
 
     key: bytes
-    require_signed: bool = False
+    require_signed: bool = True
     link_id: int = 0
 
     def __post_init__(self) -> None:
@@ -87,8 +89,20 @@ def write_signing_key(path: str | Path, key: bytes) -> Path:
     return p
 
 
-def _allow_unsigned(_mav: Any, _msg_id: int) -> bool:
-    return True
+class _UnsignedOnly:
+    """allow_unsigned_callback of `require_signed = false`: accepts an unsigned message but
+    not one whose signature failed. pymavlink calls it for both, having just counted a
+    failed signature in `signing.badsig_count`; a change of that count marks the call."""
+
+    def __init__(self) -> None:
+        self._bad = 0
+
+    def __call__(self, mav: Any, _msg_id: int) -> bool:
+        bad = int(mav.signing.badsig_count)
+        if bad != self._bad:
+            self._bad = bad
+            return False
+        return True
 
 
 def _reject_unsigned(_mav: Any, _msg_id: int) -> bool:
@@ -109,5 +123,5 @@ def apply_signing(mav: Any, cfg: SigningConfig, now_unix_s: float | None = None)
     mav.signing.sign_outgoing = True
     mav.signing.link_id = cfg.link_id
     mav.signing.allow_unsigned_callback = _reject_unsigned if cfg.require_signed \
-        else _allow_unsigned
+        else _UnsignedOnly()
     mav.signing.timestamp = int(max(now - _EPOCH_2015_S, 0.0) * 100_000)
