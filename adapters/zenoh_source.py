@@ -331,6 +331,7 @@ class _Worker:
         self.need_check = True
         self.simulated: bool | None = None
         self.next_query_s = 0.0
+        self.info_unclaimed = False  # the last query found no owner (several live nodes)
         self.lock = threading.Lock()
         self.queued_bytes = 0
         self.owner: str | None = None  # source name of the stream's publisher ("" anonymous)
@@ -406,21 +407,23 @@ class _Worker:
         zenoh's replier id, name the owner); others are counted info_foreign."""
         key = info_key(self.src.site, self.spec.array_id)
         try:
-            replies = self.src.session.get(key, timeout=self.src.info_timeout_s)
+            replies = [r for r in self.src.session.get(key, timeout=self.src.info_timeout_s)
+                       if r.ok is not None]
             found = None
-            for r in replies:
-                if r.ok is None:
-                    continue
-                d = json.loads(r.ok.payload.to_bytes())
+            parsed = [(json.loads(r.ok.payload.to_bytes()),
+                       "" if r.replier_id is None else str(r.replier_id.zid)) for r in replies]
+            with self.lock:
+                live = {str(d.get("source", "")) for d, _ in parsed} & self.alive
+                if self.owner is None and len(live) == 1:
+                    # no chunk yet and one live node answers: its reply claims the stream
+                    # (several: wait for the first chunk to name the owner)
+                    self.owner = live.pop()
+                    self.owner_token_seen = True
+                    self.owner_last_s = self.src.clock()
+                owner = self.owner
+            self.info_unclaimed = owner is None
+            for d, rid in parsed:
                 source = str(d.get("source", ""))
-                rid = "" if r.replier_id is None else str(r.replier_id.zid)
-                with self.lock:
-                    if self.owner is None and source in self.alive and found is None:
-                        # no chunk yet: a live node's reply claims the stream
-                        self.owner = source
-                        self.owner_token_seen = True
-                        self.owner_last_s = self.src.clock()
-                    owner = self.owner
                 if source != owner or (source and rid and not source.startswith(rid + "-")):
                     self.stream.counters.info_foreign += 1
                     continue
@@ -438,12 +441,12 @@ class _Worker:
         if not self.need_check or now < self.next_query_s:
             return
         self.next_query_s = now + self.src.info_retry_s
-        with self.lock:
+        with self.lock:  # ask once a chunk names the owner, or a node holds a token
             asked_for = self.owner is not None or bool(self.alive)
-        if not asked_for:  # no chunk and no token yet: nobody to ask
+        if not asked_for:
             return
         info = self.query_info()
-        if self.geometry is not None:
+        if self.geometry is not None and not self.info_unclaimed:
             # configured: one check per appearance of the node, so that a node without an
             # `info` queryable never stalls the audio path with query timeouts
             self.need_check = False
