@@ -5,12 +5,24 @@ writes them; `sim_harness.session` re-exports it for the simulator. Every
 failure to read raises `SessionError` whose message names the file and the
 problem.
 
+Value checks: meta.toml's fs (1..1 000 000 Hz), mic count (up to the wire format's 256),
+mic positions (finite), full_scale_pa (finite, > 0), site lat [-90, 90], lon [-180, 180],
+alt_amsl [-500, 9000] m and yaw_deg [-360, 360]; every sample of audio.wav finite and
+within MAX_ABS_SAMPLE (16) x full scale (the first bad one is named by frame, time and
+channel); every truth.csv value finite (named by row and column). An audio.wav shorter
+than meta.toml says ([recording] frames of `cuas record`, or [scene] duration_s of a
+`cuas sim` session), or one whose data chunk was cut short, is an error, or with
+`allow_short=True` a warning (logger "cuas.session") giving the real length, and the
+frames that are there are read.
+
 Glossary: M microphones, N samples, K truth rows.
 """
 
 from __future__ import annotations
 
 import csv
+import logging
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +34,9 @@ import tomli_w
 
 from adapters.clock import DEFAULT_SESSION_UTC_START, Utc
 from adapters.types import ArrayGeometry
+from adapters.wire import MAX_ABS_SAMPLE, MAX_CHANNELS, MAX_FS
+
+_log = logging.getLogger("cuas.session")
 
 META_FILE = "meta.toml"
 AUDIO_FILE = "audio.wav"
@@ -213,10 +228,11 @@ def read_meta(session_dir: str | Path) -> dict[str, Any]:
         raise SessionError(f"{path}: not valid TOML ({exc})") from exc
 
 
-def check_wav_complete(path: Path) -> None:
+def check_wav_complete(path: Path, allow_short: bool = False) -> None:
     """SessionError if a RIFF/WAVE file holds fewer data bytes than its `data` chunk declares
     (a copy cut short, or a recorder killed mid-write); other containers are not checked
-    (libsndfile reads a truncated WAV without complaint, as if it were shorter)."""
+    (libsndfile reads a truncated WAV without complaint, as if it were shorter).
+    `allow_short`: a warning with the frames held instead of the error."""
     size = path.stat().st_size
     with open(path, "rb") as fh:
         head = fh.read(12)
@@ -233,8 +249,11 @@ def check_wav_complete(path: Path) -> None:
                 if n not in (0, 0xFFFFFFFF) and held < n:
                     frames = f" ({held // block_align} of {n // block_align} frames)" \
                         if block_align else ""
-                    raise SessionError(f"{path}: truncated: the data chunk declares {n} bytes, "
-                                       f"the file holds {held}{frames}")
+                    msg = (f"{path}: truncated: the data chunk declares {n} bytes, "
+                           f"the file holds {held}{frames}")
+                    if not allow_short:
+                        raise SessionError(msg + " (--allow-short reads what is there)")
+                    _log.warning("%s; reading what is there (allow_short)", msg)
                 return
             offset += 8 + n + (n & 1)
 
@@ -272,15 +291,66 @@ def read_truth(path: Path) -> Truth:
     return Truth(t=body[:, 0].copy(), pos=body[:, 1:4].copy(), present=present)
 
 
-def read_session(session_dir: str | Path, *, load_audio: bool = True) -> Session:
+def _number(table: dict[str, Any], key: str, path: Path, section: str, lo: float, hi: float,
+            default: Any = ...) -> float:
+    """table[key] as a float in [lo, hi]; SessionError naming file, table, key and value."""
+    v = table.get(key, default) if default is not ... else _require(table, key, path, section)
+    if isinstance(v, bool) or not isinstance(v, int | float) or not (lo <= v <= hi) \
+            or not math.isfinite(v):
+        r = repr(v)
+        r = r if len(r) <= 40 else f"{r[:20]}... ({len(r)} characters)"
+        raise SessionError(f"{path}: [{section}] {key} = {r}: expected a number in "
+                           f"[{lo:g}, {hi:g}]")
+    return float(v)
+
+
+def _expected_frames(meta: dict[str, Any], fs: int) -> tuple[int, str] | None:
+    """How many frames meta.toml says audio.wav has, and where it says so (None: it does not)."""
+    rec = meta.get("recording")
+    if isinstance(rec, dict) and isinstance(rec.get("frames"), int) \
+            and not isinstance(rec.get("frames"), bool):
+        return int(rec["frames"]), "[recording] frames"
+    scene = meta.get("scene")
+    if isinstance(scene, dict) and "sim_version" in scene:
+        dur = scene.get("duration_s")
+        if isinstance(dur, int | float) and not isinstance(dur, bool) and 0 < dur < 1e7:
+            return int(math.floor(float(dur) * fs + 1e-6)), "[scene] duration_s"
+    return None
+
+
+def check_audio_values(audio: np.ndarray, path: Path, fs: int, first_frame: int = 0) -> None:
+    """SessionError naming the first frame (and its time) and channel of `audio` (M, n)
+    whose sample is NaN, infinite or beyond MAX_ABS_SAMPLE x full scale."""
+    bad = ~np.isfinite(audio)
+    bad |= np.abs(np.where(bad, 0.0, audio)) > MAX_ABS_SAMPLE
+    if not bad.any():
+        return
+    cols = np.flatnonzero(bad.any(axis=0))
+    n = int(cols[0])
+    ch = int(np.flatnonzero(bad[:, n])[0])
+    v = float(audio[ch, n])
+    what = "NaN" if math.isnan(v) else "infinite" if math.isinf(v) else \
+        f"{v:.6g}, beyond {MAX_ABS_SAMPLE:g} x full scale"
+    frame = first_frame + n
+    raise SessionError(f"{path}: frame {frame} (t = {frame / fs:.6f} s), channel {ch}: sample "
+                       f"is {what} ({len(cols)} frames have bad samples)")
+
+
+def read_session(session_dir: str | Path, *, load_audio: bool = True,
+                 allow_short: bool = False) -> Session:
     """Read a session directory.
 
     Args:
         session_dir: the directory.
-        load_audio: if False, `audio` is an empty (M, 0) array (metadata and truth only).
+        load_audio: if False, `audio` is an empty (M, 0) array (metadata and truth only;
+            the samples are then not checked).
+        allow_short: an audio.wav shorter than meta.toml says (or cut short inside its
+            data chunk) is read as far as it goes, with a warning giving its real length,
+            instead of an error (`cuas replay --allow-short`).
 
     Raises:
-        SessionError: a part is missing or malformed; the message names the file.
+        SessionError: a part is missing or malformed or a value out of its range; the
+            message names the file (and the key, row or frame) and the problem.
     """
     d = Path(session_dir)
     meta = read_meta(d)
@@ -292,33 +362,35 @@ def read_session(session_dir: str | Path, *, load_audio: bool = True) -> Session
     if not isinstance(site_t, dict):
         raise SessionError(f"{mpath}: missing table [site]")
     fs = _require(arr, "fs", mpath, "array")
-    if isinstance(fs, bool) or not isinstance(fs, int | float) or not fs > 0 or fs != int(fs):
+    if isinstance(fs, bool) or not isinstance(fs, int | float) or not 0 < fs <= MAX_FS \
+            or fs != int(fs):
         raise SessionError(f"{mpath}: [array] fs = {fs!r}: expected a sample rate in Hz "
-                           "(a positive integer)")
+                           f"(an integer 1..{MAX_FS})")
+    raw_pos = _require(arr, "mic_positions", mpath, "array")
+    if isinstance(raw_pos, list) and len(raw_pos) > MAX_CHANNELS:
+        raise SessionError(f"{mpath}: [array] mic_positions: {len(raw_pos)} mics, at most "
+                           f"{MAX_CHANNELS} (the wire format's channel limit)")
     try:
-        geometry = ArrayGeometry(
-            mic_positions=np.asarray(_require(arr, "mic_positions", mpath, "array"), dtype=float),
-            fs=int(fs),
-            array_id=str(_require(arr, "id", mpath, "array")),
-        )
-    except (ValueError, TypeError) as exc:
+        pos = np.asarray(raw_pos, dtype=float)
+        if pos.ndim == 2 and not np.all(np.isfinite(pos)):
+            raise ValueError("mic_positions must be finite numbers (metres)")
+        geometry = ArrayGeometry(mic_positions=pos, fs=int(fs),
+                                 array_id=str(_require(arr, "id", mpath, "array")))
+    except (ValueError, TypeError, OverflowError) as exc:
         raise SessionError(f"{mpath}: [array] invalid ({exc})") from exc
     sample_format = str(_require(arr, "sample_format", mpath, "array"))
     if sample_format not in SAMPLE_FORMATS:
         raise SessionError(
             f"{mpath}: [array] sample_format {sample_format!r} not one of {sorted(SAMPLE_FORMATS)}"
         )
-    full_scale_pa = float(_require(arr, "full_scale_pa", mpath, "array"))
-    try:
-        site = Site(
-            name=str(_require(site_t, "name", mpath, "site")),
-            lat=float(_require(site_t, "lat", mpath, "site")),
-            lon=float(_require(site_t, "lon", mpath, "site")),
-            alt_amsl=float(_require(site_t, "alt_amsl", mpath, "site")),
-            yaw_deg=float(site_t.get("yaw_deg", 0.0)),
-        )
-    except (ValueError, TypeError) as exc:
-        raise SessionError(f"{mpath}: [site] invalid ({exc})") from exc
+    full_scale_pa = _number(arr, "full_scale_pa", mpath, "array", 1e-6, 1e9)
+    site = Site(
+        name=str(_require(site_t, "name", mpath, "site")),
+        lat=_number(site_t, "lat", mpath, "site", -90.0, 90.0),
+        lon=_number(site_t, "lon", mpath, "site", -180.0, 180.0),
+        alt_amsl=_number(site_t, "alt_amsl", mpath, "site", -500.0, 9000.0),
+        yaw_deg=_number(site_t, "yaw_deg", mpath, "site", -360.0, 360.0, 0.0),
+    )
     apath = d / AUDIO_FILE
     if not apath.is_file():
         raise SessionError(f"{apath}: missing (a session needs audio.wav)")
@@ -333,13 +405,22 @@ def read_session(session_dir: str | Path, *, load_audio: bool = True) -> Session
     if info.samplerate != geometry.fs:
         raise SessionError(f"{apath}: sample rate {info.samplerate} Hz, "
                            f"meta.toml says {geometry.fs}")
-    check_wav_complete(apath)
+    check_wav_complete(apath, allow_short)
+    want = _expected_frames(meta, geometry.fs)
+    if want is not None and info.frames < want[0]:
+        msg = (f"{apath}: {info.frames} frames ({info.frames / geometry.fs:.3f} s), meta.toml "
+               f"{want[1]} says {want[0]} ({want[0] / geometry.fs:.3f} s)")
+        if not allow_short:
+            raise SessionError(f"{msg}: shorter than recorded (--allow-short reads the "
+                               f"{info.frames} frames)")
+        _log.warning("%s: reading the %d frames there are (allow_short)", msg, info.frames)
     if load_audio:
         try:
             data, _ = sf.read(str(apath), dtype="float32", always_2d=True)
         except RuntimeError as exc:
             raise SessionError(f"{apath}: cannot decode ({exc})") from exc
         audio = np.ascontiguousarray(data.T)
+        check_audio_values(audio, apath, geometry.fs)
     else:
         audio = np.zeros((geometry.n_mics, 0), dtype=np.float32)
     tpath = d / TRUTH_FILE
@@ -377,4 +458,6 @@ def read_audio_frames(session_dir: str | Path, start: int, stop: int) -> np.ndar
         data, _ = sf.read(str(apath), start=start, stop=stop, dtype="float32", always_2d=True)
     except RuntimeError as exc:
         raise SessionError(f"{apath}: cannot read frames {start}:{stop} ({exc})") from exc
-    return np.ascontiguousarray(data.T)
+    out = np.ascontiguousarray(data.T)
+    check_audio_values(out, apath, int(sf.info(str(apath)).samplerate), first_frame=start)
+    return out
