@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench lint install sysdeps clean
+.PHONY: demo test bench fuzz lint install sysdeps clean
 
 # System packages the tests need: PortAudio (`cuas capture`, `cuas devices`) and a JACK
 # server (the capture tests play audio through `jackd -d dummy`). Installed with apt-get
@@ -43,6 +43,11 @@ test: sysdeps $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m sim_harness.bench
+
+# Long fuzz of the wire decoder (1 000 000 inputs) and site.toml (10 000 mutations); not part
+# of `make test` or CI. Figures: docs/live.md "Fuzz".
+fuzz: $(STAMP)
+	nice $(PY) -m sim_harness.fuzz
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check gcs_plugin adapters sim_harness models tests
