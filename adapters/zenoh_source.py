@@ -332,6 +332,8 @@ class _Worker:
         self.simulated: bool | None = None
         self.next_query_s = 0.0
         self.info_unclaimed = False  # the last query found no owner (several live nodes)
+        self.info_source: str | None = None  # the source of the last reply taken
+        self.checked_source: str | None = None  # the last source checked against the config
         self.lock = threading.Lock()
         self.queued_bytes = 0
         self.owner: str | None = None  # source name of the stream's publisher ("" anonymous)
@@ -414,14 +416,19 @@ class _Worker:
                        "" if r.replier_id is None else str(r.replier_id.zid)) for r in replies]
             with self.lock:
                 live = {str(d.get("source", "")) for d, _ in parsed} & self.alive
-                if self.owner is None and len(live) == 1:
-                    # no chunk yet and one live node answers: its reply claims the stream
-                    # (several: wait for the first chunk to name the owner)
-                    self.owner = live.pop()
-                    self.owner_token_seen = True
-                    self.owner_last_s = self.src.clock()
                 owner = self.owner
-            self.info_unclaimed = owner is None
+                self.info_unclaimed = owner is None
+                if owner is None and len(live) == 1:
+                    # no chunk yet and one live node answers: with no configured geometry
+                    # its reply claims the stream (several: the first chunk names the
+                    # owner); with one, the reply is only checked and asked again once a
+                    # chunk has named the owner
+                    owner = live.pop()
+                    if self.geometry is None:
+                        self.owner = owner
+                        self.owner_token_seen = True
+                        self.owner_last_s = self.src.clock()
+                        self.info_unclaimed = False
             for d, rid in parsed:
                 source = str(d.get("source", ""))
                 if source != owner or (source and rid and not source.startswith(rid + "-")):
@@ -431,6 +438,7 @@ class _Worker:
                     continue
                 d["array_id"] = self.spec.array_id
                 found = ArrayGeometry.from_json_dict(d)
+                self.info_source = source
                 self.simulated = bool(d.get("simulated", False))
             return found
         except (zenoh.ZError, ValueError, TypeError, KeyError, AttributeError) as exc:
@@ -452,7 +460,8 @@ class _Worker:
             self.need_check = False
         if info is None:
             return
-        self.need_check = False
+        if not self.info_unclaimed:
+            self.need_check = False
         if self.geometry is None:
             if info.n_mics > self.src.max_channels:
                 self.stream.counters.geometry_mismatch += 1
@@ -466,7 +475,10 @@ class _Worker:
                 self.max_payload_bytes = self._payload_bound()
             _log.info("array=%s geometry from info: M=%d fs=%d", self.spec.array_id,
                       info.n_mics, info.fs)
+        elif self.checked_source == self.info_source:
+            return  # the same node asked again (first unclaimed, then owner): checked
         elif not geometry_matches(self.geometry, info):
+            self.checked_source = self.info_source
             self.stream.counters.geometry_mismatch += 1
             _log.error("array=%s info geometry (M=%d fs=%d) differs from the config (M=%d fs=%d)",
                        self.spec.array_id, info.n_mics, info.fs, self.geometry.n_mics,

@@ -332,7 +332,8 @@ def test_junk_and_foreign_info_while_geometry_unknown() -> None:
                       hold_bytes=64 * 1024, info_retry_s=0.2, info_timeout_s=0.3)
     src.start()
     try:
-        real = tx.declare_publisher(audio_key("lab", "rig1"))
+        real = tx.declare_publisher(audio_key("lab", "rig1"),
+                                    congestion_control=zenoh.CongestionControl.BLOCK)
         time.sleep(0.3)
         rng = np.random.default_rng(3)
         good = [encode_chunk(AudioChunk("rig1", i, i * N, 0, FS, AUDIO[:, i * N:(i + 1) * N]),
@@ -340,7 +341,7 @@ def test_junk_and_foreign_info_while_geometry_unknown() -> None:
         for i, p in enumerate(good):
             real.put(p, source_info=zenoh.SourceInfo(real.id, i + 1))
             real.put(rng.bytes(200), source_info=zenoh.SourceInfo(real.id, 1000 + i))
-        assert _wait(lambda: src.counters()["rig1"]["received"] == 60)
+        assert _wait(lambda: src.counters()["rig1"]["received"] == 60), src.counters()
         c = src.counters()["rig1"]
         assert c["rejected_total"] == 30 and c["delivered"] == 0
         assert c["hold_bytes_dropped"] == 30 - (64 * 1024) // len(good[0])
