@@ -53,6 +53,24 @@ def triplet_indices(n_mics: int) -> list[tuple[int, int, int]]:
     return list(itertools.combinations(range(n_mics), 3))
 
 
+def pair_index(i: np.ndarray, j: np.ndarray, n_mics: int) -> np.ndarray:
+    """Index of pair (i, j), i < j, in `pair_indices(n_mics)` order (any matching shapes)."""
+    return i * (2 * n_mics - i - 1) // 2 + (j - i - 1)
+
+
+def triplet_pair_indices(n_mics: int) -> np.ndarray:
+    """(T, 3) int32: for each triplet (i, j, l) of `triplet_indices`, the pair indices of
+    (i, j), (j, l), (i, l). Built without a Python tuple per triplet (T grows as M^3 / 6:
+    41 664 at 64 mics, 2.8 million at 256)."""
+    m = int(n_mics)
+    t = m * (m - 1) * (m - 2) // 6
+    flat = np.fromiter(itertools.chain.from_iterable(itertools.combinations(range(m), 3)),
+                       dtype=np.int32, count=3 * t)
+    i, j, l = flat.reshape(-1, 3).T
+    return np.stack([pair_index(i, j, m), pair_index(j, l, m), pair_index(i, l, m)],
+                    axis=1).astype(np.int32)
+
+
 def _sinc_offset(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Fractional peak offset in samples from |G| at l-1, l, l+1 (any matching shapes)."""
     right = c / (b + c + 1e-30)
@@ -102,7 +120,6 @@ class AcousticStateExtractor:
             raise ValueError(f"peak_exclusion_s must be >= 0, got {peak_exclusion_s}")
         self.n_mics = pos.shape[0]
         self.pairs = pair_indices(self.n_mics)
-        self.triplets = triplet_indices(self.n_mics)
         self._pi = np.array([p[0] for p in self.pairs])
         self._pj = np.array([p[1] for p in self.pairs])
         d = np.linalg.norm(pos[self._pj] - pos[self._pi], axis=1)
@@ -118,9 +135,7 @@ class AcousticStateExtractor:
         self._lobe = np.arange(-self.excl, self.excl + 1)  # offsets of the main lobe
         feasible = np.abs(lags)[None, :] <= self.max_lag[:, None]  # (P, L+2)
         self._penalty = np.where(feasible, 0.0, -4.0).astype(np.float32)[:, None, :]
-        pidx = {p: k for k, p in enumerate(self.pairs)}
-        self._tri = np.array([(pidx[(i, j)], pidx[(j, l)], pidx[(i, l)])
-                              for i, j, l in self.triplets], dtype=int).reshape(-1, 3)
+        self._tri = triplet_pair_indices(self.n_mics)  # (T, 3): pairs ij, jl, il
         self._tri_scale = 1.0 / (self.tau_max[self._tri].sum(axis=1) + self.eps)  # (T,)
         self._d_scale = 1.0 / (2.0 * self.tau_max + self.eps)  # (P,)
         self._tau_max_col = self.tau_max[:, None]  # (P, 1)

@@ -74,3 +74,12 @@ def test_reflection_profile_in_blocks_equals_all_pairs_and_is_bounded():
     peak = _peak(lambda: big.profile(wb, u))
     # all 552 ordered pairs at once: 552 x 32768 lags x 8 B = 138 MiB of correlations alone
     assert peak < 60, f"{peak:.1f} MiB"
+
+
+def test_triplet_pair_indices_match_the_pair_and_triplet_order():
+    from gcs_plugin.aacs import pair_indices, triplet_indices, triplet_pair_indices
+
+    for m in (3, 4, 7, 12):
+        pidx = {p: k for k, p in enumerate(pair_indices(m))}
+        want = [(pidx[(i, j)], pidx[(j, l)], pidx[(i, l)]) for i, j, l in triplet_indices(m)]
+        np.testing.assert_array_equal(triplet_pair_indices(m), np.array(want).reshape(-1, 3))
