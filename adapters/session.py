@@ -333,7 +333,7 @@ def check_audio_values(audio: np.ndarray, path: Path, fs: int, first_frame: int 
         f"{v:.6g}, beyond {MAX_ABS_SAMPLE:g} x full scale"
     frame = first_frame + n
     raise SessionError(f"{path}: frame {frame} (t = {frame / fs:.6f} s), channel {ch}: sample "
-                       f"is {what} ({len(cols)} frames have bad samples)")
+                       f"is {what} (bad samples in {len(cols)} frame(s))")
 
 
 def read_session(session_dir: str | Path, *, load_audio: bool = True,
@@ -455,9 +455,10 @@ def read_audio_frames(session_dir: str | Path, start: int, stop: int) -> np.ndar
     """Read frames [start, stop) of audio.wav as (M, n) float32 without loading the whole file."""
     apath = Path(session_dir) / AUDIO_FILE
     try:
-        data, _ = sf.read(str(apath), start=start, stop=stop, dtype="float32", always_2d=True)
+        data, fs = sf.read(str(apath), start=start, stop=stop, dtype="float32",
+                           always_2d=True)
     except RuntimeError as exc:
         raise SessionError(f"{apath}: cannot read frames {start}:{stop} ({exc})") from exc
     out = np.ascontiguousarray(data.T)
-    check_audio_values(out, apath, int(sf.info(str(apath)).samplerate), first_frame=start)
+    check_audio_values(out, apath, int(fs), first_frame=start)
     return out
