@@ -153,7 +153,8 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
                    sinks: list[CueSink] | None = None, model_path: str | Path | None = None,
                    calibration_path: str | Path | None = None, progress: bool = False,
                    chunk_s: float = CHUNK_S, window_anchor: str = "centre",
-                   reflector: ReflectorSite | None = None) -> ReplayResult:
+                   reflector: ReflectorSite | None = None,
+                   allow_short: bool = False) -> ReplayResult:
     """Run the loop over a session and write tracks.csv.
 
     Args:
@@ -171,6 +172,8 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
         window_anchor: "centre" (default) or "causal" windows (gcs_plugin.pipeline).
         reflector: classical+refl only: the reflecting plane and speed of sound to use
             instead of the session's (gcs_plugin.reflection_ranging); None: the session's.
+        allow_short: replay an audio.wav shorter than meta.toml says (a recording cut
+            short) with a warning giving its real length, instead of the SessionError.
 
     Raises:
         CliError: an unknown localizer name, out_dir is the session directory or another
@@ -187,7 +190,7 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
         raise CliError(f"a reflecting plane (--reflector-z/--air-temp) is for "
                        f"{REFLECTION_LOCALIZER} only; {localizer_name!r} never uses the "
                        "reflection")
-    session = read_session(sdir)
+    session = read_session(sdir, allow_short=allow_short)
     site = session_reflector(session, sdir) if localizer_name == REFLECTION_LOCALIZER \
         and reflector is None else reflector
     out = default_out_dir(sdir) if out_dir is None else Path(out_dir)
@@ -298,6 +301,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(or write into another non-empty directory)")
     parser.add_argument("--metrics-json", type=Path, default=None,
                         help="also write the metrics as JSON here")
+    parser.add_argument("--allow-short", action="store_true",
+                        help="replay an audio.wav shorter than meta.toml says (e.g. a "
+                             "recording killed mid-write) with a warning giving its real "
+                             "length, instead of the error naming both lengths")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -321,7 +328,7 @@ def run(args: argparse.Namespace) -> int:
     res = replay_session(args.session, policy_spec=args.policy, alpha=args.alpha,
                          localizer_name=args.localizer, out_dir=args.out, model_path=args.model,
                          calibration_path=args.calibration, progress=True,
-                         reflector=reflector)
+                         reflector=reflector, allow_short=args.allow_short)
     print(f"wrote {res.tracks_csv} ({len(res.steps)} steps)")
     if res.metrics is None:
         print("session has no truth: metrics not computed")

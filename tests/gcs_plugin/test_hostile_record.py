@@ -246,3 +246,31 @@ def test_owner_restarts_open_at_most_max_segments_directories(tmp_path: Path) ->
     assert rc["segments"] == 3 and rc["segments_refused"] == 7 and rc["chunks_dropped"] == 14
     assert [s["frames"] for s in result["sessions"]] == [2 * N] * 3
     print("max_segments=3, 10 restarts:", json.dumps(rc))
+
+
+def test_replay_of_a_wav_cut_in_half_needs_allow_short(tmp_path: Path) -> None:
+    """A recording cut short (meta.toml says 2 s, audio.wav holds 1 s): `cuas replay` says
+    so in one line naming both lengths; with --allow-short it warns with the real length
+    and replays what is there."""
+    import soundfile as sf
+
+    sess = tmp_path / "s"
+    subprocess.run([*CUAS, "sim", "--duration", "2", "--seed", "3", "--out", str(sess)],
+                   cwd=REPO, check=True, capture_output=True, timeout=120)
+    data, fs = sf.read(str(sess / AUDIO_FILE), dtype="int16", always_2d=True)
+    sf.write(str(sess / AUDIO_FILE), data[: len(data) // 2], fs, subtype="PCM_16")
+    cut = len(data) // 2
+    bad = subprocess.run([*CUAS, "replay", str(sess), "--out", str(tmp_path / "a")],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2
+    err = [ln for ln in bad.stderr.splitlines() if "error" in ln]
+    assert len(err) == 1 and str(cut) in err[0] and str(len(data)) in err[0], bad.stderr
+    assert "--allow-short" in err[0]
+    ok = subprocess.run([*CUAS, "replay", str(sess), "--out", str(tmp_path / "b"),
+                         "--allow-short"], cwd=REPO, capture_output=True, text=True,
+                        timeout=120)
+    assert ok.returncode == 0, ok.stderr
+    warn = [ln for ln in ok.stderr.splitlines() if "allow_short" in ln or "short" in ln]
+    assert warn and str(cut) in warn[0], ok.stderr
+    rows = (tmp_path / "b" / "tracks.csv").read_text().splitlines()[1:]
+    assert 5 <= len(rows) <= 11  # 10 Hz over the 1 s that is there, not the 2 s of meta.toml
