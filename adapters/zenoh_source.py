@@ -366,7 +366,12 @@ class _Worker:
         with self.lock:
             c.arrived += 1
             if self.owner != source:
-                if self.owner is not None and self._owner_alive(now):
+                # another publisher of the owner's own zenoh session (same zid: the node
+                # re-declared its publisher) takes over at once; any other waits for the
+                # owner's token to go
+                same_session = bool(self.owner) and bool(source) and \
+                    self.owner.rsplit("-", 1)[0] == source.rsplit("-", 1)[0]
+                if self.owner is not None and not same_session and self._owner_alive(now):
                     c.foreign += 1
                     return False
                 if self.owner is not None:
@@ -555,9 +560,10 @@ class ZenohSource:
     source_info of the sample, `<zid>-<eid>`; "" for a publisher that sets none). While
     the owner is alive (its token `alive/<source>` is present, or, for an owner that never
     showed one, it sent within `owner_timeout_s`) chunks from any other source are counted
-    `foreign` and dropped before they are copied; once its token is gone the next source
-    to send owns the stream (counted owner_changes; the stream rules decide whether that is
-    a restart). `info` is taken only from the owner.
+    `foreign` and dropped before they are copied (a new publisher of the owner's own
+    session, same zid, takes over at once: the node re-declared it); once its token is
+    gone the next source to send owns the stream (counted owner_changes; the stream rules
+    decide whether that is a restart). `info` is taken only from the owner.
 
     Args:
         session: open zenoh session (the caller owns it).
