@@ -328,7 +328,7 @@ def _parse_array(t: Any, where: str, site: Site) -> ArrayConfig:
                              f"expected |x|, |y|, |z| <= {MAX_MIC_COORD_M:g} m")
         if len(np.unique(pos, axis=0)) != len(pos):
             raise ValueError(f"{where}.mic_positions: two microphones share a position")
-    elif "preset" in t and len(pos) > max_mics:
+    if pos is not None and len(pos) > max_mics:  # a preset with more mics than the cap
         raise ValueError(f"{where}.preset: {len(pos)} mics, at most max_mics = {max_mics}")
     geometry = None
     if pos is not None:

@@ -81,6 +81,10 @@ def test_the_mic_cap_is_configurable_up_to_the_wire_limit(tmp_path):
     with pytest.raises(ValueError, match=r"max_mics = 257: expected an integer 3\.\.256"):
         parse_config(d)
     assert parse_config(_doc()).arrays[0].max_mics == DEFAULT_MAX_MICS == 64
+    d = _doc()
+    d["arrays"][0]["max_mics"] = 3  # the example's preset has 4
+    with pytest.raises(ValueError, match=r"\[arrays\]\[0\]\.preset: 4 mics, at most max_mics = 3"):
+        parse_config(d)
 
 
 def _set(path: tuple[Any, ...], value: Any) -> dict[str, Any]:
