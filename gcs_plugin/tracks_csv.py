@@ -28,8 +28,8 @@ import numpy as np
 from gcs_plugin.pipeline import StepResult
 from gcs_plugin.types import TrackStatus
 
-__all__ = ["TRACKS_HEADER", "TracksCsvWriter", "cue_position", "tracks_row",
-           "write_tracks_csv"]
+__all__ = ["TRACKS_HEADER", "TracksCsvWriter", "cue_position", "cue_positions",
+           "emitted_positions", "tracks_row", "write_tracks_csv"]
 
 TRACKS_HEADER = ["t_k", "W", "alpha", "Q", "D", "C_clo", "xi_bar", "x_hat", "y_hat", "z_hat",
                  "x", "y", "z", "vx", "vy", "vz", "t_out", "L_i", "status", "x_gt", "y_gt",
@@ -40,14 +40,40 @@ def _fmt(v: float) -> str:
     return "nan" if not np.isfinite(v) else f"{v:.6g}"
 
 
+def emitted_positions(track_x: np.ndarray, track_t: np.ndarray, t_out: np.ndarray
+                      ) -> np.ndarray:
+    """(K, 3) cue positions, m: the track states (K, 6) [x, y, z, vx, vy, vz] (m, m/s) at
+    track_t (K,) predicted with their velocity to t_out (K,), s (NaN rows stay NaN).
+
+    The one definition of "the cue as emitted": tracks.csv's x_cue..z_cue and the
+    cue metrics (sim_harness.metrics) both use it.
+    """
+    x = np.asarray(track_x, dtype=np.float64)
+    tt = np.asarray(track_t, dtype=np.float64)
+    to = np.asarray(t_out, dtype=np.float64)
+    K = x.shape[0]
+    if x.shape != (K, 6) or tt.shape != (K,) or to.shape != (K,):
+        raise ValueError(f"track_x must be (K, 6) and track_t, t_out (K,), got {x.shape}, "
+                         f"{tt.shape}, {to.shape}")
+    return x[:, :3] + x[:, 3:6] * (to - tt)[:, None]
+
+
+def cue_positions(steps: list[StepResult]) -> np.ndarray:
+    """(K, 3) the cue as emitted at each step, m: the confirmed track predicted with its
+    velocity from its time to the step's t_out; NaN rows where no track is confirmed."""
+    if not steps:
+        return np.zeros((0, 3))
+    x = np.array([s.track.x for s in steps], dtype=np.float64).reshape(-1, 6)
+    cue = emitted_positions(x, np.array([s.track.t for s in steps], dtype=np.float64),
+                            np.array([s.estimate.t_out for s in steps], dtype=np.float64))
+    confirmed = np.array([s.track.status == TrackStatus.CONFIRMED for s in steps], dtype=bool)
+    cue[~confirmed] = np.nan
+    return cue
+
+
 def cue_position(step: StepResult) -> np.ndarray:
-    """(3,) the cue as emitted at the step, m: the confirmed track predicted with its velocity
-    from its time to t_out; NaN when the track is not confirmed."""
-    tr = step.track
-    if tr.status != TrackStatus.CONFIRMED:
-        return np.full(3, np.nan)
-    x = np.asarray(tr.x, dtype=np.float64)
-    return x[:3] + x[3:6] * (step.estimate.t_out - tr.t)
+    """(3,) the cue as emitted at one step (`cue_positions` of that step alone)."""
+    return cue_positions([step])[0]
 
 
 def tracks_row(step: StepResult, truth: np.ndarray | None = None) -> list[str]:

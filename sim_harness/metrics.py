@@ -52,6 +52,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from gcs_plugin.tracks_csv import emitted_positions as emitted_positions  # re-exported
+
 METRIC_KEYS = ("Dx", "Dy", "Dz", "E", "P95", "SR03", "SR05", "Lw", "Li", "Lt", "steps")
 CUE_METRIC_KEYS = ("E_track", "E_cue", "detect", "false_cue_s", "cue_steps")
 FALSE_CUE_RADIUS_M = 15.0
@@ -139,20 +141,6 @@ class CueMetrics:
     def as_dict(self) -> dict[str, float | int]:
         """JSON-ready dict with exactly the keys CUE_METRIC_KEYS."""
         return asdict(self)
-
-
-def emitted_positions(track_x: np.ndarray, track_t: np.ndarray, t_out: np.ndarray
-                      ) -> np.ndarray:
-    """(K, 3) cue positions: the track states (K, 6) [x, y, z, vx, vy, vz] (m, m/s) at
-    track_t (K,) predicted with their velocity to t_out (K,), s (NaN rows stay NaN)."""
-    x = np.asarray(track_x, dtype=np.float64)
-    tt = np.asarray(track_t, dtype=np.float64)
-    to = np.asarray(t_out, dtype=np.float64)
-    K = x.shape[0]
-    if x.shape != (K, 6) or tt.shape != (K,) or to.shape != (K,):
-        raise ValueError(f"track_x must be (K, 6) and track_t, t_out (K,), got {x.shape}, "
-                         f"{tt.shape}, {to.shape}")
-    return x[:, :3] + x[:, 3:6] * (to - tt)[:, None]
 
 
 def compute_cue_metrics(track: np.ndarray, cue: np.ndarray, confirmed: np.ndarray,

@@ -43,6 +43,7 @@ from gcs_plugin.mavlink_config import CameraConfig, MavlinkConfig
 from gcs_plugin.pipeline import StepResult, make_pipeline
 from gcs_plugin.reflection_ranging import ReflectorSite, site_from_scene, speed_of_sound
 from gcs_plugin.tracks_csv import TRACKS_HEADER as TRACKS_HEADER  # re-exported
+from gcs_plugin.tracks_csv import cue_positions as cue_positions  # re-exported
 from gcs_plugin.tracks_csv import write_tracks_csv
 from gcs_plugin.types import AudioChunk, TrackStatus
 from sim_harness.metrics import (
@@ -50,7 +51,6 @@ from sim_harness.metrics import (
     Metrics,
     compute_cue_metrics,
     compute_metrics,
-    emitted_positions,
     format_table,
 )
 
@@ -129,18 +129,6 @@ def build_sinks(out_dir: Path, session: Session, mavlink: MavlinkConfig | None =
 def confirmed_mask(steps: list[StepResult]) -> np.ndarray:
     """(K,) bool: which steps have a CONFIRMED track."""
     return np.array([s.track.status == TrackStatus.CONFIRMED for s in steps], dtype=bool)
-
-
-def cue_positions(steps: list[StepResult]) -> np.ndarray:
-    """(K, 3) the cue as emitted at each step, m: the confirmed track predicted with its
-    velocity from its time to the step's t_out; NaN rows where no track is confirmed."""
-    if not steps:
-        return np.zeros((0, 3))
-    x = np.array([s.track.x for s in steps], dtype=np.float64).reshape(-1, 6)
-    cue = emitted_positions(x, np.array([s.track.t for s in steps], dtype=np.float64),
-                            np.array([s.estimate.t_out for s in steps], dtype=np.float64))
-    cue[~confirmed_mask(steps)] = np.nan
-    return cue
 
 
 def default_out_dir(session_dir: Path) -> Path:
