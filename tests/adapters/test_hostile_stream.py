@@ -309,13 +309,16 @@ def test_flood_of_big_chunks_bounded_and_recovers(rig: Rig, clean: dict[str, Any
 
 
 def test_unknown_array_ids_counted_and_bounded(rig: Rig) -> None:
-    pubs = [rig.atk.declare_publisher(audio_key("lab", f"ghost{i}")) for i in range(40)]
+    pubs = [rig.atk.declare_publisher(audio_key("lab", f"ghost{i}"),
+                                      congestion_control=zenoh.CongestionControl.BLOCK)
+            for i in range(40)]
     time.sleep(0.3)
     payload = encode_chunk(AudioChunk("x", 0, 0, 0, FS, AUDIO[:, :N]))
     for _ in range(5):
         for p in pubs:
             p.put(payload)
-    assert _wait(lambda: rig.runner.counters()["totals"]["unknown_array"] == 200)
+    assert _wait(lambda: rig.runner.counters()["totals"]["unknown_array"] == 200), \
+        rig.runner.counters()["totals"]["unknown_array"]
     t = rig.runner.counters()["totals"]
     assert len(t["unknown_array_ids"]) == 16 and rig.c()["arrived"] == 0
     for p in pubs:
