@@ -9,9 +9,9 @@ import contextlib
 import os
 import shutil
 import subprocess
+import tempfile
 import threading
 import time
-import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -19,18 +19,19 @@ from typing import Any
 import numpy as np
 import pytest
 
+SERVER_NAMES = tuple(f"cuas-test-{i}" for i in range(4))
+
 
 @dataclass
 class JackServer:
     """A running `jackd`: its server name and process."""
 
     name: str
-    proc: subprocess.Popen[str]
+    proc: subprocess.Popen[bytes]
 
-    def kill(self) -> None:
-        """End the server now (as if it crashed)."""
-        self.proc.kill()
-        self.proc.wait(5)
+    def stop(self) -> None:
+        """End the server now, under the clients' feet (SIGTERM)."""
+        _stop(self.proc)
 
 
 @contextlib.contextmanager
@@ -48,39 +49,58 @@ def jack_dummy_server(fs: int, period: int, channels: int) -> Iterator[JackServe
         pytest.skip(f"JACK-Client / sounddevice / PortAudio (libportaudio2) unusable: {exc}")
     import jack
 
-    name = f"cuas{uuid.uuid4().hex[:8]}"
-    # async mode (the default): a client that misses its cycle loses it, as on a card
-    proc = subprocess.Popen(["jackd", "--no-realtime", "-t", "5000", "-n", name, "-d", "dummy",
-                             "-r", str(fs), "-p", str(period), "-C", str(channels),
-                             "-P", str(channels)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc, name, log = _start_jackd(jack, fs, period, channels)
     old = os.environ.get("JACK_DEFAULT_SERVER")
     os.environ["JACK_DEFAULT_SERVER"] = name
     try:
-        t0 = time.monotonic()
-        while True:
-            try:
-                jack.Client("probe", no_start_server=True, servername=name).close()
-                break
-            except jack.JackOpenError:
-                if proc.poll() is not None or time.monotonic() - t0 > 15:
-                    proc.kill()
-                    out = proc.stdout.read()[-500:] if proc.stdout else ""
-                    pytest.skip(f"jackd -d dummy could not be started: {out}")
-                time.sleep(0.1)
         yield JackServer(name, proc)
     finally:
         if old is None:
             os.environ.pop("JACK_DEFAULT_SERVER", None)
         else:
             os.environ["JACK_DEFAULT_SERVER"] = old
-        if proc.poll() is None:
-            proc.terminate()
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                proc.wait(5)
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(5)
+        _stop(proc)
+        log.close()
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    """SIGTERM, so that jackd takes its entry out of JACK's server registry (a SIGKILLed
+    server's entry stays; a new server of the same name reclaims it)."""
+    if proc.poll() is None:
+        proc.terminate()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(15)
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(5)
+
+
+def _start_jackd(jack: Any, fs: int, period: int, channels: int
+                 ) -> tuple[subprocess.Popen[bytes], str, Any]:
+    """Start jackd under the first free name of SERVER_NAMES (fixed names: JACK's
+    registry holds 8 servers and reclaims a dead one's entry only for the same name)."""
+    why = ""
+    for name in SERVER_NAMES:
+        with contextlib.suppress(jack.JackOpenError):
+            jack.Client("probe", no_start_server=True, servername=name).close()
+            continue  # a live server of that name (another test run): the next name
+        log = tempfile.TemporaryFile()  # noqa: SIM115  (closed by the caller)
+        # async mode (the default): a client that misses its cycle loses it, as on a card
+        proc = subprocess.Popen(["jackd", "--no-realtime", "-t", "5000", "-n", name, "-d",
+                                 "dummy", "-r", str(fs), "-p", str(period), "-C", str(channels),
+                                 "-P", str(channels)], stdout=log, stderr=subprocess.STDOUT)
+        t0 = time.monotonic()
+        while proc.poll() is None and time.monotonic() - t0 < 15:
+            try:
+                jack.Client("probe", no_start_server=True, servername=name).close()
+                return proc, name, log
+            except jack.JackOpenError:
+                time.sleep(0.1)
+        _stop(proc)
+        log.seek(0)
+        why = log.read().decode(errors="replace")[-400:]
+        log.close()
+    pytest.skip(f"jackd -d dummy could not be started under any of {SERVER_NAMES}: {why}")
 
 
 class JackPlayer:

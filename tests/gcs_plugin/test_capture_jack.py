@@ -270,7 +270,7 @@ fs = {FS}
             wait_for_line(cap, "event=capturing", 30, lines)
             cap_drain = drain(cap, lines)
             time.sleep(1.0)
-            server.kill()
+            server.stop()
             t0 = time.monotonic()
             out = wait_and_read(cap, cap_drain, 30)
             took = time.monotonic() - t0
