@@ -23,7 +23,7 @@ Truth CSV (optional), one header row, then one row per fix, times increasing:
   `lat,lon,alt_amsl` WGS84 degrees and metres above mean sea level (e.g. a GPS log),
                      converted with pymap3d.geodetic2enu at the site's position and
                      rotated into the array frame by the site's yaw (the compass
-                     bearing of the array's +y axis, as gcs_plugin.geo);
+                     bearing of the array's +y axis, as gcs_plugin.cues.geo);
 - optional `present` (1/0): whether the drone is there; default 1.
 
 Glossary: C channels in the recording, M microphones, N frames, K truth rows.
@@ -146,7 +146,7 @@ def geodetic_to_array(lat: np.ndarray, lon: np.ndarray, alt_amsl: np.ndarray,
                                    site.alt_amsl)
     yaw = math.radians(site.yaw_deg)
     c, s = math.cos(yaw), math.sin(yaw)
-    # inverse of gcs_plugin.geo: e = x c + y s, n = -x s + y c
+    # inverse of gcs_plugin.cues.geo: e = x c + y s, n = -x s + y c
     x = np.asarray(e) * c - np.asarray(n) * s
     y = np.asarray(e) * s + np.asarray(n) * c
     return np.stack([x, y, np.asarray(u, float)], axis=-1)

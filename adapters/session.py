@@ -54,7 +54,7 @@ class SessionError(ValueError):
 class Site:
     """Where the array stands: WGS84 lat/lon (deg), altitude AMSL (m) of the array origin,
     and yaw_deg, the compass bearing (deg clockwise from true north) of the array frame's +y axis
-    (0 = the array frame is ENU). gcs_plugin.geo converts with exactly this convention."""
+    (0 = the array frame is ENU). gcs_plugin.cues.geo converts with exactly this convention."""
 
     name: str
     lat: float

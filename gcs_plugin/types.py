@@ -89,7 +89,7 @@ class Estimate:
 
 
 class TrackStatus(StrEnum):
-    """Track lifecycle (see gcs_plugin.tracker for the thresholds)."""
+    """Track lifecycle (see gcs_plugin.loop.tracker for the thresholds)."""
 
     TENTATIVE = "tentative"
     CONFIRMED = "confirmed"

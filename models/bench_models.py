@@ -34,7 +34,7 @@ def bench(quick: bool) -> list[BenchRow]:
     import torch
 
     from adapters.types import ArrayGeometry
-    from gcs_plugin.onnx_localizer import OnnxLocalizer
+    from gcs_plugin.acoustic.onnx_localizer import OnnxLocalizer
     from models.localizer import LocalizerConfig, MambaLocalizer
 
     card = json.loads(ARTIFACT.with_suffix(".json").read_text())

@@ -109,7 +109,7 @@ def parity_with_onnx(model: Any, onnx_path: Path,
 def main(argv: list[str] | None = None) -> int:
     import torch
 
-    from gcs_plugin.onnx_localizer import read_card
+    from gcs_plugin.acoustic.onnx_localizer import read_card
 
     ap = argparse.ArgumentParser(prog="python -m models.checkpoint_from_onnx",
                                  description=__doc__.split("\n")[0])

@@ -20,7 +20,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from gcs_plugin.cli import CliError
 
 TARGETS = ("localizer", "policy", "classical")
 
@@ -86,10 +85,10 @@ def _lazy(module: str, attr: str, what: str) -> Any:
     try:
         mod = importlib.import_module(module)
     except ModuleNotFoundError as exc:
-        raise CliError(f"`cuas train {what}` needs module {module}, which is not "
+        raise ValueError(f"`cuas train {what}` needs module {module}, which is not "
                        f"available ({exc})") from exc
     if not hasattr(mod, attr):
-        raise CliError(f"`cuas train {what}` needs {module}.{attr}, which does not exist yet")
+        raise ValueError(f"`cuas train {what}` needs {module}.{attr}, which does not exist yet")
     return getattr(mod, attr)
 
 
@@ -106,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
     if args.target == "classical":
         fn = _lazy("sim_harness.calibrate", "calibrate_main", "classical")
         return int(fn(_rest(args.rest)) or 0)
-    raise CliError(f"unknown target {args.target!r} (choose from {', '.join(TARGETS)})")
+    raise ValueError(f"unknown target {args.target!r} (choose from {', '.join(TARGETS)})")
 
 
 def _run_localizer(args: argparse.Namespace) -> int:
@@ -133,8 +132,3 @@ def _run_localizer(args: argparse.Namespace) -> int:
           f"({r2.wall_s:.0f} s); stages I+II {r1.wall_s + r2.wall_s:.0f} s")
     return 0
 
-
-if __name__ == "__main__":
-    from gcs_plugin.cli import main
-
-    sys.exit(main(["train", *sys.argv[1:]]))

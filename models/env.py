@@ -25,7 +25,7 @@ neighbour in (log W, alpha) (`interpolation="nearest"`, the default: every
 position the agent sees is a real localizer output and the W in the reward
 is the grid W that produced it) or bilinearly (`"linear"`). Evaluation never
 uses the cache: it runs the exact window (models.train_policy evaluates
-through gcs_plugin.pipeline).
+through gcs_plugin.loop.pipeline).
 
 Two cache builders give the same numbers: `build_cache` calls any
 gcs_plugin Localizer window by window (the classical one, or the ONNX one);
@@ -54,8 +54,8 @@ import numpy as np
 from tqdm import tqdm
 
 from adapters.session import Session, read_session
-from gcs_plugin.policy import W_MAX, W_MIN
-from gcs_plugin.range_calibration import RangeCalibration
+from gcs_plugin.loop.policy import W_MAX, W_MIN
+from gcs_plugin.acoustic.range_calibration import RangeCalibration
 from gcs_plugin.types import ProbeCues
 
 LAMBDA_E = 1.0
@@ -179,8 +179,8 @@ def build_flight_cache(session: Session, name: str, localizer: Any, extractor: A
 
     Args:
         session: with truth (the reward needs it).
-        localizer: a gcs_plugin.localizer.Localizer (frozen).
-        extractor: a gcs_plugin.aacs.AcousticStateExtractor.
+        localizer: a gcs_plugin.acoustic.localizer.Localizer (frozen).
+        extractor: a gcs_plugin.acoustic.aacs.AcousticStateExtractor.
 
     Raises:
         ValueError: the session has no truth or is shorter than W_max.
@@ -248,8 +248,8 @@ def build_cache_torch(session_dirs: Sequence[str | Path], checkpoint: str | Path
 
     Args:
         checkpoint: a models.train_localizer checkpoint (load_checkpoint).
-        onnx_path: also check against this ONNX localizer (gcs_plugin.onnx_localizer).
-        range_calibration: the `gcs_plugin.range_calibration.RangeCalibration` the ONNX
+        onnx_path: also check against this ONNX localizer (gcs_plugin.acoustic.onnx_localizer).
+        range_calibration: the `gcs_plugin.acoustic.range_calibration.RangeCalibration` the ONNX
             artifact appends to the network (its card's `range_calibration`), applied to the
             network's positions; None: none.
         n_check: random (step, W, alpha) per session compared with the per-window model.
@@ -270,7 +270,7 @@ def build_cache_torch(session_dirs: Sequence[str | Path], checkpoint: str | Path
     t0 = time.perf_counter()
     model, _ = load_checkpoint(checkpoint)
     model.eval()
-    from gcs_plugin.localizer import make_localizer
+    from gcs_plugin.acoustic.registry import make_localizer
 
     flights = []
     max_diff = 0.0
@@ -470,7 +470,7 @@ class WindowEnv(gym.Env[np.ndarray, np.ndarray]):
 
     Args:
         cache: the PolicyCache.
-        tracker_factory: () -> a fresh gcs_plugin.tracker.Tracker (one per episode).
+        tracker_factory: () -> a fresh gcs_plugin.loop.tracker.Tracker (one per episode).
         episode_steps: maximum steps per episode (a stretch of a flight; truncated at the end).
         state_mask: which of [Q, D, C_clo, xi_bar] the agent sees; masked ones read `mask_value`.
         mask_value: the constant fed for masked entries.

@@ -4,9 +4,9 @@ Windows of W seconds (N = floor(W fs) samples) centred on truth times t_k of
 each session (every `stride`-th truth row with the drone present, the whole
 window inside the recording) are given, as raw audio, to:
 
-- the ONNX artifact through `gcs_plugin.onnx_localizer.OnnxLocalizer` (the
+- the ONNX artifact through `gcs_plugin.acoustic.onnx_localizer.OnnxLocalizer` (the
   same code path as the plugin), for every alpha of the grid;
-- `gcs_plugin.localizer.ClassicalLocalizer` (alpha has no effect on it);
+- `gcs_plugin.acoustic.localizer.ClassicalLocalizer` (alpha has no effect on it);
 - the constant predictor: the mean training position (the model's
   `pos_mean`, stored in the card).
 
@@ -26,9 +26,9 @@ import numpy as np
 from tqdm import tqdm
 
 from adapters.session import Session, read_session
-from gcs_plugin.localizer import ClassicalCalibration, ClassicalLocalizer, Localizer
-from gcs_plugin.onnx_localizer import OnnxLocalizer
-from gcs_plugin.reflection_ranging import site_from_scene
+from gcs_plugin.acoustic.localizer import ClassicalCalibration, ClassicalLocalizer, Localizer
+from gcs_plugin.acoustic.onnx_localizer import OnnxLocalizer
+from gcs_plugin.acoustic.reflection_ranging import site_from_scene
 
 DEFAULT_WINDOWS = (0.1, 0.23, 0.5, 1.0, 2.0)
 DEFAULT_ALPHAS = (0.0, 0.5, 1.0)
@@ -200,7 +200,7 @@ def collect_predictions(model_path: Path, session_dirs: Sequence[Path],
     predictor at every window (arguments as `evaluate_artifact`)."""
     if stride < 1:
         raise ValueError(f"stride must be >= 1, got {stride}")
-    from gcs_plugin.onnx_localizer import read_card
+    from gcs_plugin.acoustic.onnx_localizer import read_card
 
     card = read_card(model_path)
     const = np.asarray(card["normalisation"]["pos_mean"], dtype=np.float64)
@@ -213,7 +213,7 @@ def collect_predictions(model_path: Path, session_dirs: Sequence[Path],
     if calibration_path is not None:
         cal = ClassicalCalibration.from_json(calibration_path)
     else:
-        from gcs_plugin.localizer import DEFAULT_CALIBRATION_PATH
+        from gcs_plugin.acoustic.registry import DEFAULT_CALIBRATION_PATH
 
         cal = (ClassicalCalibration.from_json(DEFAULT_CALIBRATION_PATH)
                if DEFAULT_CALIBRATION_PATH.is_file() else None)

@@ -29,7 +29,6 @@ import numpy as np
 import torch
 from torch import nn
 
-from gcs_plugin.cli import CliError
 from models.localizer import MambaLocalizer, count_parameters
 from models.train_localizer import W_MAX, W_MIN, load_checkpoint
 
@@ -221,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"checkpoint {args.checkpoint} does not exist "
                                 "(train with `cuas train localizer`)")
     if args.eval_stride < 1:
-        raise CliError(f"--eval-stride must be >= 1, got {args.eval_stride}")
+        raise ValueError(f"--eval-stride must be >= 1, got {args.eval_stride}")
     model, ck = load_checkpoint(args.checkpoint)
     s1_path = args.stage1_checkpoint or args.checkpoint.parent / "stage1_best.pt"
     stage1 = None
@@ -234,7 +233,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"exported {args.out} ({args.out.stat().st_size / 1e6:.2f} MB) in "
           f"{time.perf_counter() - t0:.1f} s; parity max |dp| = {worst:.2e} m", file=sys.stderr)
     if worst > PARITY_TOL_M:
-        raise CliError(f"parity failed: onnxruntime vs torch differ by {worst:.3e} m "
+        raise ValueError(f"parity failed: onnxruntime vs torch differ by {worst:.3e} m "
                        f"(> {PARITY_TOL_M} m): {par}")
     mic_positions = ck.get("mic_positions") or _train_array(ck, args.cache_dir)
     card = build_card(model, ck, args.out, par, stage1, mic_positions)
@@ -249,7 +248,7 @@ def run(args: argparse.Namespace) -> int:
                               card["feature_set"]: tab.to_json_dict()}
         print(tab.markdown(f"{args.eval_benchmark}, features {card['feature_set']}"))
         if args.extra_eval is not None:
-            from gcs_plugin.onnx_localizer import read_card
+            from gcs_plugin.acoustic.onnx_localizer import read_card
 
             other = read_card(args.extra_eval)
             tab2 = evaluate_artifact(args.extra_eval, dirs, stride=args.eval_stride)
@@ -260,8 +259,3 @@ def run(args: argparse.Namespace) -> int:
     print(f"card: {card_path}")
     return 0
 
-
-if __name__ == "__main__":
-    from gcs_plugin.cli import main
-
-    sys.exit(main(["export", *sys.argv[1:]]))

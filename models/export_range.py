@@ -31,9 +31,9 @@ import numpy as np
 import onnx
 import onnxruntime as ort
 
-from gcs_plugin.cli import CliError
-from gcs_plugin.localizer import DEFAULT_CALIBRATION_PATH, ClassicalCalibration
-from gcs_plugin.onnx_localizer import read_card
+from gcs_plugin.acoustic.localizer import ClassicalCalibration
+from gcs_plugin.acoustic.registry import DEFAULT_CALIBRATION_PATH
+from gcs_plugin.acoustic.onnx_localizer import read_card
 from models.eval_localizer import (
     Predictions,
     classical_predictions,
@@ -92,10 +92,10 @@ def _classical_without_range_calibration(dirs: list[Path], pred: Predictions
 
 def _classical_with_reflection(dirs: list[Path], pred: Predictions) -> dict[str, float] | None:
     """E by window of the classical localizer as shipped plus range from the ground
-    reflection (gcs_plugin.reflection_ranging); None when a session records no reflecting
+    reflection (gcs_plugin.acoustic.reflection_ranging); None when a session records no reflecting
     plane."""
     from adapters.session import read_session
-    from gcs_plugin.reflection_ranging import site_from_scene
+    from gcs_plugin.acoustic.reflection_ranging import site_from_scene
 
     if any(site_from_scene(read_session(d, load_audio=False).scene) is None for d in dirs):
         return None
@@ -148,10 +148,10 @@ def run(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"model {src} does not exist (export it with "
                                 "`cuas export localizer`)")
     if args.fit_stride < 1 or args.eval_stride < 1:
-        raise CliError(f"--fit-stride and --eval-stride must be >= 1, got {args.fit_stride}, "
+        raise ValueError(f"--fit-stride and --eval-stride must be >= 1, got {args.fit_stride}, "
                        f"{args.eval_stride}")
     if "test" in args.fit_benchmark or "test" in args.prior_benchmark:
-        raise CliError(f"refusing to fit on a test benchmark ({args.fit_benchmark!r}, "
+        raise ValueError(f"refusing to fit on a test benchmark ({args.fit_benchmark!r}, "
                        f"{args.prior_benchmark!r}): test sets are for reporting only")
     def dirs_of(name: str) -> list[Path]:
         return [Path(p) for p in materialize_benchmark(name, args.cache_dir, quick=args.quick)]
@@ -177,12 +177,12 @@ def run(args: argparse.Namespace) -> int:
         onnx.save(calibrated, str(tmp_out))
         worst = _surgery_parity(raw_path, tmp_out, cal, int(card["n_mics"]), int(card["fs"]))
         if worst > PARITY_TOL_M:
-            raise CliError(f"calibrated graph differs from the formula by {worst:.3e} m "
+            raise ValueError(f"calibrated graph differs from the formula by {worst:.3e} m "
                            f"(> {PARITY_TOL_M} m)")
         evaluation: dict[str, Any] | None = None
         if args.eval_benchmark:
             if args.eval_benchmark == args.fit_benchmark:
-                raise CliError("--eval-benchmark must differ from --fit-benchmark")
+                raise ValueError("--eval-benchmark must differ from --fit-benchmark")
             dirs = dirs_of(args.eval_benchmark)
             pred = collect_predictions(raw_path, dirs, stride=args.eval_stride)
             fs_name = card["feature_set"]
@@ -216,7 +216,7 @@ def run(args: argparse.Namespace) -> int:
     card["range_calibration"] = {
         **cal.to_json_dict(),
         "method": "log r' = w log r + (1 - w) log r0, direction kept "
-                  "(gcs_plugin/range_calibration.py; graph nodes: models/range_calibration.py)",
+                  "(gcs_plugin/acoustic/range_calibration.py; graph nodes: models/range_calibration.py)",
         "prior_range_from": f"geometric mean of the truth ranges of {args.prior_benchmark}",
         "fitted_on": args.fit_benchmark, "fit_stride": args.fit_stride,
         "fit_windows_s": list(FIT_WINDOWS), "fit_alphas": list(FIT_ALPHAS),

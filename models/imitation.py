@@ -8,7 +8,7 @@ so a fixed grid action or an oracle choice reads real localizer outputs.
   over every present stretch of rooftop-train with a fresh tracker; the best is
   the one with the highest mean reward r_k (the PPO objective, so it is the
   fair fixed competitor of the learned policy). The whole table goes into
-  `models/artifacts/grid.json` (gcs_plugin.policy_baselines.GridSearchPolicy).
+  `models/artifacts/grid.json` (gcs_plugin.loop.policies.GridSearchPolicy).
 - Imitation (`train_imitation`): the oracle's action per step (the grid
   candidate with the smallest error E_k, as gcs_plugin OraclePolicy) is the
   label; the states are those seen when the oracle drives the tracker. An MLP
@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs_plugin.policy import W_MAX, W_MIN
+from gcs_plugin.loop.policy import W_MAX, W_MIN
 from models.env import FlightCache, PolicyCache, Rollout, WindowEnv, rollout
 
 LONG_EPISODE = 10 ** 9

@@ -260,7 +260,7 @@ def bench(quick: bool) -> list[Any]:
     """`cuas bench --suite ppo`: per-step cost of the window policy at run time.
 
     Rows: median latency of one decision (state -> Action) of the shipped actor through
-    gcs_plugin.policy_baselines.OnnxActorPolicy (onnxruntime, 1 thread), baseline the same
+    gcs_plugin.loop.policies.OnnxActorPolicy (onnxruntime, 1 thread), baseline the same
     actor in torch (1 thread); and of the HeuristicPolicy (numpy), same baseline. If
     models/artifacts/actor.onnx is missing, a freshly initialised actor of the same
     architecture is timed (the row name says so).
@@ -270,7 +270,7 @@ def bench(quick: bool) -> list[Any]:
 
     from stable_baselines3.common.utils import ConstantSchedule
 
-    from gcs_plugin.policy_baselines import ACTOR_PATH, HeuristicPolicy, OnnxActorPolicy
+    from gcs_plugin.loop.policies import ACTOR_PATH, HeuristicPolicy, OnnxActorPolicy
     from gcs_plugin.types import AcousticState
     from sim_harness.bench import BenchRow
 

@@ -1,6 +1,6 @@
 """The learned localizer's range calibration, appended to its ONNX graph.
 
-The formula and its fit are `gcs_plugin.range_calibration` (log r' = w log r +
+The formula and its fit are `gcs_plugin.acoustic.range_calibration` (log r' = w log r +
 (1 - w) log r0, direction kept; w fitted on validation). Here it becomes graph
 nodes (named `range_calibration/*`; the network's own output is renamed
 `position_raw`), so the artifact keeps the contract of DESIGN section 7 and every
@@ -16,7 +16,7 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
-from gcs_plugin.range_calibration import (
+from gcs_plugin.acoustic.range_calibration import (
     R_FLOOR_M,
     WEIGHT_GRID,
     RangeCalibration,

@@ -22,7 +22,7 @@ different seeds never share an episode stream), one torch thread.
 
 `--finalize RUN_DIR...` picks the run best on `--select-benchmark` (default rooftop-val;
 only validation sets are accepted; exact windows,
-through gcs_plugin.pipeline), exports its actor to models/artifacts/actor.onnx
+through gcs_plugin.loop.pipeline), exports its actor to models/artifacts/actor.onnx
 and writes the model card actor.json with the rooftop-test / carpark-test
 figures of the adaptive policy and the baselines. `--baselines` writes
 grid.json and imitation.onnx (models.imitation) from the training cache.
@@ -213,8 +213,8 @@ class Curve:
 
 
 def make_tracker_factory(step_rate_hz: float) -> Any:
-    """() -> a fresh gcs_plugin.tracker.Tracker with the paper's defaults at dt = 1 / rate."""
-    from gcs_plugin.tracker import Tracker
+    """() -> a fresh gcs_plugin.loop.tracker.Tracker with the paper's defaults at dt = 1 / rate."""
+    from gcs_plugin.loop.tracker import Tracker
 
     dt = 1.0 / step_rate_hz
 
@@ -387,7 +387,7 @@ def plot_curve(curves: list[Curve], path: Path, title: str) -> Path:
 
 
 def localizer_factory(args: PolicyTrainArgs) -> Any:
-    """session -> the frozen localizer named by args (gcs_plugin.localizer.make_localizer)."""
+    """session -> the frozen localizer named by args (gcs_plugin.acoustic.registry.make_localizer)."""
     return make_localizer_factory(args.localizer, args.model_path)
 
 
@@ -395,8 +395,8 @@ def make_localizer_factory(name: str, model_path: str | Path | None = None) -> A
     """session -> localizer `name` ("onnx": model_path; "classical": the session's full scale;
     "classical+refl": also range from the ground reflection, the plane and temperature of the
     session's meta.toml)."""
-    from gcs_plugin.localizer import REFLECTION_LOCALIZER, make_localizer
-    from gcs_plugin.reflection_ranging import site_from_scene
+    from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER, make_localizer
+    from gcs_plugin.acoustic.reflection_ranging import site_from_scene
 
     def factory(session: Any) -> Any:
         if name == REFLECTION_LOCALIZER:
@@ -421,7 +421,7 @@ def make_localizer_factory(name: str, model_path: str | Path | None = None) -> A
 
 def extractor_factory(session: Any) -> Any:
     """session -> the AcousticStateExtractor of its array, with its defaults."""
-    from gcs_plugin.aacs import AcousticStateExtractor
+    from gcs_plugin.acoustic.aacs import AcousticStateExtractor
 
     return AcousticStateExtractor(session.geometry.mic_positions, session.geometry.fs)
 
@@ -542,8 +542,8 @@ def _range_calibration_of(onnx_path: str | None) -> Any:
     """The range calibration in the card of an ONNX localizer (None if none or no file)."""
     if onnx_path is None:
         return None
-    from gcs_plugin.onnx_localizer import read_card
-    from gcs_plugin.range_calibration import RangeCalibration
+    from gcs_plugin.acoustic.onnx_localizer import read_card
+    from gcs_plugin.acoustic.range_calibration import RangeCalibration
 
     rc = read_card(onnx_path).get("range_calibration")
     return None if rc is None else RangeCalibration.from_json_dict(rc)
@@ -700,7 +700,7 @@ def export_ablation(run_dir: Path, artifacts: Path) -> Path:
 
 def evaluate_policy(benchmark: str, policy_spec: str, args: PolicyTrainArgs,
                     out_root: Path, alpha: float = 1.0, progress: bool = False) -> dict[str, Any]:
-    """`cuas replay` (exact windows, gcs_plugin.pipeline) of a policy over a benchmark.
+    """`cuas replay` (exact windows, gcs_plugin.loop.pipeline) of a policy over a benchmark.
 
     Returns Table I over all its steps with the drone present (sim_harness.metrics),
     the mean reward r_k of the paper, the mean / std of the W used (W, shrunk at the
@@ -750,7 +750,7 @@ def training_cache_rollouts(cache: Any, actor_path: Path, args: PolicyTrainArgs,
     action (if grid_path exists). Returns {name: Rollout.summary()} plus
     "actor_beats_constants": whether the actor's mean reward is above every constant's.
     """
-    from gcs_plugin.policy_baselines import OnnxActorPolicy
+    from gcs_plugin.loop.policies import OnnxActorPolicy
     from models.env import rollout
     from models.imitation import LONG_EPISODE, unit_of
 
@@ -991,7 +991,7 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
         "training_cache_note": "training reads localizer outputs cached on the grid of "
                                "models.env.GRID_W x GRID_ALPHA (nearest grid point for a "
                                "continuous action); every evaluation here runs the exact "
-                               "window through gcs_plugin.pipeline",
+                               "window through gcs_plugin.loop.pipeline",
         "localizer": {"name": args.localizer, "model_path": args.model_path},
         "evaluation": {"rooftop-test": test, "carpark-test": {"adaptive": carpark},
                        "note": "fixed/grid/heuristic/imitation/adaptive: cuas replay with the "
@@ -1024,7 +1024,7 @@ def _mask_list(a: dict[str, Any]) -> list[bool]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """`cuas train policy` options (one per PolicyTrainArgs field that users change)."""
-    from gcs_plugin.localizer import LOCALIZER_NAMES
+    from gcs_plugin.acoustic.registry import LOCALIZER_NAMES
 
     d = PolicyTrainArgs()
     parser.add_argument("--seed", type=int, default=d.seed, help="seed (default %(default)s)")

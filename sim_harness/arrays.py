@@ -1,6 +1,6 @@
 """Microphone array presets: re-exported from `adapters.arrays`, where they live.
 
-The presets are pure data that both the runtime (`gcs_plugin.config`, a site's
+The presets are pure data that both the runtime (`gcs_plugin.app.config`, a site's
 `preset = "..."`) and the simulator need; they sit in `adapters` so that the
 import direction stays `gcs_plugin -> adapters` and `sim_harness -> adapters`.
 """

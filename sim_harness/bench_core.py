@@ -28,12 +28,12 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs_plugin.aacs import AcousticStateExtractor, probe_cues_reference
-from gcs_plugin.localizer import ClassicalLocalizer, Localizer
-from gcs_plugin.pipeline import Pipeline
-from gcs_plugin.policy import FixedPolicy
-from gcs_plugin.ring_buffer import RingBuffer
-from gcs_plugin.tracker import Tracker
+from gcs_plugin.acoustic.aacs import AcousticStateExtractor, probe_cues_reference
+from gcs_plugin.acoustic.localizer import ClassicalLocalizer, Localizer
+from gcs_plugin.loop.pipeline import Pipeline
+from gcs_plugin.loop.policy import FixedPolicy
+from gcs_plugin.loop.ring_buffer import RingBuffer
+from gcs_plugin.loop.tracker import Tracker
 from gcs_plugin.types import ArrayGeometry, AudioChunk
 from sim_harness.bench import BenchRow
 from sim_harness.core_previous import (
@@ -155,7 +155,7 @@ def bench(quick: bool) -> list[BenchRow]:
                          float(np.percentile(prev, 99)) * 1e3, "< 15 ms (issue 8)",
                          float(np.percentile(new, 99)) < 0.015),
             ]
-    from gcs_plugin.reflection_ranging import ReflectorSite
+    from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
 
     site = ReflectorSite(plane_z_m=-1.5, speed_of_sound_m_s=343.0)
     for W in (1.0, 0.23):
@@ -170,7 +170,7 @@ def bench(quick: bool) -> list[BenchRow]:
                              float(np.median(plain)) * 1e3, "< 100 ms (one 10 Hz step)",
                              float(np.median(refl)) < 0.1))
     if ONNX_PATH.is_file():
-        from gcs_plugin.localizer import make_localizer
+        from gcs_plugin.acoustic.registry import make_localizer
 
         for clock, what in ((time.perf_counter, "wall"), (time.thread_time, "thread CPU")):
             la = load_average()

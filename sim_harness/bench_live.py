@@ -91,8 +91,8 @@ def _site_toml(path: Path, endpoint: str, n: int) -> Path:
 
 def compute_baseline_ms(audio: np.ndarray) -> float:
     """Median L_i (ms) of the same pipeline fed in-process (no zenoh, no threads)."""
-    from gcs_plugin.config import ModelsConfig
-    from gcs_plugin.live import build_pipeline
+    from gcs_plugin.app.config import ModelsConfig
+    from gcs_plugin.app.live import build_pipeline
 
     g = ArrayGeometry(np.array(POS), FS, "a0")
     p = build_pipeline(g, ModelsConfig(policy="fixed:0.5"), 20.0)
@@ -111,7 +111,7 @@ def measure_live(n_arrays: int, seconds: float, audio: np.ndarray,
     ep = free_loopback_endpoint()
     cfg = _site_toml(work / "site.toml", ep, n_arrays)
     env = dict(os.environ, PYTHONPATH=str(REPO), PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "gcs_plugin.cli", "run", "--config", str(cfg),
+    proc = subprocess.Popen([sys.executable, "-m", "cuas.cli", "run", "--config", str(cfg),
                              "--workers", str(workers)], cwd=REPO, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     ready = threading.Event()

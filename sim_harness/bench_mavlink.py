@@ -22,10 +22,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from adapters.clock import DEFAULT_SESSION_UTC_START
 from adapters.session import Site
-from gcs_plugin.mavlink_config import MavlinkConfig
-from gcs_plugin.mavlink_link import NullTransport
-from gcs_plugin.mavlink_out import MavlinkCueSink
-from gcs_plugin.signing import key_from_passphrase, write_signing_key
+from gcs_plugin.cues.mavlink.config import MavlinkConfig
+from gcs_plugin.cues.mavlink.link import NullTransport
+from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
+from gcs_plugin.cues.mavlink.signing import key_from_passphrase, write_signing_key
 from gcs_plugin.types import Track, TrackStatus
 from sim_harness.bench import BenchRow
 

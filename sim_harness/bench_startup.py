@@ -1,6 +1,6 @@
 """Start-up cost of one array's loop against the mic count M: `python -m sim_harness.bench_startup`.
 
-What `cuas run` does when an array's geometry is known (gcs_plugin.live.ArrayRunner._build):
+What `cuas run` does when an array's geometry is known (gcs_plugin.app.live.ArrayRunner._build):
 build the loop, push W_max of silence through a throw-away copy (warm-up), build it again.
 Each M runs in its own process, so the peak RSS (ru_maxrss) is that of one build; the
 figure printed is the peak RSS of the child, MiB, and the wall time of the build, s.
@@ -31,9 +31,9 @@ def ring(m: int, radius_m: float = 0.3) -> np.ndarray:
 def one(m: int, localizer: str) -> dict[str, float]:
     """Build one array's loop as `cuas run` does; peak RSS MiB and seconds."""
     from adapters.types import ArrayGeometry
-    from gcs_plugin.config import ArrayConfig, ModelsConfig
-    from gcs_plugin.live import build_pipeline
-    from gcs_plugin.reflection_ranging import ReflectorSite
+    from gcs_plugin.app.config import ArrayConfig, ModelsConfig
+    from gcs_plugin.app.live import build_pipeline
+    from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
     from gcs_plugin.types import AudioChunk
 
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

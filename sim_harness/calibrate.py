@@ -1,14 +1,14 @@
 """`cuas train classical`: calibrate the classical localizer's band source level and range.
 
 1. The band source level at 1 m on the training sessions
-   (`gcs_plugin.localizer.calibrate_source_level`, default benchmark rooftop-train).
+   (`gcs_plugin.acoustic.localizer.calibrate_source_level`, default benchmark rooftop-train).
 2. The range calibration for drones of unknown loudness
-   (`gcs_plugin.range_calibration`): r0 = the geometric-mean range (about the array
+   (`gcs_plugin.acoustic.range_calibration`): r0 = the geometric-mean range (about the array
    centroid) of the training sessions' truth, w fitted on a validation benchmark
    (default rooftop-val-levels: the validation spans heard at -8..+8 dB), over windows
    of FIT_WINDOWS_S, every `--range-fit-stride`-th truth row. `--range-fit-benchmark ''`
    skips it. A test benchmark is refused.
-3. The reflection fusion (`gcs_plugin.reflection_ranging`): how the range fix from the
+3. The reflection fusion (`gcs_plugin.acoustic.reflection_ranging`): how the range fix from the
    ground reflection is weighed against the (range-calibrated) level range, chosen on a
    grid of (width_scale, delay_sigma_m, min_peak_score) on the same validation benchmark
    (`--reflection-fit-benchmark`, default rooftop-val-levels; '' skips it), each
@@ -30,13 +30,10 @@ from typing import Any
 import numpy as np
 
 from adapters.session import read_session
-from gcs_plugin.localizer import (
-    DEFAULT_CALIBRATION_PATH,
-    ClassicalCalibration,
-    calibrate_source_level,
-)
-from gcs_plugin.range_calibration import RangeCalibration, fit_weight, prior_range
-from gcs_plugin.reflection_ranging import ReflectionFusion, ReflectionRanger, site_from_scene
+from gcs_plugin.acoustic.localizer import ClassicalCalibration, calibrate_source_level
+from gcs_plugin.acoustic.registry import DEFAULT_CALIBRATION_PATH
+from gcs_plugin.acoustic.range_calibration import RangeCalibration, fit_weight, prior_range
+from gcs_plugin.acoustic.reflection_ranging import ReflectionFusion, ReflectionRanger, site_from_scene
 from sim_harness.benchmarks import materialize_benchmark
 
 FIT_WINDOWS_S = (0.23, 0.5, 1.0, 2.0)
@@ -81,7 +78,7 @@ def fit_reflection_fusion(cal: ClassicalCalibration, fit_dirs: list[Path], strid
     """
     from tqdm import tqdm
 
-    from gcs_plugin.localizer import ClassicalLocalizer
+    from gcs_plugin.acoustic.localizer import ClassicalLocalizer
     from models.eval_localizer import eval_windows
 
     grid = [ReflectionFusion(ws, ds, mp) for ws in WIDTH_SCALES for ds in DELAY_SIGMAS_M

@@ -23,16 +23,16 @@ import time
 import numpy as np
 import scipy.fft as sfft
 
-from gcs_plugin.aacs import DEFAULT_ETA_C, _sinc_offset, pair_indices, triplet_indices
-from gcs_plugin.localizer import ClassicalLocalizer, plane_wave_direction
-from gcs_plugin.policy import Policy
-from gcs_plugin.ring_buffer import RingBuffer
-from gcs_plugin.tracker import Tracker
+from gcs_plugin.acoustic.aacs import DEFAULT_ETA_C, _sinc_offset, pair_indices, triplet_indices
+from gcs_plugin.acoustic.localizer import ClassicalLocalizer, plane_wave_direction
+from gcs_plugin.loop.policy import Policy
+from gcs_plugin.loop.ring_buffer import RingBuffer
+from gcs_plugin.loop.tracker import Tracker
 from gcs_plugin.types import AcousticState, ProbeCues
 
 
 class PreviousAcousticStateExtractor:
-    """gcs_plugin.aacs.AcousticStateExtractor as it was before the performance pass.
+    """gcs_plugin.acoustic.aacs.AcousticStateExtractor as it was before the performance pass.
 
     Args:
         mic_positions: (M, 3) metres, array frame.

@@ -10,12 +10,12 @@ What it does:
    session's array geometry, fs and full_scale_pa; with `--mavlink` a
    [mavlink] table sending to a UDP port on 127.0.0.1; with `--sbs` an [sbs]
    table whose TCP port, 0 = any free one, the runner logs as `event=sbs_listen`);
-2. starts `python -m gcs_plugin.cli run --config site.toml` and waits for its
+2. starts `python -m cuas.cli run --config site.toml` and waits for its
    `event=ready` log line;
 3. opens its own zenoh session (connecting to the runner) with a track
    listener on `cuas/<site>/tracks/**`, (with `--mavlink`) a pymavlink UDP
    listener, and (with `--sbs`) a TCP client of the runner's SBS-1 feed;
-4. starts `python -m gcs_plugin.cli publish SESSION --config site.toml` and
+4. starts `python -m cuas.cli publish SESSION --config site.toml` and
    waits for it to finish (real time at `--speed 1`);
 5. stops the runner with SIGTERM and reads its one JSON line of counters.
 
@@ -49,7 +49,7 @@ import tomli_w
 
 from adapters.session import read_session
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
-from gcs_plugin.track_publisher import TrackListener
+from gcs_plugin.cues.track_publisher import TrackListener
 
 REPO = Path(__file__).resolve().parent.parent
 SITE = "e2e"
@@ -166,7 +166,7 @@ class SbsClient:
         self._th.start()
 
     def _run(self) -> None:
-        from gcs_plugin.sbs import parse_sbs_line
+        from gcs_plugin.cues.sbs import parse_sbs_line
 
         buf = b""
         while not self._stop.is_set():
@@ -216,7 +216,7 @@ class E2EResult:
 
 
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "gcs_plugin.cli", *args]
+    return [sys.executable, "-m", "cuas.cli", *args]
 
 
 def _env() -> dict[str, str]:

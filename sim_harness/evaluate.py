@@ -3,7 +3,7 @@
 Glossary: S sessions, K steps of one session (10 Hz), C cells.
 
 A *cell* is one way of localizing: a window policy (`--policy` spec of
-gcs_plugin.policy.make_policy), a localizer (one of gcs_plugin.localizer.LOCALIZER_NAMES:
+gcs_plugin.loop.policies.make_policy), a localizer (one of gcs_plugin.acoustic.registry.LOCALIZER_NAMES:
 `classical`, `classical+refl`, `onnx`) and a
 window anchor (`centre`, the paper's, or `causal`: the window ends at t_k).
 The default plan (the rows of the report's tables):
@@ -73,7 +73,7 @@ import numpy as np
 from tqdm import tqdm
 
 from adapters.output_dir import OUTPUT_MARKER, prepare_output_dir
-from gcs_plugin.localizer import CLASSICAL_NAMES, LOCALIZER_NAMES, REFLECTION_LOCALIZER
+from gcs_plugin.acoustic.registry import CLASSICAL_NAMES, LOCALIZER_NAMES, REFLECTION_LOCALIZER
 from sim_harness.metrics import (
     CUE_METRIC_KEYS,
     METRIC_KEYS,
@@ -177,7 +177,7 @@ def missing_reason(cell: Cell, localizer_model: Path) -> str | None:
             return f"{what} artifact {shown} does not exist"
     if cell.localizer == "onnx":
         try:
-            import gcs_plugin.onnx_localizer  # noqa: F401
+            import gcs_plugin.acoustic.onnx_localizer  # noqa: F401
         except ModuleNotFoundError as exc:
             return f"ONNX localizer runtime not available ({exc})"
     return None

@@ -10,7 +10,7 @@
    - random bytes (0-300 long, some starting with the magic),
    decoded with and without the receiver's bounds (expected channels/fs, max_frames).
    Only `WireError` may come out.
-2. site.toml (gcs_plugin.config.load_config): N mutations (default 10 000) of the example
+2. site.toml (gcs_plugin.app.config.load_config): N mutations (default 10 000) of the example
    and of a fuller config ([mavlink] with interceptor, [[cameras]], [sbs], [log]): a
    value replaced by an edge value (huge and 400-digit numbers, nan, inf, deep arrays,
    long strings, wrong types), lines deleted, duplicated or swapped, keys renamed, random
@@ -40,7 +40,7 @@ import numpy as np
 
 from adapters.types import AudioChunk
 from adapters.wire import HEADER, HEADER_LEN, MAGIC, WireError, decode_chunk, encode_chunk
-from gcs_plugin.config import EXAMPLE_TOML, load_config
+from gcs_plugin.app.config import EXAMPLE_TOML, load_config
 
 EDGE_INTS = [0, 1, 2, 3, 7, 8, 15, 16, 255, 256, 257, 1023, 1024, 65535, 65536, 1 << 20,
              (1 << 20) + 1, (1 << 31) - 1, 1 << 31, (1 << 32) - 1, 1 << 62, (1 << 63) - 1,

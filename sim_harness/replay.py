@@ -1,6 +1,6 @@
 """`cuas replay SESSION`: run the closed loop on a session, write tracks.csv, print metrics.
 
-The audio is fed to `gcs_plugin.pipeline.Pipeline` in 20 ms chunks, as the live
+The audio is fed to `gcs_plugin.loop.pipeline.Pipeline` in 20 ms chunks, as the live
 runner would, as fast as the CPU allows (L_i is still the measured compute).
 Outputs go to `--out` (default SESSION/replay), never over the session's files:
 
@@ -35,16 +35,15 @@ from tqdm import tqdm
 
 from adapters.output_dir import is_session_dir, prepare_output_dir
 from adapters.session import META_FILE, Session, read_session
-from gcs_plugin.cli import CliError
-from gcs_plugin.cue_sink import CueSink, LoggingCueSink
-from gcs_plugin.localizer import CLASSICAL_NAMES, LOCALIZER_NAMES
-from gcs_plugin.localizer import REFLECTION_LOCALIZER as REFLECTION_LOCALIZER  # re-exported
-from gcs_plugin.mavlink_config import CameraConfig, MavlinkConfig
-from gcs_plugin.pipeline import StepResult, make_pipeline
-from gcs_plugin.reflection_ranging import ReflectorSite, site_from_scene, speed_of_sound
-from gcs_plugin.tracks_csv import TRACKS_HEADER as TRACKS_HEADER  # re-exported
-from gcs_plugin.tracks_csv import cue_positions as cue_positions  # re-exported
-from gcs_plugin.tracks_csv import write_tracks_csv
+from gcs_plugin.cues.cue_sink import CueSink, LoggingCueSink
+from gcs_plugin.acoustic.registry import CLASSICAL_NAMES, LOCALIZER_NAMES
+from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER as REFLECTION_LOCALIZER  # re-exported
+from gcs_plugin.cues.mavlink.config import CameraConfig, MavlinkConfig
+from gcs_plugin.loop.pipeline import StepResult, make_pipeline
+from gcs_plugin.acoustic.reflection_ranging import ReflectorSite, site_from_scene, speed_of_sound
+from gcs_plugin.cues.tracks_csv import TRACKS_HEADER as TRACKS_HEADER  # re-exported
+from gcs_plugin.cues.tracks_csv import cue_positions as cue_positions  # re-exported
+from gcs_plugin.cues.tracks_csv import write_tracks_csv
 from gcs_plugin.types import AudioChunk, TrackStatus
 from sim_harness.metrics import (
     CueMetrics,
@@ -54,7 +53,7 @@ from sim_harness.metrics import (
     format_table,
 )
 
-# TRACKS_HEADER and the writer live in gcs_plugin.tracks_csv (`cuas run --tracks-csv`
+# TRACKS_HEADER and the writer live in gcs_plugin.cues.tracks_csv (`cuas run --tracks-csv`
 # writes the same file); their columns keep their order, new ones are only appended.
 CHUNK_S = 0.02
 STEP_RATE_HZ = 10.0
@@ -115,8 +114,8 @@ def build_sinks(out_dir: Path, session: Session, mavlink: MavlinkConfig | None =
     node's `info` reply. `mavlink`/`cameras`: a site's [mavlink] table (ids, rates,
     interceptor; its url is not used) and cameras, so that a replay sends what `cuas run`
     with that site.toml sends (default: MavlinkConfig() and no camera)."""
-    from gcs_plugin.mavlink_link import NullTransport
-    from gcs_plugin.mavlink_out import MavlinkCueSink
+    from gcs_plugin.cues.mavlink.link import NullTransport
+    from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
 
     mav = MavlinkCueSink(mavlink or MavlinkConfig(), session.site, cameras=cameras,
                          tlog_path=out_dir / "cues.tlog", transport=NullTransport())
@@ -151,20 +150,20 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
         localizer_name: one of LOCALIZER_NAMES: "classical" (never the reflection),
             "classical+refl" (REFLECTION_LOCALIZER: range from the ground reflection too,
             the plane and air temperature of the session's meta.toml unless `reflector`
-            overrides them; CliError when there is neither) or "onnx".
+            overrides them; ValueError when there is neither) or "onnx".
             model_path: ONNX model (onnx only).
         calibration_path: classical calibration JSON (default models/artifacts/classical.json).
         out_dir: output directory (default SESSION/replay; must not be SESSION itself).
         sinks: cue sinks (default `build_sinks(out_dir, session)`); closed at the end.
         progress: tqdm bar on stderr. chunk_s: chunk length fed to the pipeline, s.
-        window_anchor: "centre" (default) or "causal" windows (gcs_plugin.pipeline).
+        window_anchor: "centre" (default) or "causal" windows (gcs_plugin.loop.pipeline).
         reflector: classical+refl only: the reflecting plane and speed of sound to use
-            instead of the session's (gcs_plugin.reflection_ranging); None: the session's.
+            instead of the session's (gcs_plugin.acoustic.reflection_ranging); None: the session's.
         allow_short: replay an audio.wav shorter than meta.toml says (a recording cut
             short) with a warning giving its real length, instead of the SessionError.
 
     Raises:
-        CliError: an unknown localizer name, out_dir is the session directory or another
+        ValueError: an unknown localizer name, out_dir is the session directory or another
             session directory,
             classical+refl on a session that records no reflecting plane (and no
             `reflector`), or a `reflector` with classical or onnx. SessionError: bad
@@ -172,10 +171,10 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
     """
     sdir = Path(session_dir)
     if localizer_name not in LOCALIZER_NAMES:
-        raise CliError(f"localizer {localizer_name!r}: expected one of "
+        raise ValueError(f"localizer {localizer_name!r}: expected one of "
                        f"{', '.join(LOCALIZER_NAMES)}")
     if reflector is not None and localizer_name != REFLECTION_LOCALIZER:
-        raise CliError(f"a reflecting plane (--reflector-z/--air-temp) is for "
+        raise ValueError(f"a reflecting plane (--reflector-z/--air-temp) is for "
                        f"{REFLECTION_LOCALIZER} only; {localizer_name!r} never uses the "
                        "reflection")
     session = read_session(sdir, allow_short=allow_short)
@@ -183,9 +182,9 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
         and reflector is None else reflector
     out = default_out_dir(sdir) if out_dir is None else Path(out_dir)
     if out.resolve() == sdir.resolve():
-        raise CliError(f"--out {out} is the session directory; outputs go beside it")
+        raise ValueError(f"--out {out} is the session directory; outputs go beside it")
     if is_session_dir(out):
-        raise CliError(f"--out {out} is a session directory (holds meta.toml or audio.wav); "
+        raise ValueError(f"--out {out} is a session directory (holds meta.toml or audio.wav); "
                        "replay outputs never go into one")
     out.mkdir(parents=True, exist_ok=True)
     geom = session.geometry
@@ -250,11 +249,11 @@ def session_reflector(session: Session, session_dir: Path) -> ReflectorSite:
     """The reflecting plane and speed of sound the session's meta.toml records.
 
     Raises:
-        CliError: it records none (the one line names meta.toml and the way out).
+        ValueError: it records none (the one line names meta.toml and the way out).
     """
     site = site_from_scene(session.scene)
     if site is None:
-        raise CliError(f"{session_dir / META_FILE}: records no reflecting plane, which "
+        raise ValueError(f"{session_dir / META_FILE}: records no reflecting plane, which "
                        f"{REFLECTION_LOCALIZER} needs (give --reflector-z Z --air-temp DEGC, "
                        "or use --localizer classical)")
     return site
@@ -300,16 +299,16 @@ def run(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"session directory {args.session} does not exist")
     reflector: ReflectorSite | None = None
     if (args.reflector_z is None) != (args.air_temp is None):
-        raise CliError("--reflector-z and --air-temp go together")
+        raise ValueError("--reflector-z and --air-temp go together")
     if args.reflector_z is not None:
         if args.localizer != REFLECTION_LOCALIZER:
-            raise CliError(f"--reflector-z/--air-temp are for --localizer "
+            raise ValueError(f"--reflector-z/--air-temp are for --localizer "
                            f"{REFLECTION_LOCALIZER} only ({args.localizer} never uses the "
                            "reflection)")
         try:
             reflector = ReflectorSite(args.reflector_z, speed_of_sound(args.air_temp))
         except ValueError as exc:
-            raise CliError(f"--reflector-z {args.reflector_z} --air-temp {args.air_temp}: "
+            raise ValueError(f"--reflector-z {args.reflector_z} --air-temp {args.air_temp}: "
                            f"{exc}") from exc
     prepare_output_dir(default_out_dir(args.session) if args.out is None else args.out,
                        "replay", args.force)
@@ -321,7 +320,7 @@ def run(args: argparse.Namespace) -> int:
     if res.metrics is None:
         print("session has no truth: metrics not computed")
         if args.metrics_json is not None:
-            raise CliError(f"--metrics-json {args.metrics_json}: session has no truth")
+            raise ValueError(f"--metrics-json {args.metrics_json}: session has no truth")
         return 0
     name = Path(args.session).name
     print(format_table({name: res.metrics},

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs_plugin.localizer import REFLECTION_LOCALIZER
+from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER
 from sim_harness.evaluate import FIXED_WINDOWS, REPO, load_steps
 
 # --------------------------------------------------------------------------------------------

@@ -40,7 +40,7 @@ def test_unit_command_line_is_one_cuas_accepts(unit: str, tmp_path: Path) -> Non
     cmd = cmd.replace("${CUAS_CONFIG}", str(tmp_path / "site.toml"))
     argv = shlex.split(cmd.replace("$CUAS_CAPTURE_ARGS", "").replace("$CUAS_RUN_ARGS", ""))
     assert argv[0] == "/opt/cuas/venv/bin/cuas"
-    r = subprocess.run([sys.executable, "-m", "gcs_plugin.cli", *argv[1:], "--help"],
+    r = subprocess.run([sys.executable, "-m", "cuas.cli", *argv[1:], "--help"],
                        cwd=REPO, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
 

@@ -3,6 +3,10 @@
 - Every relative Markdown link or image (`[text](path)`, `![alt](path)`, an optional
   `#anchor` stripped) resolves, from the directory of the page it is on, to a file or
   directory inside the repository.
+- Every repository file a page names as a path (`gcs_plugin/loop/policy.py`,
+  docs/img/x.png; a name under adapters/, cuas/, gcs_plugin/, sim_harness/, models/, tests/
+  or docs/ ending in .py, .md, .json, .onnx, .png, .toml or .csv) exists, from the
+  repository root or from the page's directory: a moved module takes its docs along.
 - Every in-page link `[text](#anchor)` names a heading of that page (GitHub's anchors:
   lower case, punctuation dropped, spaces as hyphens).
 - No page points outside the repository: no `../shared` path, no design-document
@@ -23,6 +27,8 @@ REPO = Path(__file__).resolve().parents[1]
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
 OUTSIDE = re.compile(r"\.\./shared|\bshared/paper\b|\bDESIGN(?:\.md| section)|000_77829254")
 ISSUE_NUMBER = re.compile(r"\b[Ii]ssues?\s+\d+")
+FILE_PATH = re.compile(r"(?<![\w./-])((?:adapters|cuas|gcs_plugin|sim_harness|models|tests|docs)/"
+                       r"[\w./-]*\.(?:py|md|json|onnx|png|toml|csv))\b")
 
 
 def doc_pages() -> list[Path]:
@@ -75,6 +81,13 @@ def test_page_links_resolve_inside_the_repository(page: Path) -> None:
 
 
 @pytest.mark.parametrize("page", doc_pages(), ids=lambda p: str(p.relative_to(REPO)))
+def test_page_names_only_files_that_exist(page: Path) -> None:
+    missing = sorted({f for f in FILE_PATH.findall(page.read_text())
+                      if not (REPO / f).exists() and not (page.parent / f).exists()})
+    assert not missing, f"{page.relative_to(REPO)} names files that do not exist: {missing}"
+
+
+@pytest.mark.parametrize("page", doc_pages(), ids=lambda p: str(p.relative_to(REPO)))
 def test_page_anchor_links_name_a_heading_of_the_page(page: Path) -> None:
     text = page.read_text()
     anchors = heading_anchors(text)
@@ -96,3 +109,5 @@ def test_the_checks_fail_on_what_they_forbid() -> None:
     assert relative_links(text) == ["../shared/paper/method.md"]
     assert [m.group(0) for m in OUTSIDE.finditer(text)] == ["../shared", "DESIGN section"]
     assert [m.group(0) for m in ISSUE_NUMBER.finditer(text)] == ["issue 2"]
+    named = "see `gcs_plugin/loop/policy.py`, docs/img/a.png and out/gcs_plugin/x.py or a/docs/b.md"
+    assert FILE_PATH.findall(named) == ["gcs_plugin/loop/policy.py", "docs/img/a.png"]

@@ -28,7 +28,7 @@ import numpy as np
 
 from adapters.arrays import PRESETS
 from adapters.zenoh_config import free_loopback_endpoint
-from gcs_plugin.config import load_config
+from gcs_plugin.app.config import load_config
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "gcs_plugin"))
 from jack_helpers import drain, jack_dummy_server, wait_and_read, wait_for_line  # noqa: E402

@@ -37,7 +37,7 @@ except ImportError:
     pass
 
 import numpy as np
-from gcs_plugin import cli
+from cuas import cli
 
 out = {}
 def cuas(*argv):
@@ -56,7 +56,7 @@ out["devices"] = cuas("devices")
 
 from adapters.arrays import PRESETS
 from adapters.types import ArrayGeometry, AudioChunk
-from gcs_plugin.pipeline import make_pipeline
+from gcs_plugin.loop.pipeline import make_pipeline
 
 geom = ArrayGeometry(PRESETS["mmaud-rig"].mic_positions, 48000, "rig1")
 rng = np.random.default_rng(0)

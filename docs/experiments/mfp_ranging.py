@@ -22,11 +22,8 @@ import time
 import numpy as np
 
 from adapters.session import read_session
-from gcs_plugin.localizer import (
-    DEFAULT_CALIBRATION_PATH,
-    ClassicalCalibration,
-    ClassicalLocalizer,
-)
+from gcs_plugin.acoustic.localizer import ClassicalCalibration, ClassicalLocalizer
+from gcs_plugin.acoustic.registry import DEFAULT_CALIBRATION_PATH
 
 C = 343.0  # m/s
 GROUND_Z = -1.5  # m, the rooftop scene's reflecting plane in the array frame

@@ -1,5 +1,5 @@
 """Experiment: per-window E of the classical localizer with and without range from the ground
-reflection (gcs_plugin.reflection_ranging), and its sensitivity to the speed of sound.
+reflection (gcs_plugin.acoustic.reflection_ranging), and its sensitivity to the speed of sound.
 
 For each session of a benchmark, windows of W s centred on every STRIDE-th truth row
 (models.eval_localizer.eval_windows, as the localizer card's tables), the classical
@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from adapters.session import read_session
-from gcs_plugin.localizer import make_localizer
-from gcs_plugin.reflection_ranging import ReflectorSite, site_from_scene, speed_of_sound
+from gcs_plugin.acoustic.registry import make_localizer
+from gcs_plugin.acoustic.reflection_ranging import ReflectorSite, site_from_scene, speed_of_sound
 from models.eval_localizer import eval_windows
 from sim_harness.benchmarks import materialize_benchmark
 

@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from gcs_plugin.policy import W_MAX, W_MIN  # noqa: E402
+from gcs_plugin.loop.policy import W_MAX, W_MIN  # noqa: E402
 from models.env import LAMBDA_E, LAMBDA_W, PolicyCache, load_cache  # noqa: E402
 
 N_BINS = 20

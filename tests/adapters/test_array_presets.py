@@ -18,9 +18,9 @@ from adapters.arrays import (
 )
 from adapters.session import read_session
 from adapters.types import ArrayGeometry
-from gcs_plugin.cli import main as cuas
-from gcs_plugin.localizer import ClassicalLocalizer
-from gcs_plugin.onnx_localizer import OnnxLocalizer
+from cuas.cli import main as cuas
+from gcs_plugin.acoustic.localizer import ClassicalLocalizer
+from gcs_plugin.acoustic.onnx_localizer import OnnxLocalizer
 from sim_harness.acoustics import speed_of_sound
 from sim_harness.scenes import get_scene
 

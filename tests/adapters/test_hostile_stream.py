@@ -30,9 +30,9 @@ from adapters.wire import encode_chunk
 from adapters.zenoh_config import loopback_pair, open_session
 from adapters.zenoh_publisher import MicNodePublisher, audio_key
 from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
-from gcs_plugin.config import EXAMPLE_TOML, SiteConfig, parse_config
-from gcs_plugin.cue_sink import LoggingCueSink
-from gcs_plugin.live import LiveRunner
+from gcs_plugin.app.config import EXAMPLE_TOML, SiteConfig, parse_config
+from gcs_plugin.cues.cue_sink import LoggingCueSink
+from gcs_plugin.app.live import LiveRunner
 
 FS = 48000
 N = 960

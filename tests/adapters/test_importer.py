@@ -12,8 +12,8 @@ import soundfile as sf
 
 from adapters.clock import Utc
 from adapters.session import Site, read_session
-from gcs_plugin.cli import main as cuas
-from gcs_plugin.geo import enu_to_geodetic
+from cuas.cli import main as cuas
+from gcs_plugin.cues.geo import enu_to_geodetic
 
 # columns of tracks.csv that do not depend on the measured compute time L_i
 TIMING_FREE = ["t_k", "W", "alpha", "Q", "D", "C_clo", "xi_bar", "x_hat", "y_hat", "z_hat",

@@ -19,8 +19,8 @@ from adapters.session import (
     write_session,
 )
 from adapters.types import ArrayGeometry
-from gcs_plugin.config import parse_config
-from gcs_plugin.live import tracks_csv_path
+from gcs_plugin.app.config import parse_config
+from gcs_plugin.app.live import tracks_csv_path
 
 GEOM = ArrayGeometry(np.array([[0.1, 0, 0], [-0.1, 0, 0], [0, 0.1, 0], [0, -0.1, 0.05]]),
                      16_000, "rig1")

@@ -1,5 +1,5 @@
 """Zenoh mutual TLS and access control on loopback, with real sessions and certificates
-from `cuas certs` (gcs_plugin.certs): who can connect, and whose puts the plugin accepts."""
+from `cuas certs` (gcs_plugin.app.certs): who can connect, and whose puts the plugin accepts."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ from adapters.zenoh_config import (
 )
 from adapters.zenoh_publisher import MicNodePublisher, tracks_key
 from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
-from gcs_plugin.certs import make_ca, make_node_cert
+from gcs_plugin.app.certs import make_ca, make_node_cert
 
 SITE = "lab"
 GEOM = ArrayGeometry(np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1]]), 48000, "rig1")

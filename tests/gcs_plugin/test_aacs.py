@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs_plugin.aacs import AcousticStateExtractor, pair_indices, probe_cues_reference
+from gcs_plugin.acoustic.aacs import AcousticStateExtractor, pair_indices, probe_cues_reference
 
 FS = 48_000
 C = 343.0

@@ -85,7 +85,7 @@ sample_format = "float32"   # JACK's own format: no conversion anywhere
 
     sub_session = open_session(ZenohSettings(listen=(sub_ep,)))
     sub = sub_session.declare_subscriber(audio_key("lab", "mic"), on_sample)
-    cuas = [sys.executable, "-m", "gcs_plugin.cli"]
+    cuas = [sys.executable, "-m", "cuas.cli"]
     rec_lines: list[str] = []
     cap_lines: list[str] = []
     rec = cap = None
@@ -185,7 +185,7 @@ def test_cuas_run_confirms_the_drone_of_a_simulated_session_played_through_jack(
     """`cuas sim` a rooftop session, play its 4 channels into JACK, `cuas capture` (the
     node, with the site.toml of `cuas config example`) -> zenoh -> `cuas run`: the run's
     final counters show confirmed steps, as when `cuas publish` plays the same session."""
-    cuas = [sys.executable, "-m", "gcs_plugin.cli"]
+    cuas = [sys.executable, "-m", "cuas.cli"]
     subprocess.run([*cuas, "sim", "--duration", "8", "--out", str(tmp_path / "sim")],
                    check=True, capture_output=True, timeout=120)
     sess = read_session(tmp_path / "sim")
@@ -262,7 +262,7 @@ fs = {FS}
 """)
     lines: list[str] = []
     with jack_dummy_server(FS, PERIOD, 4) as server:
-        cap = subprocess.Popen([sys.executable, "-m", "gcs_plugin.cli", "capture", "--config",
+        cap = subprocess.Popen([sys.executable, "-m", "cuas.cli", "capture", "--config",
                                 str(site), "--array", "mic", "--block-frames", str(PERIOD),
                                 "--wait-peer", "0"],
                                stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)

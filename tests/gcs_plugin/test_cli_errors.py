@@ -22,8 +22,8 @@ import tomli_w
 from adapters.arrays import ARRAY_PRESETS
 from adapters.session import AUDIO_FILE, META_FILE, TRUTH_FILE, Session, Site, Truth, write_session
 from adapters.types import ArrayGeometry
-from gcs_plugin.cli import main
-from gcs_plugin.config import EXAMPLE_TOML
+from cuas.cli import main
+from gcs_plugin.app.config import EXAMPLE_TOML
 from sim_harness.benchmarks import get_benchmark, session_name
 
 FS = 48000
@@ -128,12 +128,12 @@ def test_as_a_process_one_line_exit_2_and_a_traceback_only_with_debug(tmp_path: 
     d = _broken(tmp_path, "junk audio.wav")
     for argv in (["replay", str(tmp_path)], ["survey", str(d), "--air-temp", "20"],
                  ["replay", str(d), "--no-such-flag"], ["replay", str(d), "--localizer", "x"]):
-        r = subprocess.run([sys.executable, "-m", "gcs_plugin.cli", *argv],
+        r = subprocess.run([sys.executable, "-m", "cuas.cli", *argv],
                            capture_output=True, text=True, timeout=120)
         assert r.returncode == 2 and r.stdout == "", (argv, r.stdout, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
         assert r.stderr.startswith(f"cuas {argv[0]}: error: "), r.stderr
-    r = subprocess.run([sys.executable, "-m", "gcs_plugin.cli", "--debug", "survey", str(d),
+    r = subprocess.run([sys.executable, "-m", "cuas.cli", "--debug", "survey", str(d),
                         "--air-temp", "20"], capture_output=True, text=True, timeout=120)
     assert r.returncode != 0 and "Traceback" in r.stderr and "SessionError" in r.stderr
 
@@ -161,8 +161,8 @@ def test_publish_names_the_configured_arrays_and_the_flag(
 
 
 def test_publish_chooses_the_one_array_or_the_one_named_like_the_session(tmp_path: Path) -> None:
-    from gcs_plugin.cli_publish import choose_array
-    from gcs_plugin.config import load_config
+    from gcs_plugin.app.cli_publish import choose_array
+    from gcs_plugin.app.config import load_config
 
     one = load_config(_config(tmp_path, ["rig1"]))
     # one configured array: the session plays as it, whatever its meta.toml calls its array

@@ -15,7 +15,7 @@ import pytest
 import tomli_w
 
 from adapters.zenoh_config import free_loopback_endpoint, open_session
-from gcs_plugin.config import EXAMPLE_TOML, load_config, parse_config
+from gcs_plugin.app.config import EXAMPLE_TOML, load_config, parse_config
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -148,16 +148,16 @@ def test_load_config_errors(tmp_path: Path) -> None:
 
 def test_cli_config_example_and_check(tmp_path: Path) -> None:
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    ex = subprocess.run([sys.executable, "-m", "gcs_plugin.cli", "config", "example"],
+    ex = subprocess.run([sys.executable, "-m", "cuas.cli", "config", "example"],
                         cwd=tmp_path, capture_output=True, text=True, env=env, timeout=60)
     assert ex.returncode == 0 and ex.stdout == EXAMPLE_TOML
     p = tmp_path / "site.toml"
     p.write_text(ex.stdout)
-    ok = subprocess.run([sys.executable, "-m", "gcs_plugin.cli", "config", "check", str(p)],
+    ok = subprocess.run([sys.executable, "-m", "cuas.cli", "config", "check", str(p)],
                         cwd=tmp_path, capture_output=True, text=True, env=env, timeout=60)
     assert ok.returncode == 0 and '"loopback_only": true' in ok.stdout
     p.write_text(ex.stdout.replace("fs = 48000", "fs = -1"))
-    bad = subprocess.run([sys.executable, "-m", "gcs_plugin.cli", "config", "check", str(p)],
+    bad = subprocess.run([sys.executable, "-m", "cuas.cli", "config", "check", str(p)],
                          cwd=tmp_path, capture_output=True, text=True, env=env, timeout=60)
     assert bad.returncode == 2
     assert bad.stderr.strip().count("\n") == 0 and "[arrays][0].fs = -1" in bad.stderr

@@ -7,11 +7,11 @@ import itertools
 import numpy as np
 import pytest
 
-from gcs_plugin.aacs import AcousticStateExtractor
-from gcs_plugin.localizer import ClassicalLocalizer
-from gcs_plugin.pipeline import Pipeline, StepResult
-from gcs_plugin.policy import FixedPolicy
-from gcs_plugin.tracker import Tracker
+from gcs_plugin.acoustic.aacs import AcousticStateExtractor
+from gcs_plugin.acoustic.localizer import ClassicalLocalizer
+from gcs_plugin.loop.pipeline import Pipeline, StepResult
+from gcs_plugin.loop.policy import FixedPolicy
+from gcs_plugin.loop.tracker import Tracker
 from gcs_plugin.types import ArrayGeometry, AudioChunk
 from sim_harness.metrics import compute_metrics
 

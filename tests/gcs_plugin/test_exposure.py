@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from gcs_plugin.certs import make_ca, make_node_cert
-from gcs_plugin.cli import main
-from gcs_plugin.config import EXAMPLE_TOML
+from gcs_plugin.app.certs import make_ca, make_node_cert
+from cuas.cli import main
+from gcs_plugin.app.config import EXAMPLE_TOML
 
 LISTEN = 'listen = ["tcp/127.0.0.1:7447"]'
 OPT_IN = "allow_insecure_remote = false"

@@ -10,7 +10,7 @@ import pytest
 
 from adapters.clock import Utc
 from adapters.session import Site
-from gcs_plugin.geo import (
+from gcs_plugin.cues.geo import (
     array_to_enu,
     enu_to_array,
     enu_to_geodetic,

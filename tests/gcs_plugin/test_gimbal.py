@@ -12,11 +12,11 @@ from mavlink_helpers import P0, SITE, T0, V0, UdpPeer, at, flight_truth, settle
 from pymavlink.dialects.v20 import common as mavlink2
 
 from adapters.clock import Utc
-from gcs_plugin.geo import enu_to_geodetic
-from gcs_plugin.gimbal import pitch_yaw_to
-from gcs_plugin.mavlink_config import CameraConfig, MavlinkConfig
-from gcs_plugin.mavlink_out import MavlinkCueSink
-from gcs_plugin.track_stream import straight_flight
+from gcs_plugin.cues.geo import enu_to_geodetic
+from gcs_plugin.cues.mavlink.gimbal import pitch_yaw_to
+from gcs_plugin.cues.mavlink.config import CameraConfig, MavlinkConfig
+from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
+from gcs_plugin.cues.track_stream import straight_flight
 
 MANAGER_SYS, MANAGER_COMP = 42, mavlink2.MAV_COMP_ID_GIMBAL
 

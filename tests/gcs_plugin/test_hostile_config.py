@@ -12,13 +12,13 @@ from typing import Any
 import pytest
 import tomli_w
 
-from gcs_plugin.config import DEFAULT_MAX_MICS, EXAMPLE_TOML, load_config, parse_config
+from gcs_plugin.app.config import DEFAULT_MAX_MICS, EXAMPLE_TOML, load_config, parse_config
 
 REPO = Path(__file__).resolve().parents[2]
 
 
 def _check(path: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "gcs_plugin.cli", "config", "check", str(path)],
+    return subprocess.run([sys.executable, "-m", "cuas.cli", "config", "check", str(path)],
                           capture_output=True, text=True, cwd=REPO, timeout=60)
 
 

@@ -12,10 +12,10 @@ import time
 from mavlink_helpers import SITE, UdpPeer, at, free_udp_port, settle, vehicle_heartbeat
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_plugin.mavlink_config import MavlinkConfig, parse_mavlink_config
-from gcs_plugin.mavlink_link import MavutilTransport
-from gcs_plugin.mavlink_out import MavlinkCueSink
-from gcs_plugin.signing import key_from_passphrase, write_signing_key
+from gcs_plugin.cues.mavlink.config import MavlinkConfig, parse_mavlink_config
+from gcs_plugin.cues.mavlink.link import MavutilTransport
+from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
+from gcs_plugin.cues.mavlink.signing import key_from_passphrase, write_signing_key
 
 KEY = key_from_passphrase("cuas hostile test")
 

@@ -29,11 +29,11 @@ from adapters.session import AUDIO_FILE, META_FILE, read_meta, read_session
 from adapters.types import ArrayGeometry, AudioChunk
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from adapters.zenoh_publisher import MicNodePublisher
-from gcs_plugin.cli_record import record
-from gcs_plugin.config import EXAMPLE_TOML, load_config
+from gcs_plugin.app.cli_record import record
+from gcs_plugin.app.config import EXAMPLE_TOML, load_config
 
 REPO = Path(__file__).resolve().parents[2]
-CUAS = [sys.executable, "-m", "gcs_plugin.cli"]
+CUAS = [sys.executable, "-m", "cuas.cli"]
 FS = 48000
 N = 960
 POS = np.array([[0.3, 0.3, 0.1], [-0.3, 0.3, -0.1], [-0.3, -0.3, 0.1], [0.3, -0.3, -0.1]])

@@ -27,9 +27,9 @@ import tomli_w
 from mavlink_helpers import P0, SITE, V0
 
 from adapters.zenoh_config import free_loopback_endpoint
-from gcs_plugin.config import EXAMPLE_TOML, SbsConfig
-from gcs_plugin.sbs import DEFAULT_MAX_CLIENTS, LISTEN_BACKLOG, SbsCueSink, parse_sbs_line
-from gcs_plugin.track_stream import straight_flight
+from gcs_plugin.app.config import EXAMPLE_TOML, SbsConfig
+from gcs_plugin.cues.sbs import DEFAULT_MAX_CLIENTS, LISTEN_BACKLOG, SbsCueSink, parse_sbs_line
+from gcs_plugin.cues.track_stream import straight_flight
 
 REPO = Path(__file__).resolve().parents[2]
 N_CLIENTS = 250
@@ -169,7 +169,7 @@ def test_cuas_run_counts_refused_sbs_clients_in_its_final_json(tmp_path: Path) -
     cfg = tmp_path / "site.toml"
     cfg.write_text(tomli_w.dumps(doc))
     err = open(tmp_path / "run.err", "w+")  # noqa: SIM115 - closed below
-    run = subprocess.Popen([sys.executable, "-m", "gcs_plugin.cli", "run", "--config",
+    run = subprocess.Popen([sys.executable, "-m", "cuas.cli", "run", "--config",
                             str(cfg)], cwd=REPO, stdout=subprocess.PIPE, stderr=err, text=True)
     socks = []
     try:

@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs_plugin.aacs import AcousticStateExtractor
-from gcs_plugin.localizer import ClassicalLocalizer
+from gcs_plugin.acoustic.aacs import AcousticStateExtractor
+from gcs_plugin.acoustic.localizer import ClassicalLocalizer
 from gcs_plugin.types import ArrayGeometry
 from sim_harness.bench_core import _source
 from sim_harness.core_previous import PreviousAcousticStateExtractor, PreviousClassicalLocalizer

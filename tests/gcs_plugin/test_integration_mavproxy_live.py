@@ -27,8 +27,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from adapters.session import read_session, write_session
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from adapters.zenoh_publisher import MicNodePublisher
-from gcs_plugin.geo import geodetic_to_enu
-from gcs_plugin.mavproxy_cuas import CuasModule
+from gcs_plugin.cues.geo import geodetic_to_enu
+from gcs_plugin.app.mavproxy_cuas import CuasModule
 from sim_harness.e2e import SITE, write_site_toml
 from sim_harness.simulate import SimConfig, simulate_session
 
@@ -86,7 +86,7 @@ def test_mavproxy_live_pipeline_sends_adsb_to_outputs(rooftop: Path, tmp_path: P
     exited_on_term = False
     try:
         assert log.wait_for("cuas: live on site", 25.0), "\n".join(log.lines[-30:])
-        pub = subprocess.Popen([sys.executable, "-m", "gcs_plugin.cli", "publish", str(rooftop),
+        pub = subprocess.Popen([sys.executable, "-m", "cuas.cli", "publish", str(rooftop),
                                 "--config", str(cfg), "--array", "rig1", "--no-progress"],
                                cwd=REPO, env=env, stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE)

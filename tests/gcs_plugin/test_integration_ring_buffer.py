@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs_plugin.ring_buffer import RingBuffer
+from gcs_plugin.loop.ring_buffer import RingBuffer
 
 
 class _Model:

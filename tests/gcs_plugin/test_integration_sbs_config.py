@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from adapters.clock import DEFAULT_SESSION_UTC_START as T0
-from gcs_plugin.config import EXAMPLE_TOML, SbsConfig, parse_config
-from gcs_plugin.live import make_sinks
-from gcs_plugin.sbs import parse_sbs_line
+from gcs_plugin.app.config import EXAMPLE_TOML, SbsConfig, parse_config
+from gcs_plugin.app.live import make_sinks
+from gcs_plugin.cues.sbs import parse_sbs_line
 from gcs_plugin.types import Track, TrackStatus
 
 

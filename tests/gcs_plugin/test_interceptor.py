@@ -6,10 +6,10 @@ import numpy as np
 from mavlink_helpers import P0, SITE, V0, UdpPeer, at, settle
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_plugin.geo import array_to_enu
-from gcs_plugin.mavlink_config import InterceptorConfig, MavlinkConfig
-from gcs_plugin.mavlink_out import MavlinkCueSink
-from gcs_plugin.track_stream import straight_flight
+from gcs_plugin.cues.geo import array_to_enu
+from gcs_plugin.cues.mavlink.config import InterceptorConfig, MavlinkConfig
+from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
+from gcs_plugin.cues.track_stream import straight_flight
 
 
 def _run(inter: InterceptorConfig, stream):

@@ -57,11 +57,11 @@ from pymavlink.dialects.v20 import common as mavlink2
 from adapters.clock import Utc
 from adapters.session import read_session, write_session
 from adapters.zenoh_config import free_loopback_endpoint
-from gcs_plugin.config import load_config
-from gcs_plugin.geo import enu_to_geodetic, geodetic_to_enu
-from gcs_plugin.gimbal import pitch_yaw_to
-from gcs_plugin.mavlink_config import CameraConfig
-from gcs_plugin.tlog import read_tlog
+from gcs_plugin.app.config import load_config
+from gcs_plugin.cues.geo import enu_to_geodetic, geodetic_to_enu
+from gcs_plugin.cues.mavlink.gimbal import pitch_yaw_to
+from gcs_plugin.cues.mavlink.config import CameraConfig
+from gcs_plugin.cues.mavlink.tlog import read_tlog
 from gcs_plugin.types import TrackStatus
 from sim_harness.e2e import write_site_toml
 from sim_harness.replay import build_sinks, replay_session
@@ -140,7 +140,7 @@ def _env() -> dict[str, str]:
 
 
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "gcs_plugin.cli", *args]
+    return [sys.executable, "-m", "cuas.cli", *args]
 
 
 def _wait_line(proc: subprocess.Popen[str], text: str, timeout_s: float,

@@ -16,7 +16,7 @@ import tomli_w
 from adapters.types import ArrayGeometry
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from adapters.zenoh_publisher import MicNodePublisher
-from gcs_plugin.track_publisher import TrackListener
+from gcs_plugin.cues.track_publisher import TrackListener
 from sim_harness.bench_live import POS, synthetic_audio
 
 REPO = Path(__file__).resolve().parents[2]
@@ -30,7 +30,7 @@ def test_two_workers_run_all_arrays_and_merge_counters(tmp_path: Path) -> None:
            "models": {"policy": "fixed:0.5"}}
     cfg = tmp_path / "site.toml"
     cfg.write_text(tomli_w.dumps(doc))
-    proc = subprocess.Popen([sys.executable, "-m", "gcs_plugin.cli", "run", "--config", str(cfg),
+    proc = subprocess.Popen([sys.executable, "-m", "cuas.cli", "run", "--config", str(cfg),
                              "--workers", "2"], cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:

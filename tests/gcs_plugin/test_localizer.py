@@ -10,12 +10,12 @@ import pytest
 
 from adapters.session import Session, Site, Truth
 from adapters.types import ArrayGeometry
-from gcs_plugin.localizer import (
+from gcs_plugin.acoustic.localizer import (
     ClassicalCalibration,
     ClassicalLocalizer,
     calibrate_source_level,
-    make_localizer,
 )
+from gcs_plugin.acoustic.registry import make_localizer
 
 FS = 48_000
 C = 343.0
@@ -152,7 +152,7 @@ def test_calibrate_main_writes_json(tmp_path, capsys) -> None:
 
 def test_range_calibration_is_fitted_on_validation_and_applied(tmp_path) -> None:
     from adapters.session import write_session
-    from gcs_plugin.range_calibration import RangeCalibration
+    from gcs_plugin.acoustic.range_calibration import RangeCalibration
     from sim_harness.calibrate import calibrate_main
 
     sdir = write_session(make_session(np.array([8.0, 4.0, 5.0]), 2.0, np.random.default_rng(6)),

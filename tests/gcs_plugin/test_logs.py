@@ -1,6 +1,6 @@
 """One log format: logfmt (strictly parsed here) or JSON lines; track status changes debounced.
 
-1. gcs_plugin.logs: logfmt lines parse with a strict parser, ts is RFC 3339 UTC, values with
+1. adapters.logs: logfmt lines parse with a strict parser, ts is RFC 3339 UTC, values with
    spaces, `=`, quotes and newlines are quoted and round-trip; JSON lines carry the same
    fields; a classic %-message and a traceback are still one valid line.
 2. LoggingCueSink: a track flapping confirmed/coasting every 0.5 s for 20 s writes a bounded
@@ -26,8 +26,8 @@ import pytest
 
 from adapters.clock import Utc
 from adapters.session import write_session
-from gcs_plugin.cue_sink import STATUS_HOLD_S, LoggingCueSink
-from gcs_plugin.logs import log_event, logfmt_value, setup_logging
+from gcs_plugin.cues.cue_sink import STATUS_HOLD_S, LoggingCueSink
+from adapters.logs import log_event, logfmt_value, setup_logging
 from gcs_plugin.types import Track, TrackStatus
 from sim_harness.simulate import SimConfig, simulate_session
 
@@ -207,7 +207,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _replay(session: Path, out: Path, *extra: str) -> list[str]:
-    run = subprocess.run([sys.executable, "-m", "gcs_plugin.cli", "replay", str(session),
+    run = subprocess.run([sys.executable, "-m", "cuas.cli", "replay", str(session),
                           "--out", str(out), *extra], cwd=REPO, capture_output=True, text=True,
                          timeout=120)
     assert run.returncode == 0, run.stderr

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from gcs_plugin.mavlink_config import parse_cameras, parse_mavlink_config
+from gcs_plugin.cues.mavlink.config import parse_cameras, parse_mavlink_config
 
 
 def test_defaults_and_full_table():

@@ -10,7 +10,7 @@ Checks:
 1. MAVSDK reads back every ADSB_VEHICLE that was sent, lat/lon within 1e-7 deg and
    altitude within 1 cm of the sent degE7 / mm values.
 2. Each fix is near the truth at the track time t (truth.csv interpolated at t,
-   converted to WGS84 with gcs_plugin.geo); the offset fix - truth is taken in
+   converted to WGS84 with gcs_plugin.cues.geo); the offset fix - truth is taken in
    local ENU metres at the truth point (pymap3d.geodetic2enu):
    - horizontally, |offset_e| and |offset_n| are each within K_SIGMA = 3 standard
      deviations of the track's position covariance (GeoFix.pos_cov_enu_m2, the
@@ -38,10 +38,10 @@ from mavlink_helpers import T0, free_udp_port, subscribe_transponder
 
 from adapters.clock import Utc
 from adapters.session import Site, read_session, write_session
-from gcs_plugin.cue_sink import CueSink
-from gcs_plugin.geo import enu_to_geodetic, track_to_fix
-from gcs_plugin.mavlink_config import MavlinkConfig
-from gcs_plugin.mavlink_out import MavlinkCueSink
+from gcs_plugin.cues.cue_sink import CueSink
+from gcs_plugin.cues.geo import enu_to_geodetic, track_to_fix
+from gcs_plugin.cues.mavlink.config import MavlinkConfig
+from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
 from gcs_plugin.types import Track
 from sim_harness.replay import replay_session
 from sim_harness.simulate import SimConfig, simulate_session

@@ -20,10 +20,10 @@ from mavlink_helpers import (
 )
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_plugin.geo import enu_to_geodetic, geodetic_to_enu
-from gcs_plugin.mavlink_config import MavlinkConfig
-from gcs_plugin.mavlink_out import MavlinkCueSink
-from gcs_plugin.track_stream import straight_flight
+from gcs_plugin.cues.geo import enu_to_geodetic, geodetic_to_enu
+from gcs_plugin.cues.mavlink.config import MavlinkConfig
+from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
+from gcs_plugin.cues.track_stream import straight_flight
 from gcs_plugin.types import TrackStatus
 
 SIGMA = 0.3

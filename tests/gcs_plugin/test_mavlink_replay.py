@@ -11,9 +11,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from adapters.session import read_session
-from gcs_plugin.adsb_map import render_map
-from gcs_plugin.geo import enu_to_geodetic
-from gcs_plugin.tlog import read_tlog
+from gcs_plugin.cues.adsb_map import render_map
+from gcs_plugin.cues.geo import enu_to_geodetic
+from gcs_plugin.cues.mavlink.tlog import read_tlog
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +22,7 @@ def replayed(tmp_path_factory):
     sess = d / "sess"
     for cmd in (["sim", "--scene", "rooftop", "--duration", "8", "--out", str(sess)],
                 ["replay", str(sess)]):
-        r = subprocess.run([sys.executable, "-m", "gcs_plugin.cli", *cmd], capture_output=True,
+        r = subprocess.run([sys.executable, "-m", "cuas.cli", *cmd], capture_output=True,
                            text=True, timeout=300)
         assert r.returncode == 0, r.stderr[-2000:]
     return sess

@@ -11,8 +11,8 @@ from pathlib import Path
 
 from mavlink_helpers import P0, SITE, V0, UdpPeer, free_udp_port
 
-from gcs_plugin.geo import enu_to_geodetic
-from gcs_plugin.track_stream import straight_flight, write_track_stream
+from gcs_plugin.cues.geo import enu_to_geodetic
+from gcs_plugin.cues.track_stream import straight_flight, write_track_stream
 
 
 def _mavproxy() -> list[str]:

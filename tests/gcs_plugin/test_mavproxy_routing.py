@@ -1,6 +1,6 @@
 """Inside MAVProxy, vehicle-bound cues go to the master and GCS-bound ones to the outputs.
 
-1. `route_of` on packets packed by pymavlink: the routing table of gcs_plugin.mavlink_routing.
+1. `route_of` on packets packed by pymavlink: the routing table of gcs_plugin.cues.mavlink.routing.
 2. Real processes: mavproxy.py with `module load gcs_plugin.mavproxy_cuas; cuas play FILE
    CONFIG` (a camera and FOLLOW_TARGET configured), a pymavlink vehicle on the master side
    with a fake gimbal manager (component 154) that acknowledges
@@ -25,11 +25,11 @@ import pytest
 from mavlink_helpers import P0, SITE, V0, UdpPeer, free_udp_port, vehicle_heartbeat
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_plugin.geo import enu_to_geodetic
-from gcs_plugin.gimbal import pitch_yaw_to
-from gcs_plugin.mavlink_config import CameraConfig
-from gcs_plugin.mavlink_routing import Route, message_id, route_of
-from gcs_plugin.track_stream import straight_flight, write_track_stream
+from gcs_plugin.cues.geo import enu_to_geodetic
+from gcs_plugin.cues.mavlink.gimbal import pitch_yaw_to
+from gcs_plugin.cues.mavlink.config import CameraConfig
+from gcs_plugin.cues.mavlink.routing import Route, message_id, route_of
+from gcs_plugin.cues.track_stream import straight_flight, write_track_stream
 
 REPO = Path(__file__).resolve().parents[2]
 VEHICLE_BOUND = {"COMMAND_LONG", "COMMAND_INT", "GIMBAL_MANAGER_SET_PITCHYAW", "FOLLOW_TARGET"}

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from adapters.types import ArrayGeometry
-from gcs_plugin.localizer import make_localizer
-from gcs_plugin.onnx_localizer import OnnxLocalizer
+from gcs_plugin.acoustic.registry import make_localizer
+from gcs_plugin.acoustic.onnx_localizer import OnnxLocalizer
 
 ARTIFACT = Path(__file__).resolve().parents[2] / "models" / "artifacts" / "localizer.onnx"
 
@@ -95,7 +95,7 @@ def test_registry_builds_it(geometry: ArrayGeometry) -> None:
 
 
 def test_runtime_does_not_import_torch() -> None:
-    code = ("import sys, gcs_plugin.onnx_localizer; "
+    code = ("import sys, gcs_plugin.acoustic.onnx_localizer; "
             "sys.exit(1 if 'torch' in sys.modules else 0)")
     assert subprocess.run([sys.executable, "-c", code], cwd=ARTIFACT.parents[2]).returncode == 0
 

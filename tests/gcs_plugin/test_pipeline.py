@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from adapters.clock import Utc
-from gcs_plugin.aacs import AcousticStateExtractor
-from gcs_plugin.localizer import ClassicalLocalizer
-from gcs_plugin.pipeline import Pipeline, StepResult
-from gcs_plugin.policy import FixedPolicy, Policy
-from gcs_plugin.ring_buffer import RingBuffer
-from gcs_plugin.tracker import Tracker
+from gcs_plugin.acoustic.aacs import AcousticStateExtractor
+from gcs_plugin.acoustic.localizer import ClassicalLocalizer
+from gcs_plugin.loop.pipeline import Pipeline, StepResult
+from gcs_plugin.loop.policy import FixedPolicy, Policy
+from gcs_plugin.loop.ring_buffer import RingBuffer
+from gcs_plugin.loop.tracker import Tracker
 from gcs_plugin.types import AcousticState, Action, ArrayGeometry, AudioChunk, TrackStatus
 
 FS = 48_000

@@ -14,9 +14,10 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from adapters.session import read_session, write_session
-from gcs_plugin.localizer import make_localizer
-from gcs_plugin.policy import W_MAX, W_MIN, make_policy, unit_to_action
-from gcs_plugin.policy_baselines import (
+from gcs_plugin.acoustic.registry import make_localizer
+from gcs_plugin.loop.policy import W_MAX, W_MIN, unit_to_action
+from gcs_plugin.loop.policies import make_policy
+from gcs_plugin.loop.policies import (
     ORACLE_ALPHA,
     ORACLE_W,
     GridSearchPolicy,
@@ -155,7 +156,7 @@ def test_oracle_refuses_sessions_without_truth(session_dir: Path, tmp_path: Path
     with pytest.raises(ValueError, match="ground truth"):
         replay_session(d, policy_spec="oracle", out_dir=tmp_path / "out")
     # and through the CLI: exit 2 and one line naming the problem
-    proc = subprocess.run([sys.executable, "-m", "gcs_plugin.cli", "replay", str(d), "--policy",
+    proc = subprocess.run([sys.executable, "-m", "cuas.cli", "replay", str(d), "--policy",
                            "oracle", "--out", str(tmp_path / "cli")], capture_output=True,
                           text=True, cwd=REPO, timeout=120)
     assert proc.returncode == 2

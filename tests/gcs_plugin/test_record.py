@@ -18,8 +18,8 @@ from adapters.session import Session, Site, read_meta, read_session, write_sessi
 from adapters.types import ArrayGeometry, AudioChunk
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from adapters.zenoh_publisher import MicNodePublisher
-from gcs_plugin.cli_record import record
-from gcs_plugin.config import EXAMPLE_TOML, load_config
+from gcs_plugin.app.cli_record import record
+from gcs_plugin.app.config import EXAMPLE_TOML, load_config
 
 REPO = Path(__file__).resolve().parents[2]
 FS = 48000
@@ -67,7 +67,7 @@ def test_publish_record_round_trip_int16_sample_for_sample(tmp_path: Path) -> No
     sdir = _session(tmp_path, 1.5)
     th, result, stop = _start_recorder(cfg_path, tmp_path / "rec", ep)
     proc = subprocess.run(
-        [sys.executable, "-m", "gcs_plugin.cli", "publish", str(sdir), "--config", str(cfg_path),
+        [sys.executable, "-m", "cuas.cli", "publish", str(sdir), "--config", str(cfg_path),
          "--speed", "4", "--no-progress"],
         cwd=REPO, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr
@@ -127,14 +127,14 @@ def test_cli_record_and_run_smoke(tmp_path: Path) -> None:
     ep = free_loopback_endpoint()
     cfg_path = _site_toml(tmp_path, ep, with_geometry=True)
     rec = subprocess.run(
-        [sys.executable, "-m", "gcs_plugin.cli", "record", "--config", str(cfg_path), "--out",
+        [sys.executable, "-m", "cuas.cli", "record", "--config", str(cfg_path), "--out",
          str(tmp_path / "rec"), "--duration", "0.5", "--no-progress"],
         cwd=REPO, capture_output=True, text=True, timeout=60)
     assert rec.returncode == 0, rec.stderr
     line = json.loads(rec.stdout.strip().splitlines()[-1])
     assert line["sessions"] == [] and line["counters"]["rig1"]["received"] == 0
     run = subprocess.run(
-        [sys.executable, "-m", "gcs_plugin.cli", "run", "--config", str(cfg_path),
+        [sys.executable, "-m", "cuas.cli", "run", "--config", str(cfg_path),
          "--duration", "0.5"], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert run.returncode == 0, run.stderr
     out = json.loads(run.stdout.strip().splitlines()[-1])
@@ -142,6 +142,6 @@ def test_cli_record_and_run_smoke(tmp_path: Path) -> None:
     assert out["arrays"]["rig1"]["steps"] == 0 and "latency_ms" in out["totals"]
     assert "event=ready" in run.stderr
     bad = subprocess.run(
-        [sys.executable, "-m", "gcs_plugin.cli", "run", "--config", str(tmp_path / "no.toml")],
+        [sys.executable, "-m", "cuas.cli", "run", "--config", str(tmp_path / "no.toml")],
         cwd=REPO, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "config file not found" in bad.stderr

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from adapters.types import ArrayGeometry
-from gcs_plugin.localizer import REFLECTION_LOCALIZER, ClassicalLocalizer, make_localizer
-from gcs_plugin.reflection_ranging import (
+from gcs_plugin.acoustic.localizer import ClassicalLocalizer
+from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER, make_localizer
+from gcs_plugin.acoustic.reflection_ranging import (
     ReflectionFusion,
     ReflectionRanger,
     ReflectorSite,
@@ -145,7 +146,7 @@ def test_classical_localizer_with_reflector_beats_a_wrong_level() -> None:
 def test_site_config_reflector_keys() -> None:
     import tomllib
 
-    from gcs_plugin.config import EXAMPLE_TOML, parse_config
+    from gcs_plugin.app.config import EXAMPLE_TOML, parse_config
 
     def with_keys(extra: str) -> dict:
         return tomllib.loads(EXAMPLE_TOML.replace('preset = "mmaud-rig"',
@@ -168,8 +169,8 @@ def test_site_config_reflector_keys() -> None:
 
 
 def test_live_pipeline_takes_the_arrays_reflector() -> None:
-    from gcs_plugin.config import ModelsConfig
-    from gcs_plugin.live import build_pipeline
+    from gcs_plugin.app.config import ModelsConfig
+    from gcs_plugin.app.live import build_pipeline
 
     geom = ArrayGeometry(RIG, FS, "rig1")
     with_refl = build_pipeline(geom, ModelsConfig(localizer=REFLECTION_LOCALIZER), 20.0,

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from adapters.session import read_session, write_session
-from gcs_plugin.cli import main
-from gcs_plugin.reflector_survey import survey_reflector
+from cuas.cli import main
+from gcs_plugin.acoustic.reflector_survey import survey_reflector
 from sim_harness.simulate import SimConfig, simulate_session
 
 

@@ -10,9 +10,9 @@ import pytest
 from mavlink_helpers import P0, SITE, V0, at
 
 from adapters.clock import Utc
-from gcs_plugin.geo import array_to_enu, enu_to_geodetic
-from gcs_plugin.sbs import SbsCueSink, parse_sbs_line
-from gcs_plugin.track_stream import straight_flight
+from gcs_plugin.cues.geo import array_to_enu, enu_to_geodetic
+from gcs_plugin.cues.sbs import SbsCueSink, parse_sbs_line
+from gcs_plugin.cues.track_stream import straight_flight
 
 
 def _read_lines(sock: socket.socket, sink: SbsCueSink, seconds: float) -> list[str]:

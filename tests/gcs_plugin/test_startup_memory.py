@@ -12,9 +12,9 @@ import tracemalloc
 import numpy as np
 
 from adapters.types import ArrayGeometry
-from gcs_plugin.aacs import AcousticStateExtractor
-from gcs_plugin.localizer import ClassicalLocalizer
-from gcs_plugin.reflection_ranging import ReflectionRanger, ReflectorSite
+from gcs_plugin.acoustic.aacs import AcousticStateExtractor
+from gcs_plugin.acoustic.localizer import ClassicalLocalizer
+from gcs_plugin.acoustic.reflection_ranging import ReflectionRanger, ReflectorSite
 from sim_harness.bench_startup import ring
 
 MIB = 1 << 20
@@ -77,7 +77,7 @@ def test_reflection_profile_in_blocks_equals_all_pairs_and_is_bounded():
 
 
 def test_triplet_pair_indices_match_the_pair_and_triplet_order():
-    from gcs_plugin.aacs import pair_indices, triplet_indices, triplet_pair_indices
+    from gcs_plugin.acoustic.aacs import pair_indices, triplet_indices, triplet_pair_indices
 
     for m in (3, 4, 7, 12):
         pidx = {p: k for k, p in enumerate(pair_indices(m))}

@@ -10,10 +10,10 @@ import pytest
 from mavlink_helpers import P0, SITE, V0, UdpPeer, settle
 
 from adapters.clock import Utc
-from gcs_plugin.mavlink_config import InterceptorConfig, MavlinkConfig
-from gcs_plugin.mavlink_out import MavlinkCueSink
-from gcs_plugin.tlog import TlogWriter, read_tlog
-from gcs_plugin.track_stream import straight_flight
+from gcs_plugin.cues.mavlink.config import InterceptorConfig, MavlinkConfig
+from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
+from gcs_plugin.cues.mavlink.tlog import TlogWriter, read_tlog
+from gcs_plugin.cues.track_stream import straight_flight
 
 
 def test_tlog_round_trips_every_sent_packet(tmp_path):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs_plugin.tracker import Tracker, make_cv_filter
+from gcs_plugin.loop.tracker import Tracker, make_cv_filter
 from gcs_plugin.types import ProbeCues, TrackStatus
 
 GOOD = ProbeCues(Q=0.9, D=0.01, C_clo=0.99, tau=np.zeros(6), q=np.full(6, 0.9))

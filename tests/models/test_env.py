@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from gcs_plugin.policy import W_MAX, W_MIN
-from gcs_plugin.tracker import Tracker
+from gcs_plugin.loop.policy import W_MAX, W_MIN
+from gcs_plugin.loop.tracker import Tracker
 from models.env import (
     LAMBDA_E,
     LAMBDA_W,
@@ -124,7 +124,7 @@ def test_batched_torch_cache_equals_the_per_window_model(tmp_path: Path, head: s
 
     from adapters.arrays import get_array
     from adapters.session import write_session
-    from gcs_plugin.aacs import AcousticStateExtractor
+    from gcs_plugin.acoustic.aacs import AcousticStateExtractor
     from models.env import GRID_ALPHA, GRID_W, build_cache_torch
     from models.features import FeatureConfig, gcc_half_lags_for
     from models.localizer import LocalizerConfig, MambaLocalizer
@@ -163,7 +163,7 @@ def test_batched_torch_cache_equals_the_per_window_model(tmp_path: Path, head: s
     assert cache.meta["check_max_diff_m"] < 1e-3
     assert f.Q.min() >= 0 and f.Q.max() <= 1
     if head == "direction+range":  # the range calibration the ONNX graph appends
-        from gcs_plugin.range_calibration import RangeCalibration
+        from gcs_plugin.acoustic.range_calibration import RangeCalibration
 
         rc = RangeCalibration(weight=0.5, prior_range_m=12.0)
         cal = build_cache_torch(

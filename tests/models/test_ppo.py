@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs_plugin.tracker import Tracker
+from gcs_plugin.loop.tracker import Tracker
 from models.env import WindowEnv, make_toy_cache
 from models.train_policy import PolicyTrainArgs, train
 
@@ -126,7 +126,7 @@ def test_ablation_runs_export_as_table_iv_actors(tmp_path) -> None:  # type: ign
     assert card["state_mask"] == [True, False, False, True] and card["feature_control"] is True
     found = ablation_actors(arts)
     assert [p.name for p, _ in found] == ["actor_noDC.onnx"]
-    from gcs_plugin.policy_baselines import OnnxActorPolicy
+    from gcs_plugin.loop.policies import OnnxActorPolicy
 
     # the runtime policy reads the card: the hidden cues D and C_clo cannot move the action
     pol = OnnxActorPolicy(arts / "actor_noDC.onnx")

@@ -12,7 +12,7 @@ import pytest
 import torch
 from gymnasium.utils.env_checker import check_env
 
-from gcs_plugin.tracker import Tracker
+from gcs_plugin.loop.tracker import Tracker
 from models.env import WindowEnv, make_toy_cache
 from models.policy_net import DeterministicActor, export_actor
 from models.privileged_critic import (

@@ -13,7 +13,7 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from gcs_plugin.cli import main as cli_main
+from cuas.cli import main as cli_main
 from models.export import export_onnx
 from models.features import FeatureConfig, gcc_half_lags_for
 from models.localizer import LocalizerConfig, MambaLocalizer

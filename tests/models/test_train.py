@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs_plugin.cli import main as cli_main
+from cuas.cli import main as cli_main
 from models.dataset import SessionFeatures, WindowSampler
 from models.features import FeatureConfig
 from models.train_localizer import TrainArgs, evaluate_windows, load_checkpoint, train

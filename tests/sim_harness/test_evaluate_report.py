@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gcs_plugin.cli import main as cuas
+from cuas.cli import main as cuas
 from sim_harness.evaluate import concat_steps, load_steps
 from sim_harness.metrics import CUE_METRIC_KEYS, METRIC_KEYS, compute_cue_metrics, compute_metrics
 from sim_harness.report import DIGITS, HEAD, fmt

@@ -22,9 +22,9 @@ from adapters.session import Session, Site, read_session, write_session
 from adapters.types import ArrayGeometry, AudioChunk
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from adapters.zenoh_publisher import MicNodePublisher
-from gcs_plugin.cli import main
-from gcs_plugin.cli_record import record
-from gcs_plugin.config import EXAMPLE_TOML, load_config
+from cuas.cli import main
+from gcs_plugin.app.cli_record import record
+from gcs_plugin.app.config import EXAMPLE_TOML, load_config
 from sim_harness.evaluate import is_eval_output
 
 FS = 48000

@@ -11,7 +11,7 @@ import pytest
 
 from adapters.clock import DEFAULT_SESSION_UTC_START, Utc
 from adapters.session import write_session
-from gcs_plugin.cli import main
+from cuas.cli import main
 from sim_harness.metrics import CUE_METRIC_KEYS, METRIC_KEYS, direction_error_deg
 from sim_harness.replay import REFLECTION_LOCALIZER, TRACKS_HEADER, replay_session
 from sim_harness.simulate import SimConfig, simulate_session

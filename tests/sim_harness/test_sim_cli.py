@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from adapters.session import read_session
-from gcs_plugin.cli import main
+from cuas.cli import main
 
 ARGS = ["sim", "--scene", "rooftop", "--array", "mmaud-rig", "--drone", "phantom4",
         "--trajectory", "mmaud:Phantom4", "--start", "40", "--duration", "1.5"]

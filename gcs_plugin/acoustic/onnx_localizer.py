@@ -1,0 +1,121 @@
+"""`OnnxLocalizer`: the learned Mamba localizer run by onnxruntime (no torch).
+
+ONNX contract (DESIGN section 7): inputs `audio` float32 [1, M, N] (N dynamic,
+from round(W_min fs) to round(W_max fs)) and `alpha` float32 [1]; output
+`position` float32 [1, 3], ENU metres in the array frame. The model card
+(`<model>.json` beside the `.onnx`) gives fs, M and the window range; the
+window is checked against them before it reaches the graph.
+
+Glossary: M microphones, N samples of the window.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnxruntime as ort
+
+from adapters.types import ArrayGeometry
+from gcs_plugin.acoustic.localizer import Localizer
+
+MIC_POSITION_TOL_M = 0.01  # a direction+range model rejects an array moved by more than this
+
+
+def read_card(model_path: str | Path) -> dict[str, Any]:
+    """The model card `<model>.json` beside `model_path`; FileNotFoundError/ValueError
+    naming the file."""
+    card_path = Path(model_path).with_suffix(".json")
+    if not card_path.is_file():
+        raise FileNotFoundError(f"model card {card_path} does not exist (it is written by "
+                                "`cuas export localizer` beside the .onnx)")
+    try:
+        card = json.loads(card_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{card_path}: not valid JSON ({exc})") from exc
+    for key in ("fs", "n_mics", "W_min", "W_max"):
+        if key not in card:
+            raise ValueError(f"{card_path}: model card is missing key {key!r}")
+    return card
+
+
+class OnnxLocalizer(Localizer):
+    """Runs `localizer.onnx` on one window at a time.
+
+    Args:
+        model_path: the .onnx file (its card `.json` must sit beside it).
+        geometry: the array the audio comes from; its M and fs must match the card.
+        intra_op_threads: onnxruntime intra-op threads (1: the plugin runs one array
+            per core; spinning is off so idle threads do not burn CPU).
+    """
+
+    name = "onnx"
+
+    def __init__(self, model_path: str | Path, geometry: ArrayGeometry,
+                 intra_op_threads: int = 1) -> None:
+        path = Path(model_path)
+        if not path.is_file():
+            raise FileNotFoundError(f"localizer model {path} does not exist")
+        if intra_op_threads < 1:
+            raise ValueError(f"intra_op_threads must be >= 1, got {intra_op_threads}")
+        self.card = read_card(path)
+        self.n_mics = int(self.card["n_mics"])
+        self.fs = int(self.card["fs"])
+        self.w_min = float(self.card["W_min"])
+        self.w_max = float(self.card["W_max"])
+        if geometry.n_mics != self.n_mics:
+            raise ValueError(f"model {path.name} expects M={self.n_mics} microphones, the array "
+                             f"{geometry.array_id!r} has {geometry.n_mics}")
+        if geometry.fs != self.fs:
+            raise ValueError(f"model {path.name} expects fs={self.fs} Hz, the array "
+                             f"{geometry.array_id!r} runs at {geometry.fs} Hz")
+        arch = self.card.get("architecture", {})
+        if arch.get("head") == "direction+range":
+            want = np.asarray(arch["mic_positions"], dtype=np.float64)
+            got = np.asarray(geometry.mic_positions, dtype=np.float64)
+            worst = float(np.abs(got - want).max())
+            if worst > MIC_POSITION_TOL_M:
+                raise ValueError(
+                    f"model {path.name} computes its direction for the mic positions it was "
+                    f"trained on ({want.round(3).tolist()} m); the array {geometry.array_id!r} "
+                    f"differs by up to {worst:.3f} m (tolerance {MIC_POSITION_TOL_M} m)")
+        self.geometry = geometry
+        # windows are N = floor(fs W) samples; allow one sample of rounding either way
+        self.n_min = max(1, math.floor(self.w_min * self.fs) - 1)
+        self.n_max = math.ceil(self.w_max * self.fs) + 1
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = int(intra_op_threads)
+        so.inter_op_num_threads = 1
+        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        so.add_session_config_entry("session.inter_op.allow_spinning", "0")
+        self._session = ort.InferenceSession(str(path), sess_options=so,
+                                             providers=["CPUExecutionProvider"])
+        names = {i.name for i in self._session.get_inputs()}
+        if names != {"audio", "alpha"}:
+            raise ValueError(f"model {path.name} has inputs {sorted(names)}, expected "
+                             "['alpha', 'audio']")
+
+    def localize(self, window: np.ndarray, alpha: float) -> np.ndarray:
+        """window (M, N) float32 full scale, N in [fs W_min, fs W_max]; alpha in [0, 1]
+        -> (3,) float64 ENU metres."""
+        w = self._check_window(window)
+        n = w.shape[1]
+        if not self.n_min <= n <= self.n_max:
+            raise ValueError(
+                f"window has N={n} samples; the model takes N in [{self.n_min}, {self.n_max}] "
+                f"(W in [{self.w_min}, {self.w_max}] s at fs={self.fs} Hz)")
+        a = float(alpha)
+        if not 0.0 <= a <= 1.0:
+            raise ValueError(f"alpha must be in [0, 1], got {alpha!r}")
+        x = np.ascontiguousarray(w, dtype=np.float32)[None]
+        if not np.all(np.isfinite(x)):
+            raise ValueError("window contains NaN or Inf samples; expected finite float32 "
+                             f"audio of shape (M={self.n_mics}, N)")
+        out = self._session.run(["position"], {"audio": x,
+                                               "alpha": np.array([a], dtype=np.float32)})[0]
+        return np.asarray(out, dtype=np.float64).reshape(3)

@@ -1,0 +1,608 @@
+"""`cuas run --config site.toml [--duration S]`: the live plugin.
+
+One closed loop (gcs_plugin.loop.pipeline.Pipeline) per configured array, fed by
+adapters.zenoh_source on that array's own worker thread. A step starts as
+soon as its probe's samples have arrived and localizes as soon as the samples
+up to t_k + W_k/2 have (the pipeline runs every step a chunk completes); a
+window with missing samples is not localized (the tracker coasts) and is
+counted. Every step's track goes out as JSON on `cuas/<site>/tracks/<array>-<id>`
+(gcs_plugin.cues.track_publisher) and to the cue sinks: a LoggingCueSink, plus
+MavlinkCueSink when [mavlink] is configured.
+
+Added latency, per step: from the moment the last chunk the step needed became
+available (its arrival, or later if it waited for a reordered predecessor) to
+the moment its track message was put on zenoh.
+
+Time: each array's pipeline takes its stream's UTC clock from the chunks'
+capture_time_ns (the first chunk of a stream, again after a stream reset), so
+every step and track carries its UTC; the sinks get now = `Utc.now()` (the
+system clock), so an ADSB_VEHICLE's tslc = floor(now - track UTC) is the real
+age of the estimate (0 or 1 s), and the gimbal leads by the real latency.
+
+Simulated input: when an array's mic node says in its `info` reply that its
+audio is simulated, the sinks are told (`CueSink.on_stream`) and mark its
+targets (ADSB_FLAGS_SIMULATED, SBS-1 callsign SIM####); [mavlink] simulated =
+true forces it for every array.
+
+`--tracks-csv PATH` (or [log] tracks_csv in site.toml) writes every step as a
+row of the same tracks.csv a replay writes (gcs_plugin.cues.tracks_csv; truth
+columns empty), flushed per row; with several arrays, one file per array,
+PATH with `-<array>` before its suffix.
+
+On SIGINT/SIGTERM or after `--duration`, the runner stops cleanly and prints
+ONE JSON line with every counter (per array and totals, and "cues": what the
+sinks sent: MAVLink messages by type, signing rejections, gimbal refusals, SBS-1
+clients and lines) on stdout. Logs are
+`key=value` lines on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from adapters.clock import Utc
+from adapters.logs import log_event
+from adapters.types import ArrayGeometry
+from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
+from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
+from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
+from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER
+from gcs_plugin.app.config import ArrayConfig, ModelsConfig, SiteConfig, load_config
+from gcs_plugin.cues.cue_sink import CueSink, LoggingCueSink, MultiCueSink
+from gcs_plugin.cues.mavlink.config import MavlinkConfig
+from gcs_plugin.cues.mavlink.link import Transport
+from gcs_plugin.cues.target_ids import TargetIdentities
+from gcs_plugin.cues.track_publisher import TrackPublisher
+from gcs_plugin.cues.tracks_csv import TracksCsvWriter
+from gcs_plugin.loop.latency_stats import LatencyHistogram
+from gcs_plugin.loop.pipeline import Pipeline, StepResult, make_pipeline
+from gcs_plugin.types import AudioChunk, Track, TrackStatus
+
+_log = logging.getLogger("cuas.live")
+
+MAX_GAP_S = 3.0
+"""A forward jump longer than this is a new stream (the source's max_jump_s, counted `jumps`):
+the loop resets once instead of coasting through it one step per 0.1 s; shorter gaps coast."""
+
+
+def build_pipeline(geometry: ArrayGeometry, models: ModelsConfig, full_scale_pa: float,
+                   clock: Callable[[], float] = time.perf_counter,
+                   reflector: ReflectorSite | None = None) -> Pipeline:
+    """The loop of one array from the [models] table, built as `cuas replay` builds it
+    (`reflector`: the array's reflecting plane, used by `classical+refl` only; `classical`
+    and `onnx` never use it, and parse_config refuses `classical+refl` for an array
+    without one)."""
+    context: dict[str, Any] = {}
+    if models.actor_path is not None:
+        context["policy_model"] = models.actor_path
+    return make_pipeline(geometry, models.localizer, models.policy,
+                         full_scale_pa=full_scale_pa, localizer_path=models.localizer_path,
+                         policy_context=context, step_rate_hz=models.step_rate_hz, clock=clock,
+                         reflector=reflector if models.localizer == REFLECTION_LOCALIZER
+                         else None)
+
+
+class LockedSink(CueSink):
+    """Serialises calls into a sink shared by several array threads."""
+
+    def __init__(self, sink: CueSink) -> None:
+        self._sink = sink
+        self._lock = threading.Lock()
+
+    def on_track(self, array_id: str, track: Track, now: Utc) -> None:
+        with self._lock:
+            self._sink.on_track(array_id, track, now)
+
+    def tick(self, now: Utc) -> None:
+        with self._lock:
+            self._sink.tick(now)
+
+    def on_stream(self, array_id: str, simulated: bool) -> None:
+        with self._lock:
+            self._sink.on_stream(array_id, simulated)
+
+    def counters(self) -> dict[str, Any]:
+        with self._lock:
+            return self._sink.counters()
+
+    def close(self) -> None:
+        with self._lock:
+            self._sink.close()
+
+
+@dataclass
+class ArrayCounters:
+    """Runner counters of one array (mutated by its worker thread only).
+
+    latency: added latency of the steps (last needed chunk available -> track published),
+        a fixed-size histogram (gcs_plugin.loop.latency_stats).
+    overhead: the part of it that is not the step's compute L_i (queueing, decode, publish).
+    """
+
+    steps: int = 0
+    localized: int = 0
+    gap_steps: int = 0
+    confirmed_steps: int = 0
+    published: int = 0
+    pipeline_errors: int = 0
+    stream_resets: int = 0
+    latency: LatencyHistogram = field(default_factory=LatencyHistogram)
+    overhead: LatencyHistogram = field(default_factory=LatencyHistogram)
+
+    def as_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {k: v for k, v in self.__dict__.items()
+                             if k not in ("latency", "overhead")}
+        d["latency_ms"] = self.latency.summary_ms()
+        d["overhead_ms"] = self.overhead.summary_ms()
+        return d
+
+
+def merged(hists: list[LatencyHistogram]) -> LatencyHistogram:
+    """One histogram of several."""
+    out = LatencyHistogram()
+    for h in hists:
+        out.merge(h)
+    return out
+
+
+class ArrayRunner:
+    """Feeds one array's deliveries into its pipeline and publishes every step.
+
+    Args:
+        config: the array's configuration. models: the loop's models.
+        publisher: where track messages go. sink: cue sink (thread-safe).
+        clock: the source's clock (s), for the added latency.
+        on_step: optional callback(array_id, step, message) after publication (tests).
+        tracks_csv: write every step to this tracks.csv (None: no file).
+        utc_clock: "now" for the sinks (default the system clock).
+    """
+
+    def __init__(self, config: ArrayConfig, models: ModelsConfig, publisher: TrackPublisher,
+                 sink: CueSink, clock: Callable[[], float] = time.perf_counter,
+                 on_step: Callable[[str, StepResult, dict[str, Any]], None] | None = None,
+                 tracks_csv: Path | None = None,
+                 utc_clock: Callable[[], Utc] = Utc.now) -> None:
+        self.config = config
+        self.models = models
+        self.publisher = publisher
+        self.sink = sink
+        self.clock = clock
+        self.on_step = on_step
+        self.pipeline: Pipeline | None = None
+        if config.geometry is not None:
+            self.pipeline = self._build(config.geometry)
+        self.counters = ArrayCounters()
+        self._fed = False
+        self._utc_clock = utc_clock
+        self._simulated: bool | None = None
+        self.tracks_csv = TracksCsvWriter(tracks_csv, flush_each_row=True) \
+            if tracks_csv is not None else None
+
+    def set_simulated(self, simulated: bool | None) -> None:
+        """The stream's `info` said whether it is simulated: tell the sink when it changes."""
+        if simulated is not None and simulated != self._simulated:
+            self._simulated = simulated
+            self.sink.on_stream(self.config.array_id, simulated)
+            log_event(_log, "stream_info", array=self.config.array_id, simulated=simulated)
+
+    def close(self) -> None:
+        """Close the tracks.csv. Idempotent."""
+        if self.tracks_csv is not None:
+            self.tracks_csv.close()
+
+    def _build(self, geometry: ArrayGeometry) -> Pipeline:
+        """Build the loop, after warming a throw-away copy up on W_max of silence (so the
+        first live steps do not pay for first-call costs)."""
+        warm = build_pipeline(geometry, self.models, self.config.full_scale_pa,
+                              reflector=self.config.reflector)
+        n = int(warm.w_max * geometry.fs) + warm.n_probe
+        warm.push(AudioChunk(geometry.array_id, 0, 0, 0, geometry.fs,
+                             np.zeros((geometry.n_mics, n), dtype=np.float32)))
+        return build_pipeline(geometry, self.models, self.config.full_scale_pa,
+                              reflector=self.config.reflector)
+
+    def on_delivery(self, geometry: ArrayGeometry, d: Delivery) -> None:
+        """Source handler: push the chunk, publish what it completed."""
+        aid = self.config.array_id
+        if self.pipeline is None:
+            self.pipeline = self._build(geometry)
+        elif self._fed and (d.new_stream or d.gap_frames > MAX_GAP_S * geometry.fs):
+            self.pipeline.reset()
+            self.counters.stream_resets += 1
+            log_event(_log, "stream_reset", array=aid, first_sample=d.chunk.first_sample,
+                      gap_frames=d.gap_frames)
+        self._fed = True
+        try:
+            steps = self.pipeline.push(d.chunk)
+        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            self.counters.pipeline_errors += 1
+            log_event(_log, "pipeline_error", logging.ERROR, array=aid,
+                      first_sample=d.chunk.first_sample, error=str(exc))
+            self.pipeline.reset()
+            return
+        for s in steps:
+            msg = self.publisher.publish(aid, s)
+            lat = self.clock() - d.available_s
+            self.counters.latency.add(lat)
+            self.counters.overhead.add(max(lat - s.estimate.L_i, 0.0))
+            self.counters.published += 1
+            self.counters.steps += 1
+            self.counters.localized += int(s.localized)
+            self.counters.gap_steps += int(s.gap)
+            self.counters.confirmed_steps += int(s.track.status == TrackStatus.CONFIRMED)
+            if self.tracks_csv is not None:
+                self.tracks_csv.write(s)
+            self.sink.on_track(aid, s.track, self._utc_clock())
+            if self.on_step is not None:
+                self.on_step(aid, s, msg)
+
+
+def build_sinks(cfg: SiteConfig, tlog: Path | None = None,
+                mavlink_transport: Transport | None = None) -> list[CueSink]:
+    """The cue sinks of a site: LoggingCueSink, plus MavlinkCueSink when [mavlink] is
+    configured and SbsCueSink when [sbs] is enabled (both share one ICAO/callsign allocation).
+
+    `mavlink_transport`: send the MAVLink cues there instead of to [mavlink].url (the
+    MAVProxy module passes MAVProxy's outputs); the MAVLink sink is then made even without
+    a [mavlink] table (defaults of MavlinkConfig).
+
+    Raises:
+        ValueError: the SBS-1 feed cannot listen on its host:port (named).
+    """
+    sinks: list[CueSink] = [LoggingCueSink()]
+    sites = {a.array_id: a.site for a in cfg.arrays}
+    mav = cfg.mavlink
+    if mav is None and mavlink_transport is not None:
+        mav = MavlinkConfig()
+    identities = None
+    if mav is not None:
+        identities = TargetIdentities(mav.icao_base, mav.icao_count, mav.callsign_prefix)
+    try:
+        if cfg.sbs is not None and cfg.sbs.enabled:
+            from gcs_plugin.cues.sbs import SbsCueSink
+
+            sbs = SbsCueSink(sites, host=cfg.sbs.host, port=cfg.sbs.port,
+                             rate_hz=cfg.sbs.rate_hz, identities=identities,
+                             simulated=mav is not None and mav.simulated,
+                             max_clients=cfg.sbs.max_clients)
+            sinks.append(sbs)
+            log_event(_log, "sbs_listen", host=cfg.sbs.host, port=sbs.port)
+        if mav is not None:
+            from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
+
+            sinks.append(MavlinkCueSink(mav, sites, cameras=cfg.cameras, tlog_path=tlog,
+                                        transport=mavlink_transport, identities=identities))
+    except Exception:
+        for s in sinks:
+            s.close()
+        raise
+    return sinks
+
+
+def make_sinks(cfg: SiteConfig, tlog: Path | None = None) -> CueSink:
+    """`build_sinks(cfg, tlog)` as one locked sink (shared by the array threads)."""
+    return LockedSink(MultiCueSink(build_sinks(cfg, tlog)))
+
+
+class LiveRunner:
+    """The whole live plugin on one zenoh session.
+
+    Args:
+        config: the site. zenoh: session settings (default: config.zenoh).
+        sink: cue sink (default `make_sinks(config)`).
+        on_step: optional per-step callback (tests).
+        tracks_csv: live tracks.csv path (default config.tracks_csv; see tracks_csv_path).
+        site_array_ids: every array of the site (a worker runs some of them; the file
+            names follow the whole site's count).
+    """
+
+    def __init__(self, config: SiteConfig, zenoh: ZenohSettings | None = None,
+                 sink: CueSink | None = None,
+                 on_step: Callable[[str, StepResult, dict[str, Any]], None] | None = None,
+                 tlog: Path | None = None, ready_event: str = "ready",
+                 tracks_csv: Path | None = None,
+                 site_array_ids: list[str] | None = None) -> None:
+        self.config = config
+        self.ready_event = ready_event
+        self.zenoh_settings = zenoh or config.zenoh
+        self.session = open_session(self.zenoh_settings)
+        try:
+            self.sink = sink if sink is not None else make_sinks(config, tlog)
+        except Exception:
+            self.session.close()
+            raise
+        self.publisher = TrackPublisher(self.session, config.site.name)
+        clock = time.perf_counter
+        csv_path = tracks_csv if tracks_csv is not None else config.tracks_csv
+        ids = site_array_ids or [a.array_id for a in config.arrays]
+        self.runners = {a.array_id: ArrayRunner(a, config.models, self.publisher, self.sink,
+                                                clock, on_step,
+                                                tracks_csv_path(csv_path, a.array_id, ids))
+                        for a in config.arrays}
+        self.source = ZenohSource(
+            self.session, config.site.name,
+            [SourceArray(a.array_id, a.geometry) for a in config.arrays],
+            self._handle, clock=clock, max_jump_s=MAX_GAP_S)
+        self.started_s = 0.0
+        self._closed = False
+
+    def _handle(self, geometry: ArrayGeometry, d: Delivery) -> None:
+        runner = self.runners[geometry.array_id]
+        runner.set_simulated(self.source.simulated(geometry.array_id))
+        runner.on_delivery(geometry, d)
+
+    def start(self) -> None:
+        self.started_s = time.monotonic()
+        self.source.start()
+        if self.ready_event == "worker_ready":  # tell the parent (run_workers) we subscribe
+            self._token = self.session.liveliness().declare_token(
+                f"cuas/{self.config.site.name}/plugin/worker/{self.config.arrays[0].array_id}")
+        log_event(_log, self.ready_event, site=self.config.site.name,
+                  arrays=",".join(self.runners), listen=list(self.zenoh_settings.listen),
+                  connect=list(self.zenoh_settings.connect))
+
+    def tick(self) -> None:
+        self.sink.tick(Utc.now())
+
+    def counters(self) -> dict[str, Any]:
+        """Every counter: per array (source + runner) and totals of the integer ones."""
+        src = self.source.counters()
+        arrays: dict[str, Any] = {}
+        totals: dict[str, int] = {}
+        for aid, r in self.runners.items():
+            d = src[aid] | r.counters.as_dict()
+            arrays[aid] = d
+            for k, v in d.items():
+                if isinstance(v, int) and not isinstance(v, bool):
+                    totals[k] = totals.get(k, 0) + v
+            for reason, n in d["rejected"].items():
+                totals[f"rejected_{reason}"] = totals.get(f"rejected_{reason}", 0) + n
+        totals_d: dict[str, Any] = dict(totals)
+        site = self.source.site_counters()
+        totals_d["unknown_array"] = site["unknown_array"]
+        totals_d["unknown_array_ids"] = site["unknown_array_ids"]
+        totals_d["latency_ms"] = merged([r.counters.latency for r in self.runners.values()]
+                                        ).summary_ms()
+        totals_d["overhead_ms"] = merged([r.counters.overhead for r in self.runners.values()]
+                                         ).summary_ms()
+        return {"arrays": arrays, "totals": totals_d, "cues": self.sink.counters()}
+
+    def close(self) -> dict[str, Any]:
+        """Stop the source (joins the workers), close sinks and the session; final counters."""
+        if self._closed:
+            return self.counters()
+        self._closed = True
+        self.source.close()
+        for r in self.runners.values():
+            r.close()
+        out = self.counters()
+        self.publisher.close()
+        self.sink.close()
+        self.session.close()
+        return out
+
+
+def run_live(config: SiteConfig, stop: threading.Event, duration_s: float | None = None,
+             zenoh: ZenohSettings | None = None, tlog: Path | None = None,
+             sink: CueSink | None = None, latencies_out: Path | None = None,
+             ready_event: str = "ready", tracks_csv: Path | None = None,
+             site_array_ids: list[str] | None = None) -> dict[str, Any]:
+    """Run until `stop` is set or `duration_s` passes; returns the final counters.
+
+    `latencies_out`: also write the added-latency and overhead histograms there as JSON
+    (LatencyHistogram.to_json; run_workers merges them).
+    `tracks_csv`: write the steps there (default [log] tracks_csv; see tracks_csv_path).
+    """
+    runner = LiveRunner(config, zenoh=zenoh, tlog=tlog, sink=sink, ready_event=ready_event,
+                        tracks_csv=tracks_csv, site_array_ids=site_array_ids)
+    t0 = time.monotonic()
+    reason = "stopped"
+    try:
+        runner.start()
+        while not stop.is_set():
+            if duration_s is not None and time.monotonic() - t0 >= duration_s:
+                reason = "duration"
+                break
+            stop.wait(0.1)
+            runner.tick()
+        else:
+            reason = "signal"
+    finally:
+        counters = runner.close()
+        if latencies_out is not None:
+            latencies_out.write_text(json.dumps({
+                "latency": merged([r.counters.latency
+                                   for r in runner.runners.values()]).to_json(),
+                "overhead": merged([r.counters.overhead
+                                    for r in runner.runners.values()]).to_json()}))
+    return {"event": "stopped", "reason": reason,
+            "duration_s": round(time.monotonic() - t0, 3)} | counters
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, required=True, help="site.toml")
+    parser.add_argument("--duration", type=float, default=None,
+                        help="stop after this many seconds (default: until SIGINT/SIGTERM)")
+    parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                        help="listen on ENDPOINT instead of [zenoh].listen (repeatable)")
+    parser.add_argument("--no-listen", action="store_true", help="listen nowhere")
+    parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                        help="connect to ENDPOINT instead of [zenoh].connect (repeatable)")
+    parser.add_argument("--zenoh-mode", choices=["peer", "client", "router"], default=None,
+                        help="override [zenoh].mode")
+    parser.add_argument("--array", action="append", default=None, metavar="ID",
+                        help="run only this configured array (repeatable; default: all)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="run the arrays in this many worker processes (default 1: all in "
+                             "this process); the parent becomes a zenoh router on the listen "
+                             "endpoints and owns the MAVLink output")
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--latencies-out", type=Path, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--tlog", type=Path, default=None,
+                        help="write every MAVLink message sent to this .tlog")
+    parser.add_argument("--tracks-csv", type=Path, default=None, metavar="PATH",
+                        help="write every step to PATH as a replay's tracks.csv (default "
+                             "[log] tracks_csv; several arrays: PATH-<array> per array)")
+
+
+def tracks_csv_path(path: Path | None, array_id: str, array_ids: list[str]) -> Path | None:
+    """Where an array's live tracks.csv goes: `path` itself with one array, `path` with
+    `-<array>` before its suffix with several (tracks.csv -> tracks-rig2.csv)."""
+    if path is None:
+        return None
+    if len(array_ids) <= 1:
+        return path
+    return path.with_name(f"{path.stem}-{array_id}{path.suffix}")
+
+
+def _select(cfg: SiteConfig, arrays: list[str] | None) -> SiteConfig:
+    if not arrays:
+        return cfg
+    return replace(cfg, arrays=tuple(cfg.array(a) for a in arrays))
+
+
+def _merge(parts: list[dict[str, Any]], latencies: LatencyHistogram,
+           overheads: LatencyHistogram) -> dict[str, Any]:
+    arrays: dict[str, Any] = {}
+    for p in parts:
+        arrays.update(p.get("arrays", {}))
+    totals: dict[str, Any] = {}
+    for p in parts:
+        for k, v in p.get("totals", {}).items():
+            if isinstance(v, int) and not isinstance(v, bool):
+                totals[k] = totals.get(k, 0) + v
+    totals["latency_ms"] = latencies.summary_ms()
+    totals["overhead_ms"] = overheads.summary_ms()
+    return {"arrays": arrays, "totals": totals}
+
+
+def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
+                stop: threading.Event) -> dict[str, Any]:
+    """Parent of `--workers K`: a zenoh router on `zs.listen`, K `cuas run --worker` clients
+    (arrays dealt round-robin), the cue sinks fed from the workers' track messages."""
+    import subprocess
+    import tempfile
+
+    from gcs_plugin.cues.track_publisher import TrackListener, track_from_message
+
+    k = min(int(args.workers), len(cfg.arrays))
+    listen = zs.listen or (free_loopback_endpoint(),)
+    router = replace(zs, mode="router", listen=listen)
+    session = open_session(router)
+    sink = make_sinks(cfg, args.tlog)
+
+    def on_msg(m: dict[str, Any]) -> None:
+        sink.on_track(str(m["array"]), track_from_message(m), Utc.now())
+
+    listener = TrackListener(session, cfg.site.name, on_message=on_msg, keep=False)
+    tmp = Path(tempfile.mkdtemp(prefix="cuas-run-workers-"))
+    procs: list[tuple[subprocess.Popen[str], Path]] = []
+    t0 = time.monotonic()
+    reason = "signal"
+    try:
+        for w in range(k):
+            ids = [a.array_id for a in cfg.arrays[w::k]]
+            lat = tmp / f"lat{w}.json"
+            cmd = [sys.executable, "-m", "cuas.cli", "run", "--config", str(args.config),
+                   "--worker", "--zenoh-mode", "client", "--no-listen", "--connect",
+                   listen[0], "--latencies-out", str(lat), "--log-level", args.log_level,
+                   "--log-format", args.log_format]
+            csv_path = args.tracks_csv if args.tracks_csv is not None else cfg.tracks_csv
+            if csv_path is not None:  # each worker writes its own arrays' files
+                cmd += ["--tracks-csv", str(csv_path)]
+            for i in ids:
+                cmd += ["--array", i]
+            procs.append((subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True), lat))
+        t_ready = time.monotonic() + 60.0
+        while not stop.is_set() and time.monotonic() < t_ready:
+            replies = session.liveliness().get(f"cuas/{cfg.site.name}/plugin/worker/*",
+                                               timeout=1.0)
+            if sum(1 for r in replies if r.ok is not None) >= k:
+                break
+            if any(p.poll() is not None for p, _ in procs):
+                break
+            time.sleep(0.1)
+        log_event(_log, "ready", site=cfg.site.name, workers=k,
+                  arrays=",".join(a.array_id for a in cfg.arrays), listen=list(listen))
+        while not stop.is_set():
+            if args.duration is not None and time.monotonic() - t0 >= args.duration:
+                reason = "duration"
+                break
+            if any(p.poll() is not None for p, _ in procs):
+                reason = "worker_exit"
+                log_event(_log, "worker_exit", logging.ERROR,
+                          codes=[p.poll() for p, _ in procs])
+                break
+            stop.wait(0.1)
+            sink.tick(Utc.now())
+    finally:
+        parts: list[dict[str, Any]] = []
+        latencies = LatencyHistogram()
+        overheads = LatencyHistogram()
+        for p, _ in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p, lat in procs:
+            try:
+                out, _ = p.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                out, _ = p.communicate()
+            lines = [ln for ln in (out or "").splitlines() if ln.startswith("{")]
+            if lines:
+                parts.append(json.loads(lines[-1]))
+            if lat.is_file():
+                d = json.loads(lat.read_text())
+                latencies.merge(LatencyHistogram.from_json(d["latency"]))
+                overheads.merge(LatencyHistogram.from_json(d["overhead"]))
+        listener.close()
+        cues = sink.counters()
+        sink.close()
+        session.close()
+    return {"event": "stopped", "reason": reason, "workers": k,
+            "duration_s": round(time.monotonic() - t0, 3)} | _merge(parts, latencies, overheads) \
+        | {"cues": cues}
+
+
+def run(args: argparse.Namespace) -> int:
+    full = load_config(args.config)
+    cfg = _select(full, args.array)
+    if args.duration is not None and not args.duration > 0:
+        raise ValueError(f"--duration {args.duration}: expected a positive number of seconds")
+    if args.workers < 1:
+        raise ValueError(f"--workers {args.workers}: expected a positive number of processes")
+    zs = cfg.zenoh.with_overrides(listen=[] if args.no_listen else args.listen,
+                                  connect=args.connect)
+    if args.zenoh_mode is not None:
+        zs = replace(zs, mode=args.zenoh_mode)
+    stop = threading.Event()
+
+    def _stop(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    if args.workers > 1 and not args.worker:
+        result = run_workers(cfg, args, zs, stop)
+    else:
+        sink = LockedSink(LoggingCueSink()) if args.worker else None
+        result = run_live(cfg, stop, args.duration, zs, args.tlog, sink=sink,
+                          latencies_out=args.latencies_out,
+                          ready_event="worker_ready" if args.worker else "ready",
+                          tracks_csv=args.tracks_csv,
+                          site_array_ids=[a.array_id for a in full.arrays])
+    print(json.dumps(result), flush=True)
+    return 0

@@ -1,0 +1,2 @@
+"""MAVLink cues: the sink, link (UDP, signing, tlog), [mavlink] config, units, gimbal,
+interceptor and routing."""

@@ -1,0 +1,349 @@
+"""The learned window policy and the baselines of the paper's Table V (no torch here).
+
+`make_policy(spec, **context)` parses the `--policy` argument. Specs are
+`name` or `name:arg` (e.g. `fixed:1.0`). The registry `POLICY_FACTORIES`
+maps a name to a factory `(arg: str | None, context: dict) -> Policy`;
+other modules add names with `register_policy(name, factory)`.
+
+Names registered here (`fixed:W` is gcs_plugin.loop.policy.FixedPolicy):
+
+- `adaptive[:PATH]`  OnnxActorPolicy: the PPO actor `models/artifacts/actor.onnx`
+  (onnxruntime, one thread). state (1, 4) -> unit action (1, 2) -> h(.).
+- `grid[:PATH]`      GridSearchPolicy: the best fixed (W, alpha) of a grid on
+  rooftop-train, read from `models/artifacts/grid.json` (models.imitation).
+- `heuristic`        HeuristicPolicy: hand rules on the four cues (below).
+- `imitation[:PATH]` ImitationPolicy: an MLP trained to imitate the oracle's
+  actions on rooftop-train, `models/artifacts/imitation.onnx` (same contract).
+- `oracle`           OraclePolicy: evaluation only; per step it runs the
+  localizer on every candidate window and keeps the one nearest the truth.
+  It needs the session's truth: without it, it refuses with ValueError.
+
+Cards: an ONNX actor's `.json` beside it may carry `state_mask` (which cues the
+policy was trained to see; the others are fed `mask_value`, exactly as in
+training) and `feature_control` (False: alpha is 1 whatever the actor says).
+
+Glossary: B batch (1 at run time), S = 4 state entries, A = 2 action entries,
+M mics, N samples, C candidates of the oracle.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs_plugin.loop.policy import W_MAX, W_MIN, FixedPolicy, Policy, unit_to_action
+from gcs_plugin.types import AcousticState, Action
+
+ARTIFACTS = Path(__file__).resolve().parents[2] / "models" / "artifacts"
+ACTOR_PATH = ARTIFACTS / "actor.onnx"
+IMITATION_PATH = ARTIFACTS / "imitation.onnx"
+GRID_PATH = ARTIFACTS / "grid.json"
+
+ORACLE_W: tuple[float, ...] = (0.1, 0.14, 0.18, 0.22, 0.3, 0.4, 0.52, 0.68, 0.88, 1.16, 1.52, 2.0)
+"""Oracle candidate windows, s (the window grid of the training cache, models.env.GRID_W)."""
+ORACLE_ALPHA: tuple[float, ...] = (0.0, 0.5, 1.0)
+"""Oracle candidate alphas."""
+
+
+def _card_of(model_path: Path) -> dict[str, Any]:
+    card = model_path.with_suffix(".json")
+    if not card.is_file():
+        return {}
+    try:
+        data = json.loads(card.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"model card {card} is not valid JSON: {exc}") from None
+    return data if isinstance(data, dict) else {}
+
+
+class OnnxActorPolicy(Policy):
+    """A deterministic actor in ONNX: `state` float32 [B, 4] -> `action` float32 [B, 2].
+
+    Args:
+        model_path: the .onnx file (its card `.json` beside it is read if present).
+        intra_op_threads: onnxruntime threads (1: the step is tiny).
+        name: the policy's name in tables.
+
+    Raises:
+        FileNotFoundError: no model at model_path.
+        ValueError: the graph does not have the `state` / `action` contract.
+    """
+
+    def __init__(self, model_path: str | Path = ACTOR_PATH, intra_op_threads: int = 1,
+                 name: str = "adaptive") -> None:
+        import onnxruntime as ort
+
+        path = Path(model_path)
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"actor model {path} does not exist (train it: cuas train policy --seed N, "
+                f"then --finalize)")
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = int(intra_op_threads)
+        opts.inter_op_num_threads = 1
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        self._sess = ort.InferenceSession(str(path), sess_options=opts,
+                                          providers=["CPUExecutionProvider"])
+        ins = [i.name for i in self._sess.get_inputs()]
+        outs = [o.name for o in self._sess.get_outputs()]
+        if ins != ["state"] or outs != ["action"]:
+            raise ValueError(f"{path}: expected input ['state'] and output ['action'], "
+                             f"got {ins} -> {outs}")
+        card = _card_of(path)
+        mask = card.get("state_mask", [True, True, True, True])
+        if len(mask) != 4:
+            raise ValueError(f"{path.with_suffix('.json')}: state_mask needs 4 flags, got {mask}")
+        self._keep = np.array([bool(m) for m in mask])
+        self._mask_value = np.float32(card.get("mask_value", 0.0))
+        self._feature_control = bool(card.get("feature_control", True))
+        self.model_path = path
+        self.name = name
+
+    def unit_action(self, states: np.ndarray) -> np.ndarray:
+        """states (B, 4) in [0, 1] -> unit actions (B, 2) float32 in [0, 1]."""
+        s = np.asarray(states, dtype=np.float32)
+        if s.ndim != 2 or s.shape[1] != 4:
+            raise ValueError(f"states must have shape (B, 4), got {s.shape}")
+        s = np.clip(s, 0.0, 1.0)
+        s[:, ~self._keep] = self._mask_value
+        out = self._sess.run(["action"], {"state": np.ascontiguousarray(s)})[0]
+        return np.asarray(out, dtype=np.float32)
+
+    def act(self, state: AcousticState) -> Action:
+        a = self.unit_action(state.as_vector()[None, :])[0].astype(np.float64)
+        if not self._feature_control:
+            a[1] = 1.0
+        return unit_to_action(a)
+
+
+class ImitationPolicy(OnnxActorPolicy):
+    """The MLP trained by models.imitation to imitate the oracle (same ONNX contract)."""
+
+    def __init__(self, model_path: str | Path = IMITATION_PATH,
+                 intra_op_threads: int = 1) -> None:
+        super().__init__(model_path, intra_op_threads, name="imitation")
+
+
+class GridSearchPolicy(Policy):
+    """The best fixed (W, alpha) of a grid on rooftop-train (models/artifacts/grid.json).
+
+    grid.json holds {"best": {"W": s, "alpha": a}, "criterion": ..., "table": [...]}.
+    """
+
+    def __init__(self, path: str | Path = GRID_PATH) -> None:
+        p = Path(path)
+        if not p.is_file():
+            raise FileNotFoundError(
+                f"grid search result {p} does not exist (cuas train policy --baselines)")
+        data = json.loads(p.read_text())
+        try:
+            W, alpha = float(data["best"]["W"]), float(data["best"]["alpha"])
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"{p}: expected a 'best' entry with W and alpha ({exc})") from None
+        if not (W_MIN <= W <= W_MAX and 0.0 <= alpha <= 1.0):
+            raise ValueError(f"{p}: best W={W} s / alpha={alpha} outside the action range")
+        self._action = Action(W=W, alpha=alpha)
+        self.name = "grid"
+
+    def act(self, state: AcousticState) -> Action:
+        return self._action
+
+
+class HeuristicPolicy(Policy):
+    """Hand rules on the four cues: a clean, consistent probe needs little audio.
+
+    Rules (each cue in [0, 1], 1 = good):
+      confidence c = min(Q / q_good, 1) * C_clo * (1 - D) * (0.5 + 0.5 xi_bar)
+        - Q (peak dominance) below q_good means a weak or smeared source: wait longer;
+        - C_clo low means the delays disagree (reverberation, two sources): wait longer;
+        - D high means the source moved within the probe or the peak is unstable;
+        - xi_bar low means recent estimates jumped: halve the confidence at most.
+      W = W_min + (1 - c)^gamma (W_max - W_min)   (c = 1 -> W_min, c = 0 -> W_max)
+      alpha = 1 if xi_bar >= xi_trust else 0.5    (trust the temporal features when
+                                                   the track is consistent)
+
+    Args:
+        q_good: peak dominance regarded as fully clean.
+        gamma: how quickly W grows as confidence falls (< 1: grows fast).
+        xi_trust: xi_bar above which alpha = 1.
+    """
+
+    def __init__(self, q_good: float = 0.6, gamma: float = 0.5, xi_trust: float = 0.3) -> None:
+        if not 0.0 < q_good <= 1.0:
+            raise ValueError(f"q_good must be in (0, 1], got {q_good}")
+        if gamma <= 0.0:
+            raise ValueError(f"gamma must be > 0, got {gamma}")
+        if not 0.0 <= xi_trust <= 1.0:
+            raise ValueError(f"xi_trust must be in [0, 1], got {xi_trust}")
+        self.q_good, self.gamma, self.xi_trust = q_good, gamma, xi_trust
+        self.name = "heuristic"
+
+    def act(self, state: AcousticState) -> Action:
+        s = np.clip(state.as_vector().astype(np.float64), 0.0, 1.0)
+        Q, D, C, xi_bar = s
+        c = min(Q / self.q_good, 1.0) * C * (1.0 - D) * (0.5 + 0.5 * xi_bar)
+        a_W = (1.0 - float(np.clip(c, 0.0, 1.0))) ** self.gamma
+        alpha = 1.0 if xi_bar >= self.xi_trust else 0.5
+        return unit_to_action(np.array([a_W, alpha]))
+
+
+class OraclePolicy(Policy):
+    """Evaluation only: per step, the candidate (W, alpha) whose estimate is nearest the truth.
+
+    The oracle cannot decide from the state alone: before each `act`, the loop
+    calls `begin_step(t_k)` (gcs_plugin.loop.pipeline calls it for every policy; the
+    label-free ones ignore it); the oracle then runs the localizer on every candidate window
+    centred on t_k in the session audio and keeps the minimum-error one.
+    `act` without a preceding `begin_step` raises RuntimeError (never a
+    silently stale choice).
+
+    Args:
+        truth: adapters.session.Truth of the session (required).
+        localizer: a gcs_plugin.acoustic.localizer.Localizer.
+        audio: (M, N) float32 session audio (sample 0 = stream start).
+        fs: sample rate, Hz.
+        candidates_W, candidates_alpha: the candidate grid (C = product of both).
+
+    Raises:
+        ValueError: truth is None (a session without truth.csv), or no localizer / audio.
+    """
+
+    def __init__(self, truth: Any, localizer: Any, audio: np.ndarray | None, fs: int,
+                 candidates_W: Sequence[float] = ORACLE_W,
+                 candidates_alpha: Sequence[float] = ORACLE_ALPHA) -> None:
+        if truth is None:
+            raise ValueError("policy 'oracle' needs ground truth: this session has no "
+                             "truth.csv (the oracle is for evaluation only)")
+        if localizer is None:
+            raise ValueError("policy 'oracle' needs the localizer (context 'localizer')")
+        if audio is None:
+            raise ValueError("policy 'oracle' needs the session audio (context 'session')")
+        self.truth = truth
+        self.localizer = localizer
+        self.audio = np.asarray(audio, dtype=np.float32)
+        self.fs = int(fs)
+        self.candidates = [Action(W=float(w), alpha=float(a))
+                           for w in candidates_W for a in candidates_alpha]
+        if not self.candidates:
+            raise ValueError("the oracle needs at least one candidate")
+        self._next: Action | None = None
+        self.name = "oracle"
+
+    def begin_step(self, t_k: float) -> None:
+        """Choose the min-error candidate whose window centred on t_k (s) lies in the audio."""
+        self._next = self.choose(t_k)
+
+    def choose(self, t_k: float) -> Action:
+        """The min-error candidate of step t_k (s). Raises ValueError if none fits the audio."""
+        p_gt = np.asarray(self.truth.position_at(float(t_k)), dtype=np.float64)
+        best, best_e = None, np.inf
+        centre = int(round(t_k * self.fs))
+        for cand in self.candidates:
+            n = int(np.floor(self.fs * cand.W + 1e-9))
+            start = centre - n // 2
+            if start < 0 or start + n > self.audio.shape[1]:
+                continue
+            p = self.localizer.localize(np.ascontiguousarray(self.audio[:, start:start + n]),
+                                        cand.alpha)
+            e = float(np.linalg.norm(np.asarray(p, dtype=np.float64) - p_gt))
+            if e < best_e:
+                best, best_e = cand, e
+        if best is None:
+            raise ValueError(f"no oracle candidate window fits the audio around t_k={t_k} s")
+        return best
+
+    def act(self, state: AcousticState) -> Action:
+        if self._next is None:
+            raise RuntimeError("OraclePolicy.act needs begin_step(t_k) first (evaluation only)")
+        out, self._next = self._next, None
+        return out
+
+    def reset(self) -> None:
+        self._next = None
+
+
+PolicyFactory = Callable[[str | None, dict[str, Any]], Policy]
+
+
+def _fixed_factory(arg: str | None, context: dict[str, Any]) -> Policy:
+    if arg is None:
+        raise ValueError("policy 'fixed' needs a window: fixed:W with W in seconds, e.g. fixed:1.0")
+    try:
+        W = float(arg)
+    except ValueError:
+        raise ValueError(f"policy fixed:{arg}: {arg!r} is not a number of seconds") from None
+    alpha = context.get("alpha")
+    return FixedPolicy(W, 1.0 if alpha is None else float(alpha))
+
+
+POLICY_FACTORIES: dict[str, PolicyFactory] = {"fixed": _fixed_factory}
+
+
+def register_policy(name: str, factory: PolicyFactory) -> None:
+    """Add (or replace) a policy name for `make_policy` / `--policy`."""
+    if not name or ":" in name:
+        raise ValueError(f"policy name must be non-empty without ':', got {name!r}")
+    POLICY_FACTORIES[name] = factory
+
+
+def make_policy(spec: str, **context: Any) -> Policy:
+    """Build a policy from a `--policy` spec `name[:arg]`.
+
+    Args:
+        spec: e.g. "fixed:1.0", "adaptive", "grid:0.5".
+        context: what factories may need: `alpha` (float, for fixed), `truth`
+            (adapters.session.Truth, oracle), `localizer`, `model_path`, ...
+
+    Raises:
+        ValueError: unknown name (the message lists the known ones) or bad argument.
+    """
+    name, _, arg = spec.strip().partition(":")
+    if name not in POLICY_FACTORIES:
+        raise ValueError(f"unknown policy {spec!r} (known: {', '.join(sorted(POLICY_FACTORIES))})")
+    return POLICY_FACTORIES[name](arg or None, dict(context))
+
+
+def _path_arg(arg: str | None, context: dict[str, Any], default: Path) -> Path:
+    if arg:
+        return Path(arg)
+    mp = context.get("policy_model")
+    return Path(mp) if mp else default
+
+
+def _adaptive(arg: str | None, context: dict[str, Any]) -> Policy:
+    return OnnxActorPolicy(_path_arg(arg, context, ACTOR_PATH))
+
+
+def _imitation(arg: str | None, context: dict[str, Any]) -> Policy:
+    return ImitationPolicy(_path_arg(arg, context, IMITATION_PATH))
+
+
+def _grid(arg: str | None, context: dict[str, Any]) -> Policy:
+    return GridSearchPolicy(Path(arg) if arg else GRID_PATH)
+
+
+def _heuristic(arg: str | None, context: dict[str, Any]) -> Policy:
+    if arg:
+        raise ValueError(f"policy 'heuristic' takes no argument, got {arg!r}")
+    return HeuristicPolicy()
+
+
+def _oracle(arg: str | None, context: dict[str, Any]) -> Policy:
+    if arg:
+        raise ValueError(f"policy 'oracle' takes no argument, got {arg!r}")
+    session = context.get("session")
+    truth = context.get("truth", getattr(session, "truth", None))
+    audio = getattr(session, "audio", None)
+    fs = int(getattr(session, "fs", 0) or context.get("fs", 0))
+    return OraclePolicy(truth, context.get("localizer"), audio, fs)
+
+
+register_policy("adaptive", _adaptive)
+register_policy("imitation", _imitation)
+register_policy("grid", _grid)
+register_policy("heuristic", _heuristic)
+register_policy("oracle", _oracle)
