@@ -36,22 +36,22 @@ sysdeps:
 install: sysdeps $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m sim_harness.demo
+	$(PY) -m sim_harness.eval.demo
 
 test: sysdeps $(STAMP)
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
-	$(PY) -m sim_harness.bench
+	$(PY) -m cuas.bench
 
 # Long fuzz of the wire decoder (1 000 000 inputs) and site.toml (10 000 mutations); not part
 # of `make test` or CI. Figures: docs/live.md "Fuzz".
 fuzz: $(STAMP)
-	nice $(PY) -m sim_harness.fuzz
+	nice $(PY) -m sim_harness.bench.fuzz
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check gcs_plugin adapters sim_harness models tests
-	$(VENV)/bin/mypy gcs_plugin adapters sim_harness models
+	$(VENV)/bin/ruff check cuas gcs_plugin adapters sim_harness models tests
+	$(VENV)/bin/mypy cuas gcs_plugin adapters sim_harness models
 
 clean:
 	rm -rf $(VENV) build *.egg-info

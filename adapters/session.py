@@ -1,7 +1,7 @@
 """Session directories (DESIGN section 6): `meta.toml`, `audio.wav`, `truth.csv`.
 
 A session is a directory that any audio tool can open. This module reads and
-writes them; `sim_harness.session` re-exports it for the simulator. Every
+writes them, for the runtime and the simulator alike. Every
 failure to read raises `SessionError` whose message names the file and the
 problem.
 

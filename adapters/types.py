@@ -1,7 +1,7 @@
 """Types shared by every part that touches audio: array geometry and audio chunks.
 
 They live in `adapters` (the lowest layer) because the wire format, the zenoh
-source and the session reader produce them; `gcs_plugin.types` re-exports them.
+source and the session reader produce them (imported from here, never through gcs_plugin).
 
 Glossary: M microphones, n frames in a chunk.
 """

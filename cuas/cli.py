@@ -30,8 +30,8 @@ from adapters.logs import add_log_arguments, setup_logging
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "sim": ("sim_harness.cli_sim", "write a simulated session"),
-    "replay": ("sim_harness.replay", "run the loop on a session, write tracks.csv (+ tlog)"),
+    "sim": ("sim_harness.world.cli_sim", "write a simulated session"),
+    "replay": ("sim_harness.eval.replay", "run the loop on a session, write tracks.csv (+ tlog)"),
     "run": ("gcs_plugin.app.live", "live: zenoh in, MAVLink out"),
     "publish": ("gcs_plugin.app.cli_publish", "play a session onto zenoh"),
     "record": ("gcs_plugin.app.cli_record", "write what arrives on zenoh into a session"),
@@ -39,9 +39,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "survey": ("gcs_plugin.app.cli_survey", "find the reflecting plane below an array (no truth)"),
     "train": ("models.cli_train", "stage I/II localizer, stage III policy"),
     "export": ("models.export", "torch -> ONNX with parity check and model card"),
-    "eval": ("sim_harness.evaluate", "metrics tables on a benchmark of sessions"),
-    "report": ("sim_harness.report", "tables + figures (Markdown + PNG)"),
-    "bench": ("sim_harness.bench", "performance figures"),
+    "eval": ("sim_harness.eval.evaluate", "metrics tables on a benchmark of sessions"),
+    "report": ("sim_harness.eval.report", "tables + figures (Markdown + PNG)"),
+    "bench": ("cuas.bench", "performance figures"),
     "import": ("gcs_plugin.app.cli_import", "a field recording (WAV/FLAC/RF64) into a session"),
     "capture": ("gcs_plugin.app.cli_capture", "a sound card onto zenoh, as a mic node"),
     "devices": ("gcs_plugin.app.cli_devices", "the sound cards' inputs"),

@@ -12,13 +12,10 @@ from enum import StrEnum
 import numpy as np
 
 from adapters.clock import Utc
-from adapters.types import ArrayGeometry, AudioChunk
 
 __all__ = [
     "AcousticState",
     "Action",
-    "ArrayGeometry",
-    "AudioChunk",
     "Estimate",
     "ProbeCues",
     "Track",

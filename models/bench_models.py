@@ -1,10 +1,14 @@
-"""`make bench` suite "models": localizer latency, onnxruntime vs PyTorch, one thread each.
+"""`make bench` suites "models" and "ppo": the models' latency at run time, one thread each.
+
+"models" (`bench`): localizer latency, onnxruntime vs PyTorch.
 
 Median wall time of one `localize` call of the shipped artifact through
 `OnnxLocalizer` (the plugin's path) at W = 0.23 s and 2.0 s; baseline: the
 network of the card's architecture in PyTorch (eager, sequential reference
 scan, `torch.set_num_threads(1)`), measured in the same run. Its weights are
 freshly initialised (the checkpoint is not shipped): the cost is the same.
+
+"ppo" (`bench_ppo`): one window-policy decision, described in its docstring.
 """
 
 from __future__ import annotations
@@ -12,10 +16,11 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from sim_harness.bench import BenchRow
+from sim_harness.bench.rows import BenchRow
 
 ARTIFACT = Path(__file__).resolve().parent / "artifacts" / "localizer.onnx"
 GOALS_MS = {0.23: 3.0, 2.0: 15.0}
@@ -65,3 +70,70 @@ def bench(quick: bool) -> list[BenchRow]:
     finally:
         torch.set_num_threads(prev)
     return rows
+
+
+def bench_ppo(quick: bool) -> list[BenchRow]:
+    """`cuas bench --suite ppo`: per-step cost of the window policy at run time.
+
+    Rows: median latency of one decision (state -> Action) of the shipped actor through
+    gcs_plugin.loop.policies.OnnxActorPolicy (onnxruntime, 1 thread), baseline the same
+    actor in torch (1 thread); and of the HeuristicPolicy (numpy), same baseline. If
+    models/artifacts/actor.onnx is missing, a freshly initialised actor of the same
+    architecture is timed (the row name says so).
+    """
+    # function-local: torch and stable-baselines3 load only for this suite (start-up time)
+    import tempfile
+
+    import torch
+    from gymnasium import spaces
+    from stable_baselines3.common.utils import ConstantSchedule
+
+    from gcs_plugin.loop.policies import ACTOR_PATH, HeuristicPolicy, OnnxActorPolicy
+    from gcs_plugin.types import AcousticState
+    from models.policy_net import DeterministicActor, SigmoidGaussianActorCriticPolicy, export_actor
+
+    torch.set_num_threads(1)
+    obs = spaces.Box(0.0, 1.0, (4,), np.float32)
+    act = spaces.Box(0.0, 1.0, (2,), np.float32)
+    torch.manual_seed(0)
+    fresh = SigmoidGaussianActorCriticPolicy(obs, act, ConstantSchedule(3e-4))
+    torch_actor = DeterministicActor(fresh)
+    tmp = None
+    path = ACTOR_PATH
+    label = "shipped actor.onnx"
+    if not path.is_file():
+        tmp = tempfile.TemporaryDirectory()
+        path = export_actor(fresh, Path(tmp.name) / "actor.onnx", n_parity=64).path
+        label = "fresh actor (no shipped actor.onnx)"
+    pol = OnnxActorPolicy(path)
+    heur = HeuristicPolicy()
+    rng = np.random.default_rng(0)
+    states = [AcousticState(*rng.random(4).tolist()) for _ in range(64)]
+    reps = 300 if quick else 3000
+
+    def median_us(fn: Any) -> float:
+        for s in states[:8]:
+            fn(s)
+        ts = []
+        for i in range(reps):
+            s = states[i % len(states)]
+            t0 = time.perf_counter()
+            fn(s)
+            ts.append(time.perf_counter() - t0)
+        return float(np.median(ts) * 1e6)
+
+    def torch_step(s: AcousticState) -> Any:
+        with torch.no_grad():
+            return torch_actor(torch.from_numpy(s.as_vector()[None]))
+
+    t_torch = median_us(torch_step)
+    t_onnx = median_us(pol.act)
+    t_heur = median_us(heur.act)
+    if tmp is not None:
+        tmp.cleanup()
+    return [
+        BenchRow("ppo", f"policy decision, {label}, onnxruntime 1 thread", t_onnx, "us",
+                 "same actor in torch, 1 thread", t_torch, "< 100 us", t_onnx < 100.0),
+        BenchRow("ppo", "policy decision, heuristic (numpy)", t_heur, "us",
+                 "actor in torch, 1 thread", t_torch, "< 100 us", t_heur < 100.0),
+    ]

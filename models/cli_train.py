@@ -5,7 +5,7 @@
   docstring is the help. `--stage both` runs I then II (II starts from I's best).
 - `policy`: stage III PPO (`models.train_policy`, imported lazily).
 - `classical`: source-level calibration of the classical localizer
-  (`sim_harness.calibrate.calibrate_main`, which calls `calibrate_source_level`;
+  (`models.train_classical.calibrate_main`, which calls `calibrate_source_level`;
   imported lazily).
 """
 
@@ -16,10 +16,8 @@ import ast
 import dataclasses
 import importlib
 import inspect
-import sys
 from pathlib import Path
 from typing import Any
-
 
 TARGETS = ("localizer", "policy", "classical")
 
@@ -78,7 +76,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     # `cuas train classical -- --help`
     cla = sub.add_parser("classical", help="calibrate the classical localizer's source level")
     cla.add_argument("rest", nargs=argparse.REMAINDER,
-                     help="arguments for sim_harness.calibrate.calibrate_main")
+                     help="arguments for models.train_classical.calibrate_main")
 
 
 def _lazy(module: str, attr: str, what: str) -> Any:
@@ -103,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
         fn = _lazy("models.train_policy", "run", "policy")
         return int(fn(args) or 0)
     if args.target == "classical":
-        fn = _lazy("sim_harness.calibrate", "calibrate_main", "classical")
+        fn = _lazy("models.train_classical", "calibrate_main", "classical")
         return int(fn(_rest(args.rest)) or 0)
     raise ValueError(f"unknown target {args.target!r} (choose from {', '.join(TARGETS)})")
 

@@ -54,8 +54,8 @@ import numpy as np
 from tqdm import tqdm
 
 from adapters.session import Session, read_session
-from gcs_plugin.loop.policy import W_MAX, W_MIN
 from gcs_plugin.acoustic.range_calibration import RangeCalibration
+from gcs_plugin.loop.policy import W_MAX, W_MIN
 from gcs_plugin.types import ProbeCues
 
 LAMBDA_E = 1.0

@@ -240,7 +240,7 @@ def run(args: argparse.Namespace) -> int:
     card_path = write_card(card, args.out)
     if args.eval_benchmark:
         from models.eval_localizer import evaluate_artifact
-        from sim_harness.benchmarks import materialize_benchmark
+        from sim_harness.world.benchmarks import materialize_benchmark
 
         dirs = [Path(p) for p in materialize_benchmark(args.eval_benchmark, args.cache_dir)]
         tab = evaluate_artifact(args.out, dirs, stride=args.eval_stride)

@@ -32,8 +32,8 @@ import onnx
 import onnxruntime as ort
 
 from gcs_plugin.acoustic.localizer import ClassicalCalibration
-from gcs_plugin.acoustic.registry import DEFAULT_CALIBRATION_PATH
 from gcs_plugin.acoustic.onnx_localizer import read_card
+from gcs_plugin.acoustic.registry import DEFAULT_CALIBRATION_PATH
 from models.eval_localizer import (
     Predictions,
     classical_predictions,
@@ -140,7 +140,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim_harness.benchmarks import materialize_benchmark
+    from sim_harness.world.benchmarks import materialize_benchmark
 
     src: Path = args.model or args.out
     out = src  # in place: the artifact and its card are rewritten together
@@ -216,7 +216,8 @@ def run(args: argparse.Namespace) -> int:
     card["range_calibration"] = {
         **cal.to_json_dict(),
         "method": "log r' = w log r + (1 - w) log r0, direction kept "
-                  "(gcs_plugin/acoustic/range_calibration.py; graph nodes: models/range_calibration.py)",
+                  "(gcs_plugin/acoustic/range_calibration.py; graph nodes: "
+                  "models/range_calibration.py)",
         "prior_range_from": f"geometric mean of the truth ranges of {args.prior_benchmark}",
         "fitted_on": args.fit_benchmark, "fit_stride": args.fit_stride,
         "fit_windows_s": list(FIT_WINDOWS), "fit_alphas": list(FIT_ALPHAS),

@@ -184,7 +184,7 @@ def _lr_at(step: int, args: TrainArgs) -> float:
 
 def materialize(name: str, cache_dir: str, quick: bool) -> list[Path]:
     """Session directories of a benchmark (simulating the missing ones)."""
-    from sim_harness.benchmarks import materialize_benchmark
+    from sim_harness.world.benchmarks import materialize_benchmark
 
     return [Path(p) for p in materialize_benchmark(name, Path(cache_dir), quick=quick)]
 

@@ -387,7 +387,7 @@ def plot_curve(curves: list[Curve], path: Path, title: str) -> Path:
 
 
 def localizer_factory(args: PolicyTrainArgs) -> Any:
-    """session -> the frozen localizer named by args (gcs_plugin.acoustic.registry.make_localizer)."""
+    """session -> the frozen localizer named by args (acoustic.registry.make_localizer)."""
     return make_localizer_factory(args.localizer, args.model_path)
 
 
@@ -395,8 +395,8 @@ def make_localizer_factory(name: str, model_path: str | Path | None = None) -> A
     """session -> localizer `name` ("onnx": model_path; "classical": the session's full scale;
     "classical+refl": also range from the ground reflection, the plane and temperature of the
     session's meta.toml)."""
-    from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER, make_localizer
     from gcs_plugin.acoustic.reflection_ranging import site_from_scene
+    from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER, make_localizer
 
     def factory(session: Any) -> Any:
         if name == REFLECTION_LOCALIZER:
@@ -428,7 +428,7 @@ def extractor_factory(session: Any) -> Any:
 
 def benchmark_sessions(name: str, data_dir: str | Path, quick: bool) -> list[Path]:
     """Session directories of a benchmark (simulated on first use)."""
-    from sim_harness.benchmarks import materialize_benchmark
+    from sim_harness.world.benchmarks import materialize_benchmark
 
     return list(materialize_benchmark(name, Path(data_dir), quick=quick))
 
@@ -513,7 +513,7 @@ def cross_fit_folds(checkpoints: str) -> dict[str, str]:
     """
     import torch
 
-    from sim_harness.benchmarks import get_benchmark, session_name
+    from sim_harness.world.benchmarks import get_benchmark, session_name
 
     base = get_benchmark("rooftop-train")
     drones = {c.drone for c in base}
@@ -566,7 +566,7 @@ def build_cross_fit_cache(args: PolicyTrainArgs, benchmark: str, progress: bool 
             CROSS_FIT_BENCHMARKS.
     """
     from models.env import PolicyCache, build_cache_torch
-    from sim_harness.benchmarks import get_benchmark, session_name
+    from sim_harness.world.benchmarks import get_benchmark, session_name
 
     if benchmark not in CROSS_FIT_BENCHMARKS or args.quick:
         raise ValueError(f"cross-fitting is defined for the full training benchmarks "
@@ -702,13 +702,13 @@ def evaluate_policy(benchmark: str, policy_spec: str, args: PolicyTrainArgs,
                     out_root: Path, alpha: float = 1.0, progress: bool = False) -> dict[str, Any]:
     """`cuas replay` (exact windows, gcs_plugin.loop.pipeline) of a policy over a benchmark.
 
-    Returns Table I over all its steps with the drone present (sim_harness.metrics),
+    Returns Table I over all its steps with the drone present (sim_harness.eval.metrics),
     the mean reward r_k of the paper, the mean / std of the W used (W, shrunk at the
     stream edges) and of the W the policy chose (W_policy), and the mean alpha.
     """
     from models.env import LAMBDA_E, LAMBDA_W, LAMBDA_XI
-    from sim_harness.metrics import compute_metrics
-    from sim_harness.replay import replay_session
+    from sim_harness.eval.metrics import compute_metrics
+    from sim_harness.eval.replay import replay_session
 
     est, truth, W, L_i, valid, xi, al, Wp = [], [], [], [], [], [], [], []
     for d in benchmark_sessions(benchmark, args.data_dir, args.quick):

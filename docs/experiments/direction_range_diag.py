@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from models.eval_localizer import collect_predictions
-from sim_harness.benchmarks import materialize_benchmark
+from sim_harness.world.benchmarks import materialize_benchmark
 
 ARTIFACTS = Path("models/artifacts")
 

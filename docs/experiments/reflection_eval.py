@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from adapters.session import read_session
-from gcs_plugin.acoustic.registry import make_localizer
 from gcs_plugin.acoustic.reflection_ranging import ReflectorSite, site_from_scene, speed_of_sound
+from gcs_plugin.acoustic.registry import make_localizer
 from models.eval_localizer import eval_windows
-from sim_harness.benchmarks import materialize_benchmark
+from sim_harness.world.benchmarks import materialize_benchmark
 
 WINDOWS = (0.1, 0.23, 0.5, 1.0, 2.0)
 

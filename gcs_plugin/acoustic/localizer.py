@@ -32,7 +32,8 @@ Classical method (and what it cannot see):
   little range. The first guess comes from the received level:
   L_rx = L_src - 20 log10(r) (spherical spreading), with L_src, the band source
   level at 1 m, calibrated on training sessions with truth
-  (`calibrate_source_level`, stored as JSON in models/artifacts/classical.json).
+  (`models.train_classical.calibrate_source_level`, stored as JSON in
+  models/artifacts/classical.json).
   Range is therefore only as good as the assumption that every drone is as loud as
   the calibration drones: a louder drone reads nearer, a quieter one farther;
   ambient noise in the band biases far ranges short. With a range calibration in
@@ -387,46 +388,3 @@ class ClassicalLocalizer(Localizer):
         if not self.curvature:
             return p0
         return self.refine(p0, tau, q, r)
-
-
-def calibrate_source_level(sessions: list[Any], band_hz: tuple[float, float] = DEFAULT_BAND_HZ,
-                           window_s: float = 1.0, hop_s: float = 0.5,
-                           ) -> ClassicalCalibration:
-    """Fit the band source level at 1 m from sessions with truth.
-
-    For each window (window_s long, every hop_s) where the drone is present:
-    L_src = L_rx + 20 log10(r_true), r_true the truth range at the window centre.
-    The calibration is the median over all such windows.
-
-    Args:
-        sessions: `adapters.session.Session` objects or session directories.
-        band_hz: analysis band, Hz.
-
-    Raises:
-        ValueError: no session has truth with the drone present.
-    """
-    from adapters.session import Session, read_session
-
-    levels: list[float] = []
-    names: list[str] = []
-    for s in sessions:
-        sess: Session = s if isinstance(s, Session) else read_session(s)
-        names.append(str(s) if not isinstance(s, Session) else sess.geometry.array_id)
-        if sess.truth is None:
-            continue
-        bl = BandLevel(sess.fs, band_hz, sess.full_scale_pa)
-        n = int(window_s * sess.fs)
-        hop = int(hop_s * sess.fs)
-        centre = sess.geometry.mic_positions.mean(axis=0)
-        for start in range(0, sess.audio.shape[1] - n + 1, hop):
-            tc = (start + n / 2) / sess.fs
-            if not bool(sess.truth.present_at(tc)):
-                continue
-            r = float(np.linalg.norm(sess.truth.position_at(tc) - centre))
-            levels.append(bl.level_db(sess.audio[:, start:start + n]) + 20 * math.log10(r))
-    if not levels:
-        raise ValueError("calibrate_source_level: no session has truth with the drone present")
-    arr = np.asarray(levels)
-    return ClassicalCalibration(source_level_db=float(np.median(arr)), band_hz=band_hz,
-                                n_steps=len(levels), spread_db=float(arr.std()),
-                                sessions=tuple(names))

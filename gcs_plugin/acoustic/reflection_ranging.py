@@ -79,7 +79,7 @@ class ReflectorSite:
 @dataclass(frozen=True)
 class ReflectionFusion:
     """How a reflection fix is weighed against the prior range (fitted on validation,
-    `sim_harness.calibrate`).
+    `models.train_classical`).
 
     Attributes:
         width_scale: log-range std of the fix per unit of its peak's half width in ln r.

@@ -55,7 +55,7 @@ import numpy as np
 
 from adapters.clock import Utc
 from adapters.logs import log_event
-from adapters.types import ArrayGeometry
+from adapters.types import ArrayGeometry, AudioChunk
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
 from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
@@ -69,7 +69,7 @@ from gcs_plugin.cues.track_publisher import TrackPublisher
 from gcs_plugin.cues.tracks_csv import TracksCsvWriter
 from gcs_plugin.loop.latency_stats import LatencyHistogram
 from gcs_plugin.loop.pipeline import Pipeline, StepResult, make_pipeline
-from gcs_plugin.types import AudioChunk, Track, TrackStatus
+from gcs_plugin.types import Track, TrackStatus
 
 _log = logging.getLogger("cuas.live")
 

@@ -17,7 +17,7 @@ Message fields (JSON object; numbers are float64 written exactly, NaN as null):
     wall_time_ns              UTC ns when the message was made
 
 `TrackListener` subscribes to every track of a site and keeps the messages
-(tests, the e2e harness, a quick look: `python -m sim_harness.e2e --listen`).
+(tests, the e2e harness, a quick look: `python -m sim_harness.eval.e2e --listen`).
 """
 
 from __future__ import annotations

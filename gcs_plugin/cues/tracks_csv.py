@@ -46,7 +46,7 @@ def emitted_positions(track_x: np.ndarray, track_t: np.ndarray, t_out: np.ndarra
     track_t (K,) predicted with their velocity to t_out (K,), s (NaN rows stay NaN).
 
     The one definition of "the cue as emitted": tracks.csv's x_cue..z_cue and the
-    cue metrics (sim_harness.metrics) both use it.
+    cue metrics (sim_harness.eval.metrics) both use it.
     """
     x = np.asarray(track_x, dtype=np.float64)
     tt = np.asarray(track_t, dtype=np.float64)

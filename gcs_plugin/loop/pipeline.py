@@ -61,6 +61,7 @@ from typing import Any
 import numpy as np
 
 from adapters.clock import StreamClock, Utc
+from adapters.types import ArrayGeometry, AudioChunk
 from gcs_plugin.acoustic.aacs import AcousticStateExtractor
 from gcs_plugin.acoustic.localizer import Localizer
 from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
@@ -69,15 +70,7 @@ from gcs_plugin.loop.policies import make_policy
 from gcs_plugin.loop.policy import W_MAX, W_MIN, Policy
 from gcs_plugin.loop.ring_buffer import RingBuffer
 from gcs_plugin.loop.tracker import Tracker
-from gcs_plugin.types import (
-    AcousticState,
-    Action,
-    ArrayGeometry,
-    AudioChunk,
-    Estimate,
-    ProbeCues,
-    Track,
-)
+from gcs_plugin.types import AcousticState, Action, Estimate, ProbeCues, Track
 
 
 @dataclass(frozen=True)

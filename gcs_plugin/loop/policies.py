@@ -14,22 +14,21 @@ Names registered here (`fixed:W` is gcs_plugin.loop.policy.FixedPolicy):
 - `heuristic`        HeuristicPolicy: hand rules on the four cues (below).
 - `imitation[:PATH]` ImitationPolicy: an MLP trained to imitate the oracle's
   actions on rooftop-train, `models/artifacts/imitation.onnx` (same contract).
-- `oracle`           OraclePolicy: evaluation only; per step it runs the
-  localizer on every candidate window and keeps the one nearest the truth.
-  It needs the session's truth: without it, it refuses with ValueError.
+- `oracle`           registered by sim_harness.eval.oracle (evaluation only: it needs
+  the session's truth).
 
 Cards: an ONNX actor's `.json` beside it may carry `state_mask` (which cues the
 policy was trained to see; the others are fed `mask_value`, exactly as in
 training) and `feature_control` (False: alpha is 1 whatever the actor says).
 
 Glossary: B batch (1 at run time), S = 4 state entries, A = 2 action entries,
-M mics, N samples, C candidates of the oracle.
+M mics, N samples.
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -43,10 +42,6 @@ ACTOR_PATH = ARTIFACTS / "actor.onnx"
 IMITATION_PATH = ARTIFACTS / "imitation.onnx"
 GRID_PATH = ARTIFACTS / "grid.json"
 
-ORACLE_W: tuple[float, ...] = (0.1, 0.14, 0.18, 0.22, 0.3, 0.4, 0.52, 0.68, 0.88, 1.16, 1.52, 2.0)
-"""Oracle candidate windows, s (the window grid of the training cache, models.env.GRID_W)."""
-ORACLE_ALPHA: tuple[float, ...] = (0.0, 0.5, 1.0)
-"""Oracle candidate alphas."""
 
 
 def _card_of(model_path: Path) -> dict[str, Any]:
@@ -191,81 +186,6 @@ class HeuristicPolicy(Policy):
         return unit_to_action(np.array([a_W, alpha]))
 
 
-class OraclePolicy(Policy):
-    """Evaluation only: per step, the candidate (W, alpha) whose estimate is nearest the truth.
-
-    The oracle cannot decide from the state alone: before each `act`, the loop
-    calls `begin_step(t_k)` (gcs_plugin.loop.pipeline calls it for every policy; the
-    label-free ones ignore it); the oracle then runs the localizer on every candidate window
-    centred on t_k in the session audio and keeps the minimum-error one.
-    `act` without a preceding `begin_step` raises RuntimeError (never a
-    silently stale choice).
-
-    Args:
-        truth: adapters.session.Truth of the session (required).
-        localizer: a gcs_plugin.acoustic.localizer.Localizer.
-        audio: (M, N) float32 session audio (sample 0 = stream start).
-        fs: sample rate, Hz.
-        candidates_W, candidates_alpha: the candidate grid (C = product of both).
-
-    Raises:
-        ValueError: truth is None (a session without truth.csv), or no localizer / audio.
-    """
-
-    def __init__(self, truth: Any, localizer: Any, audio: np.ndarray | None, fs: int,
-                 candidates_W: Sequence[float] = ORACLE_W,
-                 candidates_alpha: Sequence[float] = ORACLE_ALPHA) -> None:
-        if truth is None:
-            raise ValueError("policy 'oracle' needs ground truth: this session has no "
-                             "truth.csv (the oracle is for evaluation only)")
-        if localizer is None:
-            raise ValueError("policy 'oracle' needs the localizer (context 'localizer')")
-        if audio is None:
-            raise ValueError("policy 'oracle' needs the session audio (context 'session')")
-        self.truth = truth
-        self.localizer = localizer
-        self.audio = np.asarray(audio, dtype=np.float32)
-        self.fs = int(fs)
-        self.candidates = [Action(W=float(w), alpha=float(a))
-                           for w in candidates_W for a in candidates_alpha]
-        if not self.candidates:
-            raise ValueError("the oracle needs at least one candidate")
-        self._next: Action | None = None
-        self.name = "oracle"
-
-    def begin_step(self, t_k: float) -> None:
-        """Choose the min-error candidate whose window centred on t_k (s) lies in the audio."""
-        self._next = self.choose(t_k)
-
-    def choose(self, t_k: float) -> Action:
-        """The min-error candidate of step t_k (s). Raises ValueError if none fits the audio."""
-        p_gt = np.asarray(self.truth.position_at(float(t_k)), dtype=np.float64)
-        best, best_e = None, np.inf
-        centre = int(round(t_k * self.fs))
-        for cand in self.candidates:
-            n = int(np.floor(self.fs * cand.W + 1e-9))
-            start = centre - n // 2
-            if start < 0 or start + n > self.audio.shape[1]:
-                continue
-            p = self.localizer.localize(np.ascontiguousarray(self.audio[:, start:start + n]),
-                                        cand.alpha)
-            e = float(np.linalg.norm(np.asarray(p, dtype=np.float64) - p_gt))
-            if e < best_e:
-                best, best_e = cand, e
-        if best is None:
-            raise ValueError(f"no oracle candidate window fits the audio around t_k={t_k} s")
-        return best
-
-    def act(self, state: AcousticState) -> Action:
-        if self._next is None:
-            raise RuntimeError("OraclePolicy.act needs begin_step(t_k) first (evaluation only)")
-        out, self._next = self._next, None
-        return out
-
-    def reset(self) -> None:
-        self._next = None
-
-
 PolicyFactory = Callable[[str | None, dict[str, Any]], Policy]
 
 
@@ -332,18 +252,7 @@ def _heuristic(arg: str | None, context: dict[str, Any]) -> Policy:
     return HeuristicPolicy()
 
 
-def _oracle(arg: str | None, context: dict[str, Any]) -> Policy:
-    if arg:
-        raise ValueError(f"policy 'oracle' takes no argument, got {arg!r}")
-    session = context.get("session")
-    truth = context.get("truth", getattr(session, "truth", None))
-    audio = getattr(session, "audio", None)
-    fs = int(getattr(session, "fs", 0) or context.get("fs", 0))
-    return OraclePolicy(truth, context.get("localizer"), audio, fs)
-
-
 register_policy("adaptive", _adaptive)
 register_policy("imitation", _imitation)
 register_policy("grid", _grid)
 register_policy("heuristic", _heuristic)
-register_policy("oracle", _oracle)

@@ -38,8 +38,8 @@ class Policy(abc.ABC):
     def begin_step(self, t_k: float) -> None:  # noqa: B027 - only evaluation policies use it
         """Called by the pipeline before `act` with the step's centre time t_k (s).
 
-        Label-free policies ignore it; OraclePolicy (evaluation only) uses it to look up
-        the truth and the audio of the step.
+        Label-free policies ignore it; sim_harness.eval.oracle.OraclePolicy (evaluation
+        only) uses it to look up the truth and the audio of the step.
         """
 
 

@@ -21,8 +21,8 @@ from adapters.types import ArrayGeometry
 from cuas.cli import main as cuas
 from gcs_plugin.acoustic.localizer import ClassicalLocalizer
 from gcs_plugin.acoustic.onnx_localizer import OnnxLocalizer
-from sim_harness.acoustics import speed_of_sound
-from sim_harness.scenes import get_scene
+from sim_harness.world.acoustics import speed_of_sound
+from sim_harness.world.scenes import get_scene
 
 REAL = sorted(set(PRESETS) - set(SIMULATOR_PRESETS))
 ROOT = Path(__file__).resolve().parents[2]

@@ -31,8 +31,8 @@ from adapters.zenoh_config import loopback_pair, open_session
 from adapters.zenoh_publisher import MicNodePublisher, audio_key
 from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
 from gcs_plugin.app.config import EXAMPLE_TOML, SiteConfig, parse_config
-from gcs_plugin.cues.cue_sink import LoggingCueSink
 from gcs_plugin.app.live import LiveRunner
+from gcs_plugin.cues.cue_sink import LoggingCueSink
 
 FS = 48000
 N = 960

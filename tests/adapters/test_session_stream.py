@@ -68,7 +68,7 @@ def test_bad_stream_table_is_a_session_error(tmp_path: Path, table: str, match: 
 
 
 def test_sim_writes_the_default_utc_start_and_simulated(tmp_path: Path) -> None:
-    from sim_harness.simulate import SimConfig, simulate_session
+    from sim_harness.world.simulate import SimConfig, simulate_session
 
     s = simulate_session(SimConfig(scene="anechoic", trajectory="none", duration_s=0.2))
     back = read_session(write_session(s, tmp_path / "sim"))

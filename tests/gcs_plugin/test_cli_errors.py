@@ -24,7 +24,7 @@ from adapters.session import AUDIO_FILE, META_FILE, TRUTH_FILE, Session, Site, T
 from adapters.types import ArrayGeometry
 from cuas.cli import main
 from gcs_plugin.app.config import EXAMPLE_TOML
-from sim_harness.benchmarks import get_benchmark, session_name
+from sim_harness.world.benchmarks import get_benchmark, session_name
 
 FS = 48000
 

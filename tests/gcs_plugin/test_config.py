@@ -166,7 +166,7 @@ def test_cli_config_example_and_check(tmp_path: Path) -> None:
 def test_cuas_sim_names_its_array_as_the_example_config_does() -> None:
     import argparse
 
-    from sim_harness.cli_sim import add_arguments
+    from sim_harness.world.cli_sim import add_arguments
 
     p = argparse.ArgumentParser()
     add_arguments(p)

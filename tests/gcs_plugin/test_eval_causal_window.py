@@ -7,13 +7,13 @@ import itertools
 import numpy as np
 import pytest
 
+from adapters.types import ArrayGeometry, AudioChunk
 from gcs_plugin.acoustic.aacs import AcousticStateExtractor
 from gcs_plugin.acoustic.localizer import ClassicalLocalizer
 from gcs_plugin.loop.pipeline import Pipeline, StepResult
 from gcs_plugin.loop.policy import FixedPolicy
 from gcs_plugin.loop.tracker import Tracker
-from gcs_plugin.types import ArrayGeometry, AudioChunk
-from sim_harness.metrics import compute_metrics
+from sim_harness.eval.metrics import compute_metrics
 
 FS = 48_000
 C = 343.0

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from gcs_plugin.app.certs import make_ca, make_node_cert
 from cuas.cli import main
+from gcs_plugin.app.certs import make_ca, make_node_cert
 from gcs_plugin.app.config import EXAMPLE_TOML
 
 LISTEN = 'listen = ["tcp/127.0.0.1:7447"]'

@@ -13,8 +13,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from adapters.clock import Utc
 from gcs_plugin.cues.geo import enu_to_geodetic
-from gcs_plugin.cues.mavlink.gimbal import pitch_yaw_to
 from gcs_plugin.cues.mavlink.config import CameraConfig, MavlinkConfig
+from gcs_plugin.cues.mavlink.gimbal import pitch_yaw_to
 from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
 from gcs_plugin.cues.track_stream import straight_flight
 

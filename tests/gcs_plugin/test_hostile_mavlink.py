@@ -14,8 +14,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_plugin.cues.mavlink.config import MavlinkConfig, parse_mavlink_config
 from gcs_plugin.cues.mavlink.link import MavutilTransport
-from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
 from gcs_plugin.cues.mavlink.signing import key_from_passphrase, write_signing_key
+from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
 
 KEY = key_from_passphrase("cuas hostile test")
 

@@ -1,5 +1,5 @@
 """The performance pass changed no result: the current AACS extractor and classical
-localizer against the code before it (sim_harness.core_previous), on probes of even and
+localizer against the code before it (sim_harness.bench.core_previous), on probes of even and
 odd length and on windows long enough for the pair-by-pair correlation path."""
 
 from __future__ import annotations
@@ -7,11 +7,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from adapters.types import ArrayGeometry
 from gcs_plugin.acoustic.aacs import AcousticStateExtractor
 from gcs_plugin.acoustic.localizer import ClassicalLocalizer
-from gcs_plugin.types import ArrayGeometry
-from sim_harness.bench_core import _source
-from sim_harness.core_previous import PreviousAcousticStateExtractor, PreviousClassicalLocalizer
+from sim_harness.bench.core import _source
+from sim_harness.bench.core_previous import (
+    PreviousAcousticStateExtractor,
+    PreviousClassicalLocalizer,
+)
 
 FS = 48_000
 RIG = np.array([[0.3, 0.3, 0.1], [-0.3, 0.3, -0.1], [-0.3, -0.3, 0.1], [0.3, -0.3, -0.1]])

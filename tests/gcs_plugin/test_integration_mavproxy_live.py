@@ -27,10 +27,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 from adapters.session import read_session, write_session
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from adapters.zenoh_publisher import MicNodePublisher
-from gcs_plugin.cues.geo import geodetic_to_enu
 from gcs_plugin.app.mavproxy_cuas import CuasModule
-from sim_harness.e2e import SITE, write_site_toml
-from sim_harness.simulate import SimConfig, simulate_session
+from gcs_plugin.cues.geo import geodetic_to_enu
+from sim_harness.eval.e2e import SITE, write_site_toml
+from sim_harness.world.simulate import SimConfig, simulate_session
 
 REPO = Path(__file__).resolve().parents[2]
 

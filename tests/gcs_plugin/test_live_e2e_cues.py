@@ -59,13 +59,13 @@ from adapters.session import read_session, write_session
 from adapters.zenoh_config import free_loopback_endpoint
 from gcs_plugin.app.config import load_config
 from gcs_plugin.cues.geo import enu_to_geodetic, geodetic_to_enu
-from gcs_plugin.cues.mavlink.gimbal import pitch_yaw_to
 from gcs_plugin.cues.mavlink.config import CameraConfig
+from gcs_plugin.cues.mavlink.gimbal import pitch_yaw_to
 from gcs_plugin.cues.mavlink.tlog import read_tlog
 from gcs_plugin.types import TrackStatus
-from sim_harness.e2e import write_site_toml
-from sim_harness.replay import build_sinks, replay_session
-from sim_harness.simulate import SimConfig, simulate_session
+from sim_harness.eval.e2e import write_site_toml
+from sim_harness.eval.replay import build_sinks, replay_session
+from sim_harness.world.simulate import SimConfig, simulate_session
 
 REPO = Path(__file__).resolve().parents[2]
 LATENCY_S = 0.2

@@ -24,8 +24,8 @@ from adapters.wire import encode_chunk
 from adapters.zenoh_config import loopback_pair, open_session
 from adapters.zenoh_publisher import MicNodePublisher
 from gcs_plugin.app.config import EXAMPLE_TOML, SiteConfig, parse_config
-from gcs_plugin.cues.cue_sink import LoggingCueSink
 from gcs_plugin.app.live import LiveRunner, build_pipeline
+from gcs_plugin.cues.cue_sink import LoggingCueSink
 from gcs_plugin.cues.track_publisher import TrackListener
 
 FS = 48000

@@ -17,7 +17,7 @@ from adapters.types import ArrayGeometry
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from adapters.zenoh_publisher import MicNodePublisher
 from gcs_plugin.cues.track_publisher import TrackListener
-from sim_harness.bench_live import POS, synthetic_audio
+from sim_harness.bench.live import POS, synthetic_audio
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -10,12 +10,9 @@ import pytest
 
 from adapters.session import Session, Site, Truth
 from adapters.types import ArrayGeometry
-from gcs_plugin.acoustic.localizer import (
-    ClassicalCalibration,
-    ClassicalLocalizer,
-    calibrate_source_level,
-)
+from gcs_plugin.acoustic.localizer import ClassicalCalibration, ClassicalLocalizer
 from gcs_plugin.acoustic.registry import make_localizer
+from models.train_classical import calibrate_source_level
 
 FS = 48_000
 C = 343.0
@@ -129,7 +126,7 @@ def test_curvature_fit_corrects_a_wrong_level_range_near_the_array() -> None:
 
 def test_calibrate_main_writes_json(tmp_path, capsys) -> None:
     from adapters.session import write_session
-    from sim_harness.calibrate import calibrate_main
+    from models.train_classical import calibrate_main
 
     sdir = write_session(make_session(np.array([8.0, 4.0, 5.0]), 2.0, np.random.default_rng(6)),
                          tmp_path / "s")
@@ -153,7 +150,7 @@ def test_calibrate_main_writes_json(tmp_path, capsys) -> None:
 def test_range_calibration_is_fitted_on_validation_and_applied(tmp_path) -> None:
     from adapters.session import write_session
     from gcs_plugin.acoustic.range_calibration import RangeCalibration
-    from sim_harness.calibrate import calibrate_main
+    from models.train_classical import calibrate_main
 
     sdir = write_session(make_session(np.array([8.0, 4.0, 5.0]), 2.0, np.random.default_rng(6)),
                          tmp_path / "s")

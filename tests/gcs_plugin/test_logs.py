@@ -25,11 +25,11 @@ import numpy as np
 import pytest
 
 from adapters.clock import Utc
+from adapters.logs import log_event, logfmt_value, setup_logging
 from adapters.session import write_session
 from gcs_plugin.cues.cue_sink import STATUS_HOLD_S, LoggingCueSink
-from adapters.logs import log_event, logfmt_value, setup_logging
 from gcs_plugin.types import Track, TrackStatus
-from sim_harness.simulate import SimConfig, simulate_session
+from sim_harness.world.simulate import SimConfig, simulate_session
 
 REPO = Path(__file__).resolve().parents[2]
 RFC3339_UTC = re.compile(r"^\d{4}-\d{2}-\d{2}T\d{2}:\d{2}:\d{2}\.\d{3}Z$")

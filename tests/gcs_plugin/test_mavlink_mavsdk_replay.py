@@ -43,8 +43,8 @@ from gcs_plugin.cues.geo import enu_to_geodetic, track_to_fix
 from gcs_plugin.cues.mavlink.config import MavlinkConfig
 from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
 from gcs_plugin.types import Track
-from sim_harness.replay import replay_session
-from sim_harness.simulate import SimConfig, simulate_session
+from sim_harness.eval.replay import replay_session
+from sim_harness.world.simulate import SimConfig, simulate_session
 
 K_SIGMA = 3.0
 ROUNDING_M = 0.02

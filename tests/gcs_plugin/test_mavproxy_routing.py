@@ -26,8 +26,8 @@ from mavlink_helpers import P0, SITE, V0, UdpPeer, free_udp_port, vehicle_heartb
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_plugin.cues.geo import enu_to_geodetic
-from gcs_plugin.cues.mavlink.gimbal import pitch_yaw_to
 from gcs_plugin.cues.mavlink.config import CameraConfig
+from gcs_plugin.cues.mavlink.gimbal import pitch_yaw_to
 from gcs_plugin.cues.mavlink.routing import Route, message_id, route_of
 from gcs_plugin.cues.track_stream import straight_flight, write_track_stream
 

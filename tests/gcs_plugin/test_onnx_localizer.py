@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from adapters.types import ArrayGeometry
-from gcs_plugin.acoustic.registry import make_localizer
 from gcs_plugin.acoustic.onnx_localizer import OnnxLocalizer
+from gcs_plugin.acoustic.registry import make_localizer
 
 ARTIFACT = Path(__file__).resolve().parents[2] / "models" / "artifacts" / "localizer.onnx"
 

@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 
 from adapters.clock import Utc
+from adapters.types import ArrayGeometry, AudioChunk
 from gcs_plugin.acoustic.aacs import AcousticStateExtractor
 from gcs_plugin.acoustic.localizer import ClassicalLocalizer
 from gcs_plugin.loop.pipeline import Pipeline, StepResult
 from gcs_plugin.loop.policy import FixedPolicy, Policy
 from gcs_plugin.loop.ring_buffer import RingBuffer
 from gcs_plugin.loop.tracker import Tracker
-from gcs_plugin.types import AcousticState, Action, ArrayGeometry, AudioChunk, TrackStatus
+from gcs_plugin.types import AcousticState, Action, TrackStatus
 
 FS = 48_000
 C = 343.0

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs_plugin.loop.policy import W_MAX, W_MIN, FixedPolicy, Policy, action_to_unit, unit_to_action
 from gcs_plugin.loop.policies import make_policy, register_policy
+from gcs_plugin.loop.policy import W_MAX, W_MIN, FixedPolicy, Policy, action_to_unit, unit_to_action
 from gcs_plugin.types import AcousticState, Action
 
 STATE = AcousticState(Q=0.9, D=0.1, C_clo=0.95, xi_bar=0.7)

@@ -15,19 +15,12 @@ from onnx import TensorProto, helper, numpy_helper
 
 from adapters.session import read_session, write_session
 from gcs_plugin.acoustic.registry import make_localizer
+from gcs_plugin.loop.policies import GridSearchPolicy, HeuristicPolicy, OnnxActorPolicy, make_policy
 from gcs_plugin.loop.policy import W_MAX, W_MIN, unit_to_action
-from gcs_plugin.loop.policies import make_policy
-from gcs_plugin.loop.policies import (
-    ORACLE_ALPHA,
-    ORACLE_W,
-    GridSearchPolicy,
-    HeuristicPolicy,
-    OnnxActorPolicy,
-    OraclePolicy,
-)
 from gcs_plugin.types import AcousticState
-from sim_harness.replay import replay_session
-from sim_harness.simulate import SimConfig, simulate_session
+from sim_harness.eval.oracle import ORACLE_ALPHA, ORACLE_W, OraclePolicy
+from sim_harness.eval.replay import replay_session
+from sim_harness.world.simulate import SimConfig, simulate_session
 
 REPO = Path(__file__).resolve().parents[2]
 

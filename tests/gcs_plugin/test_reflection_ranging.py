@@ -8,7 +8,6 @@ import pytest
 
 from adapters.types import ArrayGeometry
 from gcs_plugin.acoustic.localizer import ClassicalLocalizer
-from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER, make_localizer
 from gcs_plugin.acoustic.reflection_ranging import (
     ReflectionFusion,
     ReflectionRanger,
@@ -16,6 +15,7 @@ from gcs_plugin.acoustic.reflection_ranging import (
     site_from_scene,
     speed_of_sound,
 )
+from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER, make_localizer
 
 FS = 48_000
 RIG = np.array([[0.3, 0.3, 0.1], [-0.3, 0.3, -0.1], [-0.3, -0.3, 0.1], [0.3, -0.3, -0.1]])

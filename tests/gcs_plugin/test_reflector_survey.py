@@ -12,7 +12,7 @@ import pytest
 from adapters.session import read_session, write_session
 from cuas.cli import main
 from gcs_plugin.acoustic.reflector_survey import survey_reflector
-from sim_harness.simulate import SimConfig, simulate_session
+from sim_harness.world.simulate import SimConfig, simulate_session
 
 
 @pytest.fixture(scope="module")

@@ -9,8 +9,8 @@ from mavlink_helpers import P0, SITE, V0, UdpPeer, at, settle, vehicle_heartbeat
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_plugin.cues.mavlink.config import MavlinkConfig
-from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
 from gcs_plugin.cues.mavlink.signing import key_from_passphrase, load_signing_key, write_signing_key
+from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
 from gcs_plugin.cues.track_stream import straight_flight
 
 KEY = key_from_passphrase("cuas test passphrase")

@@ -15,7 +15,7 @@ from adapters.types import ArrayGeometry
 from gcs_plugin.acoustic.aacs import AcousticStateExtractor
 from gcs_plugin.acoustic.localizer import ClassicalLocalizer
 from gcs_plugin.acoustic.reflection_ranging import ReflectionRanger, ReflectorSite
-from sim_harness.bench_startup import ring
+from sim_harness.bench.startup import ring
 
 MIB = 1 << 20
 

@@ -129,7 +129,7 @@ def test_batched_torch_cache_equals_the_per_window_model(tmp_path: Path, head: s
     from models.features import FeatureConfig, gcc_half_lags_for
     from models.localizer import LocalizerConfig, MambaLocalizer
     from models.train_localizer import save_checkpoint
-    from sim_harness.simulate import SimConfig, simulate_session
+    from sim_harness.world.simulate import SimConfig, simulate_session
 
     torch.manual_seed(0)
     mics = get_array("mmaud-rig")
@@ -179,7 +179,7 @@ def test_per_window_cache_with_the_classical_localizer_verifies(tmp_path: Path) 
     from adapters.session import write_session
     from models.env import build_cache, verify_cache
     from models.train_policy import extractor_factory, make_localizer_factory
-    from sim_harness.simulate import SimConfig, simulate_session
+    from sim_harness.world.simulate import SimConfig, simulate_session
 
     d = tmp_path / "sess"
     write_session(simulate_session(SimConfig(trajectory="mmaud:Phantom4", start_s=30.0,
@@ -203,7 +203,7 @@ def test_parallel_cache_with_the_reflection_localizer_equals_the_serial_one(
         extractor_factory,
         make_localizer_factory,
     )
-    from sim_harness.simulate import SimConfig, simulate_session
+    from sim_harness.world.simulate import SimConfig, simulate_session
 
     dirs = []
     for i, start in enumerate((30.0, 40.0)):

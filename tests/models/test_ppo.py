@@ -108,7 +108,7 @@ def test_ablation_runs_export_as_table_iv_actors(tmp_path) -> None:  # type: ign
 
     from models.env import save_cache
     from models.train_policy import ablation_tag, main
-    from sim_harness.evaluate import ablation_actors
+    from sim_harness.eval.evaluate import ablation_actors
 
     assert ablation_tag([True, False, False, True], True) == "noDC"
     assert ablation_tag([True] * 4, False) == "nofc"

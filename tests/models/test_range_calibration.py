@@ -13,6 +13,7 @@ import onnxruntime as ort
 import pytest
 import torch
 
+from adapters.arrays import get_array
 from cuas.cli import main as cli_main
 from models.export import export_onnx
 from models.features import FeatureConfig, gcc_half_lags_for
@@ -26,7 +27,6 @@ from models.range_calibration import (
     prior_range,
     strip,
 )
-from sim_harness.arrays import get_array
 
 ARTIFACT = Path(__file__).resolve().parents[2] / "models" / "artifacts" / "localizer.onnx"
 

@@ -12,9 +12,9 @@ import pytest
 from adapters.session import read_session, write_session
 from gcs_plugin.cues.geo import track_to_fix
 from gcs_plugin.cues.track_publisher import track_from_message
-from sim_harness.e2e import compare_with_replay, run_e2e
-from sim_harness.replay import replay_session
-from sim_harness.simulate import SimConfig, simulate_session
+from sim_harness.eval.e2e import compare_with_replay, run_e2e
+from sim_harness.eval.replay import replay_session
+from sim_harness.world.simulate import SimConfig, simulate_session
 
 
 @pytest.fixture(scope="module")

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim_harness.baselines import config_truth, constant_prediction, mean_training_position
-from sim_harness.benchmarks import get_benchmark
-from sim_harness.simulate import SimConfig, simulate_session
+from sim_harness.eval.baselines import config_truth, constant_prediction, mean_training_position
+from sim_harness.world.benchmarks import get_benchmark
+from sim_harness.world.simulate import SimConfig, simulate_session
 
 
 @pytest.mark.parametrize("cfg", [

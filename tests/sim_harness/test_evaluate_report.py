@@ -18,9 +18,14 @@ import numpy as np
 import pytest
 
 from cuas.cli import main as cuas
-from sim_harness.evaluate import concat_steps, load_steps
-from sim_harness.metrics import CUE_METRIC_KEYS, METRIC_KEYS, compute_cue_metrics, compute_metrics
-from sim_harness.report import DIGITS, HEAD, fmt
+from sim_harness.eval.evaluate import concat_steps, load_steps
+from sim_harness.eval.metrics import (
+    CUE_METRIC_KEYS,
+    METRIC_KEYS,
+    compute_cue_metrics,
+    compute_metrics,
+)
+from sim_harness.eval.report import DIGITS, HEAD, fmt
 
 REPO = Path(__file__).resolve().parents[2]
 CACHE = REPO / "data_cache"
@@ -221,8 +226,8 @@ def test_bad_input_is_one_clear_error(tmp_path: Path, capsys: pytest.CaptureFixt
 
 def test_learning_curves_read_the_ppo_runs(tmp_path: Path) -> None:
     from models.train_policy import Curve as TrainCurve
-    from sim_harness.figures import learning_figure
-    from sim_harness.report import BenchEval, learning_curves
+    from sim_harness.eval.figures import learning_figure
+    from sim_harness.eval.report import BenchEval, learning_curves
 
     for seed, quick in ((0, False), (1, False), (2, True)):
         run = tmp_path / f"seed{seed}"
@@ -243,7 +248,7 @@ def test_learning_curves_read_the_ppo_runs(tmp_path: Path) -> None:
 
 
 def test_exclude_drops_policies_by_name_and_the_ablation_actors_by_role() -> None:
-    from sim_harness.evaluate import default_plan, exclude_cells
+    from sim_harness.eval.evaluate import default_plan, exclude_cells
 
     plan = default_plan("rooftop-test", ["onnx", "classical"], None)
     assert any(c.role == "ablation" for c in plan)  # the shipped Table IV actors

@@ -3,7 +3,7 @@ and a mutation it makes does reach the checks (some inputs decode, most are refu
 
 from __future__ import annotations
 
-from sim_harness.fuzz import fuzz_config, fuzz_wire, main
+from sim_harness.bench.fuzz import fuzz_config, fuzz_wire, main
 
 
 def test_the_wire_fuzz_finds_only_wire_errors():

@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from sim_harness.metrics import (
+from gcs_plugin.cues.tracks_csv import emitted_positions
+from sim_harness.eval.metrics import (
     CUE_METRIC_KEYS,
     FALSE_CUE_RADIUS_M,
     METRIC_KEYS,
@@ -15,7 +16,6 @@ from sim_harness.metrics import (
     compute_metrics,
     coverage,
     direction_error_deg,
-    emitted_positions,
     format_table,
 )
 

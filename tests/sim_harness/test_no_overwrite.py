@@ -25,7 +25,7 @@ from adapters.zenoh_publisher import MicNodePublisher
 from cuas.cli import main
 from gcs_plugin.app.cli_record import record
 from gcs_plugin.app.config import EXAMPLE_TOML, load_config
-from sim_harness.evaluate import is_eval_output
+from sim_harness.eval.evaluate import is_eval_output
 
 FS = 48000
 POS = np.array([[0.3, 0.3, 0.1], [-0.3, 0.3, -0.1], [-0.3, -0.3, 0.1], [0.3, -0.3, -0.1]])

@@ -12,9 +12,11 @@ import pytest
 from adapters.clock import DEFAULT_SESSION_UTC_START, Utc
 from adapters.session import write_session
 from cuas.cli import main
-from sim_harness.metrics import CUE_METRIC_KEYS, METRIC_KEYS, direction_error_deg
-from sim_harness.replay import REFLECTION_LOCALIZER, TRACKS_HEADER, replay_session
-from sim_harness.simulate import SimConfig, simulate_session
+from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER
+from gcs_plugin.cues.tracks_csv import TRACKS_HEADER
+from sim_harness.eval.metrics import CUE_METRIC_KEYS, METRIC_KEYS, direction_error_deg
+from sim_harness.eval.replay import replay_session
+from sim_harness.world.simulate import SimConfig, simulate_session
 
 STATUSES = {"tentative", "confirmed", "coasting", "deleted", "none"}
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim_harness.acoustics import air_absorption_db_per_m, fractional_read, retarded_time
-from sim_harness.arrays import ARRAY_PRESETS, get_array
-from sim_harness.sources import DRONE_PROFILES, get_profile, synthesize_source
+from adapters.arrays import ARRAY_PRESETS, get_array
+from sim_harness.world.acoustics import air_absorption_db_per_m, fractional_read, retarded_time
+from sim_harness.world.sources import DRONE_PROFILES, get_profile, synthesize_source
 
 FS = 48000
 
@@ -82,7 +82,7 @@ def test_source_level_and_blade_pass_line(name: str) -> None:
 
 
 def test_farrow_read_matches_naive_lagrange_reference() -> None:
-    from sim_harness.bench_sim import fractional_read_naive
+    from sim_harness.bench.sim import fractional_read_naive
 
     rng = np.random.default_rng(3)
     x = rng.standard_normal(5000).astype(np.float32)

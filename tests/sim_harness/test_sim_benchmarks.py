@@ -7,14 +7,14 @@ from pathlib import Path
 import pytest
 
 from adapters.session import read_session
-from sim_harness.benchmarks import (
+from sim_harness.world.benchmarks import (
     BENCHMARKS,
     get_benchmark,
     materialize_benchmark,
     session_name,
     val_start_s,
 )
-from sim_harness.trajectories import load_mmaud
+from sim_harness.world.trajectories import load_mmaud
 
 
 def _flights(name: str) -> set[str]:
@@ -67,7 +67,7 @@ def test_training_augmentation_stays_on_training_flights() -> None:
 
 
 def test_unknown_level_sets_only_widen_the_level_jitter() -> None:
-    from sim_harness.benchmarks import UNKNOWN_LEVEL_JITTER_DB
+    from sim_harness.world.benchmarks import UNKNOWN_LEVEL_JITTER_DB
 
     for base, lvl in (("rooftop-train-aug", "rooftop-train-lvl"),
                       ("rooftop-val", "rooftop-val-lvl")):
@@ -82,7 +82,7 @@ def test_unknown_level_sets_only_widen_the_level_jitter() -> None:
 
 
 def test_leave_one_drone_out_split() -> None:
-    from sim_harness.benchmarks import LODO_DRONE
+    from sim_harness.world.benchmarks import LODO_DRONE
 
     train, val = get_benchmark("rooftop-train-lodo"), get_benchmark("rooftop-val-lodo")
     assert train and val
@@ -122,7 +122,7 @@ def test_rotated_trajectory_keeps_height_range_and_speed() -> None:
 
 
 def test_level_sweep_sets_are_the_same_flights_at_five_levels() -> None:
-    from sim_harness.benchmarks import LEVEL_SWEEP_DB
+    from sim_harness.world.benchmarks import LEVEL_SWEEP_DB
 
     for base, swept in (("rooftop-train", "rooftop-train-levels"),
                         ("rooftop-val", "rooftop-val-levels")):
@@ -140,7 +140,7 @@ def test_level_sweep_sets_are_the_same_flights_at_five_levels() -> None:
 
 
 def test_rotated_validation_is_the_validation_spans_turned_about_z() -> None:
-    from sim_harness.benchmarks import AUG_ROTATIONS_DEG
+    from sim_harness.world.benchmarks import AUG_ROTATIONS_DEG
 
     val, rot = get_benchmark("rooftop-val"), get_benchmark("rooftop-val-rot")
     assert len(rot) == len(AUG_ROTATIONS_DEG) * len(val)
@@ -151,7 +151,7 @@ def test_rotated_validation_is_the_validation_spans_turned_about_z() -> None:
 
 
 def test_novel_type_sets_fly_the_training_spans_with_types_no_profile_has() -> None:
-    from sim_harness.sources import (
+    from sim_harness.world.sources import (
         DRONE_PROFILES,
         NOVEL_TYPE_BLADES,
         NOVEL_TYPE_PRIOR,

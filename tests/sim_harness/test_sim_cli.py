@@ -49,7 +49,7 @@ def test_unknown_choice_is_rejected_by_argparse(tmp_path: Path) -> None:
 
 
 def test_spectrogram_command_writes_png(tmp_path: Path) -> None:
-    from sim_harness.spectrogram import main as spec_main
+    from sim_harness.eval.spectrogram import main as spec_main
 
     assert main(["sim", "--duration", "2", "--seed", "3", "--trajectory", "synthetic:hover",
                  "--out", str(tmp_path / "s")]) == 0

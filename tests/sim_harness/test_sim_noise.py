@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import coherence
 
-from sim_harness.scenes import get_scene
-from sim_harness.simulate import SimConfig, simulate_session
+from sim_harness.world.scenes import get_scene
+from sim_harness.world.simulate import SimConfig, simulate_session
 
 FS = 48000
 IDEAL_MICS = {"mic_gain_std_db": 0.0, "mic_highpass_hz": None}

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim_harness.simulate import SimConfig, simulate_session
+from sim_harness.world.simulate import SimConfig, simulate_session
 
 FS = 48000
 QUIET = {"detune_pct": 0.0, "fm_pct": 0.0, "am_depth": 0.0, "drag_per_m": 0.0}

@@ -1,4 +1,4 @@
-"""Session round trip through sim_harness.session, and clear errors for broken parts."""
+"""Session round trip through adapters.session, and clear errors for broken parts."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sim_harness.session import SessionError, read_session, write_session
-from sim_harness.simulate import SimConfig, simulate_session
+from adapters.session import SessionError, read_session, write_session
+from sim_harness.world.simulate import SimConfig, simulate_session
 
 
 @pytest.mark.parametrize("fmt", ["int16", "float32"])

@@ -1,6 +1,6 @@
 """`make fuzz`: a long fuzz of the two parsers that take bytes from outside.
 
-    python -m sim_harness.fuzz [--wire N] [--config N] [--seed S] [--case-limit-s T]
+    python -m sim_harness.bench.fuzz [--wire N] [--config N] [--seed S] [--case-limit-s T]
 
 1. The wire decoder (adapters.wire.decode_chunk): N inputs (default 1 000 000), each one of
    - a mutation of a valid payload (version 1 and version 2, every sample format, 1-8

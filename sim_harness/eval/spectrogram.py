@@ -1,6 +1,6 @@
 """Spectrogram of a session with its drone profile's blade-pass harmonics annotated.
 
-    python -m sim_harness.spectrogram SESSION --out docs/img/spectrogram_rooftop.png
+    python -m sim_harness.eval.spectrogram SESSION --out docs/img/spectrogram_rooftop.png
 
 Top: spectrogram of one microphone (dB SPL per bin, from full_scale_pa) up to
 `--fmax`, with dashed lines at the profile's hover blade-pass harmonics scaled
@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 from scipy.signal import spectrogram  # noqa: E402
 
 from adapters.session import read_session  # noqa: E402
-from sim_harness.sources import P_REF  # noqa: E402
+from sim_harness.world.sources import P_REF  # noqa: E402
 
 
 def plot_spectrogram(session_dir: Path, out: Path, mic: int = 0, fmax: float = 2500.0) -> Path:
@@ -96,7 +96,7 @@ def plot_spectrogram(session_dir: Path, out: Path, mic: int = 0, fmax: float = 2
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sim_harness.spectrogram",
+    p = argparse.ArgumentParser(prog="python -m sim_harness.eval.spectrogram",
                                 description="spectrogram of a session, BPF harmonics annotated")
     p.add_argument("session", type=Path, help="session directory")
     p.add_argument("--out", type=Path, required=True, help="PNG to write")

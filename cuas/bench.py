@@ -1,9 +1,10 @@
 """`make bench` / `cuas bench`: every performance figure of the project in one run.
 
 Each area contributes a function returning `list[BenchRow]`, registered in
-`SUITES` as "module:function" (imported lazily, so one suite's extra
-dependency does not stop the others). Each row carries its baseline measured
-in the same run, so the ratio means something on a noisy machine: we quote
+`SUITES` as "module:function" (imported lazily by name, so one suite's extra
+dependency does not stop the others; this table sits at the top of the house, above every
+package it names). The row type is sim_harness.bench.rows.BenchRow. Each row carries its
+baseline measured in the same run, so the ratio means something on a noisy machine: we quote
 medians and ratios, never a single timing.
 """
 
@@ -14,49 +15,18 @@ import importlib
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
-
-@dataclass(frozen=True)
-class BenchRow:
-    """One figure.
-
-    Attributes:
-        suite: area (e.g. "sim", "aacs").
-        name: what was measured.
-        value: the figure.
-        unit: its unit (e.g. "ms", "x realtime").
-        baseline_name: what it is compared against ("" if none).
-        baseline_value: the baseline measured in the same run (NaN if none).
-        goal: the goal in words (e.g. "< 0.3 ms").
-        met: whether the goal holds (None when there is no goal).
-    """
-
-    suite: str
-    name: str
-    value: float
-    unit: str
-    baseline_name: str = ""
-    baseline_value: float = float("nan")
-    goal: str = ""
-    met: bool | None = None
-
-    @property
-    def ratio(self) -> float:
-        """baseline / value for times (higher is better for the candidate)."""
-        if self.baseline_value != self.baseline_value or self.value == 0:
-            return float("nan")
-        return self.baseline_value / self.value
-
+from sim_harness.bench.rows import BenchRow
 
 # suite name -> "module:function"; each function takes `quick: bool` and returns list[BenchRow]
 SUITES: dict[str, str] = {
-    "core": "sim_harness.bench_core:bench",
-    "mavlink": "sim_harness.bench_mavlink:bench",
-    "live": "sim_harness.bench_live:bench",
-    "sim": "sim_harness.bench_sim:bench",
-    "ppo": "models.policy_net:bench",
+    "core": "sim_harness.bench.core:bench",
+    "mavlink": "sim_harness.bench.mavlink:bench",
+    "live": "sim_harness.bench.live:bench",
+    "sim": "sim_harness.bench.sim:bench",
+    "ppo": "models.bench_models:bench_ppo",
     "models": "models.bench_models:bench",
 }
 

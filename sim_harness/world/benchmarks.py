@@ -64,9 +64,9 @@ from typing import Any
 from tqdm import tqdm
 
 from adapters.session import META_FILE, write_session
-from sim_harness.simulate import SIM_VERSION, SimConfig, simulate_session
-from sim_harness.sources import novel_drone_overrides
-from sim_harness.trajectories import load_mmaud
+from sim_harness.world.simulate import SIM_VERSION, SimConfig, simulate_session
+from sim_harness.world.sources import novel_drone_overrides
+from sim_harness.world.trajectories import load_mmaud
 
 VAL_FRACTION = 0.2
 QUICK_DURATION_S = 20.0
@@ -175,7 +175,7 @@ NOVEL_VAL_SEED0 = 2000
 
 def _novel_types(cfgs: list[SimConfig], per_flight: int, seed0: int) -> list[SimConfig]:
     """Each flight flown again by `per_flight` drone types drawn from the novel-type prior
-    (`sim_harness.sources.novel_drone_overrides`), one seed per copy (type, noise, mics),
+    (`sim_harness.world.sources.novel_drone_overrides`), one seed per copy (type, noise, mics),
     seeds seed0, seed0 + 1, ... over all copies: a type appears in one session only."""
     out = []
     for i, c in enumerate(cfgs):

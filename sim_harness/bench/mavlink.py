@@ -24,10 +24,10 @@ from adapters.clock import DEFAULT_SESSION_UTC_START
 from adapters.session import Site
 from gcs_plugin.cues.mavlink.config import MavlinkConfig
 from gcs_plugin.cues.mavlink.link import NullTransport
-from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
 from gcs_plugin.cues.mavlink.signing import key_from_passphrase, write_signing_key
+from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
 from gcs_plugin.types import Track, TrackStatus
-from sim_harness.bench import BenchRow
+from sim_harness.bench.rows import BenchRow
 
 _SITE = Site(name="bench", lat=47.397742, lon=8.545594, alt_amsl=488.0, yaw_deg=30.0)
 

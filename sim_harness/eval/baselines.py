@@ -17,9 +17,9 @@ from __future__ import annotations
 import numpy as np
 
 from adapters.session import Truth
-from sim_harness.benchmarks import get_benchmark
-from sim_harness.simulate import TRUTH_RATE_HZ, SimConfig
-from sim_harness.trajectories import load_trajectory
+from sim_harness.world.benchmarks import get_benchmark
+from sim_harness.world.simulate import TRUTH_RATE_HZ, SimConfig
+from sim_harness.world.trajectories import load_trajectory
 
 TRAIN_BENCHMARK = "rooftop-train"
 

@@ -9,12 +9,12 @@ Steps (each printed as it runs):
 3. replay it with the shipped ONNX models: the adaptive PPO policy and the
    Mamba localizer at a fixed 1.0 s window, when `models/artifacts/` has them;
 4. print the paper's metrics (Table I columns) of every run side by side, and beside
-   them what the user receives (sim_harness.metrics): E_trk (confirmed track vs truth
+   them what the user receives (sim_harness.eval.metrics): E_trk (confirmed track vs truth
    at t_k), E_cue (the cue as emitted, predicted to t_out, vs truth at t_out), detect
    (fraction of drone-present steps with a confirmed track) and false_s (seconds of
    confirmed track with no drone within 15 m).
 
-Usage: `python -m sim_harness.demo [--out DIR] [--duration S]`.
+Usage: `python -m sim_harness.eval.demo [--out DIR] [--duration S]`.
 """
 
 from __future__ import annotations
@@ -25,15 +25,16 @@ import time
 from pathlib import Path
 
 from adapters.session import write_session
-from sim_harness.metrics import CueMetrics, Metrics, format_table
-from sim_harness.replay import REFLECTION_LOCALIZER, replay_session
-from sim_harness.simulate import SimConfig, simulate_session
+from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER
+from sim_harness.eval.metrics import CueMetrics, Metrics, format_table
+from sim_harness.eval.replay import replay_session
+from sim_harness.world.simulate import SimConfig, simulate_session
 
-ARTIFACTS = Path(__file__).resolve().parent.parent / "models" / "artifacts"
+ARTIFACTS = Path(__file__).resolve().parents[2] / "models" / "artifacts"
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m sim_harness.demo",
+    p = argparse.ArgumentParser(prog="python -m sim_harness.eval.demo",
                                 description=(__doc__ or "").split("\n")[0])
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output directory")
     p.add_argument("--duration", type=float, default=40.0, help="session length, s")

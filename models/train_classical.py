@@ -1,7 +1,7 @@
 """`cuas train classical`: calibrate the classical localizer's band source level and range.
 
 1. The band source level at 1 m on the training sessions
-   (`gcs_plugin.acoustic.localizer.calibrate_source_level`, default benchmark rooftop-train).
+   (`calibrate_source_level`, default benchmark rooftop-train).
 2. The range calibration for drones of unknown loudness
    (`gcs_plugin.acoustic.range_calibration`): r0 = the geometric-mean range (about the array
    centroid) of the training sessions' truth, w fitted on a validation benchmark
@@ -14,32 +14,86 @@
    (`--reflection-fit-benchmark`, default rooftop-val-levels; '' skips it), each
    session's reflecting plane and temperature from its meta.toml.
 
-It lives in sim_harness (not gcs_plugin) because its default input is a simulated
-benchmark (`sim_harness.benchmarks.materialize_benchmark`), and gcs_plugin never
-imports the simulator.
+It is training, so it lives in models (not in the runtime's gcs_plugin): its default input
+is a simulated benchmark (`sim_harness.world.benchmarks.materialize_benchmark`) and it
+scores with models.eval_localizer, both of which only models may import.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
-from adapters.session import read_session
-from gcs_plugin.acoustic.localizer import ClassicalCalibration, calibrate_source_level
-from gcs_plugin.acoustic.registry import DEFAULT_CALIBRATION_PATH
+from adapters.session import Session, read_session
+from gcs_plugin.acoustic.localizer import (
+    DEFAULT_BAND_HZ,
+    BandLevel,
+    ClassicalCalibration,
+    ClassicalLocalizer,
+)
 from gcs_plugin.acoustic.range_calibration import RangeCalibration, fit_weight, prior_range
-from gcs_plugin.acoustic.reflection_ranging import ReflectionFusion, ReflectionRanger, site_from_scene
-from sim_harness.benchmarks import materialize_benchmark
+from gcs_plugin.acoustic.reflection_ranging import (
+    ReflectionFusion,
+    ReflectionRanger,
+    site_from_scene,
+)
+from gcs_plugin.acoustic.registry import DEFAULT_CALIBRATION_PATH
+from models.eval_localizer import classical_predictions, eval_windows, truth_ranges
+from sim_harness.world.benchmarks import materialize_benchmark
 
 FIT_WINDOWS_S = (0.23, 0.5, 1.0, 2.0)
 WIDTH_SCALES = (0.1, 0.25, 0.5, 1.0)
 DELAY_SIGMAS_M = (0.0, 0.005, 0.01, 0.02, 0.05)
 MIN_PEAK_SCORES = (0.0, 0.01, 0.015, 0.02, 0.03, 0.04)
+
+
+def calibrate_source_level(sessions: list[Any], band_hz: tuple[float, float] = DEFAULT_BAND_HZ,
+                           window_s: float = 1.0, hop_s: float = 0.5,
+                           ) -> ClassicalCalibration:
+    """Fit the band source level at 1 m from sessions with truth.
+
+    For each window (window_s long, every hop_s) where the drone is present:
+    L_src = L_rx + 20 log10(r_true), r_true the truth range at the window centre.
+    The calibration is the median over all such windows.
+
+    Args:
+        sessions: `adapters.session.Session` objects or session directories.
+        band_hz: analysis band, Hz.
+
+    Raises:
+        ValueError: no session has truth with the drone present.
+    """
+    levels: list[float] = []
+    names: list[str] = []
+    for s in sessions:
+        sess: Session = s if isinstance(s, Session) else read_session(s)
+        names.append(str(s) if not isinstance(s, Session) else sess.geometry.array_id)
+        if sess.truth is None:
+            continue
+        bl = BandLevel(sess.fs, band_hz, sess.full_scale_pa)
+        n = int(window_s * sess.fs)
+        hop = int(hop_s * sess.fs)
+        centre = sess.geometry.mic_positions.mean(axis=0)
+        for start in range(0, sess.audio.shape[1] - n + 1, hop):
+            tc = (start + n / 2) / sess.fs
+            if not bool(sess.truth.present_at(tc)):
+                continue
+            r = float(np.linalg.norm(sess.truth.position_at(tc) - centre))
+            levels.append(bl.level_db(sess.audio[:, start:start + n]) + 20 * math.log10(r))
+    if not levels:
+        raise ValueError("calibrate_source_level: no session has truth with the drone "
+                         "present")
+    arr = np.asarray(levels)
+    return ClassicalCalibration(source_level_db=float(np.median(arr)), band_hz=band_hz,
+                                n_steps=len(levels), spread_db=float(arr.std()),
+                                sessions=tuple(names))
 
 
 def fit_range_calibration(cal: ClassicalCalibration, prior_dirs: list[Path],
@@ -48,8 +102,6 @@ def fit_range_calibration(cal: ClassicalCalibration, prior_dirs: list[Path],
     """The classical localizer's range calibration: r0 from the truth of prior_dirs (range
     about each session's array centroid), w fitted on fit_dirs. Returns it and the fit's
     record (for the JSON)."""
-    from models.eval_localizer import classical_predictions, truth_ranges
-
     r0 = prior_range(truth_ranges(prior_dirs, about_centroid=True))
     raw = dataclasses.replace(cal, range_calibration=None, range_calibration_fit=None)
     truth, pred = classical_predictions(fit_dirs, FIT_WINDOWS_S, stride, raw)
@@ -76,10 +128,6 @@ def fit_reflection_fusion(cal: ClassicalCalibration, fit_dirs: list[Path], strid
     Raises:
         ValueError: a session records no reflecting plane or has no truth.
     """
-    from tqdm import tqdm
-
-    from gcs_plugin.acoustic.localizer import ClassicalLocalizer
-    from models.eval_localizer import eval_windows
 
     grid = [ReflectionFusion(ws, ds, mp) for ws in WIDTH_SCALES for ds in DELAY_SIGMAS_M
             for mp in MIN_PEAK_SCORES]

@@ -1,4 +1,4 @@
-"""Start-up cost of one array's loop against the mic count M: `python -m sim_harness.bench_startup`.
+"""Start-up cost of one array's loop against the mic count M: `python -m sim_harness.bench.startup`.
 
 What `cuas run` does when an array's geometry is known (gcs_plugin.app.live.ArrayRunner._build):
 build the loop, push W_max of silence through a throw-away copy (warm-up), build it again.
@@ -30,11 +30,10 @@ def ring(m: int, radius_m: float = 0.3) -> np.ndarray:
 
 def one(m: int, localizer: str) -> dict[str, float]:
     """Build one array's loop as `cuas run` does; peak RSS MiB and seconds."""
-    from adapters.types import ArrayGeometry
+    from adapters.types import ArrayGeometry, AudioChunk
+    from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
     from gcs_plugin.app.config import ArrayConfig, ModelsConfig
     from gcs_plugin.app.live import build_pipeline
-    from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
-    from gcs_plugin.types import AudioChunk
 
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     geom = ArrayGeometry(ring(m), 48000, "rig1")
@@ -62,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(one(a.child, a.localizer)))
         return 0
     for m in a.mics:
-        out = subprocess.run([sys.executable, "-m", "sim_harness.bench_startup", "--child",
+        out = subprocess.run([sys.executable, "-m", "sim_harness.bench.startup", "--child",
                               str(m), "--localizer", a.localizer], capture_output=True,
                              text=True, check=True)
         print(out.stdout.strip(), flush=True)

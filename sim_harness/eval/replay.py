@@ -11,7 +11,7 @@ Outputs go to `--out` (default SESSION/replay), never over the session's files:
                    emitted, the confirmed track predicted with its velocity to the
                    step's t_out, `nan` while no track is confirmed)
     metrics.json   only with --metrics-json PATH (keys METRIC_KEYS then CUE_METRIC_KEYS
-                   of sim_harness.metrics)
+                   of sim_harness.eval.metrics)
 
 `--out` must be new or empty; an earlier replay's output (its marker file) or any other
 non-empty directory needs `--force`; a session directory is refused even with it
@@ -33,19 +33,18 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+import sim_harness.eval.oracle  # noqa: F401 - registers --policy oracle (needs truth)
 from adapters.output_dir import is_session_dir, prepare_output_dir
 from adapters.session import META_FILE, Session, read_session
-from gcs_plugin.cues.cue_sink import CueSink, LoggingCueSink
-from gcs_plugin.acoustic.registry import CLASSICAL_NAMES, LOCALIZER_NAMES
-from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER as REFLECTION_LOCALIZER  # re-exported
-from gcs_plugin.cues.mavlink.config import CameraConfig, MavlinkConfig
-from gcs_plugin.loop.pipeline import StepResult, make_pipeline
+from adapters.types import AudioChunk
 from gcs_plugin.acoustic.reflection_ranging import ReflectorSite, site_from_scene, speed_of_sound
-from gcs_plugin.cues.tracks_csv import TRACKS_HEADER as TRACKS_HEADER  # re-exported
-from gcs_plugin.cues.tracks_csv import cue_positions as cue_positions  # re-exported
-from gcs_plugin.cues.tracks_csv import write_tracks_csv
-from gcs_plugin.types import AudioChunk, TrackStatus
-from sim_harness.metrics import (
+from gcs_plugin.acoustic.registry import CLASSICAL_NAMES, LOCALIZER_NAMES, REFLECTION_LOCALIZER
+from gcs_plugin.cues.cue_sink import CueSink, LoggingCueSink
+from gcs_plugin.cues.mavlink.config import CameraConfig, MavlinkConfig
+from gcs_plugin.cues.tracks_csv import cue_positions, write_tracks_csv
+from gcs_plugin.loop.pipeline import StepResult, make_pipeline
+from gcs_plugin.types import TrackStatus
+from sim_harness.eval.metrics import (
     CueMetrics,
     Metrics,
     compute_cue_metrics,

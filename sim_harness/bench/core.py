@@ -1,5 +1,5 @@
 """`cuas bench --suite core`: probe cues and one full fixed-window step, against the code
-before the performance pass (sim_harness.core_previous) measured in the same run.
+before the performance pass (sim_harness.bench.core_previous) measured in the same run.
 
 Figures (medians over repetitions, single thread; old and new interleaved call by call so
 that both see the same load on a shared machine):
@@ -28,23 +28,23 @@ from pathlib import Path
 
 import numpy as np
 
+from adapters.types import ArrayGeometry, AudioChunk
 from gcs_plugin.acoustic.aacs import AcousticStateExtractor, probe_cues_reference
 from gcs_plugin.acoustic.localizer import ClassicalLocalizer, Localizer
 from gcs_plugin.loop.pipeline import Pipeline
 from gcs_plugin.loop.policy import FixedPolicy
 from gcs_plugin.loop.ring_buffer import RingBuffer
 from gcs_plugin.loop.tracker import Tracker
-from gcs_plugin.types import ArrayGeometry, AudioChunk
-from sim_harness.bench import BenchRow
-from sim_harness.core_previous import (
+from sim_harness.bench.core_previous import (
     PreviousAcousticStateExtractor,
     PreviousClassicalLocalizer,
     previous_step,
 )
+from sim_harness.bench.rows import BenchRow
 
 FS = 48_000
 RIG = np.array([[0.3, 0.3, 0.1], [-0.3, 0.3, -0.1], [-0.3, -0.3, 0.1], [0.3, -0.3, -0.1]])
-ONNX_PATH = Path(__file__).resolve().parent.parent / "models" / "artifacts" / "localizer.onnx"
+ONNX_PATH = Path(__file__).resolve().parents[2] / "models" / "artifacts" / "localizer.onnx"
 
 
 def _source(seconds: float, src: np.ndarray, seed: int = 0) -> np.ndarray:

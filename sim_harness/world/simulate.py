@@ -26,12 +26,12 @@ import numpy as np
 from scipy.ndimage import gaussian_filter1d
 from tqdm import tqdm
 
+from adapters.arrays import get_array
 from adapters.clock import DEFAULT_SESSION_UTC_START
 from adapters.session import SAMPLE_FORMATS, Session, Truth
 from adapters.types import ArrayGeometry
-from sim_harness.acoustics import PathSpec, propagate, speed_of_sound
-from sim_harness.arrays import get_array
-from sim_harness.scenes import (
+from sim_harness.world.acoustics import PathSpec, propagate, speed_of_sound
+from sim_harness.world.scenes import (
     Scene,
     apply_mic_mismatch,
     db_to_pa,
@@ -40,14 +40,14 @@ from sim_harness.scenes import (
     machinery_signal,
     wind_noise,
 )
-from sim_harness.sources import (
+from sim_harness.world.sources import (
     CTRL_FS,
     DroneProfile,
     get_profile,
     rotor_speed_factor,
     synthesize_source,
 )
-from sim_harness.trajectories import Trajectory, load_trajectory
+from sim_harness.world.trajectories import Trajectory, load_trajectory
 
 SIM_VERSION = "sim-1"
 TRUTH_RATE_HZ = 10.0

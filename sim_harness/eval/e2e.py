@@ -1,6 +1,6 @@
 """End-to-end harness: `cuas publish` and `cuas run` as separate processes on loopback zenoh.
 
-    python -m sim_harness.e2e SESSION [--speed 1] [--policy fixed:0.5] [--mavlink]
+    python -m sim_harness.eval.e2e SESSION [--speed 1] [--policy fixed:0.5] [--mavlink]
         [--sbs] [--compare] [--work DIR] [--gcs-port 14550]
 
 What it does:
@@ -51,7 +51,7 @@ from adapters.session import read_session
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from gcs_plugin.cues.track_publisher import TrackListener
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 SITE = "e2e"
 
 
@@ -359,7 +359,7 @@ def compare_with_replay(tracks: list[dict[str, Any]], replay_steps: list[Any],
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sim_harness.e2e", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m sim_harness.eval.e2e", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("session", type=Path, help="session directory to publish")
     ap.add_argument("--speed", type=float, default=1.0, help="publish speed (x real time)")
@@ -383,7 +383,7 @@ def main(argv: list[str] | None = None) -> int:
                                "sbs_lines": len(res.sbs),
                                "totals": (res.run_counters or {}).get("totals")}
     if args.compare:
-        from sim_harness.replay import replay_session
+        from sim_harness.eval.replay import replay_session
 
         rep = replay_session(args.session, policy_spec=args.policy,
                              out_dir=Path(tempfile.mkdtemp(prefix="cuas-e2e-replay-")))

@@ -52,8 +52,6 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from gcs_plugin.cues.tracks_csv import emitted_positions as emitted_positions  # re-exported
-
 METRIC_KEYS = ("Dx", "Dy", "Dz", "E", "P95", "SR03", "SR05", "Lw", "Li", "Lt", "steps")
 CUE_METRIC_KEYS = ("E_track", "E_cue", "detect", "false_cue_s", "cue_steps")
 FALSE_CUE_RADIUS_M = 15.0

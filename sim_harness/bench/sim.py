@@ -18,9 +18,9 @@ import time
 
 import numpy as np
 
-from sim_harness.acoustics import _OFFS, fractional_read
-from sim_harness.bench import BenchRow
-from sim_harness.simulate import SimConfig, simulate_session
+from sim_harness.bench.rows import BenchRow
+from sim_harness.world.acoustics import _OFFS, fractional_read
+from sim_harness.world.simulate import SimConfig, simulate_session
 
 
 def fractional_read_naive(x: np.ndarray, pos: np.ndarray) -> np.ndarray:

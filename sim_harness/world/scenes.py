@@ -33,7 +33,7 @@ import numpy as np
 from scipy.signal import butter, sosfilt
 
 from adapters.session import Site
-from sim_harness.sources import P_REF
+from sim_harness.world.sources import P_REF
 
 NOISE_NFFT = 1024
 NOISE_HOP = NOISE_NFFT // 2

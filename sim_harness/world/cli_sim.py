@@ -17,13 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
+from adapters.arrays import ARRAY_PRESETS
 from adapters.clock import Utc
 from adapters.output_dir import prepare_output_dir
 from adapters.session import SAMPLE_FORMATS, write_session
-from sim_harness.arrays import ARRAY_PRESETS
-from sim_harness.scenes import SCENES
-from sim_harness.simulate import SimConfig, simulate_session
-from sim_harness.sources import DRONE_PROFILES
+from sim_harness.world.scenes import SCENES
+from sim_harness.world.simulate import SimConfig, simulate_session
+from sim_harness.world.sources import DRONE_PROFILES
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -3,8 +3,8 @@
 Glossary: S sessions, K steps of one session (10 Hz), C cells.
 
 A *cell* is one way of localizing: a window policy (`--policy` spec of
-gcs_plugin.loop.policies.make_policy), a localizer (one of gcs_plugin.acoustic.registry.LOCALIZER_NAMES:
-`classical`, `classical+refl`, `onnx`) and a
+gcs_plugin.loop.policies.make_policy), a localizer (one of
+gcs_plugin.acoustic.registry.LOCALIZER_NAMES: `classical`, `classical+refl`, `onnx`) and a
 window anchor (`centre`, the paper's, or `causal`: the window ends at t_k).
 The default plan (the rows of the report's tables):
 
@@ -18,7 +18,7 @@ The default plan (the rows of the report's tables):
 - the classical localizer with range from the ground reflection (`classical+refl`) at the
   same fixed windows and with its own PPO controller (`models/artifacts/refl_actor.onnx`);
 - causal windows at 0.23, 1.0 and 2.0 s (rooftop benchmarks only, as in the paper);
-- the constant predictor (sim_harness.baselines: the mean rooftop-train position).
+- the constant predictor (sim_harness.eval.baselines: the mean rooftop-train position).
 
 `--policies` / `--localizers` replace the plan by their cross product.
 
@@ -74,7 +74,7 @@ from tqdm import tqdm
 
 from adapters.output_dir import OUTPUT_MARKER, prepare_output_dir
 from gcs_plugin.acoustic.registry import CLASSICAL_NAMES, LOCALIZER_NAMES, REFLECTION_LOCALIZER
-from sim_harness.metrics import (
+from sim_harness.eval.metrics import (
     CUE_METRIC_KEYS,
     METRIC_KEYS,
     CueMetrics,
@@ -83,9 +83,9 @@ from sim_harness.metrics import (
     compute_metrics,
     coverage,
 )
-from sim_harness.replay import STEP_RATE_HZ
+from sim_harness.eval.replay import STEP_RATE_HZ
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ARTIFACTS = REPO / "models" / "artifacts"
 DEFAULT_CACHE = REPO / "data_cache"
 EVAL_BENCHMARKS = ("rooftop-test", "carpark-test", "rooftop-val")
@@ -97,7 +97,7 @@ STEP_KEYS = ("t_k", "est", "truth", "present", "W", "alpha", "L_i", "state", "lo
              "confirmed", "track", "t_out", "cue", "truth_out", "present_out")
 ALL_METRIC_KEYS = METRIC_KEYS + CUE_METRIC_KEYS
 """The keys of every `metrics` dict of result.json / metrics.json and the metric columns of
-the CSVs: the paper's Table I, then the cue metrics (sim_harness.metrics)."""
+the CSVs: the paper's Table I, then the cue metrics (sim_harness.eval.metrics)."""
 
 
 @dataclass(frozen=True)
@@ -346,7 +346,7 @@ def run_task(task: Task) -> dict[str, Any]:
 
     A missing artifact gives {"status": "missing", "reason": ...}; nothing is written then.
     """
-    from sim_harness.replay import replay_session
+    from sim_harness.eval.replay import replay_session
 
     cell = task.cell
     task.out_dir.mkdir(parents=True, exist_ok=True)
@@ -427,7 +427,7 @@ def run_constant(cell: Cell, sessions: list[Path], runs: Path, position: np.ndar
     Its cue is its prediction: confirmed at every step, zero velocity, sent at t_out = t_k
     (so E_track = E_cue = E, detect = 1, and false_cue_s counts the steps > 15 m off)."""
     from adapters.session import TRUTH_FILE, read_truth
-    from sim_harness.baselines import constant_prediction
+    from sim_harness.eval.baselines import constant_prediction
 
     for sdir in sessions:
         out = runs / cell.cell_id / sdir.name
@@ -580,8 +580,8 @@ def _write_tables(bdir: Path, cells: dict[str, dict[str, Any]]) -> None:
 
 def evaluate_benchmark(cfg: EvalConfig) -> dict[str, Any]:
     """Run (or resume) a benchmark; write the outputs; return metrics.json's content."""
-    from sim_harness.baselines import mean_training_position
-    from sim_harness.benchmarks import materialize_benchmark
+    from sim_harness.eval.baselines import mean_training_position
+    from sim_harness.world.benchmarks import materialize_benchmark
 
     t0 = time.perf_counter()
     sessions = materialize_benchmark(cfg.benchmark, cfg.cache_dir, quick=cfg.quick,
