@@ -1,8 +1,12 @@
-"""The core loop's hot path as it was before the performance pass (integration, task 4).
+"""The core loop's hot path as it was before the performance pass: a benchmark baseline.
 
-Kept only as the baseline that `cuas bench --suite core` measures in the same run as
-the current code, so that the speed-ups it reports are ratios on one machine at one
-load. Same results as the current code (to float32 rounding); never used at run time.
+Why it is kept, and here: `cuas bench --suite core` (sim_harness.bench.core) measures it in
+the same run as the current code, so the speed-ups it reports are ratios on one machine at
+one load, and tests/gcs_plugin/test_integration_aacs_perf.py checks the current code gives
+its results (to float32 rounding). The per-pair reference in gcs_plugin.acoustic.aacs
+covers the AACS part only, not the ring read, the localizer and the whole step timed below,
+so it cannot take this role. It lives under bench/ because only the benchmark and that test
+use it; it is never used at run time.
 
 - `PreviousAcousticStateExtractor`: the first vectorised AACS (one rfft per channel and
   sub-probe, a full irfft per pair, fancy-index gathers, a Python loop over the lobe).
