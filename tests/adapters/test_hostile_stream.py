@@ -102,7 +102,8 @@ class Rig:
         self.atk = open_session(con)
         self.node = MicNodePublisher(self.tx, "lab", self.geometry)
         self.attacker = MicNodePublisher(self.atk, "lab", self.geometry)
-        self.raw = self.atk.declare_publisher(audio_key("lab", "rig1"))
+        self.raw = self.atk.declare_publisher(audio_key("lab", "rig1"),
+                                              congestion_control=zenoh.CongestionControl.BLOCK)
         assert _wait(lambda: self.c()["appeared"] >= 2)
         time.sleep(0.2)
 
@@ -299,8 +300,7 @@ def test_flood_of_big_chunks_bounded_and_recovers(rig: Rig, clean: dict[str, Any
           f"{first_confirmed * 1e3:.0f} ms after the end, counters foreign {c['foreign']} "
           f"too_big {c['too_big']} queue_bytes_dropped {c['queue_bytes_dropped']}")
     assert sent[0] > 20
-    # the spoofed 8 MiB payloads (a plain publisher: zenoh may drop some under load)
-    assert 0.9 * sent[0] <= c["too_big"] <= sent[0], c
+    assert c["too_big"] == sent[0], c  # the spoofed 8 MiB payloads
     assert c["foreign"] == sent[0], c
     assert c["delivered"] == 2 * CHUNKS and c["queue_bytes_dropped"] == 0, c
     assert grew < FLOOD_RSS_BOUND_MIB, (rss0, peak[0])
