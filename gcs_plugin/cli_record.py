@@ -98,7 +98,8 @@ def record(cfg: SiteConfig, out: Path, stop: threading.Event, duration_s: float 
     t0 = time.monotonic()
     try:
         source = ZenohSource(session, cfg.site.name,
-                             [SourceArray(a.array_id, a.geometry) for a in chosen], handler)
+                             [SourceArray(a.array_id, a.geometry) for a in chosen], handler,
+                             **cfg.source_kwargs())
         source.start()
         log_event(_log, "ready", site=cfg.site.name, arrays=",".join(recorders),
                   out=str(out))

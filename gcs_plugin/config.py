@@ -19,6 +19,8 @@ Tables:
     [sbs]         SBS-1 (BaseStation) TCP feed: enabled, host, port, rate_hz, max_clients
                   (absent, or enabled = false: no feed)
     [[cameras]]   see gcs_plugin.mavlink_config
+    [ingest]      bounds of what the zenoh source takes per array (IngestLimits):
+                  queue_mib, hold_mib, max_chunk_s, max_jump_s (absent: the defaults)
 
 Every error is a ValueError whose message names the key (`[arrays][1].fs`) and
 the value expected. `EXAMPLE_TOML` is the commented example of `cuas config
@@ -29,7 +31,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -134,6 +136,33 @@ class SbsConfig:
 
 
 @dataclass(frozen=True)
+class IngestLimits:
+    """What the zenoh source takes per array ([ingest]; adapters.zenoh_source.ZenohSource).
+
+    Attributes:
+        queue_mib: per-array queue bound in MiB of payload (default 8; past it a chunk is
+            dropped before it is copied, counted queue_bytes_dropped).
+        hold_mib: MiB of payloads held while the array's geometry is unknown (default 4;
+            counted hold_bytes_dropped).
+        max_chunk_s: longest chunk taken, s (default 1; longer ones counted too_big /
+            rejected "frames" before any allocation).
+        max_jump_s: a forward jump beyond this starts a new stream, s (default 3; one reset,
+            not one coasted step per missing 0.1 s).
+    """
+
+    queue_mib: float = 8.0
+    hold_mib: float = 4.0
+    max_chunk_s: float = 1.0
+    max_jump_s: float = 3.0
+
+    def source_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of ZenohSource for these limits."""
+        return {"queue_bytes": int(self.queue_mib * (1 << 20)),
+                "hold_bytes": int(self.hold_mib * (1 << 20)),
+                "max_chunk_s": self.max_chunk_s, "max_jump_s": self.max_jump_s}
+
+
+@dataclass(frozen=True)
 class SiteConfig:
     """The whole site.toml.
 
@@ -148,6 +177,7 @@ class SiteConfig:
         source: the file it came from ("" if parsed from a dict).
         tracks_csv: [log] tracks_csv: `cuas run` writes every step there as tracks.csv
             (relative paths are relative to the working directory; None: no file).
+        ingest: [ingest] bounds of the zenoh source (IngestLimits).
     """
 
     site: Site
@@ -159,6 +189,13 @@ class SiteConfig:
     sbs: SbsConfig | None = None
     source: str = ""
     tracks_csv: Path | None = None
+    ingest: IngestLimits = field(default_factory=IngestLimits)
+
+    def source_kwargs(self) -> dict[str, Any]:
+        """ZenohSource keyword arguments: the [ingest] limits, and as the most channels an
+        `info` geometry may have, the largest max_mics of the configured arrays."""
+        return self.ingest.source_kwargs() | {
+            "max_channels": max(a.max_mics for a in self.arrays)}
 
     def array(self, array_id: str) -> ArrayConfig:
         """The array named `array_id`; ValueError listing the configured ones."""
@@ -386,6 +423,15 @@ def _parse_models(t: dict[str, Any], where: str = "[models]") -> ModelsConfig:
                         step_rate_hz=_float(t, "step_rate_hz", where, 0.1, 100.0, 10.0))
 
 
+def _parse_ingest(t: dict[str, Any], where: str = "[ingest]") -> IngestLimits:
+    _unknown(t, {"queue_mib", "hold_mib", "max_chunk_s", "max_jump_s"}, where)
+    d = IngestLimits()
+    return IngestLimits(queue_mib=_float(t, "queue_mib", where, 0.1, 4096.0, d.queue_mib),
+                        hold_mib=_float(t, "hold_mib", where, 0.1, 4096.0, d.hold_mib),
+                        max_chunk_s=_float(t, "max_chunk_s", where, 0.01, 10.0, d.max_chunk_s),
+                        max_jump_s=_float(t, "max_jump_s", where, 0.1, 600.0, d.max_jump_s))
+
+
 def _parse_sbs(t: dict[str, Any], where: str = "[sbs]") -> SbsConfig:
     _unknown(t, {"enabled", "host", "port", "rate_hz", "max_clients"}, where)
     host = _get(t, "host", where, (str,), "an IPv4 address or host name like \"127.0.0.1\"",
@@ -423,8 +469,8 @@ def parse_config(doc: dict[str, Any], source: str = "") -> SiteConfig:
         ValueError: naming the key and the expected value (prefixed by `source`).
     """
     try:
-        _unknown(doc, {"site", "zenoh", "arrays", "models", "mavlink", "cameras", "sbs", "log"},
-                 "site.toml")
+        _unknown(doc, {"site", "zenoh", "arrays", "models", "mavlink", "cameras", "sbs", "log",
+                       "ingest"}, "site.toml")
         site = _parse_site(_table(doc, "site", True))
         zenoh = _parse_zenoh(_table(doc, "zenoh", False), site.name,
                              Path(source).parent if source else Path("."))
@@ -447,10 +493,12 @@ def parse_config(doc: dict[str, Any], source: str = "") -> SiteConfig:
         cams = parse_cameras(doc["cameras"]) if "cameras" in doc else ()
         sbs = _parse_sbs(_table(doc, "sbs", True)) if "sbs" in doc else None
         tracks_csv = _parse_log_tracks_csv(_table(doc, "log", False))
+        ingest = _parse_ingest(_table(doc, "ingest", False))
     except ValueError as exc:
         raise ValueError(f"{source}: {exc}" if source else str(exc)) from None
     cfg = SiteConfig(site=site, zenoh=zenoh, arrays=arrays, models=models, mavlink=mav,
-                     cameras=cams, sbs=sbs, source=source, tracks_csv=tracks_csv)
+                     cameras=cams, sbs=sbs, source=source, tracks_csv=tracks_csv,
+                     ingest=ingest)
     try:
         check_site_security(cfg)  # gcs_plugin.exposure: unauthenticated listeners, [zenoh.access]
     except ValueError as exc:
@@ -553,6 +601,14 @@ host = "127.0.0.1"
 port = 30003
 rate_hz = 2.0             # MSG,3 + MSG,4 per confirmed track per second
 max_clients = 32          # clients served at once; more are refused (counted)
+
+# What the zenoh source takes per array (optional; these are the defaults). Chunks past a
+# bound are dropped before they are copied and counted (see docs/live.md, Security).
+# [ingest]
+# queue_mib = 8.0         # per-array queue, MiB of payload
+# hold_mib = 4.0          # payloads held while the array's geometry is unknown, MiB
+# max_chunk_s = 1.0       # longest chunk taken, s
+# max_jump_s = 3.0        # a forward jump beyond this starts a new stream, s
 
 # Pan-tilt cameras to cue (optional, repeatable).
 # [[cameras]]

@@ -168,13 +168,15 @@ class ArrayRunner:
         on_step: optional callback(array_id, step, message) after publication (tests).
         tracks_csv: write every step to this tracks.csv (None: no file).
         utc_clock: "now" for the sinks (default the system clock).
+        max_gap_s: a gap longer than this resets the loop ([ingest] max_jump_s).
     """
 
     def __init__(self, config: ArrayConfig, models: ModelsConfig, publisher: TrackPublisher,
                  sink: CueSink, clock: Callable[[], float] = time.perf_counter,
                  on_step: Callable[[str, StepResult, dict[str, Any]], None] | None = None,
                  tracks_csv: Path | None = None,
-                 utc_clock: Callable[[], Utc] = Utc.now) -> None:
+                 utc_clock: Callable[[], Utc] = Utc.now, max_gap_s: float = MAX_GAP_S) -> None:
+        self.max_gap_s = float(max_gap_s)
         self.config = config
         self.models = models
         self.publisher = publisher
@@ -219,7 +221,7 @@ class ArrayRunner:
         aid = self.config.array_id
         if self.pipeline is None:
             self.pipeline = self._build(geometry)
-        elif self._fed and (d.new_stream or d.gap_frames > MAX_GAP_S * geometry.fs):
+        elif self._fed and (d.new_stream or d.gap_frames > self.max_gap_s * geometry.fs):
             self.pipeline.reset()
             self.counters.stream_resets += 1
             log_event(_log, "stream_reset", array=aid, first_sample=d.chunk.first_sample,
@@ -330,12 +332,13 @@ class LiveRunner:
         ids = site_array_ids or [a.array_id for a in config.arrays]
         self.runners = {a.array_id: ArrayRunner(a, config.models, self.publisher, self.sink,
                                                 clock, on_step,
-                                                tracks_csv_path(csv_path, a.array_id, ids))
+                                                tracks_csv_path(csv_path, a.array_id, ids),
+                                                max_gap_s=config.ingest.max_jump_s)
                         for a in config.arrays}
         self.source = ZenohSource(
             self.session, config.site.name,
             [SourceArray(a.array_id, a.geometry) for a in config.arrays],
-            self._handle, clock=clock, max_jump_s=MAX_GAP_S)
+            self._handle, clock=clock, **config.source_kwargs())
         self.started_s = 0.0
         self._closed = False
 

@@ -172,3 +172,24 @@ def test_cuas_sim_names_its_array_as_the_example_config_does() -> None:
     add_arguments(p)
     sim_id = p.parse_args(["--out", "x"]).array_id
     assert [a.array_id for a in parse_config(tomllib.loads(EXAMPLE_TOML)).arrays] == [sim_id]
+
+
+def test_ingest_limits_reach_the_zenoh_source_arguments() -> None:
+    """[ingest] sets the source's byte and size bounds; absent, the documented defaults."""
+    from gcs_plugin.config import IngestLimits, parse_config
+
+    base = {"site": {"name": "s", "lat": 47.0, "lon": 8.0, "alt_amsl": 400.0},
+            "arrays": [{"id": "rig1", "preset": "mmaud-rig", "fs": 48000}]}
+    default = parse_config(base)
+    assert default.ingest == IngestLimits()
+    assert default.source_kwargs() == {"queue_bytes": 8 << 20, "hold_bytes": 4 << 20,
+                                       "max_chunk_s": 1.0, "max_jump_s": 3.0,
+                                       "max_channels": 64}
+    cfg = parse_config(base | {"ingest": {"queue_mib": 2, "hold_mib": 0.5,
+                                          "max_chunk_s": 0.25, "max_jump_s": 10}})
+    kw = cfg.source_kwargs()
+    assert (kw["queue_bytes"], kw["hold_bytes"]) == (2 << 20, 1 << 19)
+    assert (kw["max_chunk_s"], kw["max_jump_s"]) == (0.25, 10.0)
+    for bad in ({"queue_mib": 0}, {"max_chunk_s": 1e400}, {"queue_bytes": 5}):
+        with pytest.raises(ValueError, match=r"\[ingest\]"):
+            parse_config(base | {"ingest": bad})
