@@ -176,7 +176,7 @@ def test_cuas_sim_names_its_array_as_the_example_config_does() -> None:
 
 def test_ingest_limits_reach_the_zenoh_source_arguments() -> None:
     """[ingest] sets the source's byte and size bounds; absent, the documented defaults."""
-    from gcs_plugin.config import IngestLimits, parse_config
+    from gcs_plugin.app.config import IngestLimits, parse_config
 
     base = {"site": {"name": "s", "lat": 47.0, "lon": 8.0, "alt_amsl": 400.0},
             "arrays": [{"id": "rig1", "preset": "mmaud-rig", "fs": 48000}]}
