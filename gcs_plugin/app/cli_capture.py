@@ -31,12 +31,10 @@ import argparse
 import json
 import logging
 import os
-import signal
 import sys
 import threading
 import time
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import numpy as np
@@ -48,6 +46,7 @@ from adapters.zenoh_config import open_session
 from adapters.zenoh_publisher import MicNodePublisher
 from gcs_plugin.app.cli_publish import wait_for_peer
 from gcs_plugin.app.config import ArrayConfig, load_config
+from gcs_plugin.app.signals import stop_on_signals
 
 _log = logging.getLogger("cuas.capture")
 DRIFT_LOG_S = 60.0
@@ -230,13 +229,7 @@ def run(args: argparse.Namespace) -> int:
     zs = cfg.zenoh.as_node()
     if args.listen is not None or args.connect is not None:
         zs = cfg.zenoh.with_overrides(listen=args.listen or [], connect=args.connect or [])
-    stop = threading.Event()
-
-    def _stop(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
+    stop = stop_on_signals()
     session = open_session(zs)
     try:
         if not wait_for_peer(session, args.wait_peer):

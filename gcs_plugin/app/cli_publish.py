@@ -16,12 +16,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
-from types import FrameType
 
 from tqdm import tqdm
 
@@ -31,6 +28,7 @@ from adapters.types import ArrayGeometry
 from adapters.zenoh_config import open_session
 from adapters.zenoh_publisher import DEFAULT_CHUNK_FRAMES, MicNodePublisher
 from gcs_plugin.app.config import ArrayConfig, SiteConfig, load_config
+from gcs_plugin.app.signals import stop_on_signals
 
 _log = logging.getLogger("cuas.publish")
 
@@ -112,13 +110,7 @@ def run(args: argparse.Namespace) -> int:
     zs = cfg.zenoh.as_node()
     if args.listen is not None or args.connect is not None:
         zs = cfg.zenoh.with_overrides(listen=args.listen or [], connect=args.connect or [])
-    stop = threading.Event()
-
-    def _stop(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
+    stop = stop_on_signals()
     n_chunks = -(-sess.audio.shape[1] // args.chunk_frames)
     session = open_session(zs)
     try:

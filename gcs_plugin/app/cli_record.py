@@ -15,12 +15,10 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import sys
 import threading
 import time
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 from tqdm import tqdm
@@ -37,6 +35,7 @@ from gcs_plugin.app.recorder import (
     DEFAULT_REFRESH_S,
     SessionRecorder,
 )
+from gcs_plugin.app.signals import stop_on_signals
 
 _log = logging.getLogger("cuas.record")
 
@@ -132,13 +131,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--max-segments {args.max_segments}: expected 1..100000")
     zs = cfg.zenoh.with_overrides(listen=args.listen, connect=args.connect)
     prepare_output_dir(args.out, "record", args.force)  # before any zenoh session or signal
-    stop = threading.Event()
-
-    def _stop(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
+    stop = stop_on_signals()
     result = record(cfg, args.out, stop, args.duration, zs, args.array,
                     progress=not args.no_progress, force=args.force, max_gap_s=args.max_gap,
                     max_segments=args.max_segments)

@@ -48,7 +48,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import numpy as np
@@ -61,6 +60,7 @@ from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
 from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
 from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER
 from gcs_plugin.app.config import ArrayConfig, ModelsConfig, SiteConfig, load_config
+from gcs_plugin.app.signals import stop_on_signals
 from gcs_plugin.cues.cue_sink import CueSink, LoggingCueSink, MultiCueSink
 from gcs_plugin.cues.mavlink.config import MavlinkConfig
 from gcs_plugin.cues.mavlink.link import Transport
@@ -591,13 +591,7 @@ def run(args: argparse.Namespace) -> int:
                                   connect=args.connect)
     if args.zenoh_mode is not None:
         zs = replace(zs, mode=args.zenoh_mode)
-    stop = threading.Event()
-
-    def _stop(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
+    stop = stop_on_signals()
     if args.workers > 1 and not args.worker:
         result = run_workers(cfg, args, zs, stop)
     else:
