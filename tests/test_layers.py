@@ -3,7 +3,8 @@
 The order (docs/architecture.md): `cuas` (the dispatcher and the bench suite table) ->
 `models` -> `sim_harness.eval` / `sim_harness.bench` -> `sim_harness.world` / `gcs_plugin`
 -> `adapters`; inside gcs_plugin: `app` -> `cues` -> `loop` -> `acoustic` -> `types`
-(`gcs_plugin.mavproxy_cuas`, the one-line shim at the documented `module load` path, sits
+(`types` is the bottom layer: gcs_plugin.types and gcs_plugin.artifacts;
+`gcs_plugin.mavproxy_cuas`, the one-line shim at the documented `module load` path, sits
 above `app`). A module may import its own layer and the layers its layer lists below;
 `sim_harness.world` and `gcs_plugin` do not import each other. On top of the order, no two
 modules may import each other through any chain (a cycle).
@@ -62,8 +63,8 @@ def layer_of(module: str) -> str:
     if top == "sim_harness" and len(parts) >= 2 and f"sim_harness.{parts[1]}" in ALLOWED:
         return f"sim_harness.{parts[1]}"
     if top == "gcs_plugin":
-        if module in ("gcs_plugin", "gcs_plugin.types"):
-            return "gcs_plugin.types"
+        if module in ("gcs_plugin", "gcs_plugin.types", "gcs_plugin.artifacts"):
+            return "gcs_plugin.types"  # the bottom layer: the shared types and the artifacts
         if module == "gcs_plugin.mavproxy_cuas":
             return "gcs_plugin.shim"
         if len(parts) >= 2 and f"gcs_plugin.{parts[1]}" in ALLOWED:

@@ -11,35 +11,16 @@ Glossary: M microphones, N samples of the window.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
-from typing import Any
 
 import numpy as np
-import onnxruntime as ort
 
 from adapters.types import ArrayGeometry
 from gcs_plugin.acoustic.localizer import Localizer
+from gcs_plugin.artifacts import LOCALIZER_CARD_KEYS, onnx_session, read_card
 
 MIC_POSITION_TOL_M = 0.01  # a direction+range model rejects an array moved by more than this
-
-
-def read_card(model_path: str | Path) -> dict[str, Any]:
-    """The model card `<model>.json` beside `model_path`; FileNotFoundError/ValueError
-    naming the file."""
-    card_path = Path(model_path).with_suffix(".json")
-    if not card_path.is_file():
-        raise FileNotFoundError(f"model card {card_path} does not exist (it is written by "
-                                "`cuas export localizer` beside the .onnx)")
-    try:
-        card = json.loads(card_path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{card_path}: not valid JSON ({exc})") from exc
-    for key in ("fs", "n_mics", "W_min", "W_max"):
-        if key not in card:
-            raise ValueError(f"{card_path}: model card is missing key {key!r}")
-    return card
 
 
 class OnnxLocalizer(Localizer):
@@ -61,7 +42,7 @@ class OnnxLocalizer(Localizer):
             raise FileNotFoundError(f"localizer model {path} does not exist")
         if intra_op_threads < 1:
             raise ValueError(f"intra_op_threads must be >= 1, got {intra_op_threads}")
-        self.card = read_card(path)
+        self.card = read_card(path, required=LOCALIZER_CARD_KEYS)
         self.n_mics = int(self.card["n_mics"])
         self.fs = int(self.card["fs"])
         self.w_min = float(self.card["W_min"])
@@ -86,15 +67,7 @@ class OnnxLocalizer(Localizer):
         # windows are N = floor(fs W) samples; allow one sample of rounding either way
         self.n_min = max(1, math.floor(self.w_min * self.fs) - 1)
         self.n_max = math.ceil(self.w_max * self.fs) + 1
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = int(intra_op_threads)
-        so.inter_op_num_threads = 1
-        so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        so.add_session_config_entry("session.inter_op.allow_spinning", "0")
-        self._session = ort.InferenceSession(str(path), sess_options=so,
-                                             providers=["CPUExecutionProvider"])
+        self._session = onnx_session(path, intra_op_threads)
         names = {i.name for i in self._session.get_inputs()}
         if names != {"audio", "alpha"}:
             raise ValueError(f"model {path.name} has inputs {sorted(names)}, expected "

@@ -6,14 +6,14 @@ place that lists them (`LOCALIZER_NAMES`) and builds a localizer from one.
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
 
 from adapters.types import ArrayGeometry
 from gcs_plugin.acoustic.localizer import ClassicalCalibration, ClassicalLocalizer, Localizer
+from gcs_plugin.artifacts import CLASSICAL_JSON, LOCALIZER_ONNX
 
-DEFAULT_CALIBRATION_PATH = Path(__file__).resolve().parents[2] / "models" / "artifacts" / \
-    "classical.json"
+DEFAULT_CALIBRATION_PATH = CLASSICAL_JSON
+"""Transitional alias of gcs_plugin.artifacts.CLASSICAL_JSON while models/ moves to it."""
 REFLECTION_LOCALIZER = "classical+refl"
 """The classical localizer with range from the ground reflection (needs a ReflectorSite)."""
 LOCALIZER_NAMES = ("classical", REFLECTION_LOCALIZER, "onnx")
@@ -57,14 +57,13 @@ def make_localizer(name: str, geometry: ArrayGeometry, **kwargs: Any) -> Localiz
         kwargs.pop("model_path", None)
         if cal_path is not None:
             cal: ClassicalCalibration | None = ClassicalCalibration.from_json(cal_path)
-        elif DEFAULT_CALIBRATION_PATH.is_file():
-            cal = ClassicalCalibration.from_json(DEFAULT_CALIBRATION_PATH)
+        elif CLASSICAL_JSON.is_file():
+            cal = ClassicalCalibration.from_json(CLASSICAL_JSON)
         else:
             cal = None
         return ClassicalLocalizer(geometry, calibration=cal, reflector=reflector, **kwargs)
     # function-local: onnxruntime loads only when an onnx localizer is asked for (start-up time)
     from gcs_plugin.acoustic.onnx_localizer import OnnxLocalizer
 
-    model_path = kwargs.get("model_path") or (DEFAULT_CALIBRATION_PATH.parent /
-                                              "localizer.onnx")
+    model_path = kwargs.get("model_path") or LOCALIZER_ONNX
     return OnnxLocalizer(model_path, geometry)  # type: ignore[no-any-return]

@@ -34,25 +34,12 @@ from typing import Any
 
 import numpy as np
 
+from gcs_plugin.artifacts import ACTOR_ONNX, GRID_JSON, IMITATION_ONNX, onnx_session, read_card
 from gcs_plugin.loop.policy import W_MAX, W_MIN, FixedPolicy, Policy, unit_to_action
 from gcs_plugin.types import AcousticState, Action
 
-ARTIFACTS = Path(__file__).resolve().parents[2] / "models" / "artifacts"
-ACTOR_PATH = ARTIFACTS / "actor.onnx"
-IMITATION_PATH = ARTIFACTS / "imitation.onnx"
-GRID_PATH = ARTIFACTS / "grid.json"
-
-
-
-def _card_of(model_path: Path) -> dict[str, Any]:
-    card = model_path.with_suffix(".json")
-    if not card.is_file():
-        return {}
-    try:
-        data = json.loads(card.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"model card {card} is not valid JSON: {exc}") from None
-    return data if isinstance(data, dict) else {}
+ACTOR_PATH = ACTOR_ONNX
+"""Transitional alias of gcs_plugin.artifacts.ACTOR_ONNX while models/ moves to it."""
 
 
 class OnnxActorPolicy(Policy):
@@ -68,27 +55,20 @@ class OnnxActorPolicy(Policy):
         ValueError: the graph does not have the `state` / `action` contract.
     """
 
-    def __init__(self, model_path: str | Path = ACTOR_PATH, intra_op_threads: int = 1,
+    def __init__(self, model_path: str | Path = ACTOR_ONNX, intra_op_threads: int = 1,
                  name: str = "adaptive") -> None:
-        import onnxruntime as ort
-
         path = Path(model_path)
         if not path.is_file():
             raise FileNotFoundError(
                 f"actor model {path} does not exist (train it: cuas train policy --seed N, "
                 f"then --finalize)")
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = int(intra_op_threads)
-        opts.inter_op_num_threads = 1
-        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        self._sess = ort.InferenceSession(str(path), sess_options=opts,
-                                          providers=["CPUExecutionProvider"])
+        self._sess = onnx_session(path, intra_op_threads)
         ins = [i.name for i in self._sess.get_inputs()]
         outs = [o.name for o in self._sess.get_outputs()]
         if ins != ["state"] or outs != ["action"]:
             raise ValueError(f"{path}: expected input ['state'] and output ['action'], "
                              f"got {ins} -> {outs}")
-        card = _card_of(path)
+        card = read_card(path, missing_ok=True)
         mask = card.get("state_mask", [True, True, True, True])
         if len(mask) != 4:
             raise ValueError(f"{path.with_suffix('.json')}: state_mask needs 4 flags, got {mask}")
@@ -118,7 +98,7 @@ class OnnxActorPolicy(Policy):
 class ImitationPolicy(OnnxActorPolicy):
     """The MLP trained by models.imitation to imitate the oracle (same ONNX contract)."""
 
-    def __init__(self, model_path: str | Path = IMITATION_PATH,
+    def __init__(self, model_path: str | Path = IMITATION_ONNX,
                  intra_op_threads: int = 1) -> None:
         super().__init__(model_path, intra_op_threads, name="imitation")
 
@@ -129,7 +109,7 @@ class GridSearchPolicy(Policy):
     grid.json holds {"best": {"W": s, "alpha": a}, "criterion": ..., "table": [...]}.
     """
 
-    def __init__(self, path: str | Path = GRID_PATH) -> None:
+    def __init__(self, path: str | Path = GRID_JSON) -> None:
         p = Path(path)
         if not p.is_file():
             raise FileNotFoundError(
@@ -235,15 +215,15 @@ def _path_arg(arg: str | None, context: dict[str, Any], default: Path) -> Path:
 
 
 def _adaptive(arg: str | None, context: dict[str, Any]) -> Policy:
-    return OnnxActorPolicy(_path_arg(arg, context, ACTOR_PATH))
+    return OnnxActorPolicy(_path_arg(arg, context, ACTOR_ONNX))
 
 
 def _imitation(arg: str | None, context: dict[str, Any]) -> Policy:
-    return ImitationPolicy(_path_arg(arg, context, IMITATION_PATH))
+    return ImitationPolicy(_path_arg(arg, context, IMITATION_ONNX))
 
 
 def _grid(arg: str | None, context: dict[str, Any]) -> Policy:
-    return GridSearchPolicy(Path(arg) if arg else GRID_PATH)
+    return GridSearchPolicy(Path(arg) if arg else GRID_JSON)
 
 
 def _heuristic(arg: str | None, context: dict[str, Any]) -> Policy:

@@ -24,13 +24,13 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
 from adapters.types import ArrayGeometry, AudioChunk
 from gcs_plugin.acoustic.aacs import AcousticStateExtractor, probe_cues_reference
 from gcs_plugin.acoustic.localizer import ClassicalLocalizer, Localizer
+from gcs_plugin.artifacts import LOCALIZER_ONNX
 from gcs_plugin.loop.pipeline import Pipeline
 from gcs_plugin.loop.policy import FixedPolicy
 from gcs_plugin.loop.ring_buffer import RingBuffer
@@ -44,7 +44,6 @@ from sim_harness.bench.rows import BenchRow
 
 FS = 48_000
 RIG = np.array([[0.3, 0.3, 0.1], [-0.3, 0.3, -0.1], [-0.3, -0.3, 0.1], [0.3, -0.3, -0.1]])
-ONNX_PATH = Path(__file__).resolve().parents[2] / "models" / "artifacts" / "localizer.onnx"
 
 
 def _source(seconds: float, src: np.ndarray, seed: int = 0) -> np.ndarray:
@@ -169,12 +168,12 @@ def bench(quick: bool) -> list[BenchRow]:
                              "ms", "classical without it, same steps",
                              float(np.median(plain)) * 1e3, "< 100 ms (one 10 Hz step)",
                              float(np.median(refl)) < 0.1))
-    if ONNX_PATH.is_file():
+    if LOCALIZER_ONNX.is_file():
         from gcs_plugin.acoustic.registry import make_localizer
 
         for clock, what in ((time.perf_counter, "wall"), (time.thread_time, "thread CPU")):
             la = load_average()
-            new, _ = step_times(audio, make_localizer("onnx", geom, model_path=ONNX_PATH),
+            new, _ = step_times(audio, make_localizer("onnx", geom, model_path=LOCALIZER_ONNX),
                                 clock, previous=False)
             rows += [
                 BenchRow("core", f"full step fixed:1.0 onnx L_i median, {what} (load {la:.1f})",
@@ -185,5 +184,6 @@ def bench(quick: bool) -> list[BenchRow]:
                          "< 15 ms (issue 8)", float(np.percentile(new, 99)) < 0.015),
             ]
     else:
-        print(f"[bench core] {ONNX_PATH} not found: no ONNX-localizer step row", file=sys.stderr)
+        print(f"[bench core] {LOCALIZER_ONNX} not found: no ONNX-localizer step row",
+              file=sys.stderr)
     return rows

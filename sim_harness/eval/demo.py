@@ -26,11 +26,10 @@ from pathlib import Path
 
 from adapters.session import write_session
 from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER
+from gcs_plugin.artifacts import ACTOR_ONNX, LOCALIZER_ONNX, REFL_ACTOR_ONNX
 from sim_harness.eval.metrics import CueMetrics, Metrics, format_table
 from sim_harness.eval.replay import replay_session
 from sim_harness.world.simulate import SimConfig, simulate_session
-
-ARTIFACTS = Path(__file__).resolve().parents[2] / "models" / "artifacts"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -54,11 +53,11 @@ def main(argv: list[str] | None = None) -> int:
     runs: list[tuple[str, str, str]] = [
         ("classical fixed 1.0 s", "classical", "fixed:1.0"),
         ("classical+refl 1.0 s", REFLECTION_LOCALIZER, "fixed:1.0")]
-    if (ARTIFACTS / "refl_actor.onnx").is_file():
+    if REFL_ACTOR_ONNX.is_file():
         runs.append(("classical+refl PPO", REFLECTION_LOCALIZER,
-                     f"adaptive:{ARTIFACTS / 'refl_actor.onnx'}"))
-    have_loc = (ARTIFACTS / "localizer.onnx").is_file()
-    have_actor = (ARTIFACTS / "actor.onnx").is_file()
+                     f"adaptive:{REFL_ACTOR_ONNX}"))
+    have_loc = LOCALIZER_ONNX.is_file()
+    have_actor = ACTOR_ONNX.is_file()
     if have_loc:
         runs.append(("mamba fixed 1.0 s", "onnx", "fixed:1.0"))
         if have_actor:

@@ -74,6 +74,15 @@ from tqdm import tqdm
 
 from adapters.output_dir import OUTPUT_MARKER, prepare_output_dir
 from gcs_plugin.acoustic.registry import CLASSICAL_NAMES, LOCALIZER_NAMES, REFLECTION_LOCALIZER
+from gcs_plugin.artifacts import (
+    ACTOR_ONNX,
+    ARTIFACTS_DIR,
+    CLASSICAL_JSON,
+    GRID_JSON,
+    IMITATION_ONNX,
+    LOCALIZER_ONNX,
+    REFL_ACTOR_ONNX,
+)
 from sim_harness.eval.metrics import (
     CUE_METRIC_KEYS,
     METRIC_KEYS,
@@ -86,7 +95,6 @@ from sim_harness.eval.metrics import (
 from sim_harness.eval.replay import STEP_RATE_HZ
 
 REPO = Path(__file__).resolve().parents[2]
-ARTIFACTS = REPO / "models" / "artifacts"
 DEFAULT_CACHE = REPO / "data_cache"
 EVAL_BENCHMARKS = ("rooftop-test", "carpark-test", "rooftop-val")
 FIXED_WINDOWS = (0.1, 0.23, 0.5, 1.0, 2.0)
@@ -133,7 +141,7 @@ class Cell:
         return safe + "_" + hashlib.sha256(self.name.encode()).hexdigest()[:6]
 
 
-REFLECTION_ACTOR = "refl_actor.onnx"
+REFLECTION_ACTOR = REFL_ACTOR_ONNX.name
 """The PPO window controller trained for the classical+refl localizer (docs/ppo.md)."""
 
 
@@ -157,14 +165,14 @@ def cell_artifacts(cell: Cell, localizer_model: Path) -> dict[str, Path]:
     if cell.localizer == "onnx":
         out["localizer"] = localizer_model
     elif cell.localizer in CLASSICAL_NAMES and \
-            (ARTIFACTS / "classical.json").is_file():
-        out["classical_calibration"] = ARTIFACTS / "classical.json"
+            CLASSICAL_JSON.is_file():
+        out["classical_calibration"] = CLASSICAL_JSON
     name, _, arg = cell.policy.partition(":")
     if name in ("adaptive", "imitation"):
-        stem = "actor" if name == "adaptive" else name
-        out["policy"] = Path(arg) if arg else ARTIFACTS / f"{stem}.onnx"
+        default = ACTOR_ONNX if name == "adaptive" else IMITATION_ONNX
+        out["policy"] = Path(arg) if arg else default
     elif name == "grid":
-        out["policy"] = Path(arg) if arg else ARTIFACTS / "grid.json"
+        out["policy"] = Path(arg) if arg else GRID_JSON
     return out
 
 
@@ -192,7 +200,7 @@ def fingerprint(cell: Cell, localizer_model: Path) -> str:
     return hashlib.sha256(desc.encode()).hexdigest()
 
 
-def ablation_actors(artifacts: Path = ARTIFACTS) -> list[tuple[Path, dict[str, Any]]]:
+def ablation_actors(artifacts: Path = ARTIFACTS_DIR) -> list[tuple[Path, dict[str, Any]]]:
     """State/feature-control ablation actors: (onnx path, card) for every `actor*.onnx`
     other than actor.onnx whose card names `state_mask` or `feature_control`."""
     out = []
@@ -209,7 +217,7 @@ def ablation_actors(artifacts: Path = ARTIFACTS) -> list[tuple[Path, dict[str, A
     return out
 
 
-def model_cards(artifacts: Path = ARTIFACTS) -> dict[str, Any]:
+def model_cards(artifacts: Path = ARTIFACTS_DIR) -> dict[str, Any]:
     """Every model card (`*.json`) in models/artifacts, with the sha256 of its artifact."""
     cards: dict[str, Any] = {}
     for card in sorted(artifacts.glob("*.json")):
@@ -240,7 +248,7 @@ def git_commit(repo: Path = REPO) -> str:
 # -- plan ----------------------------------------------------------------------------------
 def default_plan(benchmark: str, localizers: Sequence[str],
                  causal_windows: Sequence[float] | None,
-                 artifacts: Path = ARTIFACTS) -> list[Cell]:
+                 artifacts: Path = ARTIFACTS_DIR) -> list[Cell]:
     """The cells of the report's tables (module docstring), before Ours-Fixed."""
     cells: list[Cell] = []
     for loc in localizers:
@@ -479,7 +487,7 @@ class EvalConfig:
     localizers: tuple[str, ...] = LOCALIZER_NAMES
     policies: tuple[str, ...] | None = None
     causal_windows: tuple[float, ...] | None = None
-    localizer_model: Path = ARTIFACTS / "localizer.onnx"
+    localizer_model: Path = LOCALIZER_ONNX
     force: bool = False
     progress: bool = True
     command: str = ""
@@ -679,7 +687,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.add_argument("--cache-dir", type=Path, default=DEFAULT_CACHE,
                         help="where benchmark sessions are simulated/cached (default data_cache/)")
-    parser.add_argument("--localizer-model", type=Path, default=ARTIFACTS / "localizer.onnx",
+    parser.add_argument("--localizer-model", type=Path, default=LOCALIZER_ONNX,
                         help="ONNX localizer (default models/artifacts/localizer.onnx)")
     parser.add_argument("--force", action="store_true",
                         help="recompute finished cells; also lets --out be a non-empty "
