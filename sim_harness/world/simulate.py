@@ -1,4 +1,4 @@
-"""`simulate_session`: one simulated session from a `SimConfig` (issue 2 items 4-8).
+"""`simulate_session`: one simulated session from a `SimConfig`.
 
 Steps: trajectory -> rotor speed from thrust -> source signal (sources.py) ->
 propagation over the direct and reflected paths (acoustics.py) -> scene noise
@@ -9,6 +9,15 @@ with a fixed k per part, so the same config gives the same bytes.
 Session time t (s) runs from 0 at the first sample; the trajectory is read at
 flight time start_s + t. truth.csv holds the source position at time t (not
 retarded) and present = 1 while the drone is emitting.
+
+An array of a site (sim_harness.world.site_sim) is simulated with `placement`: the
+trajectory, the machinery and the scene's ground plane are then in the SITE frame and are
+moved into the array's frame by its `adapters.placement.ArrayPlacement` (the ground plane's
+height, `ground_z_m`, is the site's minus the array's up_m), and `array_index` gives the
+array its own ambient, wind and microphone draws while the drone's and the machinery's
+signals (seed streams "source", "machinery") stay those of `cfg.seed`: every array hears the
+same drone. Without `placement` the session is the array at the origin of its own frame,
+as before, byte for byte.
 
 Glossary: M microphones, N samples, K truth rows, Tc control-rate samples.
 """
@@ -28,6 +37,7 @@ from tqdm import tqdm
 
 from adapters.arrays import get_array
 from adapters.clock import DEFAULT_SESSION_UTC_START
+from adapters.placement import ArrayPlacement
 from adapters.session import SAMPLE_FORMATS, Session, Truth
 from adapters.types import ArrayGeometry
 from sim_harness.world.acoustics import PathSpec, propagate, speed_of_sound
@@ -138,8 +148,11 @@ def _replace(obj: Any, overrides: Mapping[str, Any], what: str) -> Any:
     return dataclasses.replace(obj, **dict(overrides))
 
 
-def _rng(seed: int, part: str) -> np.random.Generator:
-    return np.random.default_rng(np.random.SeedSequence([int(seed), _STREAMS[part]]))
+def _rng(seed: int, part: str, array_index: int | None = None) -> np.random.Generator:
+    """The random stream of one part; `array_index` (a site's array) gives that array its
+    own stream of the per-array parts (ambient, wind, mics)."""
+    key = [int(seed), _STREAMS[part]] + ([] if array_index is None else [1000 + array_index])
+    return np.random.default_rng(np.random.SeedSequence(key))
 
 
 def _session_duration(cfg: SimConfig, traj: Trajectory | None) -> float:
@@ -165,12 +178,18 @@ def _presence(cfg: SimConfig, t: np.ndarray) -> np.ndarray:
     return g
 
 
-def simulate_session(cfg: SimConfig, progress: bool = False) -> Session:
+def simulate_session(cfg: SimConfig, progress: bool = False, *,
+                     placement: ArrayPlacement | None = None,
+                     array_index: int | None = None) -> Session:
     """Simulate one session.
 
     Args:
         cfg: the configuration (recorded in meta.toml [scene]).
         progress: show a tqdm progress bar on stderr.
+        placement: the array's placement in a site frame (see the module docstring);
+            None: the array frame is the trajectory's frame.
+        array_index: the array's index in its site (its own noise and mismatch draws);
+            None: the single-array streams.
 
     Returns:
         The session: audio (M, N) float32 in full-scale units, truth at 10 Hz.
@@ -189,6 +208,9 @@ def simulate_session(cfg: SimConfig, progress: bool = False) -> Session:
         traj = traj.scaled(cfg.range_scale)
     if traj is not None and cfg.rotate_deg != 0.0:
         traj = traj.rotated(cfg.rotate_deg)
+    if traj is not None and placement is not None:
+        traj = Trajectory(t=traj.t, pos=placement.to_array(traj.pos), name=traj.name)
+    ground_z = scene.ground_z_m if placement is None else scene.ground_z_m - placement.up_m
     dur = _session_duration(cfg, traj)
     n = int(round(dur * fs))
     absorption = ((scene.temp_c, scene.humidity_pct, scene.pressure_kpa)
@@ -208,7 +230,7 @@ def simulate_session(cfg: SimConfig, progress: bool = False) -> Session:
 
         def image(t: np.ndarray) -> np.ndarray:
             p = np.asarray(tr.position(start + t)).copy()
-            p[..., 2] = 2 * scene.ground_z_m - p[..., 2]
+            p[..., 2] = 2 * ground_z - p[..., 2]
             return p
 
         paths = [PathSpec("direct", direct, 1.0)]
@@ -216,7 +238,7 @@ def simulate_session(cfg: SimConfig, progress: bool = False) -> Session:
             paths.append(PathSpec("reflection", image, scene.reflection_coeff))
         span = tr.position(np.clip(start + np.arange(-1.0, dur + 1.0, 0.05), 0, None))
         r_max = max(float(np.max(np.linalg.norm(span, axis=-1))), 1.0)
-        r_max = r_max + 2 * abs(scene.ground_z_m) + float(np.max(np.linalg.norm(mics, axis=1)))
+        r_max = r_max + 2 * abs(ground_z) + float(np.max(np.linalg.norm(mics, axis=1)))
         if r_max / c + 0.05 > PRE_ROLL_S:
             raise ValueError(f"source up to {r_max:.0f} m away: delays exceed the "
                              f"{PRE_ROLL_S} s pre-roll (range_scale {cfg.range_scale})")
@@ -244,6 +266,12 @@ def simulate_session(cfg: SimConfig, progress: bool = False) -> Session:
         az = rng.uniform(0, 2 * np.pi)
         mpos = np.array([dist * np.cos(az), dist * np.sin(az), 2.0 + scene.ground_z_m])
         pre = (dist + 5.0) / c + 0.05
+        if placement is not None:  # the same machine and signal, where it is in the array frame
+            mpos = placement.to_array(mpos)
+            pre = PRE_ROLL_S  # one length for every array of the site: the same signal
+            if (float(np.linalg.norm(mpos)) + 5.0) / c + 0.05 > pre:
+                raise ValueError(f"machinery {np.linalg.norm(mpos):.0f} m from array "
+                                 f"{placement.array_id!r}: beyond the {PRE_ROLL_S} s pre-roll")
         n_src = int(np.ceil((dur + pre + 0.05) * fs))
         q = machinery_signal(n_src, fs, rng) * db_to_pa(scene.machinery_db) * dist
 
@@ -251,7 +279,7 @@ def simulate_session(cfg: SimConfig, progress: bool = False) -> Session:
             return np.broadcast_to(p, (*np.shape(t), 3))
 
         def still_img(t: np.ndarray, p: np.ndarray = mpos) -> np.ndarray:
-            return np.broadcast_to(p * [1, 1, -1] + [0, 0, 2 * scene.ground_z_m], (*np.shape(t), 3))
+            return np.broadcast_to(p * [1, 1, -1] + [0, 0, 2 * ground_z], (*np.shape(t), 3))
 
         mpaths: list[PathSpec] = [PathSpec("direct", still, 1.0)]
         if scene.reflection_coeff > 0:
@@ -261,11 +289,11 @@ def simulate_session(cfg: SimConfig, progress: bool = False) -> Session:
         meta["machinery_pos_m"] = [round(float(v), 3) for v in mpos]
     if scene.ambient_db is not None:
         audio += diffuse_noise(mics, n, fs, c, scene.ambient_db, scene.ambient_tilt_db_per_oct,
-                               _rng(cfg.seed, "ambient"))
+                               _rng(cfg.seed, "ambient", array_index))
     if scene.wind_db is not None:
         audio += wind_noise(M, n, fs, scene.wind_db, scene.wind_corner_hz, scene.gust_depth,
-                            _rng(cfg.seed, "wind"))
-    rng_m = _rng(cfg.seed, "mics")
+                            _rng(cfg.seed, "wind", array_index))
+    rng_m = _rng(cfg.seed, "mics", array_index)
     gains_db: np.ndarray = np.asarray(rng_m.standard_normal(M)) * scene.mic_gain_std_db
     hp: np.ndarray | None = (None if scene.mic_highpass_hz is None
                              else np.asarray(rng_m.uniform(*scene.mic_highpass_hz, size=M)))
@@ -281,6 +309,10 @@ def simulate_session(cfg: SimConfig, progress: bool = False) -> Session:
         "mic_highpass_hz": [] if hp is None else [round(float(v), 3) for v in hp],
         "clipped_fraction": clipped,
     }
+    if placement is not None:  # the plane as this array sees it (what its localizer is told)
+        scene_meta["scene_params"]["ground_z_m"] = float(ground_z)
+        scene_meta["site_ground_z_m"] = float(scene.ground_z_m)
+        scene_meta["placement"] = placement.to_dict()
     geometry = ArrayGeometry(mic_positions=mics, fs=fs, array_id=cfg.array_id or cfg.array)
     return Session(geometry=geometry, audio=audio, sample_format=cfg.sample_format,
                    full_scale_pa=scene.full_scale_pa, site=scene.site, scene=scene_meta,
