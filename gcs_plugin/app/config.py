@@ -52,6 +52,7 @@ from gcs_plugin.cues.mavlink.config import (
     parse_cameras,
     parse_mavlink_config,
 )
+from gcs_plugin.loop.policy import STEP_RATE_HZ
 
 DEFAULT_MAX_MICS = 64
 """Mics per array unless [[arrays]] max_mics says otherwise (at most the wire format's
@@ -112,7 +113,7 @@ class ModelsConfig:
     localizer_path: Path | None = None
     policy: str = "fixed:0.5"
     actor_path: Path | None = None
-    step_rate_hz: float = 10.0
+    step_rate_hz: float = STEP_RATE_HZ
 
 
 @dataclass(frozen=True)
@@ -420,7 +421,8 @@ def _parse_models(t: dict[str, Any], where: str = "[models]") -> ModelsConfig:
                          "\"fixed:0.5\"")
     return ModelsConfig(localizer=loc, localizer_path=None if lp is None else Path(lp),
                         policy=policy, actor_path=None if ap is None else Path(ap),
-                        step_rate_hz=_float(t, "step_rate_hz", where, 0.1, 100.0, 10.0))
+                        step_rate_hz=_float(t, "step_rate_hz", where, 0.1, 100.0,
+                                            STEP_RATE_HZ))
 
 
 def _parse_ingest(t: dict[str, Any], where: str = "[ingest]") -> IngestLimits:

@@ -29,6 +29,7 @@ import numpy as np
 
 from adapters.clock import DEFAULT_SESSION_UTC_START, Utc
 from adapters.session import Site
+from gcs_plugin.loop.policy import STEP_RATE_HZ
 from gcs_plugin.types import Track, TrackStatus
 
 __all__ = ["TrackStream", "read_track_stream", "rebase", "straight_flight",
@@ -122,7 +123,7 @@ def rebase(stream: TrackStream, utc_first: Utc) -> TrackStream:
 
 
 def straight_flight(site: Site, p0: np.ndarray, v: np.ndarray, duration_s: float,
-                    rate_hz: float = 10.0, tentative_s: float = 0.5, sigma_m: float = 0.3,
+                    rate_hz: float = STEP_RATE_HZ, tentative_s: float = 0.5, sigma_m: float = 0.3,
                     array_id: str = "rig1", track_id: int = 1,
                     simulated: bool = True, noise_seed: int | None = None,
                     utc0: Utc = DEFAULT_SESSION_UTC_START) -> TrackStream:

@@ -67,7 +67,7 @@ from gcs_plugin.acoustic.localizer import Localizer
 from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
 from gcs_plugin.acoustic.registry import CLASSICAL_NAMES, make_localizer
 from gcs_plugin.loop.policies import make_policy
-from gcs_plugin.loop.policy import W_MAX, W_MIN, Policy
+from gcs_plugin.loop.policy import STEP_RATE_HZ, W_MAX, W_MIN, Policy
 from gcs_plugin.loop.ring_buffer import RingBuffer
 from gcs_plugin.loop.tracker import Tracker
 from gcs_plugin.types import AcousticState, Action, Estimate, ProbeCues, Track
@@ -126,7 +126,7 @@ class Pipeline:
 
     def __init__(self, geometry: ArrayGeometry, extractor: AcousticStateExtractor,
                  policy: Policy, localizer: Localizer, tracker: Tracker,
-                 step_rate_hz: float = 10.0, first_t_k: float | None = None,
+                 step_rate_hz: float = STEP_RATE_HZ, first_t_k: float | None = None,
                  clock: Callable[[], float] = time.perf_counter, w_min: float = W_MIN,
                  w_max: float = W_MAX, window_anchor: str = "centre") -> None:
         if window_anchor not in ("centre", "causal"):
@@ -276,8 +276,8 @@ class Pipeline:
 
 def make_pipeline(geometry: ArrayGeometry, localizer_name: str, policy_spec: str, *,
                   full_scale_pa: float, localizer_path: str | Path | None = None,
-                  policy_context: Mapping[str, Any] | None = None, step_rate_hz: float = 10.0,
-                  window_anchor: str = "centre",
+                  policy_context: Mapping[str, Any] | None = None,
+                  step_rate_hz: float = STEP_RATE_HZ, window_anchor: str = "centre",
                   clock: Callable[[], float] = time.perf_counter,
                   reflector: ReflectorSite | None = None) -> Pipeline:
     """The loop of one array, built the one way `cuas replay` and `cuas run` both use.

@@ -35,7 +35,14 @@ from typing import Any
 import numpy as np
 
 from gcs_plugin.artifacts import ACTOR_ONNX, GRID_JSON, IMITATION_ONNX, onnx_session, read_card
-from gcs_plugin.loop.policy import W_MAX, W_MIN, FixedPolicy, Policy, unit_to_action
+from gcs_plugin.loop.policy import (
+    W_MAX,
+    W_MIN,
+    FixedPolicy,
+    Policy,
+    StateControl,
+    unit_to_action,
+)
 from gcs_plugin.types import AcousticState, Action
 
 ACTOR_PATH = ACTOR_ONNX
@@ -68,13 +75,8 @@ class OnnxActorPolicy(Policy):
         if ins != ["state"] or outs != ["action"]:
             raise ValueError(f"{path}: expected input ['state'] and output ['action'], "
                              f"got {ins} -> {outs}")
-        card = read_card(path, missing_ok=True)
-        mask = card.get("state_mask", [True, True, True, True])
-        if len(mask) != 4:
-            raise ValueError(f"{path.with_suffix('.json')}: state_mask needs 4 flags, got {mask}")
-        self._keep = np.array([bool(m) for m in mask])
-        self._mask_value = np.float32(card.get("mask_value", 0.0))
-        self._feature_control = bool(card.get("feature_control", True))
+        self.control = StateControl.from_card(read_card(path, missing_ok=True),
+                                              where=str(path.with_suffix(".json")))
         self.model_path = path
         self.name = name
 
@@ -83,15 +85,13 @@ class OnnxActorPolicy(Policy):
         s = np.asarray(states, dtype=np.float32)
         if s.ndim != 2 or s.shape[1] != 4:
             raise ValueError(f"states must have shape (B, 4), got {s.shape}")
-        s = np.clip(s, 0.0, 1.0)
-        s[:, ~self._keep] = self._mask_value
+        s = self.control.apply(s)
         out = self._sess.run(["action"], {"state": np.ascontiguousarray(s)})[0]
         return np.asarray(out, dtype=np.float32)
 
     def act(self, state: AcousticState) -> Action:
         a = self.unit_action(state.as_vector()[None, :])[0].astype(np.float64)
-        if not self._feature_control:
-            a[1] = 1.0
+        a[1] = self.control.alpha(a[1])
         return unit_to_action(a)
 
 

@@ -83,6 +83,7 @@ from gcs_plugin.artifacts import (
     LOCALIZER_ONNX,
     REFL_ACTOR_ONNX,
 )
+from gcs_plugin.loop.policy import STEP_RATE_HZ
 from sim_harness.eval.metrics import (
     CUE_METRIC_KEYS,
     METRIC_KEYS,
@@ -92,7 +93,7 @@ from sim_harness.eval.metrics import (
     compute_metrics,
     coverage,
 )
-from sim_harness.eval.replay import STEP_RATE_HZ
+from sim_harness.eval.replay import replay_session
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CACHE = REPO / "data_cache"
@@ -349,51 +350,92 @@ def _save_steps(out_dir: Path, arrays: dict[str, np.ndarray]) -> None:
     tmp.replace(out_dir / "steps.npz")
 
 
+STEP_DTYPES: dict[str, Any] = {
+    "t_k": np.float64, "est": np.float32, "truth": np.float32, "present": bool,
+    "W": np.float64, "alpha": np.float32, "L_i": np.float64, "state": np.float32,
+    "localized": bool, "confirmed": bool, "track": np.float32, "t_out": np.float64,
+    "cue": np.float32, "truth_out": np.float32, "present_out": bool}
+"""How steps.npz stores each of STEP_KEYS."""
+
+
+def replay_steps(session_dir: Path, policy_spec: str, localizer_name: str, out_dir: Path,
+                 model_path: Path | None = None, alpha: float = 1.0,
+                 window_anchor: str = "centre", progress: bool = False
+                 ) -> dict[str, np.ndarray]:
+    """Replay one session (`cuas replay`, no cue sinks) and collect what it did per step.
+
+    The one replay-and-collect of `cuas eval` (`run_task`) and of models.finalize_policy.
+
+    Args:
+        session_dir: a session with truth.csv.
+        policy_spec: a `--policy` spec (gcs_plugin.loop.policies.make_policy).
+        localizer_name: one of gcs_plugin.acoustic.registry.LOCALIZER_NAMES.
+        out_dir: where the replay writes its tracks file.
+        model_path: the ONNX localizer for localizer_name "onnx" (None: the default).
+        alpha: the feature mix of policies that do not choose it.
+        window_anchor: "centre" (the paper's) or "causal" (the window ends at t_k).
+
+    Returns:
+        K steps: the STEP_KEYS arrays at full precision (est, truth, track, cue (K, 3) m;
+        t_k, t_out s; W, L_i s; alpha; state (K, 4); present, localized, confirmed bool;
+        truth_out (K, 3) m and present_out the truth at t_out), plus "xi" (K,) the tracker's
+        temporal consistency (NaN where it had no prediction) and "W_policy" (K,) s, the W
+        the policy chose (the W used, "W", can be shorter at the stream edges).
+
+    Raises:
+        FileNotFoundError: an artifact the cell needs is missing.
+        ValueError: the session has no truth.csv.
+    """
+    res = replay_session(session_dir, policy_spec=policy_spec, alpha=alpha,
+                         localizer_name=localizer_name, out_dir=out_dir, sinks=[],
+                         model_path=model_path if localizer_name == "onnx" else None,
+                         window_anchor=window_anchor, progress=progress)
+    if res.truth is None or res.present is None:
+        raise ValueError(f"session {session_dir} has no truth.csv: cannot evaluate it")
+    st = res.steps
+    return {
+        "t_k": np.array([s.t_k for s in st], dtype=np.float64),
+        "est": np.asarray(res.estimates, dtype=np.float64).reshape(-1, 3),
+        "truth": np.asarray(res.truth, dtype=np.float64).reshape(-1, 3),
+        "present": np.asarray(res.present, dtype=bool),
+        "W": np.array([s.estimate.W for s in st], dtype=np.float64),
+        "alpha": np.array([s.estimate.alpha for s in st], dtype=np.float64),
+        "L_i": np.array([s.estimate.L_i for s in st], dtype=np.float64),
+        "state": np.array([s.state.as_vector() for s in st], dtype=np.float64).reshape(-1, 4),
+        "localized": np.array([s.localized for s in st], dtype=bool),
+        "confirmed": np.asarray(res.confirmed, dtype=bool),
+        "track": np.array([s.track.x[:3] for s in st], dtype=np.float64).reshape(-1, 3),
+        "t_out": np.array([s.estimate.t_out for s in st], dtype=np.float64),
+        "cue": np.asarray(res.cues, dtype=np.float64).reshape(-1, 3),
+        "truth_out": np.asarray(res.truth_out, dtype=np.float64).reshape(-1, 3),
+        "present_out": np.asarray(res.present_out, dtype=bool).reshape(-1),
+        "xi": np.array([s.track.xi for s in st], dtype=np.float64),
+        "W_policy": np.array([s.action.W for s in st], dtype=np.float64),
+    }
+
+
 def run_task(task: Task) -> dict[str, Any]:
     """Replay one session with one cell; write steps.npz + result.json; return the result.
 
     A missing artifact gives {"status": "missing", "reason": ...}; nothing is written then.
     """
-    from sim_harness.eval.replay import replay_session
-
     cell = task.cell
     task.out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     try:
-        res = replay_session(task.session_dir, policy_spec=cell.policy, alpha=1.0,
-                             localizer_name=cell.localizer, out_dir=task.out_dir, sinks=[],
-                             model_path=task.localizer_model if cell.localizer == "onnx" else None,
-                             window_anchor=cell.anchor)
+        steps = replay_steps(task.session_dir, cell.policy, cell.localizer, task.out_dir,
+                             model_path=task.localizer_model, window_anchor=cell.anchor)
     except FileNotFoundError as exc:
         return {"status": "missing", "reason": str(exc), "cell": cell.name,
                 "session": task.session_dir.name}
     wall = time.perf_counter() - t0
-    if res.truth is None or res.present is None:
-        raise ValueError(f"session {task.session_dir} has no truth.csv: cannot evaluate it")
-    st = res.steps
-    arrays: dict[str, np.ndarray] = {
-        "t_k": np.array([s.t_k for s in st], dtype=np.float64),
-        "est": res.estimates.astype(np.float32),
-        "truth": res.truth.astype(np.float32),
-        "present": res.present.astype(bool),
-        "W": np.array([s.estimate.W for s in st], dtype=np.float64),
-        "alpha": np.array([s.estimate.alpha for s in st], dtype=np.float32),
-        "L_i": np.array([s.estimate.L_i for s in st], dtype=np.float64),
-        "state": np.array([s.state.as_vector() for s in st], dtype=np.float32).reshape(-1, 4),
-        "localized": np.array([s.localized for s in st], dtype=bool),
-        "confirmed": res.confirmed,
-        "track": np.array([s.track.x[:3] for s in st], dtype=np.float32).reshape(-1, 3),
-        "t_out": np.array([s.estimate.t_out for s in st], dtype=np.float64),
-        "cue": res.cues.astype(np.float32),
-        "truth_out": np.asarray(res.truth_out, dtype=np.float32).reshape(-1, 3),
-        "present_out": np.asarray(res.present_out, dtype=bool).reshape(-1),
-    }
+    arrays = {k: steps[k].astype(STEP_DTYPES[k]) for k in STEP_KEYS}
     _save_steps(task.out_dir, arrays)
     m = all_metrics_of(arrays, cell.anchor)
     out = {"status": "ok", "cell": cell.name, "session": task.session_dir.name,
            "fingerprint": task.fingerprint, "metrics": m, "step_keys": list(STEP_KEYS),
            "coverage": coverage(arrays["est"], arrays["present"]), "wall_s": wall,
-           "steps_total": len(st)}
+           "steps_total": len(arrays["t_k"])}
     _atomic_json(result_path(task), out)
     return out
 

@@ -43,6 +43,7 @@ from gcs_plugin.cues.cue_sink import CueSink, LoggingCueSink
 from gcs_plugin.cues.mavlink.config import CameraConfig, MavlinkConfig
 from gcs_plugin.cues.tracks_csv import cue_positions, write_tracks_csv
 from gcs_plugin.loop.pipeline import StepResult, make_pipeline
+from gcs_plugin.loop.policy import STEP_RATE_HZ
 from gcs_plugin.types import TrackStatus
 from sim_harness.eval.metrics import (
     CueMetrics,
@@ -55,7 +56,6 @@ from sim_harness.eval.metrics import (
 # TRACKS_HEADER and the writer live in gcs_plugin.cues.tracks_csv (`cuas run --tracks-csv`
 # writes the same file); their columns keep their order, new ones are only appended.
 CHUNK_S = 0.02
-STEP_RATE_HZ = 10.0
 
 
 @dataclass(frozen=True)

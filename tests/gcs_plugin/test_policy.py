@@ -6,7 +6,16 @@ import numpy as np
 import pytest
 
 from gcs_plugin.loop.policies import make_policy, register_policy
-from gcs_plugin.loop.policy import W_MAX, W_MIN, FixedPolicy, Policy, action_to_unit, unit_to_action
+from gcs_plugin.loop.policy import (
+    W_MAX,
+    W_MIN,
+    FixedPolicy,
+    Policy,
+    StateControl,
+    action_to_unit,
+    parse_state_mask,
+    unit_to_action,
+)
 from gcs_plugin.types import AcousticState, Action
 
 STATE = AcousticState(Q=0.9, D=0.1, C_clo=0.95, xi_bar=0.7)
@@ -56,3 +65,29 @@ def test_registry_is_extensible() -> None:
 
     register_policy("core-test-half", lambda arg, ctx: Half())
     assert pytest.approx(W_MIN + 0.9 * 1.9) == make_policy("core-test-half").act(STATE).W
+
+
+def test_state_control_masks_clips_and_fixes_alpha() -> None:
+    ctl = StateControl(mask=(True, False, True, False), mask_value=0.5, feature_control=False)
+    got = ctl.apply(np.array([[1.5, 0.2, -0.1, 0.9], [0.3, 0.4, 0.6, 0.7]]))
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(got, np.array([[1.0, 0.5, 0.0, 0.5], [0.3, 0.5, 0.6, 0.5]],
+                                                dtype=np.float32))
+    np.testing.assert_array_equal(ctl.apply(np.array([0.1, 0.2, 0.3, 0.4])),
+                                  np.array([0.1, 0.5, 0.3, 0.5], dtype=np.float32))
+    assert ctl.alpha(0.2) == 1.0 and StateControl().alpha(0.2) == 0.2
+    with pytest.raises(ValueError, match=r"shape \(S,\) or \(B, S\) with S = 4, got \(2, 3\)"):
+        ctl.apply(np.zeros((2, 3)))
+
+
+def test_state_control_round_trips_through_a_card() -> None:
+    ctl = StateControl(mask=parse_state_mask("q, x"), mask_value=0.0, feature_control=False)
+    assert ctl.mask == (True, False, False, True)
+    assert StateControl.from_card(ctl.to_card()) == ctl
+    assert StateControl.from_card({}) == StateControl()
+    with pytest.raises(ValueError, match="a.json: state_mask needs 4 flags, got \\[True, False\\]"):
+        StateControl.from_card({"state_mask": [True, False]}, where="a.json")
+    with pytest.raises(ValueError, match="mask_value must be in \\[0, 1\\], got 2.0"):
+        StateControl.from_card({"mask_value": 2})
+    with pytest.raises(ValueError, match="'Z' is not one of Q, D, C, X"):
+        parse_state_mask("Q,Z")
