@@ -17,6 +17,7 @@ __all__ = [
     "AcousticState",
     "Action",
     "Estimate",
+    "Measurement",
     "ProbeCues",
     "Track",
     "TrackStatus",
@@ -129,3 +130,81 @@ class Track:
                              "on its stream's clock (Pipeline, or Track(..., utc=...)) "
                              "before handing it to a cue sink")
         return self.utc
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What one array saw at one step, in the site frame: the input of the fusion tracker.
+
+    Built from a pipeline step by `gcs_plugin.loop.measurement.measurement_from_step`; the
+    uncertainties come from `gcs_plugin.acoustic.uncertainty` (calibrated on validation).
+
+    Attributes:
+        array_id: the array that heard it.
+        t_k: step time, s on that array's stream clock.
+        utc: t_k in UTC (the one clock every array shares).
+        u: (3,) float64 unit vector from the array's origin towards the source, site ENU.
+        origin: (3,) float64 the array's origin in the site frame, m.
+        sigma_u_rad: 1-sigma direction error per axis of the 2-D tangent plane, rad (> 0).
+        range_m: range from the array's origin, m; NaN when the localizer gave none.
+        sigma_log_range: 1-sigma of ln(range), dimensionless; inf when there is no range.
+        W: window length used, s. alpha: feature weight used.
+        cues: the step's cues (ProbeCues or AcousticState: Q and C_clo are read).
+    """
+
+    array_id: str
+    t_k: float
+    utc: Utc
+    u: np.ndarray
+    origin: np.ndarray
+    sigma_u_rad: float
+    range_m: float
+    sigma_log_range: float
+    W: float
+    alpha: float
+    cues: ProbeCues | AcousticState
+
+    def __post_init__(self) -> None:
+        if not self.array_id:
+            raise ValueError("Measurement.array_id must be a non-empty string")
+        if not isinstance(self.utc, Utc):
+            raise TypeError(f"Measurement.utc must be a Utc, got {self.utc!r}")
+        u = np.asarray(self.u, dtype=np.float64).reshape(-1)
+        if u.shape != (3,) or not np.all(np.isfinite(u)) or abs(np.linalg.norm(u) - 1) > 1e-6:
+            raise ValueError(f"measurement of {self.array_id!r}: u = {self.u!r} is not a "
+                             "finite (3,) unit vector")
+        origin = np.asarray(self.origin, dtype=np.float64).reshape(-1)
+        if origin.shape != (3,) or not np.all(np.isfinite(origin)):
+            raise ValueError(f"measurement of {self.array_id!r}: origin = {self.origin!r} is "
+                             "not a finite (3,) position")
+        object.__setattr__(self, "u", u)
+        object.__setattr__(self, "origin", origin)
+        for name in ("t_k", "sigma_u_rad", "range_m", "sigma_log_range", "W", "alpha"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        if not np.isfinite(self.t_k):
+            raise ValueError(f"measurement of {self.array_id!r}: t_k = {self.t_k} is not finite")
+        if not (np.isfinite(self.sigma_u_rad) and self.sigma_u_rad > 0):
+            raise ValueError(f"measurement of {self.array_id!r}: sigma_u_rad = "
+                             f"{self.sigma_u_rad} must be finite and > 0")
+        if np.isnan(self.range_m):
+            if self.sigma_log_range != float("inf"):
+                raise ValueError(f"measurement of {self.array_id!r}: no range (NaN) needs "
+                                 f"sigma_log_range = inf, got {self.sigma_log_range}")
+        elif not (np.isfinite(self.range_m) and self.range_m > 0):
+            raise ValueError(f"measurement of {self.array_id!r}: range_m = {self.range_m} "
+                             "must be > 0 (or NaN for none)")
+        elif not self.sigma_log_range > 0:
+            raise ValueError(f"measurement of {self.array_id!r}: sigma_log_range = "
+                             f"{self.sigma_log_range} must be > 0 (inf: range not used)")
+        if not self.W > 0:
+            raise ValueError(f"measurement of {self.array_id!r}: W = {self.W} must be > 0")
+
+    @property
+    def has_range(self) -> bool:
+        """Whether the range is usable (finite range and finite sigma_log_range)."""
+        return bool(np.isfinite(self.range_m) and np.isfinite(self.sigma_log_range))
+
+    @property
+    def position(self) -> np.ndarray:
+        """(3,) origin + range u, site m (NaN without range)."""
+        return self.origin + self.range_m * self.u

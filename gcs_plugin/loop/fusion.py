@@ -1,0 +1,469 @@
+"""The site's fusion tracker: one track per drone from the measurements of every array.
+
+Filter: an extended Kalman filter (EKF), written out here (numpy), not filterpy's UKF. Why:
+the two measurement models (a bearing's 2-D tangent-plane residual and ln range) are smooth
+and, at the ranges where the arrays hear a drone (metres to ~100 m) against a track's
+position std (centimetres to metres), nearly linear across the covariance: the sigma points
+of a UKF would land where the first-order Jacobian already is, at 13 model evaluations per
+update instead of one closed-form 3x6 Jacobian. The one strongly non-linear case, a track
+started from one bearing with no range, is never made: a track is born only where its
+position is already known (two crossing bearings, or a bearing with a range).
+
+State x = [x, y, z, vx, vy, vz] in the site ENU frame (m, m/s); nearly-constant velocity
+with white acceleration of spectral density q (the single-array Tracker's q):
+F(dt) = [[I, dt I], [0, I]], Q(dt) = q [[dt^3/3 I, dt^2/2 I], [dt^2/2 I, dt I]], dt from
+the measurements' UTC (any spacing).
+
+Measurement models (one `Measurement` of array a: origin o, unit vector u, sigma_u, and
+maybe range r with sigma_log_range), with d = p - o, rho = |d|, u_hat = d / rho:
+
+- bearing (2 dof, no angle wrap): B (3, 2) an orthonormal basis of the plane perpendicular
+  to the *measured* u; z = B^T u = 0, h(x) = B^T u_hat, H = B^T (I - u_hat u_hat^T) / rho,
+  R = sigma_u^2 I_2 (sigma_u per tangent axis: gcs_plugin.acoustic.uncertainty).
+- range (1 dof, only when finite): z = ln r, h(x) = ln rho, H = u_hat^T / rho,
+  R = sigma_log_range^2.
+
+Both are stacked into one update (2 or 3 rows); its innovation nu and S = H P H^T + R give
+d2 = nu^T S^-1 nu (Mahalanobis).
+
+Scans and the lag buffer: time is cut into scans of `dt` (the Tracker's dt, 0.1 s: one
+decision step) centred on a grid anchored at the first measurement's UTC; a measurement
+belongs to the scan nearest its UTC. Measurements wait in a buffer and a scan is processed
+only once the newest UTC seen (by `push` or `tick`) is `lag_s` past the scan's end, so any
+measurement that arrives up to `lag_s` late is applied in UTC order exactly as if it had
+arrived in order. One arriving later than that (its scan already processed) is dropped
+and counted in `dropped_late`. `flush()` processes everything left.
+
+Within a scan, the measurements are applied in (UTC, array_id) order. Association is
+nearest-neighbour: each measurement goes to the live track with the smallest d2 that is
+inside the gate and has not yet taken a measurement of the same array in this scan; the
+track is predicted to the measurement's UTC and updated. The gate: d2 <= the chi-square
+quantile (of the measurement's 2 or 3 dof) at the probability the Tracker's 3-dof
+`gate_d2` stands for (16.27: 99.9 %). A measurement must also pass the presence gate (the
+Tracker's q_min, c_min on its cues) to update or start a track.
+
+Birth (from the measurements of a scan that no track took, presence passed):
+
+- triangulated: two measurements of different arrays whose bearings cross at
+  >= `min_crossing_deg` (so the rays are not near-parallel), the closest point of the two
+  rays in front of both arrays, least-squares weighted by 1 / (rho_i sigma_u_i)^2, and the
+  rays' miss distance consistent with their sigmas (d2 inside the gate). The position
+  covariance is the inverse of the rays' information (plus the ranges' where finite).
+  `Track` quality "triangulated".
+- single-range: otherwise, and only while there is no track at all (as the Tracker, which
+  starts one only from none; one array's loudness range cannot tell a second drone from a
+  bad range of the first), the measurement with the smallest across-ray std that has a
+  finite range: position o + r u with its bearing and range covariance. Quality
+  "single-range" (lower: a 0.6 m array sees range only through loudness).
+
+A new track starts tentative with zero velocity (std: the Tracker's init_vel_std) and
+xi_bar = the Tracker's xi_bar_init.
+
+Lifecycle: the rules and thresholds of gcs_plugin.loop.tracker (read from a `Tracker`, not
+restated), with one scan as one step: a scan in which a track took at least one measurement
+is a hit, any other scan a miss. xi of a scan is the mean of exp(-0.5 d2) over the
+measurements the track took (or, without one, of the nearest measurement of the scan, even
+out of gate or without presence, so an outlier lowers it as it does in the Tracker); a scan
+without any measurement keeps xi and xi_bar. Deleted tracks are reported once, then dropped.
+
+With one array this is the Tracker's loop: one measurement per scan at the step's t_k, the
+same lifecycle, a single-range birth; it differs in the measurement model (bearing and log
+range with calibrated sigmas instead of an isotropic sigma_r on the Cartesian estimate).
+
+API (what a replay or a live fusion node calls):
+
+    fusion = FusionTracker(lag_s=0.3)
+    for m in measurements:            # any order within the lag
+        for step in fusion.push(m):   # completed scans, in UTC order
+            ...step.utc, step.tracks (list[Track], site frame, utc set)
+    fusion.tick(utc)                  # time passes without a measurement (an array's
+                                      # step that did not localize): releases scans
+    fusion.flush()                    # end of stream: every remaining scan
+    fusion.tracks_at(utc)             # live tracks predicted to a UTC (for cues)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+from adapters.clock import Utc
+from gcs_plugin.loop.tracker import Tracker
+from gcs_plugin.types import Measurement, Track, TrackStatus
+
+QUALITY_TRIANGULATED = "triangulated"
+QUALITY_SINGLE_RANGE = "single-range"
+
+
+def cv_transition(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
+    """(F (6, 6), Q (6, 6)) of the nearly-constant-velocity model over dt s (dt may be 0)."""
+    eye = np.eye(3)
+    F = np.block([[eye, dt * eye], [np.zeros((3, 3)), eye]])
+    Qm = q * np.block([[dt ** 3 / 3 * eye, dt ** 2 / 2 * eye], [dt ** 2 / 2 * eye, dt * eye]])
+    return F, Qm
+
+
+def tangent_basis(u: np.ndarray) -> np.ndarray:
+    """(3, 2) orthonormal basis of the plane perpendicular to unit vector u."""
+    a = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(u, a)
+    e1 /= np.linalg.norm(e1)
+    return np.column_stack([e1, np.cross(u, e1)])
+
+
+def measurement_model(x: np.ndarray, m: Measurement) -> tuple[np.ndarray, np.ndarray,
+                                                               np.ndarray]:
+    """(nu (D,), H (D, 6), R (D, D)) of measurement m at state x; D = 2 or 3 (with range)."""
+    d = x[:3] - m.origin
+    rho = float(np.linalg.norm(d))
+    rho = max(rho, 1e-6)
+    uh = d / rho
+    B = tangent_basis(m.u)
+    rows_nu = [-(B.T @ uh)]
+    Hp = [B.T @ (np.eye(3) - np.outer(uh, uh)) / rho]
+    rdiag = [m.sigma_u_rad ** 2, m.sigma_u_rad ** 2]
+    if m.has_range:
+        rows_nu.append(np.array([math.log(m.range_m) - math.log(rho)]))
+        Hp.append(uh[None, :] / rho)
+        rdiag.append(m.sigma_log_range ** 2)
+    nu = np.concatenate(rows_nu)
+    H = np.hstack([np.vstack(Hp), np.zeros((len(nu), 3))])
+    return nu, H, np.diag(rdiag)
+
+
+def measurement_position_info(m: Measurement, rho: float) -> np.ndarray:
+    """(3, 3) information (inverse covariance) a measurement gives about a point at range rho
+    along its ray: 1/(rho sigma_u)^2 across, plus 1/(rho sigma_logr)^2 along with a range."""
+    P_perp = np.eye(3) - np.outer(m.u, m.u)
+    info = P_perp / (rho * m.sigma_u_rad) ** 2
+    if m.has_range:
+        info = info + np.outer(m.u, m.u) / (rho * m.sigma_log_range) ** 2
+    return info
+
+
+def triangulate(ms: list[Measurement]) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares point nearest the rays of `ms` (>= 2 bearings), weighted by their
+    across-ray information at the point's range (two passes: unit weights, then at the
+    first point's ranges).
+
+    Returns:
+        (p (3,), P (3, 3) position covariance, m^2).
+    """
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    for m in ms:
+        Pp = np.eye(3) - np.outer(m.u, m.u)
+        A += Pp
+        b += Pp @ m.origin
+    p = np.linalg.solve(A, b)
+    for _ in range(2):
+        A = np.zeros((3, 3))
+        b = np.zeros(3)
+        for m in ms:
+            rho = max(float(np.linalg.norm(p - m.origin)), 1e-3)
+            info = measurement_position_info(m, rho)
+            A += info
+            if m.has_range:
+                b += info @ m.position
+            else:
+                b += info @ m.origin
+        p = np.linalg.solve(A, b)
+    return p, np.linalg.inv(A)
+
+
+@dataclass(frozen=True)
+class FusionStep:
+    """One processed scan.
+
+    Attributes:
+        utc: the scan's centre. t: the same on the fusion's reference clock, s.
+        tracks: every track after the scan (deleted ones on the scan they are deleted),
+            site frame, `utc` set; sorted by track_id.
+        n_measurements: measurements of the scan. n_used: how many updated a track.
+    """
+
+    utc: Utc
+    t: float
+    tracks: list[Track]
+    n_measurements: int
+    n_used: int
+
+
+@dataclass
+class _FusedTrack:
+    track_id: int
+    x: np.ndarray
+    P: np.ndarray
+    utc: Utc
+    quality: str
+    status: TrackStatus = TrackStatus.TENTATIVE
+    xi: float = float("nan")
+    xi_bar: float = 0.5
+    hits: int = 1
+    misses: int = 0
+    arrays_seen: set[str] = field(default_factory=set)
+
+
+class FusionTracker:
+    """Fuses `Measurement`s of any number of arrays into tracks (see the module docstring).
+
+    Args:
+        lifecycle: the Tracker whose thresholds (q, q_min, c_min, xi_min, n_confirm,
+            max_tentative_misses, max_coast, gate_d2, init_vel_std, xi_bar_init, beta_xi,
+            dt as the scan length) apply; default `Tracker()`.
+        lag_s: how late (UTC) a measurement may arrive and still be applied in order, s.
+        min_crossing_deg: smallest angle between two bearings a track may be born from.
+        epoch: UTC of t = 0 for Track.t; default the first measurement's stream (its
+            utc - t_k), so a single-array site's Track.t is that array's t_k.
+    """
+
+    def __init__(self, lifecycle: Tracker | None = None, lag_s: float = 0.3,
+                 min_crossing_deg: float = 10.0, epoch: Utc | None = None) -> None:
+        self.lc = lifecycle if lifecycle is not None else Tracker()
+        if not lag_s >= 0:
+            raise ValueError(f"lag_s must be >= 0, got {lag_s}")
+        if not 0 < min_crossing_deg < 90:
+            raise ValueError(f"min_crossing_deg must be in (0, 90), got {min_crossing_deg}")
+        self.lag_s = float(lag_s)
+        self.min_crossing_rad = math.radians(min_crossing_deg)
+        self.dt = self.lc.dt
+        self.gate_p = float(chi2.cdf(self.lc.gate_d2, 3))
+        self._gate = {k: float(chi2.ppf(self.gate_p, k)) for k in (1, 2, 3, 4, 5, 6)}
+        self.epoch = epoch
+        self._grid0: Utc | None = None
+        self._next_scan = 0
+        self._buffer: dict[int, list[Measurement]] = {}
+        self._newest: Utc | None = None
+        self._tracks: list[_FusedTrack] = []
+        self._next_id = 1
+        self.dropped_late = 0
+
+    # -- public --------------------------------------------------------------------------
+    def gate(self, dof: int) -> float:
+        """The d2 gate of a `dof`-row measurement (same probability as the Tracker's)."""
+        return self._gate[dof]
+
+    def push(self, m: Measurement) -> list[FusionStep]:
+        """Add one measurement; returns the scans it completed (maybe none), in UTC order."""
+        if not isinstance(m, Measurement):
+            raise TypeError(f"push takes a Measurement, got {type(m).__name__}")
+        if self._grid0 is None:
+            self._grid0 = m.utc
+            if self.epoch is None:
+                self.epoch = m.utc - m.t_k  # type: ignore[assignment]
+        n = self._scan_of(m.utc)
+        if n < self._next_scan:
+            self.dropped_late += 1
+        else:
+            self._buffer.setdefault(n, []).append(m)
+        return self.tick(m.utc)
+
+    def tick(self, utc: Utc) -> list[FusionStep]:
+        """Time has reached `utc` (e.g. a step of some array that gave no measurement):
+        process every scan that is now more than lag_s old."""
+        if self._newest is None or utc > self._newest:
+            self._newest = utc
+        if self._grid0 is None:
+            return []
+        out = []
+        now = self._newest.seconds_since(self._grid0)
+        while self._scan_end(self._next_scan) + self.lag_s <= now + 1e-9:
+            out.append(self._process(self._next_scan))
+            self._next_scan += 1
+        return out
+
+    def flush(self) -> list[FusionStep]:
+        """End of stream: process every scan up to the newest UTC seen."""
+        if self._grid0 is None or self._newest is None:
+            return []
+        last = self._scan_of(self._newest)
+        if self._buffer:
+            last = max(last, max(self._buffer))
+        out = []
+        while self._next_scan <= last:
+            out.append(self._process(self._next_scan))
+            self._next_scan += 1
+        return out
+
+    def tracks_at(self, utc: Utc) -> list[Track]:
+        """Every live (not deleted) track predicted to `utc` (never backwards)."""
+        out = []
+        for tr in self._tracks:
+            if tr.status == TrackStatus.DELETED:
+                continue
+            dt = max(utc.seconds_since(tr.utc), 0.0)
+            F, Qm = cv_transition(dt, self.lc.q)
+            out.append(self._snapshot(tr, F @ tr.x, F @ tr.P @ F.T + Qm, tr.utc + dt))
+        return out
+
+    # -- scans ---------------------------------------------------------------------------
+    def _scan_of(self, utc: Utc) -> int:
+        assert self._grid0 is not None
+        return int(math.floor(utc.seconds_since(self._grid0) / self.dt + 0.5))
+
+    def _scan_end(self, n: int) -> float:
+        """Scan n's end, s after grid0."""
+        return (n + 0.5) * self.dt
+
+    def _scan_utc(self, n: int) -> Utc:
+        assert self._grid0 is not None
+        return self._grid0 + n * self.dt
+
+    def _process(self, n: int) -> FusionStep:
+        ms = sorted(self._buffer.pop(n, []), key=lambda m: (m.utc, m.array_id))
+        scan_utc = self._scan_utc(n)
+        took: dict[int, list[float]] = {tr.track_id: [] for tr in self._tracks}
+        nearest: dict[int, float] = {}
+        used_arrays: dict[int, set[str]] = {tr.track_id: set() for tr in self._tracks}
+        free: list[Measurement] = []
+        for m in ms:
+            present = self.lc.presence(m.cues)  # type: ignore[arg-type]
+            best: tuple[float, _FusedTrack, np.ndarray, np.ndarray] | None = None
+            for tr in self._tracks:
+                x, P = self._predicted(tr, m.utc)
+                nu, H, R = measurement_model(x, m)
+                S = H @ P @ H.T + R
+                d2 = float(nu @ np.linalg.solve(S, nu))
+                if d2 < nearest.get(tr.track_id, math.inf):
+                    nearest[tr.track_id] = d2
+                if d2 > self.gate(len(nu)) or m.array_id in used_arrays[tr.track_id]:
+                    continue
+                if best is None or d2 < best[0]:
+                    best = (d2, tr, x, P)
+            if best is None or not present:
+                if present:
+                    free.append(m)
+                continue
+            d2, tr, x, P = best
+            nu, H, R = measurement_model(x, m)
+            S = H @ P @ H.T + R
+            K = np.linalg.solve(S, H @ P).T
+            tr.x = x + K @ nu
+            IKH = np.eye(6) - K @ H
+            tr.P = IKH @ P @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric PSD
+            tr.utc = m.utc
+            took[tr.track_id].append(math.exp(-0.5 * d2))
+            used_arrays[tr.track_id].add(m.array_id)
+            tr.arrays_seen.add(m.array_id)
+        n_used = sum(len(v) for v in took.values())
+        out_tracks: list[Track] = []
+        for tr in list(self._tracks):
+            if tr.utc < scan_utc:
+                tr.x, tr.P = self._predicted(tr, scan_utc)
+                tr.utc = scan_utc
+            xis = took.get(tr.track_id, [])
+            hit = bool(xis)
+            if hit:
+                tr.xi = float(np.mean(xis))
+            elif tr.track_id in nearest:
+                tr.xi = math.exp(-0.5 * nearest[tr.track_id])
+            if hit or tr.track_id in nearest:
+                tr.xi_bar = self.lc.beta_xi * tr.xi_bar + (1 - self.lc.beta_xi) * tr.xi
+            self._lifecycle(tr, hit)
+        self._births(free, scan_utc)
+        out_tracks = [self._snapshot(tr, tr.x, tr.P, tr.utc)
+                      for tr in sorted(self._tracks, key=lambda t: t.track_id)]
+        self._tracks = [tr for tr in self._tracks if tr.status != TrackStatus.DELETED]
+        assert self.epoch is not None
+        return FusionStep(utc=scan_utc, t=scan_utc.seconds_since(self.epoch), tracks=out_tracks,
+                          n_measurements=len(ms), n_used=n_used)
+
+    def _predicted(self, tr: _FusedTrack, utc: Utc) -> tuple[np.ndarray, np.ndarray]:
+        dt = max(utc.seconds_since(tr.utc), 0.0)
+        F, Qm = cv_transition(dt, self.lc.q)
+        return F @ tr.x, F @ tr.P @ F.T + Qm
+
+    def _lifecycle(self, tr: _FusedTrack, hit: bool) -> None:
+        """The Tracker's transitions (gcs_plugin.loop.tracker), one scan = one step."""
+        lc = self.lc
+        if hit:
+            tr.hits += 1
+            tr.misses = 0
+        else:
+            tr.hits = 0
+            tr.misses += 1
+        if tr.status == TrackStatus.TENTATIVE:
+            if hit and tr.hits >= lc.n_confirm and tr.xi_bar >= lc.xi_min:
+                tr.status = TrackStatus.CONFIRMED
+            elif tr.misses >= lc.max_tentative_misses:
+                tr.status = TrackStatus.DELETED
+        elif tr.status == TrackStatus.CONFIRMED:
+            if not hit:
+                tr.status = TrackStatus.COASTING
+        elif tr.status == TrackStatus.COASTING:
+            if hit:
+                tr.status = TrackStatus.CONFIRMED
+            elif tr.misses >= lc.max_coast:
+                tr.status = TrackStatus.DELETED
+
+    # -- birth ---------------------------------------------------------------------------
+    def _births(self, free: list[Measurement], utc: Utc) -> None:
+        left = list(free)
+        while left:
+            born = self._birth_pair(left)
+            if born is None:
+                break
+            p, Pp, used = born
+            self._start(p, Pp, utc, QUALITY_TRIANGULATED, used)
+            left = [m for m in left if m not in used]
+        ranged = [m for m in left if m.has_range]
+        if ranged and not self._tracks:  # (deleted this scan counts: as the Tracker, which
+            # starts again only on the step after a deletion)
+            m = min(ranged, key=lambda m: m.sigma_u_rad * m.range_m)
+            info = measurement_position_info(m, m.range_m)
+            self._start(m.position, np.linalg.inv(info), utc, QUALITY_SINGLE_RANGE, [m])
+
+    def _birth_pair(self, ms: list[Measurement]) -> tuple[np.ndarray, np.ndarray,
+                                                          list[Measurement]] | None:
+        """The best-crossing pair of bearings of different arrays that gives a valid point."""
+        best = None
+        for i in range(len(ms)):
+            for j in range(i + 1, len(ms)):
+                a, b = ms[i], ms[j]
+                if a.array_id == b.array_id:
+                    continue
+                ang = math.acos(min(1.0, abs(float(a.u @ b.u))))
+                if ang < self.min_crossing_rad:
+                    continue
+                p, Pp = triangulate([a, b])
+                if any(float((p - m.origin) @ m.u) <= 0 for m in (a, b)):
+                    continue  # behind an array
+                d2 = 0.0
+                for m in (a, b):
+                    x = np.concatenate([p, np.zeros(3)])
+                    nu, _, R = measurement_model(x, m)
+                    d2 += float(nu @ np.linalg.solve(R, nu))
+                if d2 > self.gate(1):  # 4 rows, 3 unknowns: 1 dof of miss
+                    continue
+                if best is None or ang > best[0]:
+                    best = (ang, p, Pp, [a, b])
+        if best is None:
+            return None
+        return best[1], best[2], best[3]
+
+    def _start(self, p: np.ndarray, Pp: np.ndarray, utc: Utc, quality: str,
+               used: list[Measurement]) -> None:
+        x = np.concatenate([p, np.zeros(3)])
+        P = np.zeros((6, 6))
+        P[:3, :3] = Pp
+        P[3:, 3:] = self.lc.init_vel_std ** 2 * np.eye(3)
+        tr = _FusedTrack(track_id=self._next_id, x=x, P=P, utc=utc, quality=quality,
+                         xi_bar=self.lc.xi_bar_init,
+                         arrays_seen={m.array_id for m in used})
+        self._next_id += 1
+        self._tracks.append(tr)
+
+    def _snapshot(self, tr: _FusedTrack, x: np.ndarray, P: np.ndarray, utc: Utc) -> Track:
+        assert self.epoch is not None
+        return Track(track_id=tr.track_id, t=utc.seconds_since(self.epoch), x=x.copy(),
+                     P=P.copy(), xi=tr.xi, xi_bar=tr.xi_bar, status=tr.status, utc=utc)
+
+    def quality(self, track_id: int) -> str | None:
+        """How a live track was born (QUALITY_TRIANGULATED or QUALITY_SINGLE_RANGE)."""
+        for tr in self._tracks:
+            if tr.track_id == track_id:
+                return tr.quality
+        return None
