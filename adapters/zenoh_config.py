@@ -30,6 +30,15 @@ from typing import Any
 
 import zenoh
 
+from adapters.zenoh_keys import (
+    alive_key,
+    alive_token_key,
+    audio_key,
+    info_key,
+    plugin_key,
+    tracks_key,
+)
+
 MODES = ("peer", "client", "router")
 PROTOCOLS = ("tcp", "udp", "quic", "tls", "unixsock-stream", "ws")
 
@@ -162,7 +171,7 @@ class ZenohAccess:
              "messages": list(ACL_MESSAGES), "key_exprs": ["**"]},
             {"id": "cuas-plugin", "permission": "allow", "flows": ["ingress"],
              "messages": ["put", "delete", "reply", "liveliness_token"],
-             "key_exprs": [f"cuas/{s}/tracks/**", f"cuas/{s}/plugin/**"]},
+             "key_exprs": [tracks_key(s, "**"), plugin_key(s, "**")]},
         ]
         subjects: list[dict[str, Any]] = [
             {"id": "cuas-anyone"},
@@ -175,11 +184,11 @@ class ZenohAccess:
         ]
         for i, (array_id, cn) in enumerate(self.nodes):
             rid = f"cuas-node-{i}"
-            base = f"cuas/{s}/array/{array_id}"
             rules.append({"id": rid, "permission": "allow", "flows": ["ingress"],
                           "messages": ["put", "delete", "reply", "liveliness_token"],
-                          "key_exprs": [f"{base}/audio", f"{base}/info", f"{base}/alive",
-                                        f"{base}/alive/**"]})  # token alive/<source>
+                          "key_exprs": [audio_key(s, array_id), info_key(s, array_id),
+                                        alive_key(s, array_id),
+                                        alive_token_key(s, array_id, "**")]})
             subjects.append({"id": rid, "cert_common_names": [cn]})
             policies.append({"id": rid, "rules": [rid], "subjects": [rid]})
         return {"enabled": True, "default_permission": "deny", "rules": rules,

@@ -1,6 +1,6 @@
 """A mic node on zenoh: audio chunks, a liveliness token and the `info` queryable.
 
-Key expressions (DESIGN section 5), `<site>`/`<array>` from the config:
+Key expressions (built by adapters.zenoh_keys), `<site>`/`<array>` from the config:
 
     cuas/<site>/array/<array>/audio   chunks (adapters.wire payloads)
     cuas/<site>/array/<array>/info    queryable: geometry + fs + sample format + whether the
@@ -40,46 +40,9 @@ import zenoh
 
 from adapters.types import ArrayGeometry, AudioChunk
 from adapters.wire import FORMAT_CODES, WIRE_VERSION, encode_chunk
+from adapters.zenoh_keys import alive_token_key, audio_key, check_key_name, info_key, source_name
 
 DEFAULT_CHUNK_FRAMES = 960
-
-
-def audio_key(site: str, array_id: str) -> str:
-    """`cuas/<site>/array/<array>/audio`."""
-    return f"cuas/{site}/array/{array_id}/audio"
-
-
-def info_key(site: str, array_id: str) -> str:
-    """`cuas/<site>/array/<array>/info`."""
-    return f"cuas/{site}/array/{array_id}/info"
-
-
-def alive_key(site: str, array_id: str) -> str:
-    """`cuas/<site>/array/<array>/alive` (a node's token adds `/<source>`: `alive_token_key`)."""
-    return f"cuas/{site}/array/{array_id}/alive"
-
-
-def source_name(source_id: zenoh.EntityGlobalId) -> str:
-    """A publisher's source id as one key chunk: `<zid>-<eid>` (hex zid, decimal eid)."""
-    return f"{source_id.zid}-{source_id.eid}"
-
-
-def alive_token_key(site: str, array_id: str, source: str) -> str:
-    """`cuas/<site>/array/<array>/alive/<source>`: the token of the publisher `source`."""
-    return f"{alive_key(site, array_id)}/{source}"
-
-
-def tracks_key(site: str, track: str) -> str:
-    """`cuas/<site>/tracks/<track>`."""
-    return f"cuas/{site}/tracks/{track}"
-
-
-def check_key_name(kind: str, name: str) -> str:
-    """A site or array name must be one non-empty key-expression chunk (no / * $ ? #)."""
-    if not isinstance(name, str) or not name or any(c in name for c in "/*$?# "):
-        raise ValueError(f"{kind} name {name!r}: expected a non-empty name without / * $ ? # "
-                         "or spaces")
-    return name
 
 
 @dataclass(frozen=True)

@@ -55,7 +55,7 @@ import zenoh
 
 from adapters.types import ArrayGeometry, AudioChunk
 from adapters.wire import HEADER_LEN_V2, MAX_FS, WireError, check_header, decode_payload
-from adapters.zenoh_publisher import alive_key, info_key, source_name
+from adapters.zenoh_keys import alive_key, arrays_prefix, audio_key, info_key, source_name
 
 _log = logging.getLogger("cuas.source")
 
@@ -625,7 +625,7 @@ class ZenohSource:
         self.stopping = threading.Event()
         self._workers = {a.array_id: _Worker(self, a) for a in arrays}
         self._subs: list[Any] = []
-        self._array_prefix = f"cuas/{site}/array/"
+        self._array_prefix = arrays_prefix(site)
         self._unknown_lock = threading.Lock()
         self._unknown = 0
         self._unknown_ids: set[str] = set()
@@ -633,7 +633,7 @@ class ZenohSource:
     def start(self) -> None:
         """Declare the subscribers and start the worker threads."""
         self._subs.append(self.session.declare_subscriber(
-            f"{self._array_prefix}*/audio", self._on_audio))
+            audio_key(self.site, "*"), self._on_audio))
         self._subs.append(self.session.liveliness().declare_subscriber(
             f"{alive_key(self.site, '*')}/**", self._on_alive, history=True))
         for w in self._workers.values():

@@ -26,7 +26,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from adapters.zenoh_publisher import check_key_name
+from adapters.zenoh_keys import check_key_name
 
 CA_CERT = "ca.pem"
 CA_KEY = "ca.key"

@@ -43,6 +43,7 @@ from adapters.arrays import PRESETS
 from adapters.soundcard import Block, SoundCardStream, find_input_device, reinitialize_portaudio
 from adapters.types import ArrayGeometry, AudioChunk
 from adapters.zenoh_config import open_session
+from adapters.zenoh_keys import audio_key
 from adapters.zenoh_publisher import MicNodePublisher
 from gcs_plugin.app.cli_publish import wait_for_peer
 from gcs_plugin.app.config import ArrayConfig, load_config
@@ -168,9 +169,9 @@ def capture(cfg: Any, acfg: ArrayConfig, session: Any, device_spec: str | None,
                                                                  "device": device.name,
                                                                  "channels": list(chans)})
         asm = ChunkAssembler(acfg.array_id, fs, geometry.n_mics, n_chunk)
-        _log.info("event=capturing device=%r host_api=%r fs=%d channels=%s key=cuas/%s/array/%s"
-                  "/audio", device.name, device.host_api, fs, list(chans), cfg.site.name,
-                  acfg.array_id)
+        _log.info("event=capturing device=%r host_api=%r fs=%d channels=%s key=%s",
+                  device.name, device.host_api, fs, list(chans),
+                  audio_key(cfg.site.name, acfg.array_id))
         next_drift = time.monotonic() + drift_log_s
         lost = False
         stream.start()

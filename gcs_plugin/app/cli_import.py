@@ -20,7 +20,7 @@ from adapters.arrays import PRESETS, resolve_array
 from adapters.clock import Utc
 from adapters.importer import import_recording
 from adapters.session import Site, write_session
-from adapters.zenoh_publisher import check_key_name
+from adapters.zenoh_keys import check_key_name
 from gcs_plugin.app.config import load_config
 
 

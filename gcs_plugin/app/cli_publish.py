@@ -26,6 +26,7 @@ from adapters.logs import log_event
 from adapters.session import SessionError, read_session
 from adapters.types import ArrayGeometry
 from adapters.zenoh_config import open_session
+from adapters.zenoh_keys import audio_key
 from adapters.zenoh_publisher import DEFAULT_CHUNK_FRAMES, MicNodePublisher
 from gcs_plugin.app.config import ArrayConfig, SiteConfig, load_config
 from gcs_plugin.app.signals import stop_on_signals
@@ -124,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
                                simulated=sess.simulated)
         time.sleep(0.2)  # let the subscribers' declarations reach us
         log_event(_log, "publishing", session=str(args.session),
-                  key=f"cuas/{cfg.site.name}/array/{array_id}/audio", speed=args.speed,
+                  key=audio_key(cfg.site.name, array_id), speed=args.speed,
                   chunks=n_chunks, loop=bool(args.loop))
         bar = tqdm(total=None if args.loop else n_chunks, unit="chunk", file=sys.stderr,
                    disable=args.no_progress, desc=f"publish {array_id}")

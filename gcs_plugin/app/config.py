@@ -42,7 +42,7 @@ from adapters.session import SAMPLE_FORMATS, Site
 from adapters.types import ArrayGeometry
 from adapters.wire import MAX_CHANNELS
 from adapters.zenoh_config import MODES, ZenohAccess, ZenohSettings, ZenohTls
-from adapters.zenoh_publisher import check_key_name
+from adapters.zenoh_keys import check_key_name
 from gcs_plugin.acoustic.reflection_ranging import ReflectorSite, speed_of_sound
 from gcs_plugin.acoustic.registry import LOCALIZER_NAMES, REFLECTION_LOCALIZER
 from gcs_plugin.app.exposure import check_site_security

@@ -56,6 +56,7 @@ from adapters.clock import Utc
 from adapters.logs import log_event
 from adapters.types import ArrayGeometry, AudioChunk
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
+from adapters.zenoh_keys import worker_key
 from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
 from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
 from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER
@@ -352,7 +353,7 @@ class LiveRunner:
         self.source.start()
         if self.ready_event == "worker_ready":  # tell the parent (run_workers) we subscribe
             self._token = self.session.liveliness().declare_token(
-                f"cuas/{self.config.site.name}/plugin/worker/{self.config.arrays[0].array_id}")
+                worker_key(self.config.site.name, self.config.arrays[0].array_id))
         log_event(_log, self.ready_event, site=self.config.site.name,
                   arrays=",".join(self.runners), listen=list(self.zenoh_settings.listen),
                   connect=list(self.zenoh_settings.connect))
@@ -531,7 +532,7 @@ def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
             procs.append((subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True), lat))
         t_ready = time.monotonic() + 60.0
         while not stop.is_set() and time.monotonic() < t_ready:
-            replies = session.liveliness().get(f"cuas/{cfg.site.name}/plugin/worker/*",
+            replies = session.liveliness().get(worker_key(cfg.site.name, "*"),
                                                timeout=1.0)
             if sum(1 for r in replies if r.ok is not None) >= k:
                 break

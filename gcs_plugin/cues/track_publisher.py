@@ -34,7 +34,7 @@ import numpy as np
 import zenoh
 
 from adapters.clock import Utc
-from adapters.zenoh_publisher import tracks_key
+from adapters.zenoh_keys import tracks_key
 from gcs_plugin.loop.pipeline import StepResult
 from gcs_plugin.types import Track, TrackStatus
 

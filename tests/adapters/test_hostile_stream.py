@@ -28,7 +28,8 @@ import zenoh
 from adapters.types import ArrayGeometry, AudioChunk
 from adapters.wire import encode_chunk
 from adapters.zenoh_config import loopback_pair, open_session
-from adapters.zenoh_publisher import MicNodePublisher, audio_key
+from adapters.zenoh_keys import audio_key
+from adapters.zenoh_publisher import MicNodePublisher
 from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
 from gcs_plugin.app.config import EXAMPLE_TOML, SiteConfig, parse_config
 from gcs_plugin.app.live import LiveRunner

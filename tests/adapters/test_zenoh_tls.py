@@ -21,7 +21,8 @@ from adapters.zenoh_config import (
     free_loopback_endpoint,
     open_session,
 )
-from adapters.zenoh_publisher import MicNodePublisher, tracks_key
+from adapters.zenoh_keys import tracks_key
+from adapters.zenoh_publisher import MicNodePublisher
 from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
 from gcs_plugin.app.certs import make_ca, make_node_cert
 

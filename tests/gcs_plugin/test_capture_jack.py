@@ -42,7 +42,7 @@ from jack_helpers import JackPlayer, drain, jack_dummy_server, wait_and_read, wa
 from adapters.session import read_session
 from adapters.wire import decode_chunk
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
-from adapters.zenoh_publisher import audio_key
+from adapters.zenoh_keys import audio_key
 
 FS = 48000
 PERIOD = 1024
