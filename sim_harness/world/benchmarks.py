@@ -1,4 +1,4 @@
-"""Named, seeded benchmark sets of simulated sessions (issue 2 item 9).
+"""Named, seeded benchmark sets of simulated sessions and site sessions.
 
 Sets (physics defaults: `mmaud-rig` array, `rooftop` scene, int16 at 48 kHz):
 
@@ -44,6 +44,23 @@ Sets (physics defaults: `mmaud-rig` array, `rooftop` scene, int16 at 48 kHz):
   plus 60 s synthetic approaches and passes by mavic2 and phantom4 (ranges
   up to 100 m). Cross-domain: no carpark audio is used for training.
 
+Site sets (`SITE_BENCHMARKS`: each config simulated as a site session of a layout,
+sim_harness.world.site_sim; materialize_benchmark returns the site session directories):
+
+- `rooftop-test-tri3`, `carpark-test-quad4`: the flights and drones of rooftop-test and
+  carpark-test heard by the `triangle-3` and `carpark-4` layouts.
+- `rooftop-absent-tri3`: no drone (present = 0 throughout): 4 x 60 s of the rooftop
+  ambient, wind and a rooftop machine (`ABSENT_MACHINERY`: 55 dB SPL at the site origin,
+  15-40 m away, e.g. an air-handling unit), seeds 220-223, on `triangle-3`.
+- `rooftop-val-tri3`: the rooftop-val spans (the training flights' last 20 %) on `triangle-3`.
+- `carpark-val-quad4`: the same validation spans in the carpark scene, scaled x4 in range,
+  one seed each (310-312), plus 60 s synthetic approach and pass by mavic3 (seeds 313,
+  314), on `carpark-4`.
+- `rooftop-absent-val-tri3`: 2 x 60 s drone-absent, seeds 120 and 121, on `triangle-3`.
+
+Each array of a site set is one session of the config's length, so a site set costs its
+arrays' count times the single set (rooftop-test-tri3: 3 x 1034 s of audio).
+
 `quick=True` gives 2 sessions of 20 s per set (same flights, drones and spans)
 for CI tests. Sessions are named deterministically from their config (a hash of
 it and the simulator version is part of the name), so a cache directory can be
@@ -64,7 +81,9 @@ from typing import Any
 from tqdm import tqdm
 
 from adapters.session import META_FILE, write_session
+from sim_harness.world.layouts import Layout, get_layout
 from sim_harness.world.simulate import SIM_VERSION, SimConfig, simulate_session
+from sim_harness.world.site_sim import write_simulated_site
 from sim_harness.world.sources import novel_drone_overrides
 from sim_harness.world.trajectories import load_mmaud
 
@@ -233,6 +252,40 @@ for _f, _d in TRAIN_FLIGHTS:
         lambda d: _only_drone(_rooftop_val(), d), _d)
 
 
+ABSENT_MACHINERY = {"machinery_db": 55.0, "machinery_range_m": (15.0, 40.0)}
+CARPARK_VAL_SCALE = 4.0
+
+
+def _rooftop_absent(seeds: tuple[int, ...]) -> list[SimConfig]:
+    return [SimConfig(trajectory="none", drone="mavic2", duration_s=60.0, seed=s,
+                      scene_overrides=ABSENT_MACHINERY) for s in seeds]
+
+
+def _carpark_val() -> list[SimConfig]:
+    out = [SimConfig(scene="carpark", drone=d, trajectory=f"mmaud:{f}", start_s=val_start_s(f),
+                     seed=310 + i, range_scale=CARPARK_VAL_SCALE)
+           for i, (f, d) in enumerate(TRAIN_FLIGHTS)]
+    out += [SimConfig(scene="carpark", drone="mavic3", trajectory=f"synthetic:{k}",
+                      duration_s=60.0, seed=s) for k, s in (("approach", 313), ("pass", 314))]
+    return out
+
+
+# site benchmark -> (layout preset, its configs)
+SITE_BENCHMARKS: dict[str, tuple[str, Any]] = {
+    "rooftop-test-tri3": ("triangle-3", _rooftop_test),
+    "carpark-test-quad4": ("carpark-4", _carpark_test),
+    "rooftop-absent-tri3": ("triangle-3", lambda: _rooftop_absent((220, 221, 222, 223))),
+    "rooftop-val-tri3": ("triangle-3", _rooftop_val),
+    "carpark-val-quad4": ("carpark-4", _carpark_val),
+    "rooftop-absent-val-tri3": ("triangle-3", lambda: _rooftop_absent((120, 121))),
+}
+
+
+def benchmark_layout(name: str) -> Layout | None:
+    """The layout of site benchmark `name`, None for a single-array benchmark."""
+    return get_layout(SITE_BENCHMARKS[name][0]) if name in SITE_BENCHMARKS else None
+
+
 def _quick(cfgs: list[SimConfig]) -> list[SimConfig]:
     picked = [cfgs[0], cfgs[-1]]
     return [dataclasses.replace(c, duration_s=QUICK_DURATION_S,
@@ -242,14 +295,19 @@ def _quick(cfgs: list[SimConfig]) -> list[SimConfig]:
 
 
 def get_benchmark(name: str, quick: bool = False) -> list[SimConfig]:
-    """The session configs of benchmark `name` (2 short ones if `quick`).
+    """The session configs of benchmark `name` (2 short ones if `quick`); for a site
+    benchmark, the flights each of its site sessions simulates (`benchmark_layout`).
 
     Raises:
         ValueError: unknown name (the message lists the known ones).
     """
-    if name not in BENCHMARKS:
-        raise ValueError(f"unknown benchmark {name!r}; choose from {', '.join(BENCHMARKS)}")
-    cfgs = BENCHMARKS[name]()
+    if name in SITE_BENCHMARKS:
+        cfgs = SITE_BENCHMARKS[name][1]()
+    elif name in BENCHMARKS:
+        cfgs = BENCHMARKS[name]()
+    else:
+        raise ValueError(f"unknown benchmark {name!r}; choose from "
+                         f"{', '.join([*BENCHMARKS, *SITE_BENCHMARKS])}")
     return _quick(cfgs) if quick else cfgs
 
 
@@ -266,24 +324,37 @@ def session_name(cfg: SimConfig) -> str:
     return f"{cfg.scene}_{cfg.drone}_{traj}_t{cfg.start_s:g}_s{cfg.seed}_{digest}"
 
 
+def site_session_name(cfg: SimConfig, layout: Layout) -> str:
+    """Deterministic directory name of a site session: the config's name, the layout's
+    name and a hash of its placements and presets."""
+    desc = json.dumps(layout.to_dict(), sort_keys=True, default=str)
+    return f"{session_name(cfg)}_{layout.name}-{hashlib.sha256(desc.encode()).hexdigest()[:6]}"
+
+
 def materialize_benchmark(name: str, cache_dir: Path, quick: bool = False,
                           progress: bool = True) -> list[Path]:
     """Make sure every session of benchmark `name` exists under cache_dir; return their dirs.
 
-    Sessions go to cache_dir / NAME[-quick] / session_name(cfg); only missing ones
-    are simulated (written to a temporary directory, then renamed into place).
+    Sessions go to cache_dir / NAME[-quick] / session_name(cfg) (a site benchmark's site
+    sessions to site_session_name(cfg, layout)); only missing ones are simulated (written
+    to a temporary directory, then renamed into place).
     """
     cfgs = get_benchmark(name, quick)
+    layout = benchmark_layout(name)
     root = Path(cache_dir) / (f"{name}-quick" if quick else name)
     root.mkdir(parents=True, exist_ok=True)
-    paths = [root / session_name(c) for c in cfgs]
+    paths = [root / (session_name(c) if layout is None else site_session_name(c, layout))
+             for c in cfgs]
     missing = [(c, p) for c, p in zip(cfgs, paths, strict=True) if not (p / META_FILE).is_file()]
     for cfg, path in tqdm(missing, desc=f"benchmark {name}", unit="session",
                           disable=not progress or not missing):
         tmp = path.with_name(path.name + f".tmp{os.getpid()}")
         if tmp.exists():
             shutil.rmtree(tmp)
-        write_session(simulate_session(cfg, progress=progress), tmp)
+        if layout is None:
+            write_session(simulate_session(cfg, progress=progress), tmp)
+        else:
+            write_simulated_site(cfg, layout, tmp, progress=progress)
         if path.exists():
             shutil.rmtree(path)
         tmp.rename(path)

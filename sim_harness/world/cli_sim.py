@@ -1,7 +1,15 @@
-"""`cuas sim`: write one simulated session directory (issue 2 item 8).
+"""`cuas sim`: write one simulated session directory, or a site session of several arrays.
 
     cuas sim --scene rooftop --array mmaud-rig --drone mavic2 \\
         --trajectory mmaud:Mavic2 --start 30 --duration 20 --seed 1 --out sessions/demo
+    cuas sim --layout triangle-3 --drone avata --trajectory mmaud:Avata --duration 20 \\
+        --clock-offset b=0.020 --out sessions/site
+
+`--layout single` (the default) writes the single-array session it always has, byte for
+byte; any other layout (a preset of sim_harness.world.layouts or a site.toml path) writes
+a site session (adapters.site_session) whose arrays are the layout's, so `--array` and
+`--array-id` do not apply to it. `--clock-offset ID=SECONDS` (repeatable) records array
+ID's clock as that far off (sim_harness.world.site_sim).
 
 The same arguments and seed give the same bytes. `--out` must be new or empty,
 or an earlier `cuas sim` session with `--force`; a session it did not write
@@ -21,19 +29,29 @@ from adapters.arrays import ARRAY_PRESETS
 from adapters.clock import Utc
 from adapters.output_dir import prepare_output_dir
 from adapters.session import SAMPLE_FORMATS, write_session
+from adapters.site_session import read_site_session
+from sim_harness.world.layouts import LAYOUTS, get_layout
 from sim_harness.world.scenes import SCENES
 from sim_harness.world.simulate import SimConfig, simulate_session
+from sim_harness.world.site_sim import write_simulated_site
 from sim_harness.world.sources import DRONE_PROFILES
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", default="rooftop", choices=sorted(SCENES))
-    parser.add_argument("--array", default="mmaud-rig", choices=sorted(ARRAY_PRESETS),
-                        help="array preset (geometry) (default %(default)s)")
-    parser.add_argument("--array-id", default="rig1",
+    parser.add_argument("--array", default=None, choices=sorted(ARRAY_PRESETS),
+                        help="array preset (geometry) (default mmaud-rig; single layout only)")
+    parser.add_argument("--array-id", default=None,
                         help="the array's id in meta.toml, the name `cuas publish` and "
-                             "site.toml know it by (default %(default)s, the id of `cuas "
-                             "config example`)")
+                             "site.toml know it by (default rig1, the id of `cuas "
+                             "config example`; single layout only)")
+    parser.add_argument("--layout", default="single", metavar="NAME|PATH",
+                        help=f"where the arrays stand: {', '.join(LAYOUTS)} or a site.toml "
+                             "whose [[arrays]] place them (default %(default)s: one session; "
+                             "any other writes a site session of every array)")
+    parser.add_argument("--clock-offset", action="append", default=[], metavar="ID=SECONDS",
+                        help="record array ID's clock as SECONDS off (its utc_start shifted, "
+                             "audio unchanged); repeatable; a layout of several arrays only")
     parser.add_argument("--drone", default="mavic2", choices=sorted(DRONE_PROFILES))
     parser.add_argument("--trajectory", default="mmaud:Mavic2",
                         help="mmaud:NAME | csv:PATH | synthetic:{hover,pass,orbit,approach} | none")
@@ -57,12 +75,60 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "recorded or imported session)")
 
 
+def _clock_offsets(specs: list[str]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for spec in specs:
+        aid, sep, val = spec.partition("=")
+        try:
+            if not sep or not aid:
+                raise ValueError
+            out[aid] = float(val)
+        except ValueError:
+            raise ValueError(f"--clock-offset {spec!r}: expected ID=SECONDS "
+                             "(e.g. b=0.020)") from None
+    return out
+
+
+def _run_site(args: argparse.Namespace, cfg: SimConfig, utc_start: Utc | None) -> int:
+    if args.array is not None or args.array_id is not None:
+        raise ValueError(f"--array/--array-id apply to --layout single only; layout "
+                         f"{args.layout!r} names each array's preset and id")
+    layout = get_layout(args.layout)
+    offsets = _clock_offsets(args.clock_offset)
+    ids = [a.placement.array_id for a in layout.arrays]
+    for aid in offsets:
+        if aid not in ids:
+            raise ValueError(f"--clock-offset {aid}=...: layout {layout.name!r} has arrays "
+                             f"{', '.join(ids)}")
+    prepare_output_dir(args.out, "sim", args.force, sessions_ok=True)
+    out = write_simulated_site(cfg, layout, args.out, clock_offsets=offsets,
+                               utc_start=utc_start, progress=True)
+    site = read_site_session(out, load_audio=False)
+    parts = []
+    for p in site.placements:
+        tr = site.arrays[p.array_id].truth
+        rng = "" if tr is None or not tr.present.any() else (
+            f" {np.linalg.norm(tr.pos[tr.present], axis=1).min():.1f}-"
+            f"{np.linalg.norm(tr.pos[tr.present], axis=1).max():.1f} m")
+        parts.append(f"{p.array_id}{rng}")
+    dur = site.truth.t.size / 10.0 if site.truth is not None else 0.0
+    print(f"wrote {out}: site session of {len(site.placements)} arrays (layout "
+          f"{layout.name}), {dur:.1f} s; range per array: {', '.join(parts)}",
+          file=sys.stderr)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
-    cfg = SimConfig(scene=args.scene, array=args.array, drone=args.drone,
+    cfg = SimConfig(scene=args.scene, array=args.array or "mmaud-rig", drone=args.drone,
                     trajectory=args.trajectory, start_s=args.start, duration_s=args.duration,
                     seed=args.seed, fs=args.fs, sample_format=args.sample_format,
-                    range_scale=args.range_scale, array_id=args.array_id)
+                    range_scale=args.range_scale, array_id=args.array_id or "rig1")
     utc_start = None if args.utc_start is None else Utc.parse(args.utc_start)
+    if args.layout != "single":
+        return _run_site(args, cfg, utc_start)
+    if args.clock_offset:
+        raise ValueError("--clock-offset needs a --layout of several arrays "
+                         f"(not single): {', '.join(args.clock_offset)}")
     prepare_output_dir(args.out, "sim", args.force, sessions_ok=True)
     session = simulate_session(cfg, progress=True)
     if utc_start is not None:

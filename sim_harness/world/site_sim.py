@@ -112,7 +112,7 @@ def simulate_site(cfg: SimConfig, layout: Layout, *,
     offsets = _check_offsets(layout, clock_offsets or {})
     site = site_origin(cfg, layout)
     t0 = DEFAULT_SESSION_UTC_START if utc_start is None else utc_start
-    arrays = dict(_arrays(cfg, layout, site, t0, offsets, progress))
+    arrays = {p.array_id: s for p, s in _arrays(cfg, layout, site, t0, offsets, progress)}
     first = layout.placements[0]
     return SiteSession(site=site, placements=layout.placements, arrays=arrays, utc_start=t0,
                        truth=_site_truth(first, arrays[first.array_id]),
