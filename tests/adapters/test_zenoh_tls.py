@@ -21,7 +21,7 @@ from adapters.zenoh_config import (
     free_loopback_endpoint,
     open_session,
 )
-from adapters.zenoh_keys import tracks_key
+from adapters.zenoh_keys import audio_key, tracks_key
 from adapters.zenoh_publisher import MicNodePublisher
 from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
 from gcs_plugin.app.certs import make_ca, make_node_cert
@@ -118,7 +118,7 @@ def _assert_nothing_arrives(rx: zenoh.Session, src: ZenohSource, sink: _Sink,
     time.sleep(CONNECT_WAIT_S)
     pub = MicNodePublisher(node, SITE, GEOM)
     pub.play(_audio(4800), speed=8.0)
-    node.put(f"cuas/{SITE}/array/rig1/audio", b"\x00" * 64)
+    node.put(audio_key(SITE, "rig1"), b"\x00" * 64)
     time.sleep(0.5)
     assert src.counters()["rig1"]["arrived"] == 0 and not sink.items
     assert src.geometry("rig1") is None
