@@ -1,2 +1,3 @@
 """The simulated world: propagation, drone sources, scenes, trajectories, `simulate_session`,
-the benchmark definitions and `cuas sim`. Imports adapters only."""
+site layouts and `simulate_site`, the benchmark definitions and `cuas sim`. Imports
+adapters only."""

@@ -1,4 +1,4 @@
-"""Propagation from a moving source to the microphones (issue 2 item 5).
+"""Propagation from a moving source to the microphones.
 
 For each path (the direct path, and the image source in a reflecting plane
 z = ground_z, Allen & Berkley 1979) and each microphone m the received pressure is

@@ -1,4 +1,4 @@
-"""Scenes and their noise (issue 2 item 6).
+"""Scenes and their noise.
 
 A `Scene` says where the array is and what it hears besides the drone:
 

@@ -1,4 +1,4 @@
-"""Drone source signals (issue 2 item 4): the pressure a drone radiates, referred to 1 m.
+"""Drone source signals: the pressure a drone radiates, referred to 1 m.
 
 Model, per rotor r of R rotors with B blades (a wavetable of one shaft
 revolution, read at the instantaneous shaft rate):
@@ -24,12 +24,12 @@ Where the numbers come from (they are engineering estimates, not measurements):
 rotor and blade counts and prop sizes are from the DJI product specifications
 (Mavic 2: 8743F 2-blade; Mavic 3: 9453F 2-blade; Phantom 4: 9450 2-blade;
 Avata: 2.9-inch 3-blade ducted; Matrice 300 RTK: 2110 21-inch 2-blade). Hover
-BPFs follow the issue's figures (Phantom 4 ~185 Hz, Mavic 2 ~200 Hz, all in
+BPFs follow the figures the simulator was specified with (Phantom 4 ~185 Hz, Mavic 2 ~200 Hz, all in
 150-400 Hz), consistent with the BPF ranges reported for small quadcopters in
 Kloet, Watkins & Clothier, "Acoustic signature measurement of small multi-rotor
 unmanned aircraft systems", Int. J. Micro Air Vehicles 9(1), 2017; larger props
 turn slower (M300 at the low end, the small ducted 3-blade Avata at the top).
-Source levels 70-80 dB SPL at 1 m follow the issue; heavier/FPV types louder.
+Source levels 70-80 dB SPL at 1 m follow the same specification; heavier/FPV types louder.
 Harmonic decay, detuning, AM/FM depths and the broadband share are chosen to
 give the comb-of-lines-over-broadband look of MMAUD spectrograms.
 
@@ -116,7 +116,7 @@ DRONE_PROFILES: dict[str, DroneProfile] = {
 # A prior over small multirotor types, for drones a localizer never heard (the
 # policy's training and validation sets `rooftop-train-types`, `rooftop-val-types`).
 # Ranges are generic, not fitted to any profile above: hover blade-pass 150-400 Hz
-# and source levels 70-80 dB SPL at 1 m are the figures issue 2 gives for small
+# and source levels 70-80 dB SPL at 1 m are the figures the simulator was specified with for small
 # quadcopters (the profiles above follow them too); 2- or 3-blade props; the comb's
 # shape (harmonic count and decay, broadband share, whine, modulation depths) around
 # the DroneProfile defaults. A draw is a `drone_overrides` mapping for SimConfig.

@@ -1,4 +1,4 @@
-"""Drone trajectories (issue 2 item 7): MMAUD flights, CSV files, synthetic flights.
+"""Drone trajectories: MMAUD flights, CSV files, synthetic flights.
 
 A `Trajectory` holds knots `t (K,)` seconds and `pos (K, 3)` metres in the
 array's ENU frame and interpolates them smoothly (C2 cubic spline) to any time,
