@@ -59,7 +59,8 @@ sim_harness.world.site_sim; materialize_benchmark returns the site session direc
 - `rooftop-absent-val-tri3`: 2 x 60 s drone-absent, seeds 120 and 121, on `triangle-3`.
 
 Each array of a site set is one session of the config's length, so a site set costs its
-arrays' count times the single set (rooftop-test-tri3: 3 x 1034 s of audio).
+arrays' count times the single set (rooftop-test-tri3: 3 x 1034 s of audio, 5 min 31 s
+wall and 1.2 GB peak RSS to materialize on the shared 2-core development machine).
 
 `quick=True` gives 2 sessions of 20 s per set (same flights, drones and spans)
 for CI tests. Sessions are named deterministically from their config (a hash of
