@@ -56,13 +56,14 @@ out["devices"] = cuas("devices")
 
 from adapters.arrays import PRESETS
 from adapters.types import ArrayGeometry, AudioChunk
+from gcs_plugin.acoustic.registry import LocalizerSpec
 from gcs_plugin.loop.pipeline import make_pipeline
 
 geom = ArrayGeometry(PRESETS["mmaud-rig"].mic_positions, 48000, "rig1")
 rng = np.random.default_rng(0)
 steps = {}
 for loc, pol in (("classical", "fixed:0.5"), ("onnx", "adaptive")):
-    p = make_pipeline(geom, loc, pol, full_scale_pa=20.0)
+    p = make_pipeline(geom, LocalizerSpec(loc), pol, full_scale_pa=20.0)
     n = 0
     for k in range(150):  # 3 s of 20 ms chunks
         data = (0.01 * rng.standard_normal((4, 960))).astype(np.float32)

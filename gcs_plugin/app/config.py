@@ -44,7 +44,7 @@ from adapters.wire import MAX_CHANNELS
 from adapters.zenoh_config import MODES, ZenohAccess, ZenohSettings, ZenohTls
 from adapters.zenoh_keys import check_key_name
 from gcs_plugin.acoustic.reflection_ranging import ReflectorSite, speed_of_sound
-from gcs_plugin.acoustic.registry import LOCALIZER_NAMES, REFLECTION_LOCALIZER
+from gcs_plugin.acoustic.registry import LOCALIZER_NAMES, REFLECTION_LOCALIZER, LocalizerSpec
 from gcs_plugin.app.exposure import check_site_security
 from gcs_plugin.cues.mavlink.config import (
     CameraConfig,
@@ -114,6 +114,13 @@ class ModelsConfig:
     policy: str = "fixed:0.5"
     actor_path: Path | None = None
     step_rate_hz: float = STEP_RATE_HZ
+
+    def localizer_spec(self, reflector: ReflectorSite | None) -> LocalizerSpec:
+        """The localizer of an array under this table (`reflector`: the array's reflecting
+        plane, used by `classical+refl` only): LocalizerSpec.parse of localizer +
+        localizer_path."""
+        return LocalizerSpec.parse(self.localizer, self.localizer_path,
+                                   site_reflector=reflector)
 
 
 @dataclass(frozen=True)

@@ -59,7 +59,6 @@ from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_se
 from adapters.zenoh_keys import worker_key
 from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
 from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
-from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER
 from gcs_plugin.app.config import ArrayConfig, ModelsConfig, SiteConfig, load_config
 from gcs_plugin.app.signals import stop_on_signals
 from gcs_plugin.cues.cue_sink import CueSink, LoggingCueSink, MultiCueSink
@@ -70,6 +69,7 @@ from gcs_plugin.cues.track_publisher import TrackPublisher
 from gcs_plugin.cues.tracks_csv import TracksCsvWriter
 from gcs_plugin.loop.latency_stats import LatencyHistogram
 from gcs_plugin.loop.pipeline import Pipeline, StepResult, make_pipeline
+from gcs_plugin.loop.policies import PolicyContext
 from gcs_plugin.types import Track, TrackStatus
 
 _log = logging.getLogger("cuas.live")
@@ -86,14 +86,10 @@ def build_pipeline(geometry: ArrayGeometry, models: ModelsConfig, full_scale_pa:
     (`reflector`: the array's reflecting plane, used by `classical+refl` only; `classical`
     and `onnx` never use it, and parse_config refuses `classical+refl` for an array
     without one)."""
-    context: dict[str, Any] = {}
-    if models.actor_path is not None:
-        context["policy_model"] = models.actor_path
-    return make_pipeline(geometry, models.localizer, models.policy,
-                         full_scale_pa=full_scale_pa, localizer_path=models.localizer_path,
-                         policy_context=context, step_rate_hz=models.step_rate_hz, clock=clock,
-                         reflector=reflector if models.localizer == REFLECTION_LOCALIZER
-                         else None)
+    return make_pipeline(geometry, models.localizer_spec(reflector), models.policy,
+                         full_scale_pa=full_scale_pa,
+                         policy_context=PolicyContext(policy_model=models.actor_path),
+                         step_rate_hz=models.step_rate_hz, clock=clock)
 
 
 class LockedSink(CueSink):

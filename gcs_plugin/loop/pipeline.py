@@ -53,10 +53,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -64,9 +62,8 @@ from adapters.clock import StreamClock, Utc
 from adapters.types import ArrayGeometry, AudioChunk
 from gcs_plugin.acoustic.aacs import AcousticStateExtractor
 from gcs_plugin.acoustic.localizer import Localizer
-from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
-from gcs_plugin.acoustic.registry import CLASSICAL_NAMES, make_localizer
-from gcs_plugin.loop.policies import make_policy
+from gcs_plugin.acoustic.registry import CLASSICAL_NAMES, LocalizerSpec, make_localizer
+from gcs_plugin.loop.policies import PolicyContext, make_policy
 from gcs_plugin.loop.policy import STEP_RATE_HZ, W_MAX, W_MIN, Policy
 from gcs_plugin.loop.ring_buffer import RingBuffer
 from gcs_plugin.loop.tracker import Tracker
@@ -274,41 +271,29 @@ class Pipeline:
                           utc_k=clock.utc(pend.t_k), utc_out=clock.utc(est.t_out))
 
 
-def make_pipeline(geometry: ArrayGeometry, localizer_name: str, policy_spec: str, *,
-                  full_scale_pa: float, localizer_path: str | Path | None = None,
-                  policy_context: Mapping[str, Any] | None = None,
+def make_pipeline(geometry: ArrayGeometry, localizer: LocalizerSpec, policy_spec: str, *,
+                  full_scale_pa: float, policy_context: PolicyContext | None = None,
                   step_rate_hz: float = STEP_RATE_HZ, window_anchor: str = "centre",
-                  clock: Callable[[], float] = time.perf_counter,
-                  reflector: ReflectorSite | None = None) -> Pipeline:
+                  clock: Callable[[], float] = time.perf_counter) -> Pipeline:
     """The loop of one array, built the one way `cuas replay` and `cuas run` both use.
 
     Args:
         geometry: the array.
-        localizer_name: one of LOCALIZER_NAMES (gcs_plugin.acoustic.registry.make_localizer).
+        localizer: which localizer, its file and its reflector (LocalizerSpec.parse).
         policy_spec: a `--policy` spec (gcs_plugin.loop.policies.make_policy).
         full_scale_pa: pascals at digital full scale (the classical level range needs it).
-        localizer_path: the classical calibration JSON or the ONNX model (None: default).
-        policy_context: extra context for the policy factory (e.g. `alpha`, `session`,
-            `policy_model`); the localizer, geometry, extractor and fs are always given.
+        policy_context: what the command knows for the policy factory (alpha, policy_model,
+            session, truth); the localizer, geometry and extractor are filled in here.
         step_rate_hz: decision rate, Hz (the tracker's dt is its inverse).
         window_anchor: "centre" or "causal" (see Pipeline).
         clock: seconds, monotonic (for L_i).
-        reflector: the site's reflecting plane and speed of sound, for `classical+refl`
-            only (required there, refused with the others: make_localizer).
     """
-    kwargs: dict[str, Any] = {}
-    if reflector is not None:
-        kwargs["reflector"] = reflector
-    if localizer_name in CLASSICAL_NAMES:
-        kwargs.update({"full_scale_pa": full_scale_pa, "calibration_path": localizer_path})
-    elif localizer_path is not None:
-        kwargs["model_path"] = localizer_path
-    localizer = make_localizer(localizer_name, geometry, **kwargs)
+    options = {"full_scale_pa": full_scale_pa} if localizer.kind in CLASSICAL_NAMES else {}
+    loc = make_localizer(localizer, geometry, **options)
     extractor = AcousticStateExtractor(geometry.mic_positions, geometry.fs)
-    context: dict[str, Any] = {"localizer": localizer, "geometry": geometry,
-                               "extractor": extractor, "fs": geometry.fs,
-                               **(policy_context or {})}
-    policy = make_policy(policy_spec, **context)
+    context = replace(policy_context or PolicyContext(), localizer=loc, geometry=geometry,
+                      extractor=extractor)
+    policy = make_policy(policy_spec, context)
     tracker = Tracker(dt=1.0 / step_rate_hz)
-    return Pipeline(geometry, extractor, policy, localizer, tracker, step_rate_hz=step_rate_hz,
+    return Pipeline(geometry, extractor, policy, loc, tracker, step_rate_hz=step_rate_hz,
                     clock=clock, window_anchor=window_anchor)

@@ -1,9 +1,11 @@
 """The learned window policy and the baselines of the paper's Table V (no torch here).
 
-`make_policy(spec, **context)` parses the `--policy` argument. Specs are
+`make_policy(spec, context)` parses the `--policy` argument. Specs are
 `name` or `name:arg` (e.g. `fixed:1.0`). The registry `POLICY_FACTORIES`
-maps a name to a factory `(arg: str | None, context: dict) -> Policy`;
-other modules add names with `register_policy(name, factory)`.
+maps a name to a factory `(arg: str | None, context: PolicyContext) -> Policy`;
+other modules add names with `register_policy(name, factory)`. `PolicyContext` is what a
+factory may use besides its argument (the loop's localizer, geometry and extractor, and
+what a command knows: alpha, a default model, the session).
 
 Names registered here (`fixed:W` is gcs_plugin.loop.policy.FixedPolicy):
 
@@ -29,11 +31,15 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
+from adapters.session import Session, Truth
+from adapters.types import ArrayGeometry
+from gcs_plugin.acoustic.aacs import AcousticStateExtractor
+from gcs_plugin.acoustic.localizer import Localizer
 from gcs_plugin.artifacts import ACTOR_ONNX, GRID_JSON, IMITATION_ONNX, onnx_session, read_card
 from gcs_plugin.loop.policy import (
     W_MAX,
@@ -166,18 +172,48 @@ class HeuristicPolicy(Policy):
         return unit_to_action(np.array([a_W, alpha]))
 
 
-PolicyFactory = Callable[[str | None, dict[str, Any]], Policy]
+@dataclass(frozen=True)
+class PolicyContext:
+    """What a policy factory may use besides the spec's argument (all optional).
+
+    Attributes:
+        alpha: alpha of a fixed policy (None: 1.0).
+        policy_model: the model of a learned policy whose spec names none (site.toml's
+            `[models] actor_path`; None: the shipped default).
+        localizer: the loop's localizer (make_pipeline sets it; the oracle runs it).
+        geometry: the loop's array (make_pipeline sets it).
+        extractor: the loop's AcousticStateExtractor (make_pipeline sets it).
+        session: evaluation only: the replayed session (the oracle reads its audio and fs).
+        truth: evaluation only: the session's truth (None: `session.truth`).
+    """
+
+    alpha: float | None = None
+    policy_model: Path | None = None
+    localizer: Localizer | None = None
+    geometry: ArrayGeometry | None = None
+    extractor: AcousticStateExtractor | None = None
+    session: Session | None = None
+    truth: Truth | None = None
+
+    @property
+    def fs(self) -> int | None:
+        """Sample rate, Hz: the session's, else the geometry's (None: neither is known)."""
+        if self.session is not None:
+            return int(self.session.fs)
+        return None if self.geometry is None else int(self.geometry.fs)
 
 
-def _fixed_factory(arg: str | None, context: dict[str, Any]) -> Policy:
+PolicyFactory = Callable[[str | None, PolicyContext], Policy]
+
+
+def _fixed_factory(arg: str | None, context: PolicyContext) -> Policy:
     if arg is None:
         raise ValueError("policy 'fixed' needs a window: fixed:W with W in seconds, e.g. fixed:1.0")
     try:
         W = float(arg)
     except ValueError:
         raise ValueError(f"policy fixed:{arg}: {arg!r} is not a number of seconds") from None
-    alpha = context.get("alpha")
-    return FixedPolicy(W, 1.0 if alpha is None else float(alpha))
+    return FixedPolicy(W, 1.0 if context.alpha is None else float(context.alpha))
 
 
 POLICY_FACTORIES: dict[str, PolicyFactory] = {"fixed": _fixed_factory}
@@ -190,13 +226,12 @@ def register_policy(name: str, factory: PolicyFactory) -> None:
     POLICY_FACTORIES[name] = factory
 
 
-def make_policy(spec: str, **context: Any) -> Policy:
+def make_policy(spec: str, context: PolicyContext | None = None) -> Policy:
     """Build a policy from a `--policy` spec `name[:arg]`.
 
     Args:
         spec: e.g. "fixed:1.0", "adaptive", "grid:0.5".
-        context: what factories may need: `alpha` (float, for fixed), `truth`
-            (adapters.session.Truth, oracle), `localizer`, `model_path`, ...
+        context: what factories may need (PolicyContext; None: nothing).
 
     Raises:
         ValueError: unknown name (the message lists the known ones) or bad argument.
@@ -204,29 +239,28 @@ def make_policy(spec: str, **context: Any) -> Policy:
     name, _, arg = spec.strip().partition(":")
     if name not in POLICY_FACTORIES:
         raise ValueError(f"unknown policy {spec!r} (known: {', '.join(sorted(POLICY_FACTORIES))})")
-    return POLICY_FACTORIES[name](arg or None, dict(context))
+    return POLICY_FACTORIES[name](arg or None, context or PolicyContext())
 
 
-def _path_arg(arg: str | None, context: dict[str, Any], default: Path) -> Path:
+def _path_arg(arg: str | None, context: PolicyContext, default: Path) -> Path:
     if arg:
         return Path(arg)
-    mp = context.get("policy_model")
-    return Path(mp) if mp else default
+    return Path(context.policy_model) if context.policy_model else default
 
 
-def _adaptive(arg: str | None, context: dict[str, Any]) -> Policy:
+def _adaptive(arg: str | None, context: PolicyContext) -> Policy:
     return OnnxActorPolicy(_path_arg(arg, context, ACTOR_ONNX))
 
 
-def _imitation(arg: str | None, context: dict[str, Any]) -> Policy:
+def _imitation(arg: str | None, context: PolicyContext) -> Policy:
     return ImitationPolicy(_path_arg(arg, context, IMITATION_ONNX))
 
 
-def _grid(arg: str | None, context: dict[str, Any]) -> Policy:
+def _grid(arg: str | None, context: PolicyContext) -> Policy:
     return GridSearchPolicy(Path(arg) if arg else GRID_JSON)
 
 
-def _heuristic(arg: str | None, context: dict[str, Any]) -> Policy:
+def _heuristic(arg: str | None, context: PolicyContext) -> Policy:
     if arg:
         raise ValueError(f"policy 'heuristic' takes no argument, got {arg!r}")
     return HeuristicPolicy()

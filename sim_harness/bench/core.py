@@ -30,6 +30,7 @@ import numpy as np
 from adapters.types import ArrayGeometry, AudioChunk
 from gcs_plugin.acoustic.aacs import AcousticStateExtractor, probe_cues_reference
 from gcs_plugin.acoustic.localizer import ClassicalLocalizer, Localizer
+from gcs_plugin.acoustic.registry import LocalizerSpec, make_localizer
 from gcs_plugin.artifacts import LOCALIZER_ONNX
 from gcs_plugin.loop.pipeline import Pipeline
 from gcs_plugin.loop.policy import FixedPolicy
@@ -169,11 +170,10 @@ def bench(quick: bool) -> list[BenchRow]:
                              float(np.median(plain)) * 1e3, "< 100 ms (one 10 Hz step)",
                              float(np.median(refl)) < 0.1))
     if LOCALIZER_ONNX.is_file():
-        from gcs_plugin.acoustic.registry import make_localizer
-
+        onnx = LocalizerSpec("onnx", LOCALIZER_ONNX)
         for clock, what in ((time.perf_counter, "wall"), (time.thread_time, "thread CPU")):
             la = load_average()
-            new, _ = step_times(audio, make_localizer("onnx", geom, model_path=LOCALIZER_ONNX),
+            new, _ = step_times(audio, make_localizer(onnx, geom),
                                 clock, previous=False)
             rows += [
                 BenchRow("core", f"full step fixed:1.0 onnx L_i median, {what} (load {la:.1f})",

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from gcs_plugin.loop.policies import register_policy
+from gcs_plugin.loop.policies import PolicyContext, register_policy
 from gcs_plugin.loop.policy import Policy
 from gcs_plugin.types import AcousticState, Action
 
@@ -100,14 +100,13 @@ class OraclePolicy(Policy):
         self._next = None
 
 
-def _oracle(arg: str | None, context: dict[str, Any]) -> Policy:
+def _oracle(arg: str | None, context: PolicyContext) -> Policy:
     if arg:
         raise ValueError(f"policy 'oracle' takes no argument, got {arg!r}")
-    session = context.get("session")
-    truth = context.get("truth", getattr(session, "truth", None))
+    session = context.session
+    truth = context.truth if context.truth is not None else getattr(session, "truth", None)
     audio = getattr(session, "audio", None)
-    fs = int(getattr(session, "fs", 0) or context.get("fs", 0))
-    return OraclePolicy(truth, context.get("localizer"), audio, fs)
+    return OraclePolicy(truth, context.localizer, audio, context.fs or 0)
 
 
 register_policy("oracle", _oracle)

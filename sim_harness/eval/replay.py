@@ -38,11 +38,17 @@ from adapters.output_dir import is_session_dir, prepare_output_dir
 from adapters.session import META_FILE, Session, read_session
 from adapters.types import AudioChunk
 from gcs_plugin.acoustic.reflection_ranging import ReflectorSite, site_from_scene, speed_of_sound
-from gcs_plugin.acoustic.registry import CLASSICAL_NAMES, LOCALIZER_NAMES, REFLECTION_LOCALIZER
+from gcs_plugin.acoustic.registry import (
+    CLASSICAL_NAMES,
+    LOCALIZER_NAMES,
+    REFLECTION_LOCALIZER,
+    LocalizerSpec,
+)
 from gcs_plugin.cues.cue_sink import CueSink, LoggingCueSink
 from gcs_plugin.cues.mavlink.config import CameraConfig, MavlinkConfig
 from gcs_plugin.cues.tracks_csv import cue_positions, write_tracks_csv
 from gcs_plugin.loop.pipeline import StepResult, make_pipeline
+from gcs_plugin.loop.policies import PolicyContext
 from gcs_plugin.loop.policy import STEP_RATE_HZ
 from gcs_plugin.types import TrackStatus
 from sim_harness.eval.metrics import (
@@ -169,16 +175,13 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
             session.
     """
     sdir = Path(session_dir)
-    if localizer_name not in LOCALIZER_NAMES:
-        raise ValueError(f"localizer {localizer_name!r}: expected one of "
-                       f"{', '.join(LOCALIZER_NAMES)}")
-    if reflector is not None and localizer_name != REFLECTION_LOCALIZER:
-        raise ValueError(f"a reflecting plane (--reflector-z/--air-temp) is for "
-                       f"{REFLECTION_LOCALIZER} only; {localizer_name!r} never uses the "
-                       "reflection")
+    LocalizerSpec.check_choice(localizer_name, reflector)  # before reading the session
     session = read_session(sdir, allow_short=allow_short)
-    site = session_reflector(session, sdir) if localizer_name == REFLECTION_LOCALIZER \
-        and reflector is None else reflector
+    spec = LocalizerSpec.parse(
+        localizer_name, calibration_path if localizer_name in CLASSICAL_NAMES else model_path,
+        reflector=reflector,
+        site_reflector=session_reflector(session, sdir)
+        if localizer_name == REFLECTION_LOCALIZER and reflector is None else None)
     out = default_out_dir(sdir) if out_dir is None else Path(out_dir)
     if out.resolve() == sdir.resolve():
         raise ValueError(f"--out {out} is the session directory; outputs go beside it")
@@ -187,13 +190,10 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
                        "replay outputs never go into one")
     out.mkdir(parents=True, exist_ok=True)
     geom = session.geometry
-    pipe = make_pipeline(geom, localizer_name, policy_spec, full_scale_pa=session.full_scale_pa,
-                         localizer_path=calibration_path if localizer_name in CLASSICAL_NAMES
-                         else model_path,
-                         policy_context={"alpha": alpha, "truth": session.truth,
-                                         "session": session},
-                         step_rate_hz=STEP_RATE_HZ, window_anchor=window_anchor,
-                         reflector=site)
+    pipe = make_pipeline(geom, spec, policy_spec, full_scale_pa=session.full_scale_pa,
+                         policy_context=PolicyContext(alpha=alpha, truth=session.truth,
+                                                      session=session),
+                         step_rate_hz=STEP_RATE_HZ, window_anchor=window_anchor)
     sink_list = build_sinks(out, session) if sinks is None else sinks
     steps: list[StepResult] = []
 
@@ -300,15 +300,12 @@ def run(args: argparse.Namespace) -> int:
     if (args.reflector_z is None) != (args.air_temp is None):
         raise ValueError("--reflector-z and --air-temp go together")
     if args.reflector_z is not None:
-        if args.localizer != REFLECTION_LOCALIZER:
-            raise ValueError(f"--reflector-z/--air-temp are for --localizer "
-                           f"{REFLECTION_LOCALIZER} only ({args.localizer} never uses the "
-                           "reflection)")
         try:
             reflector = ReflectorSite(args.reflector_z, speed_of_sound(args.air_temp))
         except ValueError as exc:
             raise ValueError(f"--reflector-z {args.reflector_z} --air-temp {args.air_temp}: "
                            f"{exc}") from exc
+    LocalizerSpec.check_choice(args.localizer, reflector)  # before --out is touched
     prepare_output_dir(default_out_dir(args.session) if args.out is None else args.out,
                        "replay", args.force)
     res = replay_session(args.session, policy_spec=args.policy, alpha=args.alpha,

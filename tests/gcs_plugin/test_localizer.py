@@ -11,7 +11,7 @@ import pytest
 from adapters.session import Session, Site, Truth
 from adapters.types import ArrayGeometry
 from gcs_plugin.acoustic.localizer import ClassicalCalibration, ClassicalLocalizer
-from gcs_plugin.acoustic.registry import make_localizer
+from gcs_plugin.acoustic.registry import LocalizerSpec, make_localizer
 from models.train_classical import calibrate_source_level
 
 FS = 48_000
@@ -84,7 +84,7 @@ def test_calibrated_range_recovers_distance(tmp_path) -> None:
     path = cal.to_json(tmp_path / "classical.json")
     cal2 = ClassicalCalibration.from_json(path)
     assert cal2 == cal
-    loc = make_localizer("classical", ArrayGeometry(RIG, FS, "rig1"), calibration_path=path,
+    loc = make_localizer(LocalizerSpec("classical", path), ArrayGeometry(RIG, FS, "rig1"),
                          full_scale_pa=FULL_SCALE_PA)
     src = np.array([-20.0, 25.0, 10.0])
     p = loc.localize(free_field(src, RIG, FS, rng), 1.0)
@@ -98,7 +98,7 @@ def test_registry_and_errors(tmp_path) -> None:
     with pytest.raises(ValueError, match="unknown localizer"):
         make_localizer("nosuch", geom)
     with pytest.raises(FileNotFoundError, match="does not exist"):
-        make_localizer("classical", geom, calibration_path=tmp_path / "missing.json")
+        make_localizer(LocalizerSpec("classical", tmp_path / "missing.json"), geom)
     loc = make_localizer("classical", geom)
     with pytest.raises(ValueError, match=r"\(M=4, N\)"):
         loc.localize(np.zeros((2, 4800), np.float32), 1.0)

@@ -13,7 +13,7 @@ import pytest
 
 from adapters.types import ArrayGeometry
 from gcs_plugin.acoustic.onnx_localizer import OnnxLocalizer
-from gcs_plugin.acoustic.registry import make_localizer
+from gcs_plugin.acoustic.registry import LocalizerSpec, make_localizer
 
 ARTIFACT = Path(__file__).resolve().parents[2] / "models" / "artifacts" / "localizer.onnx"
 
@@ -90,7 +90,7 @@ def test_wrong_rate_or_array_is_rejected_at_construction(geometry: ArrayGeometry
 
 
 def test_registry_builds_it(geometry: ArrayGeometry) -> None:
-    loc = make_localizer("onnx", geometry, model_path=ARTIFACT)
+    loc = make_localizer(LocalizerSpec("onnx", ARTIFACT), geometry)
     assert isinstance(loc, OnnxLocalizer) and loc.name == "onnx"
 
 

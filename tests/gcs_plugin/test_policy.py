@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs_plugin.loop.policies import make_policy, register_policy
+from gcs_plugin.loop.policies import PolicyContext, make_policy, register_policy
 from gcs_plugin.loop.policy import (
     W_MAX,
     W_MIN,
@@ -45,7 +45,7 @@ def test_h_rejects_bad_shapes_and_values() -> None:
 
 
 def test_fixed_policy_and_spec() -> None:
-    p = make_policy("fixed:0.5", alpha=0.3)
+    p = make_policy("fixed:0.5", PolicyContext(alpha=0.3))
     assert isinstance(p, FixedPolicy)
     assert p.act(STATE) == Action(W=0.5, alpha=0.3)
     assert make_policy("fixed:1.0").act(STATE) == Action(W=1.0, alpha=1.0)

@@ -15,7 +15,13 @@ from onnx import TensorProto, helper, numpy_helper
 
 from adapters.session import read_session, write_session
 from gcs_plugin.acoustic.registry import make_localizer
-from gcs_plugin.loop.policies import GridSearchPolicy, HeuristicPolicy, OnnxActorPolicy, make_policy
+from gcs_plugin.loop.policies import (
+    GridSearchPolicy,
+    HeuristicPolicy,
+    OnnxActorPolicy,
+    PolicyContext,
+    make_policy,
+)
 from gcs_plugin.loop.policy import W_MAX, W_MIN, unit_to_action
 from gcs_plugin.types import AcousticState
 from sim_harness.eval.oracle import ORACLE_ALPHA, ORACLE_W, OraclePolicy
@@ -142,7 +148,7 @@ def test_oracle_refuses_sessions_without_truth(session_dir: Path, tmp_path: Path
     loc = make_localizer("classical", s.geometry, full_scale_pa=s.full_scale_pa)
     no_truth = dataclasses.replace(s, truth=None)
     with pytest.raises(ValueError, match="ground truth"):
-        make_policy("oracle", truth=None, localizer=loc, session=no_truth)
+        make_policy("oracle", PolicyContext(localizer=loc, session=no_truth))
     d = tmp_path / "notruth"
     write_session(no_truth, d)
     assert not (d / "truth.csv").exists()

@@ -15,7 +15,7 @@ from gcs_plugin.acoustic.reflection_ranging import (
     site_from_scene,
     speed_of_sound,
 )
-from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER, make_localizer
+from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER, LocalizerSpec, make_localizer
 
 FS = 48_000
 RIG = np.array([[0.3, 0.3, 0.1], [-0.3, 0.3, -0.1], [-0.3, -0.3, 0.1], [0.3, -0.3, -0.1]])
@@ -126,7 +126,8 @@ def test_classical_localizer_with_reflector_beats_a_wrong_level() -> None:
         p = np.array(src)
         x = direct_and_image(p, FS // 2, rng)
         plain = ClassicalLocalizer(geom, full_scale_pa=20.0, c=SITE.speed_of_sound_m_s)
-        refl = make_localizer(REFLECTION_LOCALIZER, geom, full_scale_pa=20.0, reflector=SITE)
+        refl = make_localizer(LocalizerSpec(REFLECTION_LOCALIZER, reflector=SITE), geom,
+                              full_scale_pa=20.0)
         assert isinstance(refl, ClassicalLocalizer) and refl.c == SITE.speed_of_sound_m_s
         errs_level.append(np.linalg.norm(plain.localize(x, 1.0) - p))
         errs_refl.append(np.linalg.norm(refl.localize(x, 1.0) - p))
@@ -135,12 +136,23 @@ def test_classical_localizer_with_reflector_beats_a_wrong_level() -> None:
     out = refl.localize(np.zeros((4, FS // 10), np.float32), 1.0)
     assert out.shape == (3,) and np.all(np.isfinite(out))
     with pytest.raises(ValueError, match="classical localizer only"):
-        make_localizer("onnx", geom, reflector=SITE)
+        LocalizerSpec("onnx", reflector=SITE)
     # classical never uses the reflection; classical+refl needs one
     with pytest.raises(ValueError, match="name classical\\+refl"):
-        make_localizer("classical", geom, reflector=SITE)
+        LocalizerSpec("classical", reflector=SITE)
     with pytest.raises(ValueError, match="needs a reflecting plane"):
         make_localizer(REFLECTION_LOCALIZER, geom)
+    # the one parse of a choice: an explicit plane only for classical+refl, the site's plane
+    # used by classical+refl and ignored by the others
+    with pytest.raises(ValueError, match="is for classical\\+refl only; 'classical'"):
+        LocalizerSpec.parse("classical", reflector=SITE)
+    assert LocalizerSpec.parse("classical", site_reflector=SITE).reflector is None
+    assert LocalizerSpec.parse(REFLECTION_LOCALIZER, site_reflector=SITE).reflector == SITE
+    other = ReflectorSite(-2.0, SITE.speed_of_sound_m_s)
+    assert LocalizerSpec.parse(REFLECTION_LOCALIZER, reflector=other,
+                               site_reflector=SITE).reflector == other
+    with pytest.raises(ValueError, match="unknown localizer 'nosuch'"):
+        LocalizerSpec.parse("nosuch")
 
 
 def test_site_config_reflector_keys() -> None:
