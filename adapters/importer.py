@@ -1,4 +1,4 @@
-"""Field recordings -> sessions (DESIGN section 6): audio files from any recorder, an
+"""Field recordings -> sessions (adapters.session): audio files from any recorder, an
 array preset or measured geometry, and optional truth.
 
 Audio: one multichannel WAV / FLAC / RF64 (anything libsndfile reads), or one mono

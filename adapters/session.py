@@ -1,4 +1,4 @@
-"""Session directories (DESIGN section 6): `meta.toml`, `audio.wav`, `truth.csv`.
+"""Session directories: `meta.toml`, `audio.wav`, `truth.csv`.
 
 A session is a directory that any audio tool can open. This module reads and
 writes them, for the runtime and the simulator alike. Every

@@ -1,4 +1,5 @@
-"""The audio chunk wire format (DESIGN section 5): a header, then PCM.
+"""The audio chunk wire format (docs/live.md, "Zenoh keys and the wire format"): a header,
+then PCM.
 
 Two versions share one layout; the header length says which:
 

@@ -1,4 +1,4 @@
-"""Core types passed between the parts of the runtime (DESIGN section 4).
+"""Core types passed between the parts of the runtime (docs/architecture.md).
 
 Plain frozen dataclasses with numpy arrays. Glossary: M microphones,
 P = M(M-1)/2 microphone pairs (i < j, lexicographic order).

@@ -194,7 +194,7 @@ small multirotor; ranges from it are rough (say so wherever it is used)."""
 DEFAULT_REFLECTION_FUSION = ReflectionFusion(width_scale=0.25, delay_sigma_m=0.01)
 """Used when the calibration has no fitted reflection fusion: a point in the middle of the
 fit's grid (the fitted values are in classical.json: `cuas train classical` chose
-width_scale 0.1, delay_sigma_m 0.02 on rooftop-val-levels on 2026-12-16)."""
+width_scale 0.1, delay_sigma_m 0.02 on rooftop-val-levels)."""
 
 
 class BandLevel:

@@ -1,6 +1,6 @@
 """`OnnxLocalizer`: the learned Mamba localizer run by onnxruntime (no torch).
 
-ONNX contract (DESIGN section 7): inputs `audio` float32 [1, M, N] (N dynamic,
+ONNX contract (docs/models.md): inputs `audio` float32 [1, M, N] (N dynamic,
 from round(W_min fs) to round(W_max fs)) and `alpha` float32 [1]; output
 `position` float32 [1, 3], ENU metres in the array frame. The model card
 (`<model>.json` beside the `.onnx`) gives fs, M and the window range; the

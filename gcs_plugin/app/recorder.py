@@ -1,4 +1,4 @@
-"""Write what arrives on zenoh into session directories (DESIGN section 6).
+"""Write what arrives on zenoh into session directories (adapters.session).
 
 One session directory per *segment* of an array's stream: `OUT/<array>/` for
 the first, then `OUT/<array>.2/`, `OUT/<array>.3/`, ... (a name already taken

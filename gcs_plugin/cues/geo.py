@@ -1,4 +1,4 @@
-"""Array frame <-> WGS84, with the site's yaw (DESIGN section 3).
+"""Array frame <-> WGS84, with the site's yaw.
 
 The array frame is a local tangent frame at the array origin, z up. The site's
 `yaw_deg` is the compass bearing (deg clockwise from true north) of the array

@@ -1,4 +1,4 @@
-"""The closed loop of DESIGN section 1, driven by audio chunks.
+"""The closed loop (the README's pipeline picture), driven by audio chunks.
 
 Glossary: M microphones, N samples of a window, fs Hz.
 

@@ -148,11 +148,11 @@ def bench(quick: bool) -> list[BenchRow]:
             rows += [
                 BenchRow("core", "full step " + tag.format("median"),
                          float(np.median(new)) * 1e3, "ms", "previous code, same steps",
-                         float(np.median(prev)) * 1e3, "< 5 ms (issue 8)",
+                         float(np.median(prev)) * 1e3, "< 5 ms",
                          float(np.median(new)) < 0.005),
                 BenchRow("core", "full step " + tag.format("p99"),
                          float(np.percentile(new, 99)) * 1e3, "ms", "previous code, same steps",
-                         float(np.percentile(prev, 99)) * 1e3, "< 15 ms (issue 8)",
+                         float(np.percentile(prev, 99)) * 1e3, "< 15 ms",
                          float(np.percentile(new, 99)) < 0.015),
             ]
     from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
@@ -178,10 +178,10 @@ def bench(quick: bool) -> list[BenchRow]:
             rows += [
                 BenchRow("core", f"full step fixed:1.0 onnx L_i median, {what} (load {la:.1f})",
                          float(np.median(new)) * 1e3, "ms", "", float("nan"),
-                         "< 5 ms (issue 8)", float(np.median(new)) < 0.005),
+                         "< 5 ms", float(np.median(new)) < 0.005),
                 BenchRow("core", f"full step fixed:1.0 onnx L_i p99, {what} (load {la:.1f})",
                          float(np.percentile(new, 99)) * 1e3, "ms", "", float("nan"),
-                         "< 15 ms (issue 8)", float(np.percentile(new, 99)) < 0.015),
+                         "< 15 ms", float(np.percentile(new, 99)) < 0.015),
             ]
     else:
         print(f"[bench core] {LOCALIZER_ONNX} not found: no ONNX-localizer step row",

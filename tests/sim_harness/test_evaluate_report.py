@@ -1,4 +1,4 @@
-"""`cuas eval --quick` then `cuas report` on it, through the real CLI (issue 8 acceptance).
+"""`cuas eval --quick` then `cuas report` on it, through the real CLI (the eval acceptance).
 
 One eval of a small plan on the quick rooftop-test sessions (2 x 20 s, cached in
 data_cache/) is shared by the tests: classical localizer at two fixed windows,
