@@ -35,6 +35,8 @@ _SCALE = {"int16": 1.0 / 32768.0, "int32": 1.0 / 2147483648.0, "float32": 1.0}
 def _sd() -> Any:
     """Import sounddevice (needs the PortAudio library, Debian `libportaudio2`)."""
     try:
+        # function-local (optional dependency): sounddevice needs the PortAudio library;
+        # only the capture commands load it, and this names what is missing
         import sounddevice
     except OSError as exc:  # PortAudio shared library missing
         raise RuntimeError(f"PortAudio is not installed ({exc}); on Debian/Ubuntu: "

@@ -90,7 +90,7 @@ def _top_parser() -> argparse.ArgumentParser:
 def package_version() -> str:
     """The installed cuas distribution's version (pyproject.toml's), "unknown" if it is not
     installed (run from a source tree without `pip install`)."""
-    from importlib.metadata import PackageNotFoundError, version
+    from importlib.metadata import PackageNotFoundError, version  # start-up: --version only
 
     try:
         return version("cuas")

@@ -37,6 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _plot(res: SurveyResult, path: Path) -> None:
+    # function-local (optional heavy dependency): matplotlib (~1 s to import) loads only
+    # when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg")

@@ -42,7 +42,9 @@ import argparse
 import json
 import logging
 import signal
+import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -64,8 +66,10 @@ from gcs_plugin.app.signals import stop_on_signals
 from gcs_plugin.cues.cue_sink import CueSink, LoggingCueSink, MultiCueSink
 from gcs_plugin.cues.mavlink.config import MavlinkConfig
 from gcs_plugin.cues.mavlink.link import Transport
+from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
+from gcs_plugin.cues.sbs import SbsCueSink
 from gcs_plugin.cues.target_ids import TargetIdentities
-from gcs_plugin.cues.track_publisher import TrackPublisher
+from gcs_plugin.cues.track_publisher import TrackListener, TrackPublisher, track_from_message
 from gcs_plugin.cues.tracks_csv import TracksCsvWriter
 from gcs_plugin.loop.latency_stats import LatencyHistogram
 from gcs_plugin.loop.pipeline import Pipeline, StepResult, make_pipeline
@@ -271,8 +275,6 @@ def build_sinks(cfg: SiteConfig, tlog: Path | None = None,
         identities = TargetIdentities(mav.icao_base, mav.icao_count, mav.callsign_prefix)
     try:
         if cfg.sbs is not None and cfg.sbs.enabled:
-            from gcs_plugin.cues.sbs import SbsCueSink
-
             sbs = SbsCueSink(sites, host=cfg.sbs.host, port=cfg.sbs.port,
                              rate_hz=cfg.sbs.rate_hz, identities=identities,
                              simulated=mav is not None and mav.simulated,
@@ -280,8 +282,6 @@ def build_sinks(cfg: SiteConfig, tlog: Path | None = None,
             sinks.append(sbs)
             log_event(_log, "sbs_listen", host=cfg.sbs.host, port=sbs.port)
         if mav is not None:
-            from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
-
             sinks.append(MavlinkCueSink(mav, sites, cameras=cfg.cameras, tlog_path=tlog,
                                         transport=mavlink_transport, identities=identities))
     except Exception:
@@ -493,11 +493,6 @@ def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
                 stop: threading.Event) -> dict[str, Any]:
     """Parent of `--workers K`: a zenoh router on `zs.listen`, K `cuas run --worker` clients
     (arrays dealt round-robin), the cue sinks fed from the workers' track messages."""
-    import subprocess
-    import tempfile
-
-    from gcs_plugin.cues.track_publisher import TrackListener, track_from_message
-
     k = min(int(args.workers), len(cfg.arrays))
     listen = zs.listen or (free_loopback_endpoint(),)
     router = replace(zs, mode="router", listen=listen)

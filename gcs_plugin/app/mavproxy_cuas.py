@@ -124,6 +124,8 @@ class LivePlugin:
 
     def __init__(self, config: SiteConfig, transport: Transport,
                  say: Callable[[str], None] = print) -> None:
+        # function-local (start-up time): `module load` and `cuas play` never load zenoh and
+        # the loop (gcs_plugin.app.live); `cuas live` does, when it starts the runner
         from gcs_plugin.app.live import build_sinks
 
         mav = replace(config.mavlink or MavlinkConfig(), use_vehicle_sysid=True)
@@ -142,7 +144,7 @@ class LivePlugin:
         self._thread.start()
 
     def _run(self) -> None:
-        from gcs_plugin.app.live import LiveRunner
+        from gcs_plugin.app.live import LiveRunner  # function-local: see __init__
 
         try:
             runner = LiveRunner(self.config, sink=self.queue)

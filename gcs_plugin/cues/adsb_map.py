@@ -50,6 +50,8 @@ def render_map(tlog_path: str | Path, session_dir: str | Path, out_png: str | Pa
     Raises:
         FileNotFoundError / ValueError: missing tlog, no truth, or no ADSB_VEHICLE in the tlog.
     """
+    # function-local (optional heavy dependency): matplotlib (~1 s to import) loads only
+    # when a figure is drawn
     import matplotlib
 
     matplotlib.use("Agg")
@@ -84,7 +86,7 @@ def render_map(tlog_path: str | Path, session_dir: str | Path, out_png: str | Pa
     ax.set_title(f"{Path(session_dir).name}: ADSB track over truth\n"
                  f"median horizontal distance to truth at t_out {med:.1f} m "
                  f"({len(errs)} fixes)", fontsize=10)
-    from matplotlib.ticker import MaxNLocator
+    from matplotlib.ticker import MaxNLocator  # with pyplot above (optional heavy dependency)
 
     ax.xaxis.set_major_locator(MaxNLocator(3))
     ax.tick_params(axis="x", labelrotation=20)

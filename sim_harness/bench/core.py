@@ -30,6 +30,7 @@ import numpy as np
 from adapters.types import ArrayGeometry, AudioChunk
 from gcs_plugin.acoustic.aacs import AcousticStateExtractor, probe_cues_reference
 from gcs_plugin.acoustic.localizer import ClassicalLocalizer, Localizer
+from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
 from gcs_plugin.acoustic.registry import LocalizerSpec, make_localizer
 from gcs_plugin.artifacts import LOCALIZER_ONNX
 from gcs_plugin.loop.pipeline import Pipeline
@@ -155,8 +156,6 @@ def bench(quick: bool) -> list[BenchRow]:
                          float(np.percentile(prev, 99)) * 1e3, "< 15 ms",
                          float(np.percentile(new, 99)) < 0.015),
             ]
-    from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
-
     site = ReflectorSite(plane_z_m=-1.5, speed_of_sound_m_s=343.0)
     for W in (1.0, 0.23):
         la = load_average()

@@ -38,6 +38,8 @@ import tomli_w
 from adapters.types import ArrayGeometry, AudioChunk
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from adapters.zenoh_publisher import MicNodePublisher
+from gcs_plugin.app.config import ModelsConfig
+from gcs_plugin.app.live import build_pipeline
 from sim_harness.bench.rows import BenchRow
 
 REPO = Path(__file__).resolve().parents[2]
@@ -91,8 +93,6 @@ def _site_toml(path: Path, endpoint: str, n: int) -> Path:
 
 def compute_baseline_ms(audio: np.ndarray) -> float:
     """Median L_i (ms) of the same pipeline fed in-process (no zenoh, no threads)."""
-    from gcs_plugin.app.config import ModelsConfig
-    from gcs_plugin.app.live import build_pipeline
 
     g = ArrayGeometry(np.array(POS), FS, "a0")
     p = build_pipeline(g, ModelsConfig(policy="fixed:0.5"), 20.0)

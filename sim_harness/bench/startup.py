@@ -30,6 +30,8 @@ def ring(m: int, radius_m: float = 0.3) -> np.ndarray:
 
 def one(m: int, localizer: str) -> dict[str, float]:
     """Build one array's loop as `cuas run` does; peak RSS MiB and seconds."""
+    # deliberately function-local: the suite runs `one` in a fresh child process (--child),
+    # so what building the loop imports is part of the peak RSS it reports
     from adapters.types import ArrayGeometry, AudioChunk
     from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
     from gcs_plugin.app.config import ArrayConfig, ModelsConfig

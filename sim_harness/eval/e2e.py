@@ -46,10 +46,13 @@ from pathlib import Path
 from typing import Any
 
 import tomli_w
+from pymavlink import mavutil
 
 from adapters.session import read_session
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
+from gcs_plugin.cues.sbs import parse_sbs_line
 from gcs_plugin.cues.track_publisher import TrackListener
+from sim_harness.eval.replay import replay_session
 
 REPO = Path(__file__).resolve().parents[2]
 SITE = "e2e"
@@ -128,8 +131,6 @@ class MavlinkListener:
     """A pymavlink UDP listener on 127.0.0.1 (what a GCS would be); counts message types."""
 
     def __init__(self, port: int) -> None:
-        from pymavlink import mavutil
-
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
         self.types: dict[str, int] = {}
         self.adsb: list[dict[str, Any]] = []
@@ -166,8 +167,6 @@ class SbsClient:
         self._th.start()
 
     def _run(self) -> None:
-        from gcs_plugin.cues.sbs import parse_sbs_line
-
         buf = b""
         while not self._stop.is_set():
             try:
@@ -383,8 +382,6 @@ def main(argv: list[str] | None = None) -> int:
                                "sbs_lines": len(res.sbs),
                                "totals": (res.run_counters or {}).get("totals")}
     if args.compare:
-        from sim_harness.eval.replay import replay_session
-
         rep = replay_session(args.session, policy_spec=args.policy,
                              out_dir=Path(tempfile.mkdtemp(prefix="cuas-e2e-replay-")))
         summary["compare"] = compare_with_replay(res.tracks, rep.steps)

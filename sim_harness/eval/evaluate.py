@@ -73,6 +73,7 @@ import numpy as np
 from tqdm import tqdm
 
 from adapters.output_dir import OUTPUT_MARKER, prepare_output_dir
+from adapters.session import TRUTH_FILE, SessionError, read_session, read_truth
 from gcs_plugin.acoustic.registry import CLASSICAL_NAMES, LOCALIZER_NAMES, REFLECTION_LOCALIZER
 from gcs_plugin.artifacts import (
     ACTOR_ONNX,
@@ -84,6 +85,7 @@ from gcs_plugin.artifacts import (
     REFL_ACTOR_ONNX,
 )
 from gcs_plugin.loop.policy import STEP_RATE_HZ
+from sim_harness.eval.baselines import constant_prediction, mean_training_position
 from sim_harness.eval.metrics import (
     CUE_METRIC_KEYS,
     METRIC_KEYS,
@@ -94,6 +96,7 @@ from sim_harness.eval.metrics import (
     coverage,
 )
 from sim_harness.eval.replay import replay_session
+from sim_harness.world.benchmarks import materialize_benchmark
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CACHE = REPO / "data_cache"
@@ -186,6 +189,7 @@ def missing_reason(cell: Cell, localizer_model: Path) -> str | None:
             return f"{what} artifact {shown} does not exist"
     if cell.localizer == "onnx":
         try:
+            # deliberately function-local: probes whether onnxruntime imports here
             import gcs_plugin.acoustic.onnx_localizer  # noqa: F401
         except ModuleNotFoundError as exc:
             return f"ONNX localizer runtime not available ({exc})"
@@ -476,9 +480,6 @@ def run_constant(cell: Cell, sessions: list[Path], runs: Path, position: np.ndar
 
     Its cue is its prediction: confirmed at every step, zero velocity, sent at t_out = t_k
     (so E_track = E_cue = E, detect = 1, and false_cue_s counts the steps > 15 m off)."""
-    from adapters.session import TRUTH_FILE, read_truth
-    from sim_harness.eval.baselines import constant_prediction
-
     for sdir in sessions:
         out = runs / cell.cell_id / sdir.name
         out.mkdir(parents=True, exist_ok=True)
@@ -510,8 +511,6 @@ def check_scorable(session_dir: Path) -> None:
         SessionError: a part is missing or malformed (adapters.session.read_session, audio
             header and length included), or it has no truth.csv; the message names the file.
     """
-    from adapters.session import TRUTH_FILE, SessionError, read_session
-
     if read_session(session_dir, load_audio=False).truth is None:
         raise SessionError(f"{session_dir / TRUTH_FILE}: missing (cuas eval scores against "
                            "the truth)")
@@ -630,9 +629,6 @@ def _write_tables(bdir: Path, cells: dict[str, dict[str, Any]]) -> None:
 
 def evaluate_benchmark(cfg: EvalConfig) -> dict[str, Any]:
     """Run (or resume) a benchmark; write the outputs; return metrics.json's content."""
-    from sim_harness.eval.baselines import mean_training_position
-    from sim_harness.world.benchmarks import materialize_benchmark
-
     t0 = time.perf_counter()
     sessions = materialize_benchmark(cfg.benchmark, cfg.cache_dir, quick=cfg.quick,
                                      progress=cfg.progress)

@@ -46,6 +46,8 @@ from gcs_plugin.acoustic.registry import (
 )
 from gcs_plugin.cues.cue_sink import CueSink, LoggingCueSink
 from gcs_plugin.cues.mavlink.config import CameraConfig, MavlinkConfig
+from gcs_plugin.cues.mavlink.link import NullTransport
+from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
 from gcs_plugin.cues.tracks_csv import cue_positions, write_tracks_csv
 from gcs_plugin.loop.pipeline import StepResult, make_pipeline
 from gcs_plugin.loop.policies import PolicyContext
@@ -119,9 +121,6 @@ def build_sinks(out_dir: Path, session: Session, mavlink: MavlinkConfig | None =
     node's `info` reply. `mavlink`/`cameras`: a site's [mavlink] table (ids, rates,
     interceptor; its url is not used) and cameras, so that a replay sends what `cuas run`
     with that site.toml sends (default: MavlinkConfig() and no camera)."""
-    from gcs_plugin.cues.mavlink.link import NullTransport
-    from gcs_plugin.cues.mavlink.sink import MavlinkCueSink
-
     mav = MavlinkCueSink(mavlink or MavlinkConfig(), session.site, cameras=cameras,
                          tlog_path=out_dir / "cues.tlog", transport=NullTransport())
     sinks: list[CueSink] = [LoggingCueSink(), mav]

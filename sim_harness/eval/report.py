@@ -468,6 +468,8 @@ def _steps(be: BenchEval, cell: str, session: str) -> dict[str, np.ndarray] | No
 
 def make_figures(evals: dict[str, BenchEval], img: Path) -> dict[str, tuple[Path, str]]:
     """Draw the four figures; name -> (png path, caption)."""
+    # function-local (optional heavy dependency): figures imports matplotlib (~1 s); a report
+    # without figures never loads it
     from sim_harness.eval import figures as fg
 
     be = evals.get("rooftop-test") or next(iter(evals.values()))
@@ -555,6 +557,7 @@ def learning_curves(be: BenchEval, runs_dir: Path = REPO / "runs" / "policy"
                     ) -> tuple[list[Any], str]:
     """PPO curves of the full-state policy: from actor.json's card (`curves`/`learning_curves`:
     list of {seed, timesteps, reward}) or runs/policy/*/curve.csv; (curves, source text)."""
+    # function-local (optional heavy dependency): figures imports matplotlib, see make_figures
     from sim_harness.eval.figures import Curve
 
     card = (be.manifest.get("model_cards", {}).get("actor.json") or {}).get("card") or {}

@@ -100,6 +100,8 @@ class MavutilTransport(Transport):
     """
 
     def __init__(self, url: str, baud: int = 57600, peer: str | None = None) -> None:
+        # function-local (start-up time): mavutil (serial ports, dialect loading) loads only
+        # when a link is opened; encoding needs only the dialect imported at the top
         from pymavlink import mavutil
 
         self.kind = url.split(":", 1)[0] if ":" in url else "serial"

@@ -66,6 +66,7 @@ def read_tlog(path: str | Path, types: list[str] | None = None) -> list[tuple[fl
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"{p}: no such tlog")
+    # function-local (start-up time): mavutil loads only when a tlog is read back
     from pymavlink import mavutil
 
     conn = mavutil.mavlink_connection(str(p), dialect="common")
