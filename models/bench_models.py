@@ -13,16 +13,25 @@ freshly initialised (the checkpoint is not shipped): the cost is the same.
 
 from __future__ import annotations
 
-import json
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
+from gymnasium import spaces
+from stable_baselines3.common.utils import ConstantSchedule
 
+from adapters.types import ArrayGeometry
+from gcs_plugin.acoustic.onnx_localizer import OnnxLocalizer
+from gcs_plugin.artifacts import ACTOR_ONNX, LOCALIZER_ONNX, read_card
+from gcs_plugin.loop.policies import HeuristicPolicy, OnnxActorPolicy
+from gcs_plugin.types import AcousticState
+from models.localizer import LocalizerConfig, MambaLocalizer
+from models.policy_net import DeterministicActor, SigmoidGaussianActorCriticPolicy, export_actor
 from sim_harness.bench.rows import BenchRow
 
-ARTIFACT = Path(__file__).resolve().parent / "artifacts" / "localizer.onnx"
 GOALS_MS = {0.23: 3.0, 2.0: 15.0}
 
 
@@ -36,16 +45,10 @@ def _median_ms(fn: object, reps: int) -> float:
 
 
 def bench(quick: bool) -> list[BenchRow]:
-    import torch
-
-    from adapters.types import ArrayGeometry
-    from gcs_plugin.acoustic.onnx_localizer import OnnxLocalizer
-    from models.localizer import LocalizerConfig, MambaLocalizer
-
-    card = json.loads(ARTIFACT.with_suffix(".json").read_text())
+    card = read_card(LOCALIZER_ONNX)
     geo = ArrayGeometry(mic_positions=np.asarray(card["mic_positions_m"]), fs=int(card["fs"]),
                         array_id="bench")
-    loc = OnnxLocalizer(ARTIFACT, geo, intra_op_threads=1)
+    loc = OnnxLocalizer(LOCALIZER_ONNX, geo, intra_op_threads=1)
     model = MambaLocalizer(LocalizerConfig.from_json_dict(card["architecture"])).eval()
     reps = 5 if quick else 30
     rows = []
@@ -81,17 +84,6 @@ def bench_ppo(quick: bool) -> list[BenchRow]:
     models/artifacts/actor.onnx is missing, a freshly initialised actor of the same
     architecture is timed (the row name says so).
     """
-    # function-local: torch and stable-baselines3 load only for this suite (start-up time)
-    import tempfile
-
-    import torch
-    from gymnasium import spaces
-    from stable_baselines3.common.utils import ConstantSchedule
-
-    from gcs_plugin.loop.policies import ACTOR_PATH, HeuristicPolicy, OnnxActorPolicy
-    from gcs_plugin.types import AcousticState
-    from models.policy_net import DeterministicActor, SigmoidGaussianActorCriticPolicy, export_actor
-
     torch.set_num_threads(1)
     obs = spaces.Box(0.0, 1.0, (4,), np.float32)
     act = spaces.Box(0.0, 1.0, (2,), np.float32)
@@ -99,7 +91,7 @@ def bench_ppo(quick: bool) -> list[BenchRow]:
     fresh = SigmoidGaussianActorCriticPolicy(obs, act, ConstantSchedule(3e-4))
     torch_actor = DeterministicActor(fresh)
     tmp = None
-    path = ACTOR_PATH
+    path = ACTOR_ONNX
     label = "shipped actor.onnx"
     if not path.is_file():
         tmp = tempfile.TemporaryDirectory()

@@ -15,12 +15,20 @@ and refuses to write a checkpoint whose outputs differ from the ONNX graph's.
 from __future__ import annotations
 
 import argparse
+import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import onnx
+import torch
+from onnx import numpy_helper
 
-DEFAULT_ONNX = Path("models/artifacts/localizer.onnx")
+from gcs_plugin.artifacts import LOCALIZER_ONNX, read_card
+from models.export import parity
+from models.localizer import LocalizerConfig, MambaLocalizer
+from models.range_calibration import strip
+
 # per Mamba block, in graph order: (state-dict suffix, how the graph holds it)
 _BLOCK_FOLDED = (("in_proj.weight", "T"), ("A_log", "neg_exp"), ("x_proj.weight", "T"),
                  ("dt_proj.weight", "T"), ("out_proj.weight", "T"))
@@ -47,12 +55,6 @@ def model_from_onnx(onnx_path: Path, card: dict[str, Any]) -> tuple[Any, dict[st
     Raises:
         ValueError: a parameter of the card's architecture is not in the graph.
     """
-    import onnx
-    import torch
-    from onnx import numpy_helper
-
-    from models.localizer import LocalizerConfig, MambaLocalizer
-
     cfg = LocalizerConfig.from_json_dict(card["architecture"])
     model = MambaLocalizer(cfg)
     sd = model.state_dict()
@@ -93,13 +95,6 @@ def parity_with_onnx(model: Any, onnx_path: Path,
     the graph without it (`models.range_calibration.strip`), through `models.export.parity`,
     the exporter's own check.
     """
-    import tempfile
-
-    import onnx
-
-    from models.export import parity
-    from models.range_calibration import strip
-
     with tempfile.TemporaryDirectory() as tmp:
         raw = Path(tmp) / "raw.onnx"
         onnx.save(strip(onnx.load(str(onnx_path))), str(raw))
@@ -107,13 +102,9 @@ def parity_with_onnx(model: Any, onnx_path: Path,
 
 
 def main(argv: list[str] | None = None) -> int:
-    import torch
-
-    from gcs_plugin.acoustic.onnx_localizer import read_card
-
     ap = argparse.ArgumentParser(prog="python -m models.checkpoint_from_onnx",
                                  description=__doc__.split("\n")[0])
-    ap.add_argument("--onnx", type=Path, default=DEFAULT_ONNX)
+    ap.add_argument("--onnx", type=Path, default=LOCALIZER_ONNX)
     ap.add_argument("--out", type=Path, required=True, help="checkpoint (.pt) to write")
     ap.add_argument("--tol-m", type=float, default=1e-2,
                     help="largest allowed torch-vs-ONNX difference, m")

@@ -1,66 +1,41 @@
-"""`cuas train {localizer,policy,classical} ...`: dispatch to the training modules.
+"""`cuas train {localizer,policy,classical} ...`: the training commands.
 
 - `localizer`: stages I/II of the Mamba localizer (`models.train_localizer`);
   every field of `TrainArgs` is a flag (`--steps`, `--batch-size`, ...), its
   docstring is the help. `--stage both` runs I then II (II starts from I's best).
-- `policy`: stage III PPO (`models.train_policy`, imported lazily).
+- `policy`: stage III PPO (`models.train_policy`): every field of `PolicyTrainArgs` is a
+  flag (`--seed`, `--timesteps`, `--state-mask`, ...; `--model` and `--out` for
+  model_path and out_dir), its docstring the help; the actions `--cache-only`,
+  `--baselines`, `--finalize`, `--export-ablation`, `--oracle-into-card` use the training
+  cache (`models.policy_cache`), models.imitation and `models.finalize_policy`.
 - `classical`: source-level calibration of the classical localizer
-  (`models.train_classical.calibrate_main`, which calls `calibrate_source_level`;
-  imported lazily).
+  (`models.train_classical.calibrate_main`, which calls `calibrate_source_level`).
 """
 
 from __future__ import annotations
 
 import argparse
-import ast
 import dataclasses
-import importlib
-import inspect
+import json
+import time
 from pathlib import Path
-from typing import Any
+
+from gcs_plugin.acoustic.registry import LOCALIZER_NAMES
+from gcs_plugin.artifacts import ACTOR_ONNX, ARTIFACTS_DIR, read_card, write_card
+from gcs_plugin.loop.policy import parse_state_mask
+from models.dataclass_flags import add_dataclass_flags, dataclass_from_args
+from models.finalize_policy import export_ablation, finalize, oracle_from_cache
+from models.imitation import build_baselines
+from models.policy_cache import get_or_build_cache, load_cache
+from models.policy_net import ENTROPY_MODES
+from models.train_classical import calibrate_main
+from models.train_localizer import TrainArgs, train
+from models.train_policy import CRITICS, PolicyTrainArgs, make_tracker_factory, run_one
 
 TARGETS = ("localizer", "policy", "classical")
 
 
-def field_docs(cls: type) -> dict[str, str]:
-    """Attribute docstrings of a dataclass (the string literal after each field)."""
-    tree = ast.parse(inspect.getsource(cls))
-    body = tree.body[0].body  # type: ignore[attr-defined]
-    docs: dict[str, str] = {}
-    for a, b in zip(body, body[1:], strict=False):
-        if (isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name)
-                and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant)):
-            docs[a.target.id] = " ".join(str(b.value.value).split())
-    return docs
-
-
-def add_dataclass_flags(parser: argparse.ArgumentParser, cls: type,
-                        skip: tuple[str, ...] = ()) -> None:
-    """One `--flag` per dataclass field, typed from the default, help from its docstring."""
-    docs = field_docs(cls)
-    for f in dataclasses.fields(cls):
-        if f.name in skip:
-            continue
-        flag = "--" + f.name.replace("_", "-")
-        default = f.default
-        help_ = f"{docs.get(f.name, '')} (default: {default!r})".replace("%", "%%")
-        if isinstance(default, bool):
-            parser.add_argument(flag, dest=f.name, default=None,
-                                action=argparse.BooleanOptionalAction, help=help_)
-        else:
-            parser.add_argument(flag, dest=f.name, type=type(default), default=None, help=help_)
-
-
-def dataclass_from_args(cls: type, args: argparse.Namespace, **override: Any) -> Any:
-    """Instance of `cls` from the flags that were given (the rest keep their defaults)."""
-    kw = {f.name: getattr(args, f.name) for f in dataclasses.fields(cls)
-          if getattr(args, f.name, None) is not None}
-    return cls(**(kw | override))
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from models.train_localizer import TrainArgs
-
     sub = parser.add_subparsers(dest="target", required=True, metavar="TARGET")
     loc = sub.add_parser("localizer", help="stages I/II of the Mamba localizer")
     loc.add_argument("--stage", default="both", choices=("1", "2", "both"),
@@ -69,25 +44,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="with --stage both: steps of stage I (default: --steps)")
     add_dataclass_flags(loc, TrainArgs, skip=("stage",))
     pol = sub.add_parser("policy", help="stage III PPO policy (models.train_policy)")
-    from models.train_policy import add_arguments as add_policy_arguments
-
     add_policy_arguments(pol)  # its flags start with "--", which REMAINDER would not take
     # its own options follow `--` when the first one starts with a dash:
     # `cuas train classical -- --help`
     cla = sub.add_parser("classical", help="calibrate the classical localizer's source level")
     cla.add_argument("rest", nargs=argparse.REMAINDER,
                      help="arguments for models.train_classical.calibrate_main")
-
-
-def _lazy(module: str, attr: str, what: str) -> Any:
-    try:
-        mod = importlib.import_module(module)
-    except ModuleNotFoundError as exc:
-        raise ValueError(f"`cuas train {what}` needs module {module}, which is not "
-                       f"available ({exc})") from exc
-    if not hasattr(mod, attr):
-        raise ValueError(f"`cuas train {what}` needs {module}.{attr}, which does not exist yet")
-    return getattr(mod, attr)
 
 
 def _rest(rest: list[str]) -> list[str]:
@@ -98,17 +60,13 @@ def run(args: argparse.Namespace) -> int:
     if args.target == "localizer":
         return _run_localizer(args)
     if args.target == "policy":
-        fn = _lazy("models.train_policy", "run", "policy")
-        return int(fn(args) or 0)
+        return run_policy(args)
     if args.target == "classical":
-        fn = _lazy("models.train_classical", "calibrate_main", "classical")
-        return int(fn(_rest(args.rest)) or 0)
+        return int(calibrate_main(_rest(args.rest)) or 0)
     raise ValueError(f"unknown target {args.target!r} (choose from {', '.join(TARGETS)})")
 
 
 def _run_localizer(args: argparse.Namespace) -> int:
-    from models.train_localizer import TrainArgs, train
-
     if args.stage in ("1", "2"):
         targs = dataclass_from_args(TrainArgs, args, stage=int(args.stage))
         if targs.stage == 2 and not targs.init_checkpoint:
@@ -130,3 +88,102 @@ def _run_localizer(args: argparse.Namespace) -> int:
           f"({r2.wall_s:.0f} s); stages I+II {r1.wall_s + r2.wall_s:.0f} s")
     return 0
 
+
+# -- cuas train policy --------------------------------------------------------------------
+
+POLICY_FLAGS = {"model_path": "--model", "out_dir": "--out"}
+"""PolicyTrainArgs fields whose flag is not the field name."""
+
+
+def add_policy_arguments(parser: argparse.ArgumentParser) -> None:
+    """`cuas train policy` options: one per PolicyTrainArgs field (its docstring the help),
+    then the actions."""
+    add_dataclass_flags(parser, PolicyTrainArgs, flags=POLICY_FLAGS,
+                        choices={"localizer": LOCALIZER_NAMES, "entropy": ENTROPY_MODES,
+                                 "critic": CRITICS})
+    # the name documented for cross_fit_calibration = False (as --no-cross-fit-calibration)
+    parser.add_argument("--cross-fit-no-calibration", dest="cross_fit_calibration",
+                        action="store_false", default=None,
+                        help="build the cross-fitted cache without the shipped localizer's "
+                             "range calibration (how the older caches were built, the "
+                             "shipped actor's among them)")
+    parser.add_argument("--baselines", action="store_true",
+                        help="grid search + imitation on the training cache -> grid.json, "
+                             "imitation.onnx (in --artifacts)")
+    parser.add_argument("--cache-only", action="store_true",
+                        help="only build the training cache")
+    parser.add_argument("--oracle-into-card", action="store_true",
+                        help="put the oracle figures of the --benchmark cache (rooftop-test) "
+                             "into --artifacts/actor.json")
+    parser.add_argument("--finalize", nargs="+", metavar="RUN_DIR", default=None,
+                        help="pick the run best on --select-benchmark, export actor.onnx, "
+                             "write the card")
+    parser.add_argument("--export-ablation", nargs="+", metavar="RUN_DIR", default=None,
+                        help="export state/feature-control ablation runs as "
+                             "--artifacts/actor_<tag>.onnx (+ card) for the report's Table IV")
+    parser.add_argument("--artifacts", default=str(ARTIFACTS_DIR),
+                        help="where --finalize writes actor.onnx / actor.json")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def policy_args_from_namespace(ns: argparse.Namespace) -> PolicyTrainArgs:
+    """The PolicyTrainArgs of the given flags (the others keep their defaults), checked.
+
+    Raises:
+        ValueError: a state mask letter, n_steps / n_envs or grid_alpha is wrong.
+    """
+    a: PolicyTrainArgs = dataclass_from_args(PolicyTrainArgs, ns)
+    parse_state_mask(a.state_mask)  # validates
+    a.per_env_steps()
+    a.alphas()
+    return a
+
+
+def run_policy(args: argparse.Namespace) -> int:
+    """Entry of `cuas train policy`."""
+    progress = not args.no_progress
+    targs = policy_args_from_namespace(args)
+    if args.export_ablation:
+        for rd in args.export_ablation:
+            print(f"exported {export_ablation(Path(rd), Path(args.artifacts))}")
+        return 0
+    if args.finalize:
+        card = finalize([Path(p) for p in args.finalize], Path(args.artifacts), targs,
+                        progress=progress)
+        print(json.dumps({k: card[k] for k in ("selection", "acceptance")}, indent=2))
+        return 0
+    if args.oracle_into_card:
+        actor = Path(args.artifacts) / ACTOR_ONNX.name
+        card = read_card(actor)
+        orc = oracle_from_cache(load_cache(targs.cache_path()))
+        card["evaluation"]["rooftop-test"]["oracle"] = orc
+        e_a = card["evaluation"]["rooftop-test"]["adaptive"]["metrics"]["E"]
+        card["acceptance"]["gap_to_oracle_E_m"] = e_a - orc["E"]
+        write_card(actor, card)
+        print(json.dumps(orc))
+        return 0
+    if args.cache_only or args.baselines:
+        t0 = time.perf_counter()
+        cache = get_or_build_cache(targs.cache_spec(), progress)
+        print(f"cache {targs.cache_path()}: {cache.meta.get('steps')} steps "
+              f"({time.perf_counter() - t0:.1f} s)")
+        if args.baselines:
+            res = build_baselines(cache, make_tracker_factory(cache.step_rate_hz),
+                                  Path(args.artifacts))
+            print(json.dumps(res, indent=2))
+        return 0
+    out = run_one(targs, progress)
+    info = json.loads((out / "run.json").read_text())
+    print(f"trained seed {targs.seed} in {info['train_wall_s']:.1f} s "
+          f"(cache {info['cache_load_or_build_s']:.1f} s): final reward/step "
+          f"{info['final_reward_per_step']:.4f}, E {info['final_E_m']:.3f} m, "
+          f"W {info['final_W_s']:.3f} s -> {out}")
+    return 0
+
+
+def policy_main(argv: list[str] | None = None) -> int:
+    """`cuas train policy ARGV` without the dispatcher (tests, `python -m`)."""
+    parser = argparse.ArgumentParser(prog="cuas train policy",
+                                     description="stage III PPO policy (models.train_policy)")
+    add_policy_arguments(parser)
+    return run_policy(parser.parse_args(argv))

@@ -29,6 +29,7 @@ from adapters.session import Session, read_session
 from gcs_plugin.acoustic.localizer import ClassicalCalibration, ClassicalLocalizer, Localizer
 from gcs_plugin.acoustic.onnx_localizer import OnnxLocalizer
 from gcs_plugin.acoustic.reflection_ranging import site_from_scene
+from gcs_plugin.artifacts import CLASSICAL_JSON, read_card
 
 DEFAULT_WINDOWS = (0.1, 0.23, 0.5, 1.0, 2.0)
 DEFAULT_ALPHAS = (0.0, 0.5, 1.0)
@@ -200,8 +201,6 @@ def collect_predictions(model_path: Path, session_dirs: Sequence[Path],
     predictor at every window (arguments as `evaluate_artifact`)."""
     if stride < 1:
         raise ValueError(f"stride must be >= 1, got {stride}")
-    from gcs_plugin.acoustic.onnx_localizer import read_card
-
     card = read_card(model_path)
     const = np.asarray(card["normalisation"]["pos_mean"], dtype=np.float64)
     gt_l: dict[float, list[np.ndarray]] = {w: [] for w in windows}
@@ -213,10 +212,8 @@ def collect_predictions(model_path: Path, session_dirs: Sequence[Path],
     if calibration_path is not None:
         cal = ClassicalCalibration.from_json(calibration_path)
     else:
-        from gcs_plugin.acoustic.registry import DEFAULT_CALIBRATION_PATH
-
-        cal = (ClassicalCalibration.from_json(DEFAULT_CALIBRATION_PATH)
-               if DEFAULT_CALIBRATION_PATH.is_file() else None)
+        cal = (ClassicalCalibration.from_json(CLASSICAL_JSON)
+               if CLASSICAL_JSON.is_file() else None)
     for d in tqdm(list(session_dirs), desc="sessions", disable=not progress):
         s = read_session(d)
         if s.truth is None:

@@ -1,6 +1,6 @@
 """`cuas export localizer`: torch checkpoint -> ONNX, parity check, model card.
 
-The graph (DESIGN section 7): `audio` float32 [1, M, N] with N dynamic and
+The graph (the ONNX contract of docs/models.md): `audio` float32 [1, M, N] with N dynamic and
 `alpha` float32 [1] -> `position` float32 [1, 3] (ENU m). The Mel (+GCC)
 front-end, the feature standardisation and the output scaling are inside.
 The selective scan is exported through torch's `scan` higher-order op, so it
@@ -17,7 +17,6 @@ Glossary: M microphones, N samples of a window.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import subprocess
 import sys
@@ -29,13 +28,19 @@ import numpy as np
 import torch
 from torch import nn
 
+from adapters.session import read_meta
+from gcs_plugin.artifacts import LOCALIZER_ONNX, onnx_session, read_card, write_card
+from gcs_plugin.loop.policy import W_MAX, W_MIN
+from models.eval_localizer import evaluate_artifact
+from models.export_range import add_arguments as add_range_arguments
+from models.export_range import run as run_range
 from models.localizer import MambaLocalizer, count_parameters
-from models.train_localizer import W_MAX, W_MIN, load_checkpoint
+from models.train_localizer import load_checkpoint
+from sim_harness.world.benchmarks import materialize_benchmark
 
 PARITY_TOL_M = 1e-4
 PARITY_WINDOWS = (0.1, 0.23, 0.5, 1.0, 2.0)
-ARTIFACTS = Path(__file__).resolve().parent / "artifacts"
-DEFAULT_OUT = ARTIFACTS / "localizer.onnx"
+DEFAULT_OUT = LOCALIZER_ONNX
 DEFAULT_CHECKPOINT = Path("runs/localizer_melgcc/stage2_best.pt")
 
 
@@ -70,12 +75,7 @@ def parity(model: MambaLocalizer, onnx_path: Path, windows: tuple[float, ...] = 
            seed: int = 0) -> dict[str, float]:
     """Max |position_onnx - position_torch| (m) per window length, over alpha in {0, .5, 1};
     random audio at -40 dBFS plus a tone, so every frame differs."""
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = 1
-    so.inter_op_num_threads = 1
-    sess = ort.InferenceSession(str(onnx_path), so, providers=["CPUExecutionProvider"])
+    sess = onnx_session(onnx_path)
     rng = np.random.default_rng(seed)
     fs = model.cfg.features.fs
     M = model.cfg.n_mics
@@ -169,20 +169,12 @@ def build_card(model: MambaLocalizer, ck: dict[str, Any], onnx_path: Path,
 def _train_array(ck: dict[str, Any], cache_dir: Path) -> list[list[float]] | None:
     """Mic positions of the first training session found under cache_dir (older checkpoints
     do not record them)."""
-    from adapters.session import read_meta
-
     args = ck.get("args", {})
     for s in ck.get("train_sessions") or []:
         d = cache_dir / str(args.get("train_benchmark", "")) / str(s.get("session"))
         if d.is_dir():
             return [list(map(float, r)) for r in read_meta(d)["array"]["mic_positions"]]
     return None
-
-
-def write_card(card: dict[str, Any], onnx_path: Path) -> Path:
-    p = onnx_path.with_suffix(".json")
-    p.write_text(json.dumps(card, indent=2) + "\n")
-    return p
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -206,15 +198,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--extra-eval", type=Path, default=None,
                         help="another artifact (.onnx) to evaluate on the same windows and "
                              "add to the card (e.g. the other feature set)")
-    from models.export_range import add_arguments as add_range_arguments
-
     add_range_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     if args.target == "range-calibration":
-        from models.export_range import run as run_range
-
         return run_range(args)
     if not args.checkpoint.is_file():
         raise FileNotFoundError(f"checkpoint {args.checkpoint} does not exist "
@@ -237,25 +225,20 @@ def run(args: argparse.Namespace) -> int:
                        f"(> {PARITY_TOL_M} m): {par}")
     mic_positions = ck.get("mic_positions") or _train_array(ck, args.cache_dir)
     card = build_card(model, ck, args.out, par, stage1, mic_positions)
-    card_path = write_card(card, args.out)
+    card_file = write_card(args.out, card)
     if args.eval_benchmark:
-        from models.eval_localizer import evaluate_artifact
-        from sim_harness.world.benchmarks import materialize_benchmark
-
         dirs = [Path(p) for p in materialize_benchmark(args.eval_benchmark, args.cache_dir)]
         tab = evaluate_artifact(args.out, dirs, stride=args.eval_stride)
         card["evaluation"] = {"benchmark": args.eval_benchmark, "stride": args.eval_stride,
                               card["feature_set"]: tab.to_json_dict()}
         print(tab.markdown(f"{args.eval_benchmark}, features {card['feature_set']}"))
         if args.extra_eval is not None:
-            from gcs_plugin.acoustic.onnx_localizer import read_card
-
             other = read_card(args.extra_eval)
             tab2 = evaluate_artifact(args.extra_eval, dirs, stride=args.eval_stride)
             card["evaluation"][f"{other['feature_set']} ({args.extra_eval})"] = \
                 tab2.to_json_dict()
             print(tab2.markdown(f"{args.eval_benchmark}, features {other['feature_set']}"))
-        write_card(card, args.out)
-    print(f"card: {card_path}")
+        write_card(args.out, card)
+    print(f"card: {card_file}")
     return 0
 

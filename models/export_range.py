@@ -19,6 +19,7 @@ Glossary: M microphones, N samples of a window.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 import sys
@@ -29,11 +30,11 @@ from typing import Any
 
 import numpy as np
 import onnx
-import onnxruntime as ort
 
+from adapters.session import read_session
 from gcs_plugin.acoustic.localizer import ClassicalCalibration
-from gcs_plugin.acoustic.onnx_localizer import read_card
-from gcs_plugin.acoustic.registry import DEFAULT_CALIBRATION_PATH
+from gcs_plugin.acoustic.reflection_ranging import site_from_scene
+from gcs_plugin.artifacts import CLASSICAL_JSON, onnx_session, read_card
 from models.eval_localizer import (
     Predictions,
     classical_predictions,
@@ -48,6 +49,7 @@ from models.range_calibration import (
     prior_range,
     strip,
 )
+from sim_harness.world.benchmarks import materialize_benchmark
 
 FIT_WINDOWS = (0.23, 0.5, 1.0, 2.0)
 FIT_ALPHAS = (0.0, 0.5, 1.0)
@@ -74,16 +76,14 @@ def _classical_E(dirs: list[Path], pred: Predictions, calibration: ClassicalCali
 
 def _shipped_calibration() -> ClassicalCalibration | None:
     """models/artifacts/classical.json, or None (uncalibrated defaults) if it is missing."""
-    return (ClassicalCalibration.from_json(DEFAULT_CALIBRATION_PATH)
-            if DEFAULT_CALIBRATION_PATH.is_file() else None)
+    return (ClassicalCalibration.from_json(CLASSICAL_JSON)
+            if CLASSICAL_JSON.is_file() else None)
 
 
 def _classical_without_range_calibration(dirs: list[Path], pred: Predictions
                                          ) -> dict[str, float]:
     """E by window of the classical localizer with the range calibration of its JSON removed
     (the card's baseline before calibration); uncalibrated defaults if there is no JSON."""
-    import dataclasses
-
     cal = _shipped_calibration()
     raw = None if cal is None else dataclasses.replace(cal, range_calibration=None,
                                                        range_calibration_fit=None)
@@ -94,9 +94,6 @@ def _classical_with_reflection(dirs: list[Path], pred: Predictions) -> dict[str,
     """E by window of the classical localizer as shipped plus range from the ground
     reflection (gcs_plugin.acoustic.reflection_ranging); None when a session records no reflecting
     plane."""
-    from adapters.session import read_session
-    from gcs_plugin.acoustic.reflection_ranging import site_from_scene
-
     if any(site_from_scene(read_session(d, load_audio=False).scene) is None for d in dirs):
         return None
     return _classical_E(dirs, pred, _shipped_calibration(), reflection=True)
@@ -106,10 +103,8 @@ def _surgery_parity(raw_path: Path, cal_path: Path, cal: RangeCalibration, n_mic
                     fs: int, seed: int = 0) -> float:
     """Max |calibrated graph - cal.apply(raw graph)| (m) over windows of PARITY_WINDOWS."""
     rng = np.random.default_rng(seed)
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = 1
-    raw = ort.InferenceSession(str(raw_path), so, providers=["CPUExecutionProvider"])
-    calibrated = ort.InferenceSession(str(cal_path), so, providers=["CPUExecutionProvider"])
+    raw = onnx_session(raw_path)
+    calibrated = onnx_session(cal_path)
     worst = 0.0
     for W in PARITY_WINDOWS:
         x = (0.02 * rng.standard_normal((1, n_mics, int(W * fs)))).astype(np.float32)
@@ -140,8 +135,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim_harness.world.benchmarks import materialize_benchmark
-
     src: Path = args.model or args.out
     out = src  # in place: the artifact and its card are rewritten together
     if not src.is_file():

@@ -27,23 +27,24 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
+from torch import nn
 
-from gcs_plugin.loop.policy import W_MAX, W_MIN
-from models.env import FlightCache, PolicyCache, Rollout, WindowEnv, rollout
+from gcs_plugin.artifacts import GRID_JSON, IMITATION_ONNX, write_card
+from gcs_plugin.loop.policy import StateControl, action_to_unit
+from gcs_plugin.types import Action
+from models.env import Rollout, WindowEnv, rollout
+from models.policy_cache import FlightCache, PolicyCache
+from models.policy_net import export_state_action
 
 LONG_EPISODE = 10 ** 9
 """episode_steps of the evaluation envs: one episode per present stretch."""
 
 
-def unit_of(W: float, alpha: float) -> np.ndarray:
-    """(2,) unit action of a window W (s) and alpha."""
-    return np.array([(W - W_MIN) / (W_MAX - W_MIN), alpha], dtype=np.float64)
-
-
 def run_fixed(cache: PolicyCache, tracker_factory: Any, W: float, alpha: float) -> Rollout:
     """A fixed (W, alpha) over every present stretch of the cache."""
     env = WindowEnv(cache, tracker_factory, episode_steps=LONG_EPISODE)
-    a = unit_of(W, alpha)
+    a = action_to_unit(Action(W=W, alpha=alpha))
     return rollout(env, lambda obs, f, k: a)
 
 
@@ -67,7 +68,7 @@ def oracle_unit_action(cache: PolicyCache, f: FlightCache, k: int) -> np.ndarray
     """(2,) unit action of the grid candidate with the smallest error at step k (uses truth)."""
     E = np.linalg.norm(f.p[k].astype(np.float64) - f.truth[k], axis=-1)  # (G_W, G_A)
     i, j = np.unravel_index(int(np.argmin(E)), E.shape)
-    return unit_of(float(cache.grid_W[i]), float(cache.grid_alpha[j]))
+    return action_to_unit(Action(W=float(cache.grid_W[i]), alpha=float(cache.grid_alpha[j])))
 
 
 def run_oracle(cache: PolicyCache, tracker_factory: Any) -> Rollout:
@@ -94,7 +95,6 @@ class ImitationArgs:
 
 def make_mlp(hidden: int = 64) -> Any:
     """state (B, 4) -> unit action (B, 2): Linear-ReLU-Linear-ReLU-Linear-Sigmoid."""
-    from torch import nn
 
     return nn.Sequential(nn.Linear(4, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
                          nn.Linear(hidden, 2), nn.Sigmoid())
@@ -103,7 +103,6 @@ def make_mlp(hidden: int = 64) -> Any:
 def train_imitation(states: np.ndarray, actions: np.ndarray,
                     args: ImitationArgs) -> tuple[Any, list[float]]:
     """Fit the MLP to (states (S, 4), unit actions (S, 2)) by MSE. Returns (module, loss/epoch)."""
-    import torch
 
     if states.ndim != 2 or states.shape[1] != 4 or actions.shape != (states.shape[0], 2):
         raise ValueError(f"need states (S, 4) and actions (S, 2), got {states.shape}, "
@@ -132,20 +131,17 @@ def train_imitation(states: np.ndarray, actions: np.ndarray,
 def build_baselines(cache: PolicyCache, tracker_factory: Any, artifacts: Path,
                     args: ImitationArgs | None = None) -> dict[str, Any]:
     """Grid search -> grid.json; oracle dataset -> imitation MLP -> imitation.onnx + .json."""
-    from models.policy_net import export_state_action, write_card
 
     iargs = args or ImitationArgs()
     t0 = time.perf_counter()
     grid = grid_search(cache, tracker_factory)
     grid["cache_meta"] = cache.meta
     grid["wall_s"] = time.perf_counter() - t0
-    write_card(artifacts / "grid.json", grid)
+    write_card(artifacts / GRID_JSON.name, grid)
     t1 = time.perf_counter()
     orc = run_oracle(cache, tracker_factory)
     net, losses = train_imitation(orc.states, orc.actions, iargs)
-    exp = export_state_action(net, 4, artifacts / "imitation.onnx")
-    import torch
-
+    exp = export_state_action(net, 4, artifacts / IMITATION_ONNX.name)
     with torch.no_grad():
         fit = net(torch.from_numpy(orc.states.astype(np.float32))).numpy()
     imitated = rollout(WindowEnv(cache, tracker_factory, episode_steps=LONG_EPISODE),
@@ -154,13 +150,13 @@ def build_baselines(cache: PolicyCache, tracker_factory: Any, artifacts: Path,
         "model": "imitation MLP 4-64-64-2 (ReLU, sigmoid output) of the oracle's actions",
         "inputs": {"state": "float32 [B, 4] = [Q, D, C_clo, xi_bar_{k-1}] in [0, 1]"},
         "outputs": {"action": "float32 [B, 2] = [a_W, a_feat] in [0, 1]"},
-        "state_mask": [True, True, True, True], "mask_value": 0.0, "feature_control": True,
+        **StateControl().to_card(),
         "args": asdict(iargs), "loss_per_epoch": losses,
         "train_mse": float(np.mean((fit - orc.actions) ** 2)),
         "onnx_parity_max_abs": exp.max_abs_diff,
         "oracle_on_train": orc.summary(), "imitation_on_train_cache": imitated.summary(),
         "training_data": cache.meta, "wall_s": time.perf_counter() - t1,
     }
-    write_card(artifacts / "imitation.json", card)
+    write_card(artifacts / IMITATION_ONNX.name, card)
     return {"grid": grid["best"], "imitation_train": imitated.summary(),
             "oracle_train": orc.summary()}

@@ -20,7 +20,7 @@ one-sample estimate -log pi(a | s) (as it does for its tanh-squashed policies);
 but that estimate equals H(u) + E[log a + log(1 - a)], whose second term is
 largest at a = 1/2, so the bonus pulls every action towards the middle of its
 range whatever the reward says. "gaussian" (the default of `cuas train
-policy` since 2026-12-16) returns the closed-form entropy of the pre-squash
+policy`) returns the closed-form entropy of the pre-squash
 Gaussian, sum_i log sigma_i + const: it rewards exploration (sigma) and does not
 depend on mu.
 
@@ -30,8 +30,7 @@ dimension (2: [a_W, a_feat]), H hidden units (64).
 
 from __future__ import annotations
 
-import json
-import math
+import copy
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,6 +43,8 @@ from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
 from torch.nn.functional import softplus
+
+from gcs_plugin.artifacts import onnx_session
 
 HIDDEN = 64
 """H: hidden units of each of the two layers of actor and critic."""
@@ -159,8 +160,6 @@ class DeterministicActor(nn.Module):
 
 
 def _copy_module(m: nn.Module) -> nn.Module:
-    import copy
-
     out = copy.deepcopy(m).to("cpu").eval()
     for p in out.parameters():
         p.requires_grad_(False)
@@ -195,7 +194,7 @@ def export_actor(policy: SigmoidGaussianActorCriticPolicy, out_path: str | Path,
 
 def export_state_action(module: nn.Module, n_state: int, out_path: str | Path,
                         n_parity: int = 4096, seed: int = 0, tol: float = 1e-5) -> ActorExport:
-    """Export a state -> action module to ONNX (DESIGN section 7) and check parity.
+    """Export a state -> action module to ONNX and check parity.
 
     The graph has input `state` float32 [B, S] (B dynamic) and output
     `action` float32 [B, A] in [0, 1]. Parity: onnxruntime vs torch on B =
@@ -204,8 +203,6 @@ def export_state_action(module: nn.Module, n_state: int, out_path: str | Path,
     Raises:
         RuntimeError: parity worse than `tol` or an output outside [0, 1].
     """
-    import onnxruntime as ort
-
     out = Path(out_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     module = module.eval()
@@ -224,7 +221,7 @@ def export_state_action(module: nn.Module, n_state: int, out_path: str | Path,
     states = np.concatenate([rng.random((n_parity, n_state)), corners]).astype(np.float32)
     with torch.no_grad():
         ref = module(torch.from_numpy(states)).numpy()
-    sess = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    sess = onnx_session(out)
     got = sess.run(["action"], {"state": states})[0]
     diff = float(np.max(np.abs(got - ref)))
     if not diff <= tol:
@@ -232,25 +229,3 @@ def export_state_action(module: nn.Module, n_state: int, out_path: str | Path,
     if not (np.all(got >= 0.0) and np.all(got <= 1.0)):
         raise RuntimeError("ONNX output left [0, 1]")
     return ActorExport(path=out, max_abs_diff=diff, n_parity=int(states.shape[0]))
-
-
-def write_card(path: str | Path, card: dict[str, Any]) -> Path:
-    """Write a model card as indented JSON (NaN written as null)."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(json.dumps(_clean(card), indent=2) + "\n")
-    return p
-
-
-def _clean(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_clean(v) for v in x]
-    if isinstance(x, np.generic):
-        x = x.item()
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, Path):
-        return str(x)
-    return x

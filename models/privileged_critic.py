@@ -39,7 +39,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from models.env import PolicyCache, WindowEnv, present_stretches
+from models.env import WindowEnv
+from models.policy_cache import PolicyCache, present_stretches
 from models.policy_net import HIDDEN, SigmoidGaussianActorCriticPolicy
 
 N_ACTOR_OBS = 4

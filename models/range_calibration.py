@@ -3,7 +3,7 @@
 The formula and its fit are `gcs_plugin.acoustic.range_calibration` (log r' = w log r +
 (1 - w) log r0, direction kept; w fitted on validation). Here it becomes graph
 nodes (named `range_calibration/*`; the network's own output is renamed
-`position_raw`), so the artifact keeps the contract of DESIGN section 7 and every
+`position_raw`), so the artifact keeps its ONNX contract (docs/models.md) and every
 consumer (plugin, evaluation, the policy's training cache) sees the same
 positions. `strip` undoes it, so a calibrated artifact can be re-fitted.
 """

@@ -44,7 +44,7 @@ from gcs_plugin.acoustic.reflection_ranging import (
     ReflectionRanger,
     site_from_scene,
 )
-from gcs_plugin.acoustic.registry import DEFAULT_CALIBRATION_PATH
+from gcs_plugin.artifacts import CLASSICAL_JSON
 from models.eval_localizer import classical_predictions, eval_windows, truth_ranges
 from sim_harness.world.benchmarks import materialize_benchmark
 
@@ -174,7 +174,7 @@ def calibrate_main(argv: list[str]) -> int:
     p.add_argument("--cache", type=Path, default=Path("data_cache"),
                    help="where benchmark sessions live / are simulated (default data_cache)")
     p.add_argument("--quick", action="store_true", help="the benchmark's short quick sessions")
-    p.add_argument("--out", type=Path, default=DEFAULT_CALIBRATION_PATH, help="output JSON")
+    p.add_argument("--out", type=Path, default=CLASSICAL_JSON, help="output JSON")
     p.add_argument("--range-fit-benchmark", default="rooftop-val-levels",
                    help="validation benchmark the range calibration's weight is fitted on "
                         "(default rooftop-val-levels; '' to skip; never a test benchmark)")

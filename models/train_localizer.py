@@ -23,6 +23,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from adapters.session import read_session
+from gcs_plugin.loop.policy import W_MAX, W_MIN
 from models.dataset import (
     SessionFeatures,
     WindowSampler,
@@ -33,9 +35,7 @@ from models.dataset import (
 )
 from models.features import FeatureConfig, FrontEnd, gcc_half_lags_for
 from models.localizer import LocalizerConfig, MambaLocalizer, count_parameters
-
-W_MIN = 0.1
-W_MAX = 2.0
+from sim_harness.world.benchmarks import materialize_benchmark
 
 
 @dataclass(frozen=True)
@@ -184,8 +184,6 @@ def _lr_at(step: int, args: TrainArgs) -> float:
 
 def materialize(name: str, cache_dir: str, quick: bool) -> list[Path]:
     """Session directories of a benchmark (simulating the missing ones)."""
-    from sim_harness.world.benchmarks import materialize_benchmark
-
     return [Path(p) for p in materialize_benchmark(name, Path(cache_dir), quick=quick)]
 
 
@@ -220,8 +218,6 @@ def train(args: TrainArgs, train_sessions: list[SessionFeatures] | None = None,
         if model.cfg.head != args.head:
             raise ValueError(f"--init checkpoint has head {model.cfg.head!r}, not {args.head!r}")
     if train_sessions is None or val_sessions is None:
-        from adapters.session import read_session
-
         train_dirs = materialize(args.train_benchmark, args.cache_dir, args.quick)
         val_dirs = materialize(args.val_benchmark, args.cache_dir, args.quick)
         if not train_dirs or not val_dirs:

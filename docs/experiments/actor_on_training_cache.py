@@ -1,6 +1,6 @@
 """Did PPO learn? An actor's deterministic reward over its whole training cache.
 
-Runs `models.train_policy.training_cache_rollouts` (what `cuas train policy --finalize`
+Runs `models.finalize_policy.training_cache_rollouts` (what `cuas train policy --finalize`
 puts in the card) for one or more actors: the actor, the constant action (0.5, 0.5) an
 untrained actor outputs, and the grid search's best fixed action.
 
@@ -20,8 +20,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from models.env import load_cache  # noqa: E402
-from models.train_policy import PolicyTrainArgs, training_cache_rollouts  # noqa: E402
+from models.finalize_policy import training_cache_rollouts  # noqa: E402
+from models.policy_cache import load_cache  # noqa: E402
+from models.train_policy import PolicyTrainArgs  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -2,7 +2,7 @@
 
 Used to choose between actors trained on different training caches, on validation only:
 mean reward r_k of the paper (and E, the chosen W) per benchmark, through
-`models.train_policy.evaluate_policy` (`cuas replay` of every session, the shipped
+`models.finalize_policy.evaluate_policy` (`cuas replay` of every session, the shipped
 localizer).
 
     .venv/bin/python docs/experiments/compare_actors_on_val.py \
@@ -23,7 +23,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from models.train_policy import PolicyTrainArgs, evaluate_policy  # noqa: E402
+from models.finalize_policy import evaluate_policy  # noqa: E402
+from models.train_policy import PolicyTrainArgs  # noqa: E402
 
 VAL_BENCHMARKS = ("rooftop-val", "rooftop-val-levels", "rooftop-val-rot", "rooftop-val-types")
 

@@ -1,6 +1,6 @@
 """How much does the window length W buy, on the training flights and on rooftop-test?
 
-Reads policy caches (models.env.PolicyCache, localizer outputs on the GRID_W x GRID_ALPHA
+Reads policy caches (models.policy_cache.PolicyCache, localizer outputs on the GRID_W x GRID_ALPHA
 grid) and prints, at alpha = 1 over the steps with the drone present:
 
 1. E(W) per cache (mean 3D error of the raw localizer output, m);
@@ -33,7 +33,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from gcs_plugin.loop.policy import W_MAX, W_MIN  # noqa: E402
-from models.env import LAMBDA_E, LAMBDA_W, PolicyCache, load_cache  # noqa: E402
+from models.env import LAMBDA_E, LAMBDA_W  # noqa: E402
+from models.policy_cache import PolicyCache, load_cache  # noqa: E402
 
 N_BINS = 20
 

@@ -8,19 +8,21 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from gcs_plugin.loop.policy import W_MAX, W_MIN
+from gcs_plugin.loop.policy import W_MAX, W_MIN, parse_state_mask
 from gcs_plugin.loop.tracker import Tracker
-from models.env import (
-    LAMBDA_E,
-    LAMBDA_W,
-    LAMBDA_XI,
-    WindowEnv,
+from models.env import LAMBDA_E, LAMBDA_W, LAMBDA_XI, WindowEnv
+from models.policy_cache import (
+    CacheSpec,
+    build_cache,
+    build_cache_parallel,
     centred_window,
+    extractor_factory,
     load_cache,
+    make_localizer_factory,
     make_toy_cache,
-    parse_state_mask,
     save_cache,
     step_times,
+    verify_cache,
 )
 
 
@@ -125,9 +127,9 @@ def test_batched_torch_cache_equals_the_per_window_model(tmp_path: Path, head: s
     from adapters.arrays import get_array
     from adapters.session import write_session
     from gcs_plugin.acoustic.aacs import AcousticStateExtractor
-    from models.env import GRID_ALPHA, GRID_W, build_cache_torch
     from models.features import FeatureConfig, gcc_half_lags_for
     from models.localizer import LocalizerConfig, MambaLocalizer
+    from models.policy_cache import GRID_ALPHA, GRID_W, build_cache_torch
     from models.train_localizer import save_checkpoint
     from sim_harness.world.simulate import SimConfig, simulate_session
 
@@ -177,8 +179,6 @@ def test_batched_torch_cache_equals_the_per_window_model(tmp_path: Path, head: s
 
 def test_per_window_cache_with_the_classical_localizer_verifies(tmp_path: Path) -> None:
     from adapters.session import write_session
-    from models.env import build_cache, verify_cache
-    from models.train_policy import extractor_factory, make_localizer_factory
     from sim_harness.world.simulate import SimConfig, simulate_session
 
     d = tmp_path / "sess"
@@ -196,13 +196,6 @@ def test_per_window_cache_with_the_classical_localizer_verifies(tmp_path: Path) 
 def test_parallel_cache_with_the_reflection_localizer_equals_the_serial_one(
         tmp_path: Path) -> None:
     from adapters.session import write_session
-    from models.env import build_cache, verify_cache
-    from models.train_policy import (
-        PolicyTrainArgs,
-        build_cache_parallel,
-        extractor_factory,
-        make_localizer_factory,
-    )
     from sim_harness.world.simulate import SimConfig, simulate_session
 
     dirs = []
@@ -213,8 +206,8 @@ def test_parallel_cache_with_the_reflection_localizer_equals_the_serial_one(
         dirs.append(d)
     loc = make_localizer_factory("classical+refl")
     serial = build_cache(dirs, loc, extractor_factory, grid_alpha=(1.0,), progress=False)
-    args = PolicyTrainArgs(localizer="classical+refl", grid_alpha="1", cache_workers=2)
-    par = build_cache_parallel(dirs, args, (1.0,), {}, progress=False)
+    spec = CacheSpec(localizer="classical+refl", grid_alpha=(1.0,), cache_workers=2)
+    par = build_cache_parallel(dirs, spec, {}, progress=False)
     assert [f.name for f in par.flights] == [f.name for f in serial.flights]
     for a, b in zip(par.flights, serial.flights, strict=True):
         np.testing.assert_array_equal(a.p, b.p)

@@ -10,8 +10,8 @@ import numpy as np
 from gcs_plugin.loop.policies import GridSearchPolicy, ImitationPolicy
 from gcs_plugin.loop.tracker import Tracker
 from gcs_plugin.types import AcousticState
-from models.env import make_toy_cache
 from models.imitation import ImitationArgs, build_baselines, oracle_unit_action, run_fixed
+from models.policy_cache import make_toy_cache
 
 
 def _tracker() -> Tracker:

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from gcs_plugin.loop.tracker import Tracker
-from models.env import WindowEnv, make_toy_cache
+from models.env import WindowEnv
+from models.policy_cache import make_toy_cache
 from models.train_policy import PolicyTrainArgs, train
 
 
@@ -49,8 +50,8 @@ def test_tiny_ppo_run_improves_the_toy_reward() -> None:
     import tempfile
     from pathlib import Path
 
+    from models.finalize_policy import training_cache_rollouts
     from models.policy_net import export_actor
-    from models.train_policy import training_cache_rollouts
 
     with tempfile.TemporaryDirectory() as tmp:
         actor = export_actor(res.model.policy, Path(tmp) / "actor.onnx").path
@@ -79,8 +80,9 @@ def test_training_is_deterministic_for_a_seed(critic: str) -> None:
 def test_cli_trains_one_seed_from_a_cache(tmp_path) -> None:  # type: ignore[no-untyped-def]
     import json
 
-    from models.env import save_cache
-    from models.train_policy import Curve, main
+    from models.cli_train import policy_main as main
+    from models.policy_cache import save_cache
+    from models.train_policy import Curve
 
     cache = save_cache(make_toy_cache(2, n_flights=1, n_steps=150), tmp_path / "toy.npz")
     out = tmp_path / "run"
@@ -106,8 +108,9 @@ def test_ablation_runs_export_as_table_iv_actors(tmp_path) -> None:  # type: ign
 
     import pytest
 
-    from models.env import save_cache
-    from models.train_policy import ablation_tag, main
+    from models.cli_train import policy_main as main
+    from models.finalize_policy import ablation_tag
+    from models.policy_cache import save_cache
     from sim_harness.eval.evaluate import ablation_actors
 
     assert ablation_tag([True, False, False, True], True) == "noDC"
@@ -143,14 +146,14 @@ def test_ablation_runs_export_as_table_iv_actors(tmp_path) -> None:  # type: ign
 def test_cli_ablation_flags_reach_the_run_args() -> None:
     import argparse
 
-    from models.train_policy import add_arguments, args_from_namespace
+    from models.cli_train import add_policy_arguments, policy_args_from_namespace
 
     p = argparse.ArgumentParser()
-    add_arguments(p)
-    a = args_from_namespace(p.parse_args(["--gamma", "0", "--ent-coef", "0",
+    add_policy_arguments(p)
+    a = policy_args_from_namespace(p.parse_args(["--gamma", "0", "--ent-coef", "0",
                                           "--select-benchmark", "rooftop-val-types"]))
     assert (a.gamma, a.ent_coef, a.select_benchmark) == (0.0, 0.0, "rooftop-val-types")
-    d = args_from_namespace(p.parse_args([]))
+    d = policy_args_from_namespace(p.parse_args([]))
     assert (d.gamma, d.ent_coef, d.select_benchmark) == (0.99, 0.01, "rooftop-val")  # the paper's
 
 
@@ -159,7 +162,7 @@ def test_finalize_never_selects_on_a_test_benchmark(tmp_path) -> None:  # type: 
 
     import pytest
 
-    from models.train_policy import finalize
+    from models.finalize_policy import finalize
 
     args = dataclasses.replace(PolicyTrainArgs(), select_benchmark="rooftop-test")
     with pytest.raises(ValueError, match="not a validation benchmark"):

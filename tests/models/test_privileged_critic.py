@@ -13,7 +13,10 @@ import torch
 from gymnasium.utils.env_checker import check_env
 
 from gcs_plugin.loop.tracker import Tracker
-from models.env import WindowEnv, make_toy_cache
+from models.cli_train import add_policy_arguments, policy_args_from_namespace
+from models.env import WindowEnv
+from models.finalize_policy import training_cache_rollouts
+from models.policy_cache import make_toy_cache
 from models.policy_net import DeterministicActor, export_actor
 from models.privileged_critic import (
     ERR_SCALE_M,
@@ -22,13 +25,7 @@ from models.privileged_critic import (
     critic_features,
     flight_critic_features,
 )
-from models.train_policy import (
-    PolicyTrainArgs,
-    add_arguments,
-    args_from_namespace,
-    train,
-    training_cache_rollouts,
-)
+from models.train_policy import PolicyTrainArgs, train
 
 
 def _tracker() -> Tracker:
@@ -117,9 +114,10 @@ def test_ppo_with_the_privileged_critic_learns_and_exports_a_four_cue_actor() ->
 
 def test_cli_critic_flag_reaches_the_run_args() -> None:
     p = argparse.ArgumentParser()
-    add_arguments(p)
-    assert args_from_namespace(p.parse_args([])).critic == "state"  # the paper's
-    assert args_from_namespace(p.parse_args(["--critic", "privileged"])).critic == "privileged"
+    add_policy_arguments(p)
+    assert policy_args_from_namespace(p.parse_args([])).critic == "state"  # the paper's
+    got = policy_args_from_namespace(p.parse_args(["--critic", "privileged"]))
+    assert got.critic == "privileged"
     with pytest.raises(ValueError, match="critic"):
         train(PolicyTrainArgs(timesteps=64, n_steps=64, n_envs=1, critic="oracle"),
               make_toy_cache(0, n_flights=1, n_steps=50), _tracker, progress=False)

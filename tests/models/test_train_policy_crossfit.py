@@ -1,13 +1,14 @@
-"""Cross-fitting folds of the PPO training cache (models.train_policy.cross_fit_folds)."""
+"""Cross-fitting folds of the PPO training cache (models.policy_cache.cross_fit_folds)."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
 import torch
 
-from models.train_policy import PolicyTrainArgs, build_cross_fit_cache, cross_fit_folds
+from models.policy_cache import CacheSpec, build_cross_fit_cache, cross_fit_folds
 
 
 def _ck(tmp_path: Path, name: str, bench: str) -> str:
@@ -42,23 +43,23 @@ def test_folds_refuse_duplicates_and_missing_files(tmp_path: Path) -> None:
 
 def test_cross_fit_cache_needs_a_fold_for_every_drone(tmp_path: Path) -> None:
     a = _ck(tmp_path, "a", "rooftop-train-no-mavic2")
-    args = PolicyTrainArgs(cross_fit=a, data_dir=str(tmp_path / "data"))
+    spec = CacheSpec(cross_fit=a, data_dir=str(tmp_path / "data"))
     with pytest.raises(ValueError,
                        match=r"no cross-fit checkpoint holds out \['mavic3', 'phantom4'\]"):
-        build_cross_fit_cache(args, "rooftop-train", progress=False)
+        build_cross_fit_cache(spec, progress=False)
     with pytest.raises(ValueError, match="full training benchmarks"):
-        build_cross_fit_cache(args, "rooftop-val", progress=False)
+        build_cross_fit_cache(dataclasses.replace(spec, benchmark="rooftop-val"), progress=False)
 
 
 def test_cross_fit_calibration_switch_names_its_cache() -> None:
     import argparse
 
-    from models.train_policy import add_arguments, args_from_namespace
+    from models.cli_train import add_policy_arguments, policy_args_from_namespace
 
     parser = argparse.ArgumentParser()
-    add_arguments(parser)
-    on = args_from_namespace(parser.parse_args(["--cross-fit", "a.pt,b.pt,c.pt"]))
-    off = args_from_namespace(parser.parse_args(["--cross-fit", "a.pt,b.pt,c.pt",
+    add_policy_arguments(parser)
+    on = policy_args_from_namespace(parser.parse_args(["--cross-fit", "a.pt,b.pt,c.pt"]))
+    off = policy_args_from_namespace(parser.parse_args(["--cross-fit", "a.pt,b.pt,c.pt",
                                                  "--cross-fit-no-calibration"]))
     assert on.cross_fit_calibration and not off.cross_fit_calibration
     assert on.cache_path().name == "cache_rooftop-train_onnx_crossfit.npz"
