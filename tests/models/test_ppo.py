@@ -167,3 +167,33 @@ def test_finalize_never_selects_on_a_test_benchmark(tmp_path) -> None:  # type: 
     args = dataclasses.replace(PolicyTrainArgs(), select_benchmark="rooftop-test")
     with pytest.raises(ValueError, match="not a validation benchmark"):
         finalize([tmp_path / "run"], tmp_path / "art", args)
+
+
+def test_cli_keeps_every_option_and_has_one_flag_per_field() -> None:
+    import argparse
+    import dataclasses
+
+    from models.cli_train import add_policy_arguments, policy_args_from_namespace
+
+    p = argparse.ArgumentParser()
+    add_policy_arguments(p)
+    flags = {s for a in p._actions for s in a.option_strings}
+    # the options of `cuas train policy` before its flags were generated from the dataclass
+    before = {"--artifacts", "--baselines", "--benchmark", "--cache", "--cache-only",
+              "--cache-workers", "--critic", "--cross-fit", "--cross-fit-no-calibration",
+              "--data-dir", "--ent-coef", "--entropy", "--export-ablation", "--finalize",
+              "--gamma", "--grid-alpha", "--lambda-w", "--localizer",
+              "--localizer-checkpoint", "--model", "--n-envs", "--no-feature-control",
+              "--no-progress", "--oracle-into-card", "--out", "--quick", "--seed",
+              "--select-benchmark", "--state-mask", "--timesteps"}
+    assert before <= flags, sorted(before - flags)
+    named = {"model_path": "--model", "out_dir": "--out"}
+    for f in dataclasses.fields(PolicyTrainArgs):
+        assert named.get(f.name, "--" + f.name.replace("_", "-")) in flags, f.name
+    a = policy_args_from_namespace(p.parse_args(
+        ["--no-feature-control", "--cross-fit-no-calibration", "--model", "m.onnx",
+         "--out", "o", "--quick", "--learning-rate", "1e-3"]))
+    assert (a.feature_control, a.cross_fit_calibration, a.model_path, a.out_dir, a.quick,
+            a.learning_rate) == (False, False, "m.onnx", "o", True, 1e-3)
+    d = policy_args_from_namespace(p.parse_args([]))
+    assert d == PolicyTrainArgs()  # no flag: every field keeps its default
