@@ -22,7 +22,7 @@ different seeds never share an episode stream), one torch thread.
 
 The training cache is models.policy_cache (`PolicyTrainArgs.cache_spec()`);
 choosing the seed, exporting the actor and writing its model card is
-models.finalize_policy; the `cuas train policy` command is models.cli_policy.
+models.finalize_policy; the `cuas train policy` command is models.cli_train.
 
 Cross-fitting (`--cross-fit CK,CK,CK`): a localizer scores much better on the
 windows it was trained on than on new audio (the shipped one: 0.54 m at
