@@ -34,13 +34,14 @@ def one(m: int, localizer: str) -> dict[str, float]:
     # so what building the loop imports is part of the peak RSS it reports
     from adapters.types import ArrayGeometry, AudioChunk
     from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
+    from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER
     from gcs_plugin.app.config import ArrayConfig, ModelsConfig
     from gcs_plugin.app.live import build_pipeline
 
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     geom = ArrayGeometry(ring(m), 48000, "rig1")
     models = ModelsConfig(localizer=localizer)
-    refl = ReflectorSite(-1.5, 343.0) if localizer == "classical+refl" else None
+    refl = ReflectorSite(-1.5, 343.0) if localizer == REFLECTION_LOCALIZER else None
     t0 = time.perf_counter()
     warm = build_pipeline(geom, models, 20.0, reflector=refl)
     n = int(warm.w_max * geom.fs) + warm.n_probe

@@ -52,6 +52,7 @@ from adapters.session import read_session
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from gcs_plugin.cues.sbs import parse_sbs_line
 from gcs_plugin.cues.track_publisher import TrackListener
+from gcs_plugin.loop.policy import STEP_RATE_HZ
 from sim_harness.eval.replay import replay_session
 
 REPO = Path(__file__).resolve().parents[2]
@@ -81,7 +82,7 @@ def write_site_toml(session_dir: Path, out: Path, endpoint: str, policy: str = "
         "arrays": [{"id": aid, "mic_positions": g.mic_positions.tolist(), "fs": g.fs,
                     "full_scale_pa": s.full_scale_pa, "sample_format": s.sample_format}
                    for aid in ids],
-        "models": {"localizer": "classical", "policy": policy, "step_rate_hz": 10.0},
+        "models": {"localizer": "classical", "policy": policy, "step_rate_hz": STEP_RATE_HZ},
     }
     if mavlink_port is not None:
         doc["mavlink"] = {"url": f"udpout:127.0.0.1:{mavlink_port}", "simulated": True}

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER
+from gcs_plugin.loop.policy import STATE_CUES, StateControl
 from sim_harness.eval.evaluate import FIXED_WINDOWS, REPO, load_steps
 
 # --------------------------------------------------------------------------------------------
@@ -356,16 +357,16 @@ def ablation_cells(be: BenchEval) -> dict[tuple[tuple[bool, ...], bool], str]:
     cards = be.manifest.get("model_cards", {})
     actor = cards.get("actor.json", {}).get("card") or {}
     if be.cell("adaptive@onnx") is not None:
-        mask = tuple(bool(x) for x in actor.get("state_mask", [True] * 4))
-        out[(mask, bool(actor.get("feature_control", True)))] = "adaptive@onnx"
+        ctl = StateControl.from_card(actor, where="actor.json")
+        out[(ctl.mask, ctl.feature_control)] = "adaptive@onnx"
     out.setdefault(((False,) * 4, False), "fixed:2@onnx")
     for name, e in be.doc["cells"].items():
         if e.get("role") != "ablation":
             continue
         card = (cards.get(Path(e["policy"].partition(":")[2]).with_suffix(".json").name) or {}
                 ).get("card") or {}
-        mask = tuple(bool(x) for x in card.get("state_mask", [True] * 4))
-        out.setdefault((mask, bool(card.get("feature_control", True))), name)
+        ctl = StateControl.from_card(card, where=f"the card of {name}")
+        out.setdefault((ctl.mask, ctl.feature_control), name)
     return out
 
 
@@ -577,7 +578,8 @@ def learning_curves(be: BenchEval, runs_dir: Path = REPO / "runs" / "policy"
         if run_json.is_file():
             info = json.loads(run_json.read_text())
             args = info.get("args", info) if isinstance(info, dict) else {}
-        if str(args.get("state_mask", "Q,D,C,X")) != "Q,D,C,X" or \
+        full = ",".join(STATE_CUES)  # the spec `cuas train policy` writes for the full state
+        if str(args.get("state_mask", full)) != full or \
                 args.get("feature_control", True) is False or args.get("quick", False):
             continue
         with open(csv_path, newline="") as fh:
