@@ -23,7 +23,7 @@ import numpy as np
 
 from adapters.session import read_session
 from gcs_plugin.acoustic.localizer import ClassicalCalibration, ClassicalLocalizer
-from gcs_plugin.acoustic.registry import DEFAULT_CALIBRATION_PATH
+from gcs_plugin.artifacts import CLASSICAL_JSON
 
 C = 343.0  # m/s
 GROUND_Z = -1.5  # m, the rooftop scene's reflecting plane in the array frame
@@ -68,7 +68,7 @@ def main(argv: list[str]) -> None:
     W = float(argv[2]) if len(argv) > 2 else 1.0
     mode = argv[3] if len(argv) > 3 else "est"
     fs, mics = sess.fs, sess.geometry.mic_positions
-    cl = ClassicalLocalizer(sess.geometry, ClassicalCalibration.from_json(DEFAULT_CALIBRATION_PATH),
+    cl = ClassicalLocalizer(sess.geometry, ClassicalCalibration.from_json(CLASSICAL_JSON),
                             full_scale_pa=sess.full_scale_pa)
     fr = np.fft.rfftfreq(NFFT, 1 / fs)
     band = (fr > float(os.environ.get("FLO", 300))) & (fr < float(os.environ.get("FHI", 8000)))

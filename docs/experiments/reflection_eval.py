@@ -20,7 +20,7 @@ import numpy as np
 
 from adapters.session import read_session
 from gcs_plugin.acoustic.reflection_ranging import ReflectorSite, site_from_scene, speed_of_sound
-from gcs_plugin.acoustic.registry import make_localizer
+from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER, LocalizerSpec, make_localizer
 from models.eval_localizer import eval_windows
 from sim_harness.world.benchmarks import materialize_benchmark
 
@@ -41,16 +41,16 @@ def main(argv: list[str]) -> None:
         t = float(s.scene["scene_params"]["temp_c"])
         locs = {"level": make_localizer("classical", s.geometry, full_scale_pa=s.full_scale_pa,
                                         c=site.speed_of_sound_m_s),
-                "refl": make_localizer("classical", s.geometry, full_scale_pa=s.full_scale_pa,
-                                       reflector=site)}
+                "refl": make_localizer(LocalizerSpec(REFLECTION_LOCALIZER, reflector=site),
+                                       s.geometry, full_scale_pa=s.full_scale_pa)}
         for k, dt in (("c-1", -1.7), ("c+1", 1.7)):
             wrong = ReflectorSite(site.plane_z_m, speed_of_sound(t + dt))
-            locs[k] = make_localizer("classical", s.geometry, full_scale_pa=s.full_scale_pa,
-                                     reflector=wrong)
+            locs[k] = make_localizer(LocalizerSpec(REFLECTION_LOCALIZER, reflector=wrong),
+                                     s.geometry, full_scale_pa=s.full_scale_pa)
         for k, dz in (("z-0.1", -0.1), ("z+0.1", 0.1)):
-            locs[k] = make_localizer("classical", s.geometry, full_scale_pa=s.full_scale_pa,
-                                     reflector=ReflectorSite(site.plane_z_m + dz,
-                                                             site.speed_of_sound_m_s))
+            moved = ReflectorSite(site.plane_z_m + dz, site.speed_of_sound_m_s)
+            locs[k] = make_localizer(LocalizerSpec(REFLECTION_LOCALIZER, reflector=moved),
+                                     s.geometry, full_scale_pa=s.full_scale_pa)
         for W, win, g in eval_windows(s, WINDOWS, stride):
             for k, loc in locs.items():
                 if k not in ("level", "refl") and W != 1.0:

@@ -18,8 +18,6 @@ from gcs_plugin.acoustic.localizer import ClassicalCalibration, ClassicalLocaliz
 from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
 from gcs_plugin.artifacts import CLASSICAL_JSON, LOCALIZER_ONNX
 
-DEFAULT_CALIBRATION_PATH = CLASSICAL_JSON
-"""Transitional alias of gcs_plugin.artifacts.CLASSICAL_JSON while models/ moves to it."""
 REFLECTION_LOCALIZER = "classical+refl"
 """The classical localizer with range from the ground reflection (needs a ReflectorSite)."""
 LOCALIZER_NAMES = ("classical", REFLECTION_LOCALIZER, "onnx")

@@ -51,9 +51,6 @@ from gcs_plugin.loop.policy import (
 )
 from gcs_plugin.types import AcousticState, Action
 
-ACTOR_PATH = ACTOR_ONNX
-"""Transitional alias of gcs_plugin.artifacts.ACTOR_ONNX while models/ moves to it."""
-
 
 class OnnxActorPolicy(Policy):
     """A deterministic actor in ONNX: `state` float32 [B, 4] -> `action` float32 [B, 2].
