@@ -8,8 +8,9 @@
 `--layout single` (the default) writes the single-array session it always has, byte for
 byte; any other layout (a preset of sim_harness.world.layouts or a site.toml path) writes
 a site session (adapters.site_session) whose arrays are the layout's, so `--array` and
-`--array-id` do not apply to it. `--clock-offset ID=SECONDS` (repeatable) records array
-ID's clock as that far off (sim_harness.world.site_sim).
+`--array-id` do not apply to it (other than their defaults, they are an error).
+`--clock-offset ID=SECONDS` (repeatable) records array ID's clock as that far off
+(sim_harness.world.site_sim).
 
 The same arguments and seed give the same bytes. `--out` must be new or empty,
 or an earlier `cuas sim` session with `--force`; a session it did not write
@@ -39,12 +40,13 @@ from sim_harness.world.sources import DRONE_PROFILES
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", default="rooftop", choices=sorted(SCENES))
-    parser.add_argument("--array", default=None, choices=sorted(ARRAY_PRESETS),
-                        help="array preset (geometry) (default mmaud-rig; single layout only)")
-    parser.add_argument("--array-id", default=None,
+    parser.add_argument("--array", default="mmaud-rig", choices=sorted(ARRAY_PRESETS),
+                        help="array preset (geometry) (default %(default)s; --layout single "
+                             "only)")
+    parser.add_argument("--array-id", default="rig1",
                         help="the array's id in meta.toml, the name `cuas publish` and "
-                             "site.toml know it by (default rig1, the id of `cuas "
-                             "config example`; single layout only)")
+                             "site.toml know it by (default %(default)s, the id of `cuas "
+                             "config example`; --layout single only)")
     parser.add_argument("--layout", default="single", metavar="NAME|PATH",
                         help=f"where the arrays stand: {', '.join(LAYOUTS)} or a site.toml "
                              "whose [[arrays]] place them (default %(default)s: one session; "
@@ -90,7 +92,7 @@ def _clock_offsets(specs: list[str]) -> dict[str, float]:
 
 
 def _run_site(args: argparse.Namespace, cfg: SimConfig, utc_start: Utc | None) -> int:
-    if args.array is not None or args.array_id is not None:
+    if args.array != "mmaud-rig" or args.array_id != "rig1":
         raise ValueError(f"--array/--array-id apply to --layout single only; layout "
                          f"{args.layout!r} names each array's preset and id")
     layout = get_layout(args.layout)
@@ -119,10 +121,10 @@ def _run_site(args: argparse.Namespace, cfg: SimConfig, utc_start: Utc | None) -
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = SimConfig(scene=args.scene, array=args.array or "mmaud-rig", drone=args.drone,
+    cfg = SimConfig(scene=args.scene, array=args.array, drone=args.drone,
                     trajectory=args.trajectory, start_s=args.start, duration_s=args.duration,
                     seed=args.seed, fs=args.fs, sample_format=args.sample_format,
-                    range_scale=args.range_scale, array_id=args.array_id or "rig1")
+                    range_scale=args.range_scale, array_id=args.array_id)
     utc_start = None if args.utc_start is None else Utc.parse(args.utc_start)
     if args.layout != "single":
         return _run_site(args, cfg, utc_start)
