@@ -183,6 +183,7 @@ class FusionStep:
         tracks: every track after the scan (deleted ones on the scan they are deleted),
             site frame, `utc` set; sorted by track_id.
         n_measurements: measurements of the scan. n_used: how many updated a track.
+        updated: ids of the tracks that took at least one measurement in the scan.
     """
 
     utc: Utc
@@ -190,6 +191,7 @@ class FusionStep:
     tracks: list[Track]
     n_measurements: int
     n_used: int
+    updated: tuple[int, ...] = ()
 
 
 @dataclass
@@ -369,7 +371,8 @@ class FusionTracker:
         self._tracks = [tr for tr in self._tracks if tr.status != TrackStatus.DELETED]
         assert self.epoch is not None
         return FusionStep(utc=scan_utc, t=scan_utc.seconds_since(self.epoch), tracks=out_tracks,
-                          n_measurements=len(ms), n_used=n_used)
+                          n_measurements=len(ms), n_used=n_used,
+                          updated=tuple(sorted(k for k, v in took.items() if v)))
 
     def _predicted(self, tr: _FusedTrack, utc: Utc) -> tuple[np.ndarray, np.ndarray]:
         dt = max(utc.seconds_since(tr.utc), 0.0)

@@ -1,0 +1,195 @@
+"""From the steps of a site's arrays to fused tracks: the one path replay and a live node share.
+
+`SiteFusion` owns a `FusionTracker` and what it needs to be fed from pipelines: each
+array's `ArrayPlacement`, the localizer's `UncertaintyModel`, and the rule that decides when
+a scan is complete. Every array's steps go in through `push_step` (a step that localized
+becomes a `Measurement` by `measurement_from_step`; one that did not still moves that array's
+clock forward), already-made measurements (a live fusion node receiving them from edge
+nodes) through `push_measurement`.
+
+When a scan is released (processed by the tracker):
+
+- Each array's steps arrive in its own UTC order, one every `step_s` (the pipelines' step
+  period). An array whose latest step is at UTC w has therefore reported everything before
+  w + step_s. The site has reported everything before `R = min over arrays (w_a + step_s)`,
+  and a scan is released as soon as its end is at or before R: with every array on time, a
+  scan goes out the moment its last array's step arrives (no added wait).
+- An array that falls silent (a dead edge node) must not hold the site: a scan is also
+  released once the newest UTC any array reported is `lag_s` past the scan's end. A step
+  of that array arriving later than that is dropped (counted in `dropped_late`).
+  Until every array has reported once, only this second rule applies.
+
+The measurements are held here until they are before the release point, then handed to the
+tracker in (UTC, array) order with the tracker's own lag at 0, so the tracker sees exactly
+the in-order stream (its lag buffer is not needed behind this one).
+
+Usage:
+
+    fusion = SiteFusion(placements, load_uncertainty("classical"))
+    for array_id, step in steps_in_arrival_order:
+        for scan in fusion.push_step(array_id, step):   # FusionStep, in UTC order
+            ...scan.tracks (site frame)
+    fusion.flush()                                      # end of stream
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+from collections.abc import Mapping
+
+from adapters.clock import Utc
+from adapters.placement import ArrayPlacement
+from gcs_plugin.acoustic.uncertainty import UncertaintyModel
+from gcs_plugin.loop.fusion import FusionStep, FusionTracker
+from gcs_plugin.loop.measurement import measurement_from_step
+from gcs_plugin.loop.pipeline import StepResult
+from gcs_plugin.loop.policy import STEP_RATE_HZ
+from gcs_plugin.loop.tracker import Tracker
+from gcs_plugin.types import Measurement, Track
+
+__all__ = ["SiteFusion"]
+
+RELEASE_EPS_S = 1e-6
+"""Slack on the release point, s (UTC arithmetic is exact to the nanosecond)."""
+
+
+class SiteFusion:
+    """Per-array steps or measurements in, fused `FusionStep`s out (module docstring).
+
+    Args:
+        placements: array id -> where that array stands (the site's arrays; a step or
+            measurement of any other id is refused).
+        uncertainty: the localizer's error model (one for every array), or array id -> model.
+        lifecycle: the Tracker whose thresholds the tracker uses (default Tracker()).
+        lag_s: how long past a scan's end the newest UTC may run before the scan is released
+            without a silent array, s (>= 0).
+        min_crossing_deg: the tracker's smallest birth crossing angle, deg.
+        use_range: False: bearings only (the localizers' ranges are dropped).
+        step_s: the pipelines' step period, s (default 1 / STEP_RATE_HZ).
+        epoch: UTC of t = 0 for the tracks' `t` (default: the tracker's, the first
+            measurement's stream start).
+    """
+
+    def __init__(self, placements: Mapping[str, ArrayPlacement],
+                 uncertainty: UncertaintyModel | Mapping[str, UncertaintyModel],
+                 lifecycle: Tracker | None = None, lag_s: float = 0.5,
+                 min_crossing_deg: float = 10.0, use_range: bool = True,
+                 step_s: float = 1.0 / STEP_RATE_HZ, epoch: Utc | None = None) -> None:
+        if not placements:
+            raise ValueError("SiteFusion needs at least one array placement")
+        for aid, p in placements.items():
+            if not isinstance(p, ArrayPlacement) or p.array_id != aid:
+                raise ValueError(f"placements[{aid!r}] must be the ArrayPlacement of {aid!r}, "
+                                 f"got {p!r}")
+        if isinstance(uncertainty, UncertaintyModel):
+            models = {aid: uncertainty for aid in placements}
+        else:
+            missing = sorted(set(placements) - set(uncertainty))
+            if missing:
+                raise ValueError(f"no uncertainty model for arrays {missing}")
+            models = dict(uncertainty)
+        if not (math.isfinite(lag_s) and lag_s >= 0):
+            raise ValueError(f"lag_s must be a finite number >= 0 s, got {lag_s}")
+        if not (math.isfinite(step_s) and step_s > 0):
+            raise ValueError(f"step_s must be > 0 s, got {step_s}")
+        self.placements = dict(placements)
+        self.uncertainty = models
+        self.use_range = bool(use_range)
+        self.lag_s = float(lag_s)
+        self.step_s = float(step_s)
+        self.tracker = FusionTracker(lifecycle=lifecycle, lag_s=0.0,
+                                     min_crossing_deg=min_crossing_deg, epoch=epoch)
+        self._latest: dict[str, Utc] = {}
+        self._held: list[tuple[int, str, int, Measurement]] = []
+        self._seq = itertools.count()
+        self._released: Utc | None = None
+        self.n_measurements = 0
+
+    # -- input ---------------------------------------------------------------------------
+    def push_step(self, array_id: str, step: StepResult) -> list[FusionStep]:
+        """One pipeline step of `array_id` (localized or not); returns the scans released."""
+        placement = self._placement(array_id)
+        m = measurement_from_step(step, placement, self.uncertainty[array_id],
+                                  use_range=self.use_range)
+        if m is not None:
+            return self.push_measurement(m)
+        return self._advance(array_id, step.utc_k)
+
+    def push_measurement(self, m: Measurement) -> list[FusionStep]:
+        """One measurement (already in the site frame); returns the scans released."""
+        if not isinstance(m, Measurement):
+            raise TypeError(f"push_measurement takes a Measurement, got {type(m).__name__}")
+        self._placement(m.array_id)
+        self.n_measurements += 1
+        heapq.heappush(self._held, (m.utc.ns, m.array_id, next(self._seq), m))
+        return self._advance(m.array_id, m.utc)
+
+    def tick(self, array_id: str, utc: Utc) -> list[FusionStep]:
+        """`array_id` has reported up to `utc` without a measurement (e.g. a status
+        message of an edge node whose step did not localize)."""
+        self._placement(array_id)
+        return self._advance(array_id, utc)
+
+    def flush(self) -> list[FusionStep]:
+        """End of stream: every held measurement and every remaining scan up to the newest
+        step any array reported (not the empty scan after it that the release point
+        reaches into)."""
+        out: list[FusionStep] = []
+        while self._held:
+            out.extend(self.tracker.push(heapq.heappop(self._held)[3]))
+        out.extend(self.tracker.flush())
+        if not self._latest:
+            return out
+        newest = max(self._latest.values()) + self.step_s / 2
+        return [s for s in out if s.utc < newest]
+
+    # -- output --------------------------------------------------------------------------
+    def tracks_at(self, utc: Utc) -> list[Track]:
+        """Every live fused track predicted to `utc` (site frame)."""
+        return self.tracker.tracks_at(utc)
+
+    @property
+    def dropped_late(self) -> int:
+        """Measurements that arrived after their scan was released (not applied)."""
+        return self.tracker.dropped_late
+
+    @property
+    def arrays(self) -> tuple[str, ...]:
+        """The site's array ids, sorted."""
+        return tuple(sorted(self.placements))
+
+    # -- release -------------------------------------------------------------------------
+    def _placement(self, array_id: str) -> ArrayPlacement:
+        try:
+            return self.placements[array_id]
+        except KeyError:
+            raise ValueError(f"array {array_id!r} is not in this site (arrays: "
+                             f"{', '.join(self.arrays)})") from None
+
+    def release_point(self) -> Utc | None:
+        """The UTC before which every scan is complete (module docstring), or None before
+        any array reported."""
+        if not self._latest:
+            return None
+        newest = max(self._latest.values())
+        lagged = newest + (-self.lag_s)
+        if len(self._latest) < len(self.placements):
+            return lagged
+        complete = min(self._latest.values()) + (self.step_s - RELEASE_EPS_S)
+        return max(complete, lagged)
+
+    def _advance(self, array_id: str, utc: Utc) -> list[FusionStep]:
+        prev = self._latest.get(array_id)
+        if prev is None or utc > prev:
+            self._latest[array_id] = utc
+        r = self.release_point()
+        if r is None or (self._released is not None and r <= self._released):
+            return []
+        self._released = r
+        out: list[FusionStep] = []
+        while self._held and self._held[0][0] < r.ns:
+            out.extend(self.tracker.push(heapq.heappop(self._held)[3]))
+        out.extend(self.tracker.tick(r))
+        return out
