@@ -8,7 +8,8 @@ Tables:
                   (who may put what): adapters.zenoh_config, gcs_plugin.app.exposure
     [[arrays]]    id; preset or mic_positions (or neither: geometry from the node's
                   `info` queryable); fs, full_scale_pa, sample_format; optional
-                  lat/lon/alt_amsl/yaw_deg where the array stands apart from the site;
+                  placement in the site frame: east_m/north_m/up_m (m from the [site]
+                  origin) or lat/lon/alt_amsl (WGS84), and yaw_deg (ArrayConfig.placement);
                   optional reflector_z_m + air_temp_c (the reflecting plane below the
                   array: range from the ground reflection with `classical+refl`;
                   gcs_plugin.acoustic.reflection_ranging)
@@ -21,6 +22,9 @@ Tables:
     [[cameras]]   see gcs_plugin.cues.mavlink.config
     [ingest]      bounds of what the zenoh source takes per array (IngestLimits):
                   queue_mib, hold_mib, max_chunk_s, max_jump_s (absent: the defaults)
+    [fusion]      site fusion of several placed arrays (FusionConfig): enabled (default
+                  true when >= 2 arrays give a placement), lag_s, min_crossing_deg,
+                  use_range, uncertainty_path
 
 Every error is a ValueError whose message names the key (`[arrays][1].fs`) and
 the value expected. `EXAMPLE_TOML` is the commented example of `cuas config
@@ -38,7 +42,9 @@ from typing import Any
 import numpy as np
 
 from adapters.arrays import ARRAY_PRESETS
+from adapters.placement import ArrayPlacement, placement_from_geodetic
 from adapters.session import SAMPLE_FORMATS, Site
+from adapters.site_session import array_site
 from adapters.types import ArrayGeometry
 from adapters.wire import MAX_CHANNELS
 from adapters.zenoh_config import MODES, ZenohAccess, ZenohSettings, ZenohTls
@@ -74,6 +80,10 @@ class ArrayConfig:
         full_scale_pa: pascals at digital full scale (classical localizer, recorder).
         sample_format: how the recorder stores its audio and the publisher sends it.
         site: where the array stands (the site's position unless the array gives its own).
+        placement: where the array stands in the site frame (ENU m at [site]'s lat/lon/
+            alt_amsl) and its yaw: from east_m/north_m/up_m, or from its own lat/lon/alt_amsl
+            (adapters.placement.placement_from_geodetic), else the site origin; yaw_deg the
+            array's own, else [site] yaw_deg.
         preset: the preset named by `preset`, or None (`cuas capture` takes its channel
             map and rate from it).
         channels: `channels = [...]`: 0-based device channel of each mic, in mic order
@@ -83,6 +93,8 @@ class ArrayConfig:
         max_mics: the most mics this array may have (`max_mics`, default DEFAULT_MAX_MICS
             = 64, at most the wire format's 256 channels): a configured geometry with more
             is refused here; one from the node's `info` reply must be held to it too.
+        placed: the table gave a position (east_m/north_m/up_m or lat/lon/alt_amsl), not
+            just the site origin by default.
     """
 
     array_id: str
@@ -91,6 +103,8 @@ class ArrayConfig:
     full_scale_pa: float
     sample_format: str
     site: Site
+    placement: ArrayPlacement
+    placed: bool = False
     reflector: ReflectorSite | None = None
     preset: str | None = None
     channels: tuple[int, ...] | None = None
@@ -171,6 +185,29 @@ class IngestLimits:
 
 
 @dataclass(frozen=True)
+class FusionConfig:
+    """Site fusion of several placed arrays ([fusion]; gcs_plugin.loop.site_fusion).
+
+    Attributes:
+        enabled: fuse the arrays into one track per drone (default: true when at least two
+            [[arrays]] give a placement); false: every array's own pipeline and tracks, as
+            with one array.
+        lag_s: how late (UTC) an array's measurement may reach the fusion and still be
+            applied in order, s (FusionTracker lag_s; the fused track is that much behind).
+        min_crossing_deg: smallest angle between two arrays' bearings a track is born from.
+        use_range: use the localizers' ranges as well as their bearings.
+        uncertainty_path: the localizer's uncertainty card, relative to the site.toml's
+            directory (None: the shipped models/artifacts/uncertainty.json).
+    """
+
+    enabled: bool = False
+    lag_s: float = 0.3
+    min_crossing_deg: float = 10.0
+    use_range: bool = True
+    uncertainty_path: Path | None = None
+
+
+@dataclass(frozen=True)
 class SiteConfig:
     """The whole site.toml.
 
@@ -186,6 +223,7 @@ class SiteConfig:
         tracks_csv: [log] tracks_csv: `cuas run` writes every step there as tracks.csv
             (relative paths are relative to the working directory; None: no file).
         ingest: [ingest] bounds of the zenoh source (IngestLimits).
+        fusion: [fusion] (FusionConfig; enabled by default with >= 2 placed arrays).
     """
 
     site: Site
@@ -198,6 +236,12 @@ class SiteConfig:
     source: str = ""
     tracks_csv: Path | None = None
     ingest: IngestLimits = field(default_factory=IngestLimits)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+
+    @property
+    def placements(self) -> dict[str, ArrayPlacement]:
+        """array id -> its placement in the site frame, every configured array."""
+        return {a.array_id: a.placement for a in self.arrays}
 
     def source_kwargs(self) -> dict[str, Any]:
         """ZenohSource keyword arguments: the [ingest] limits, and as the most channels an
@@ -329,8 +373,42 @@ def _preset(name: str, where: str) -> np.ndarray:
 
 
 _ARRAY_KEYS = {"id", "preset", "mic_positions", "fs", "full_scale_pa", "sample_format",
-               "lat", "lon", "alt_amsl", "yaw_deg", "reflector_z_m", "air_temp_c",
-               "channels", "max_mics"}
+               "lat", "lon", "alt_amsl", "yaw_deg", "east_m", "north_m", "up_m",
+               "reflector_z_m", "air_temp_c", "channels", "max_mics"}
+_SITE_FRAME_KEYS = ("east_m", "north_m", "up_m")
+_GEODETIC_KEYS = ("lat", "lon", "alt_amsl")
+MAX_PLACEMENT_M = 100_000.0
+"""|east_m|, |north_m|, |up_m| of an array placement, m (a site is metres to kilometres)."""
+
+
+def _parse_placement(t: dict[str, Any], where: str, aid: str, site: Site
+                     ) -> tuple[Site, ArrayPlacement, bool]:
+    """(the array's Site, its placement in the site frame, whether a position was given)."""
+    frame = [k for k in _SITE_FRAME_KEYS if k in t]
+    geo = [k for k in _GEODETIC_KEYS if k in t]
+    if frame and geo:
+        raise ValueError(f"{where}: give the placement either as {'/'.join(_SITE_FRAME_KEYS)} "
+                         f"or as {'/'.join(_GEODETIC_KEYS)}, not both (got {frame + geo})")
+    own = {k: t[k] for k in (*_GEODETIC_KEYS, "yaw_deg") if k in t}
+    if own:
+        merged = {"name": site.name, "lat": site.lat, "lon": site.lon,
+                  "alt_amsl": site.alt_amsl, "yaw_deg": site.yaw_deg} | own
+        own_site = _parse_site(merged, where)
+    else:
+        own_site = site
+    if frame:
+        placement = ArrayPlacement(
+            aid, *(_float(t, k, where, -MAX_PLACEMENT_M, MAX_PLACEMENT_M, 0.0)
+                   for k in _SITE_FRAME_KEYS), yaw_deg=own_site.yaw_deg)
+        s = array_site(site, placement)
+        own_site = Site(name=site.name, lat=s.lat, lon=s.lon, alt_amsl=s.alt_amsl,
+                        yaw_deg=placement.yaw_deg)
+    elif geo:
+        placement = placement_from_geodetic(aid, own_site.lat, own_site.lon, own_site.alt_amsl,
+                                            own_site.yaw_deg, site.lat, site.lon, site.alt_amsl)
+    else:
+        placement = ArrayPlacement(aid, yaw_deg=own_site.yaw_deg)
+    return own_site, placement, bool(frame or geo)
 
 
 def _parse_array(t: Any, where: str, site: Site) -> ArrayConfig:
@@ -383,11 +461,7 @@ def _parse_array(t: Any, where: str, site: Site) -> ArrayConfig:
     if fmt not in SAMPLE_FORMATS:
         raise ValueError(f"{where}.sample_format = {_short(fmt)}: expected one of "
                          f"{sorted(SAMPLE_FORMATS)}")
-    own = {k: t[k] for k in ("lat", "lon", "alt_amsl", "yaw_deg") if k in t}
-    if own:
-        merged = {"name": site.name, "lat": site.lat, "lon": site.lon,
-                  "alt_amsl": site.alt_amsl, "yaw_deg": site.yaw_deg} | own
-        site = _parse_site(merged, where)
+    site, placement, placed = _parse_placement(t, where, aid, site)
     reflector = None
     if ("reflector_z_m" in t) != ("air_temp_c" in t):
         raise ValueError(f"{where}: reflector_z_m and air_temp_c go together (the reflection "
@@ -409,7 +483,8 @@ def _parse_array(t: Any, where: str, site: Site) -> ArrayConfig:
                              f"{geometry.n_mics} mics")
     return ArrayConfig(array_id=aid, geometry=geometry, fs=fs_v,
                        full_scale_pa=_float(t, "full_scale_pa", where, 1e-6, 1e9, 20.0),
-                       sample_format=fmt, site=site, reflector=reflector,
+                       sample_format=fmt, site=site, placement=placement, placed=placed,
+                       reflector=reflector,
                        preset=t.get("preset"),
                        channels=None if chans is None else tuple(chans), max_mics=max_mics)
 
@@ -439,6 +514,22 @@ def _parse_ingest(t: dict[str, Any], where: str = "[ingest]") -> IngestLimits:
                         hold_mib=_float(t, "hold_mib", where, 0.1, 4096.0, d.hold_mib),
                         max_chunk_s=_float(t, "max_chunk_s", where, 0.01, 10.0, d.max_chunk_s),
                         max_jump_s=_float(t, "max_jump_s", where, 0.1, 600.0, d.max_jump_s))
+
+
+def _parse_fusion(t: dict[str, Any], n_placed: int, base: Path,
+                  where: str = "[fusion]") -> FusionConfig:
+    _unknown(t, {"enabled", "lag_s", "min_crossing_deg", "use_range", "uncertainty_path"},
+             where)
+    d = FusionConfig()
+    up = _get(t, "uncertainty_path", where, (str,), "a file path (an uncertainty card)", None)
+    if up is not None and not up:
+        raise ValueError(f"{where}.uncertainty_path = {_short(up)}: expected a file path")
+    return FusionConfig(
+        enabled=_get(t, "enabled", where, (bool,), "true or false", n_placed >= 2),
+        lag_s=_float(t, "lag_s", where, 0.0, 10.0, d.lag_s),
+        min_crossing_deg=_float(t, "min_crossing_deg", where, 0.1, 89.9, d.min_crossing_deg),
+        use_range=_get(t, "use_range", where, (bool,), "true or false", d.use_range),
+        uncertainty_path=None if up is None else base / up)
 
 
 def _parse_sbs(t: dict[str, Any], where: str = "[sbs]") -> SbsConfig:
@@ -479,7 +570,7 @@ def parse_config(doc: dict[str, Any], source: str = "") -> SiteConfig:
     """
     try:
         _unknown(doc, {"site", "zenoh", "arrays", "models", "mavlink", "cameras", "sbs", "log",
-                       "ingest"}, "site.toml")
+                       "ingest", "fusion"}, "site.toml")
         site = _parse_site(_table(doc, "site", True))
         zenoh = _parse_zenoh(_table(doc, "zenoh", False), site.name,
                              Path(source).parent if source else Path("."))
@@ -503,11 +594,13 @@ def parse_config(doc: dict[str, Any], source: str = "") -> SiteConfig:
         sbs = _parse_sbs(_table(doc, "sbs", True)) if "sbs" in doc else None
         tracks_csv = _parse_log_tracks_csv(_table(doc, "log", False))
         ingest = _parse_ingest(_table(doc, "ingest", False))
+        fusion = _parse_fusion(_table(doc, "fusion", False), sum(a.placed for a in arrays),
+                               Path(source).parent if source else Path("."))
     except ValueError as exc:
         raise ValueError(f"{source}: {exc}" if source else str(exc)) from None
     cfg = SiteConfig(site=site, zenoh=zenoh, arrays=arrays, models=models, mavlink=mav,
                      cameras=cams, sbs=sbs, source=source, tracks_csv=tracks_csv,
-                     ingest=ingest)
+                     ingest=ingest, fusion=fusion)
     try:
         check_site_security(cfg)  # app.exposure: unauthenticated listeners, [zenoh.access]
     except ValueError as exc:
@@ -583,7 +676,9 @@ preset = "mmaud-rig"      # or mic_positions = [[x, y, z], ...] in metres (array
 fs = 48000                # Hz; chunks at another rate are rejected
 full_scale_pa = 20.0      # pascals at digital full scale
 sample_format = "int16"   # what `cuas record` writes and `cuas publish` sends
-# lat/lon/alt_amsl/yaw_deg here place this array apart from [site]
+# lat/lon/alt_amsl/yaw_deg here place this array apart from [site]; or east_m/north_m/up_m
+# (m from the [site] origin, ENU) and yaw_deg. With two or more placed arrays `cuas run`
+# fuses them into one track per drone ([fusion] below, docs/site.md)
 # reflector_z_m = -1.5    # the roof/ground 1.5 m below the array (`cuas survey` finds it)
 # air_temp_c = 30.0       # (both or neither; used by localizer = "classical+refl" only)
 
@@ -618,6 +713,13 @@ max_clients = 32          # clients served at once; more are refused (counted)
 # hold_mib = 4.0          # payloads held while the array's geometry is unknown, MiB
 # max_chunk_s = 1.0       # longest chunk taken, s
 # max_jump_s = 3.0        # a forward jump beyond this starts a new stream, s
+
+# Site fusion (optional; enabled by default when two or more [[arrays]] give a placement).
+# [fusion]
+# enabled = true
+# lag_s = 0.3             # how late an array's measurement may arrive and still count, s
+# min_crossing_deg = 10.0 # a track is born from two bearings crossing at least this much
+# use_range = true        # use the localizers' ranges too (false: bearings only)
 
 # Pan-tilt cameras to cue (optional, repeatable).
 # [[cameras]]

@@ -193,3 +193,81 @@ def test_ingest_limits_reach_the_zenoh_source_arguments() -> None:
     for bad in ({"queue_mib": 0}, {"max_chunk_s": 1e400}, {"queue_bytes": 5}):
         with pytest.raises(ValueError, match=r"\[ingest\]"):
             parse_config(base | {"ingest": bad})
+
+
+def _site_doc(arrays: list[dict[str, Any]], fusion: dict[str, Any] | None = None
+              ) -> dict[str, Any]:
+    doc = _doc()
+    doc["arrays"] = [{"preset": "mmaud-rig", **a} for a in arrays]
+    if fusion is not None:
+        doc["fusion"] = fusion
+    return doc
+
+
+def test_array_placements_in_the_site_frame_and_fusion_default() -> None:
+    from adapters.placement import placement_from_geodetic
+
+    site = _doc()["site"]
+    doc = _site_doc([{"id": "a", "east_m": 0.0, "north_m": 0.0, "up_m": 0.0},
+                     {"id": "b", "east_m": 14.0, "north_m": 14.5, "up_m": 1.5, "yaw_deg": 115.0},
+                     {"id": "c", "lat": site["lat"] + 1.7e-4, "lon": site["lon"] - 7e-5,
+                      "alt_amsl": site["alt_amsl"] + 3.0, "yaw_deg": 235.0}])
+    cfg = parse_config(doc)
+    a, b, c = cfg.arrays
+    assert a.placed and b.placed and c.placed and cfg.fusion.enabled
+    assert (b.placement.east_m, b.placement.north_m, b.placement.up_m, b.placement.yaw_deg) == \
+        (14.0, 14.5, 1.5, 115.0)
+    want = placement_from_geodetic("c", site["lat"] + 1.7e-4, site["lon"] - 7e-5,
+                                   site["alt_amsl"] + 3.0, 235.0, site["lat"], site["lon"],
+                                   site["alt_amsl"])
+    assert c.placement == want and 15 < c.placement.north_m < 20
+    # the array's own Site (its sinks' frame when it is not fused) agrees with its placement
+    back = placement_from_geodetic("b", b.site.lat, b.site.lon, b.site.alt_amsl,
+                                   b.site.yaw_deg, site["lat"], site["lon"], site["alt_amsl"])
+    assert np.allclose(back.origin, b.placement.origin, atol=1e-6)
+    assert b.site.name == cfg.site.name and b.site.yaw_deg == 115.0
+    assert cfg.placements == {"a": a.placement, "b": b.placement, "c": c.placement}
+    assert cfg.fusion.lag_s == 0.3 and cfg.fusion.use_range
+
+
+def test_one_placed_array_or_none_keeps_todays_independent_arrays() -> None:
+    cfg = parse_config(_site_doc([{"id": "a"}, {"id": "b", "east_m": 20.0}]))
+    assert not cfg.arrays[0].placed and cfg.arrays[1].placed
+    assert not cfg.fusion.enabled
+    assert cfg.arrays[0].placement.origin.tolist() == [0.0, 0.0, 0.0]
+    assert cfg.arrays[0].site == cfg.site  # unchanged: today's single-array behaviour
+    single = parse_config(_doc())
+    assert not single.fusion.enabled and not single.arrays[0].placed
+    forced = parse_config(_site_doc([{"id": "a"}, {"id": "b", "east_m": 20.0}],
+                                    {"enabled": True, "lag_s": 0.5, "use_range": False}))
+    assert forced.fusion.enabled and forced.fusion.lag_s == 0.5 and not forced.fusion.use_range
+    off = parse_config(_site_doc([{"id": "a", "east_m": 0.0}, {"id": "b", "east_m": 20.0}],
+                                 {"enabled": False}))
+    assert not off.fusion.enabled
+
+
+@pytest.mark.parametrize("arrays, fusion, needle", [
+    ([{"id": "a", "east_m": "x"}], None, "[arrays][0].east_m = 'x': expected a number"),
+    ([{"id": "a", "north_m": 1e9}], None, "[arrays][0].north_m = 1000000000.0"),
+    ([{"id": "a", "east_m": 1.0, "lat": 47.0}], None, "[arrays][0]: give the placement either"),
+    ([{"id": "a", "up_m": 1.0, "yaw_deg": 400.0}], None, "[arrays][0].yaw_deg = 400.0"),
+    ([{"id": "a"}], {"lag_s": -1.0}, "[fusion].lag_s = -1.0"),
+    ([{"id": "a"}], {"enabled": "yes"}, "[fusion].enabled = 'yes': expected true or false"),
+    ([{"id": "a"}], {"lag": 1.0}, "[fusion]: unknown key(s) ['lag']"),
+    ([{"id": "a"}], {"min_crossing_deg": 90.0}, "[fusion].min_crossing_deg = 90.0"),
+    ([{"id": "a"}], {"uncertainty_path": ""}, "[fusion].uncertainty_path = ''"),
+])
+def test_placement_and_fusion_errors_name_the_key(arrays: list[dict[str, Any]],
+                                                  fusion: dict[str, Any] | None,
+                                                  needle: str) -> None:
+    with pytest.raises(ValueError) as exc:
+        parse_config(_site_doc(arrays, fusion))
+    assert needle in str(exc.value), str(exc.value)
+
+
+def test_fusion_uncertainty_path_is_relative_to_the_file(tmp_path: Path) -> None:
+    doc = _site_doc([{"id": "a", "east_m": 0.0}, {"id": "b", "east_m": 20.0}],
+                    {"uncertainty_path": "cards/u.json"})
+    p = tmp_path / "site.toml"
+    p.write_text(tomli_w.dumps(doc))
+    assert load_config(p).fusion.uncertainty_path == tmp_path / "cards" / "u.json"
