@@ -41,6 +41,8 @@ REFL_IMITATION_ONNX = ARTIFACTS_DIR / "refl_imitation.onnx"
 """The imitation MLP trained with the classical+refl localizer."""
 REFL_GRID_JSON = ARTIFACTS_DIR / "refl_grid.json"
 """The grid search result with the classical+refl localizer."""
+UNCERTAINTY_JSON = ARTIFACTS_DIR / "uncertainty.json"
+"""Each localizer's calibrated direction/range uncertainty (gcs_plugin.acoustic.uncertainty)."""
 
 LOCALIZER_CARD_KEYS = ("fs", "n_mics", "W_min", "W_max")
 """The keys every localizer card carries (OnnxLocalizer checks the window against them)."""

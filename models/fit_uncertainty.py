@@ -2,14 +2,15 @@
 
     python -m models.fit_uncertainty [--benchmark rooftop-val] [--quick] [--windows 0.23 0.5 1.0]
         [--localizers classical classical+refl onnx] [--cache data_cache]
-        [--out models/artifacts/uncertainty.json]
+        [--out models/artifacts/uncertainty.json] [--check rooftop-test]
+        [--features 1 ln_W sin_el]
 
 Every session of the (validation-only) benchmark is replayed with each localizer at each
 fixed window W (`sim_harness.eval.replay.replay_session`, policy `fixed:W`); each localized
-step with the drone present gives one sample: the cues (Q, C_clo), W, the direction error
-theta (angle between the estimate and the truth, both from the array's origin, rad) and the
-log range ratio ln(|p_hat| / |p_true|). The log-linear models of
-`gcs_plugin.acoustic.uncertainty` are then maximum-likelihood fits:
+step with the drone present gives one sample: the cues (Q, C_clo), W, the estimate's
+elevation, the direction error theta (angle between the estimate and the truth, both from
+the array's origin, rad) and the log range ratio ln(|p_hat| / |p_true|). The log-linear models of
+`gcs_plugin.acoustic.uncertainty` (on `--features`) are then maximum-likelihood fits:
 
 - direction (Rayleigh, 2 dof): minimise sum 2 eta + theta^2 exp(-2 eta) / 2 over eta = X b_u;
 - range (normal): minimise sum eta + e^2 exp(-2 eta) / 2 over eta = X b_r,
@@ -21,7 +22,8 @@ cover them; the fit is therefore *trimmed*: refitted TRIM_ROUNDS times on the st
 the 99.9 % region of the current fit (theta^2 / sigma^2 <= 13.82, |e| / sigma <= 3.29).
 Those outliers are left to the fusion tracker's Mahalanobis gate; the card reports their
 fraction and the coverage over *all* steps (1 and 2 sigma, the conventions of that module),
-with the number of steps and the sessions.
+with the number of steps and the sessions. `--check B` adds the same coverage on B's quick
+sessions (never fitted on), to show how the calibration holds where it was not fitted.
 """
 
 from __future__ import annotations
@@ -36,13 +38,15 @@ import numpy as np
 import scipy.optimize as so
 
 from gcs_plugin.acoustic.uncertainty import (
-    UNCERTAINTY_JSON,
+    DEFAULT_FEATURES,
+    KNOWN_FEATURES,
     UncertaintyModel,
     direction_coverage,
     features,
     range_coverage,
     write_uncertainty_card,
 )
+from gcs_plugin.artifacts import UNCERTAINTY_JSON
 from sim_harness.eval.replay import replay_session
 from sim_harness.world.benchmarks import materialize_benchmark
 
@@ -108,8 +112,9 @@ def fit_trimmed(X: np.ndarray, err: np.ndarray, dof: int) -> tuple[np.ndarray, f
 def collect_steps(session_dirs: list[Path], localizer: str, windows: list[float],
                   out_root: Path) -> dict[str, np.ndarray]:
     """Replay every session at every W; per localized step with the drone present:
-    Q, C_clo, W, theta (rad), log_ratio. Returns (K,) arrays by those names."""
-    cols: dict[str, list[float]] = {k: [] for k in ("Q", "C_clo", "W", "theta", "log_ratio")}
+    Q, C_clo, W, sin_el (the estimate's), theta (rad), log_ratio: (K,) arrays by name."""
+    cols: dict[str, list[float]] = {k: [] for k in ("Q", "C_clo", "W", "sin_el", "theta",
+                                                     "log_ratio")}
     for sdir in session_dirs:
         for W in windows:
             out = out_root / f"{sdir.name}_{localizer.replace('+', '_')}_{W:g}"
@@ -129,22 +134,28 @@ def collect_steps(session_dirs: list[Path], localizer: str, windows: list[float]
                 cols["Q"].append(float(s.cues.Q))
                 cols["C_clo"].append(float(s.cues.C_clo))
                 cols["W"].append(float(s.estimate.W))
+                cols["sin_el"].append(float(p[2] / r_hat))
                 cols["theta"].append(float(np.arccos(cos)))
                 cols["log_ratio"].append(float(np.log(r_hat / r_true)))
     return {k: np.asarray(v, dtype=np.float64) for k, v in cols.items()}
 
 
-def fit_model(localizer: str, data: dict[str, np.ndarray],
-              sessions: list[str]) -> UncertaintyModel:
+def sigmas(model: UncertaintyModel, data: dict[str, np.ndarray]) -> tuple[np.ndarray,
+                                                                          np.ndarray]:
+    """(sigma_u (K,), sigma_log_range (K,)) of the model at every step of `data`."""
+    args = (data["Q"], data["C_clo"], data["W"], data["sin_el"])
+    return model.sigmas_u(*args), model.sigmas_log_range(*args)
+
+
+def fit_model(localizer: str, data: dict[str, np.ndarray], sessions: list[str],
+              names: tuple[str, ...] = DEFAULT_FEATURES) -> UncertaintyModel:
     """The fitted model of one localizer from `collect_steps` output, coverage in `info`."""
-    X = features(data["Q"], data["C_clo"], data["W"])
+    X = features(data["Q"], data["C_clo"], data["W"], data["sin_el"], names)
     b_u, out_u = fit_trimmed(X, data["theta"], dof=2)
     b_r, out_r = fit_trimmed(X, data["log_ratio"], dof=1)
-    model = UncertaintyModel(localizer=localizer, coef_u=tuple(b_u), coef_logr=tuple(b_r))
-    su = np.array([model.sigma_u(q, c, w) for q, c, w in zip(data["Q"], data["C_clo"],
-                                                             data["W"], strict=True)])
-    sr = np.array([model.sigma_log_range(q, c, w) for q, c, w in zip(data["Q"], data["C_clo"],
-                                                                     data["W"], strict=True)])
+    model = UncertaintyModel(localizer=localizer, coef_u=tuple(b_u), coef_logr=tuple(b_r),
+                             features=names)
+    su, sr = sigmas(model, data)
     d1, d2 = direction_coverage(data["theta"], su)
     r1, r2 = range_coverage(data["log_ratio"], sr)
     info = {"n_steps": int(X.shape[0]), "sessions": sessions,
@@ -160,7 +171,20 @@ def fit_model(localizer: str, data: dict[str, np.ndarray],
             "log_ratio_median": round(float(np.median(data["log_ratio"])), 4),
             "sigma_log_range_median": round(float(np.median(sr)), 4)}
     return UncertaintyModel(localizer=localizer, coef_u=model.coef_u, coef_logr=model.coef_logr,
-                            info=info)
+                            features=names, info=info)
+
+
+def check_model(model: UncertaintyModel, data: dict[str, np.ndarray]) -> dict[str, float]:
+    """Coverage (1 and 2 sigma) of a fitted model on other steps (`collect_steps` output)."""
+    su, sr = sigmas(model, data)
+    d1, d2 = direction_coverage(data["theta"], su)
+    r1, r2 = range_coverage(data["log_ratio"], sr)
+    return {"n_steps": int(len(su)), "direction_coverage_1sigma": round(d1, 4),
+            "direction_coverage_2sigma": round(d2, 4), "range_coverage_1sigma": round(r1, 4),
+            "range_coverage_2sigma": round(r2, 4),
+            "log_ratio_median": round(float(np.median(data["log_ratio"])), 4),
+            "log_ratio_p10_p90": [round(float(np.percentile(data["log_ratio"], q)), 4)
+                                  for q in (10, 90)]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -173,8 +197,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="fixed windows W to replay at, s (default 0.23 0.5 1.0)")
     ap.add_argument("--localizers", nargs="+",
                     default=["classical", "classical+refl", "onnx"])
+    ap.add_argument("--features", nargs="+", default=list(DEFAULT_FEATURES),
+                    choices=KNOWN_FEATURES,
+                    help=f"regressors (default {' '.join(DEFAULT_FEATURES)}; "
+                         "gcs_plugin.acoustic.uncertainty says why not Q and C_clo)")
     ap.add_argument("--cache", type=Path, default=Path("data_cache"))
     ap.add_argument("--out", type=Path, default=UNCERTAINTY_JSON)
+    ap.add_argument("--check", metavar="BENCHMARK", default=None,
+                    help="also report coverage (not fitted on) on this benchmark's quick "
+                         "sessions, e.g. rooftop-test: how the calibration holds on drones "
+                         "and flights it never saw")
     args = ap.parse_args(argv)
     if "test" in args.benchmark:
         raise SystemExit(f"--benchmark {args.benchmark}: fit on validation sets only")
@@ -182,10 +214,15 @@ def main(argv: list[str] | None = None) -> int:
     dirs = materialize_benchmark(args.benchmark, args.cache, quick=args.quick, progress=False)
     names = [d.name for d in dirs]
     models = []
+    check_dirs = [] if args.check is None else materialize_benchmark(
+        args.check, args.cache, quick=True, progress=False)
     with tempfile.TemporaryDirectory() as tmp:
         for loc in args.localizers:
             data = collect_steps(dirs, loc, args.windows, Path(tmp))
-            m = fit_model(loc, data, names)
+            m = fit_model(loc, data, names, tuple(args.features))
+            if check_dirs:
+                other = collect_steps(check_dirs, loc, args.windows, Path(tmp) / "check")
+                m.info[f"check_{args.check}-quick"] = check_model(m, other)
             models.append(m)
             print(f"{loc}: {m.info}", file=sys.stderr)
     cmd = "python -m models.fit_uncertainty " + " ".join(sys.argv[1:] if argv is None else argv)

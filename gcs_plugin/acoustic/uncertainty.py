@@ -1,12 +1,25 @@
-"""Calibrated uncertainty of a localizer's direction and range, from the step's cues.
+"""Calibrated uncertainty of a localizer's direction and range, from what a step knows.
 
 Each localizer (`classical`, `classical+refl`, `onnx`) has its own `UncertaintyModel`,
-a log-linear model of its 1-sigma errors in the step's label-free cues:
+a log-linear model of its 1-sigma errors in a few per-step regressors:
 
-    ln sigma_u         = a_u + b_u Q + c_u C_clo + d_u ln W      (rad)
-    ln sigma_log_range = a_r + b_r Q + c_r C_clo + d_r ln W      (dimensionless)
+    ln sigma_u         = sum_f b_u[f] x_f      (rad)
+    ln sigma_log_range = sum_f b_r[f] x_f      (dimensionless)
 
-clipped to [SIGMA_U_MIN, SIGMA_U_MAX] and [SIGMA_LOGR_MIN, SIGMA_LOGR_MAX].
+over named features x_f from KNOWN_FEATURES: "1" (constant), "Q" and "C_clo" (the probe's
+peak dominance and closure), "ln_W" (ln of the window, s) and "sin_el" (sin of the elevation
+of the localizer's own estimate, its u_z: the array frame's z is the site's up); clipped to
+[SIGMA_U_MIN, SIGMA_U_MAX] and [SIGMA_LOGR_MIN, SIGMA_LOGR_MAX]. Each card entry names the
+features it was fitted on.
+
+The shipped card uses DEFAULT_FEATURES = ("1", "ln_W", "sin_el"), not the cues, because
+that is what transfers (docs/fusion.md has the figures): on the validation flights the
+classical direction error has a median of 0.26 deg with the drone above 60 deg elevation and
+1.1 deg below 30 deg (the roof reflection arrives close to the direct path and biases the
+elevation), so elevation matters; Q and C_clo, fitted on the same flights (quiet drones, Q
+median 0.2-0.3), predict far smaller errors for the loud test drones (Q 0.5-0.7) than they
+make (their errors at low elevation are a bias that Q does not see): with them the fit covers
+33 % / 57 % of rooftop-test's direction errors at 1 / 2 sigma, without them 81 % / 88 %.
 
 Conventions (what "1 sigma" means, and so what coverage counts):
 
@@ -18,9 +31,9 @@ Conventions (what "1 sigma" means, and so what coverage counts):
 - Range: e = ln(r_hat / r_true) ~ N(0, sigma_log_range^2); within k sigma is |e| <= k sigma.
 
 The coefficients are maximum-likelihood fits under those models on validation sessions only
-(`models/fit_uncertainty.py`, `cuas`-less: `python -m models.fit_uncertainty`), stored in one
-JSON card (`UNCERTAINTY_JSON`, one entry per localizer, with the coverage measured on the
-fitting steps); docs/fusion.md has the figures and the command.
+(`python -m models.fit_uncertainty`), stored in one JSON card (gcs_plugin.artifacts'
+`UNCERTAINTY_JSON`, one entry per localizer, with the coverage measured on the fitting
+steps); docs/fusion.md has the figures and the command.
 
 Fallback: a localizer without an entry in the card gets `fallback_model(name)`: constants
 (sigma_u = FALLBACK_SIGMA_U_RAD, sigma_log_range = FALLBACK_SIGMA_LOG_RANGE) that are wider
@@ -38,12 +51,12 @@ from typing import Any
 
 import numpy as np
 
-UNCERTAINTY_JSON = Path(__file__).resolve().parents[2] / "models" / "artifacts" / \
-    "uncertainty.json"
-"""The shipped card: one fitted `UncertaintyModel` per localizer name."""
+from gcs_plugin.artifacts import UNCERTAINTY_JSON
 
-FEATURES = ("1", "Q", "C_clo", "ln_W")
-"""The regressors of both log-linear models, in coefficient order."""
+KNOWN_FEATURES = ("1", "Q", "C_clo", "ln_W", "sin_el")
+"""Every regressor a model may use (module docstring)."""
+DEFAULT_FEATURES = ("1", "ln_W", "sin_el")
+"""The regressors of the shipped card (module docstring: why not Q and C_clo)."""
 
 CHI2_2DOF_1SIGMA = 2.2957
 """chi-square 2 dof quantile of 0.6827 (the 1-D 1-sigma probability)."""
@@ -61,15 +74,26 @@ FALLBACK_SIGMA_LOG_RANGE = 0.7
 """sigma_log_range of a localizer with no fitted entry (a factor of 2 at 1 sigma)."""
 
 
-def features(Q: np.ndarray | float, C_clo: np.ndarray | float,
-             W: np.ndarray | float) -> np.ndarray:
-    """(K, 4) float64 design matrix [1, Q, C_clo, ln W] (W in s, > 0)."""
-    Q = np.atleast_1d(np.asarray(Q, dtype=np.float64))
-    C = np.atleast_1d(np.asarray(C_clo, dtype=np.float64))
-    W = np.atleast_1d(np.asarray(W, dtype=np.float64))
+def features(Q: np.ndarray | float, C_clo: np.ndarray | float, W: np.ndarray | float,
+             sin_el: np.ndarray | float,
+             names: tuple[str, ...] = DEFAULT_FEATURES) -> np.ndarray:
+    """(K, len(names)) float64 design matrix of the named KNOWN_FEATURES.
+
+    Args:
+        Q, C_clo: the probe cues. W: window, s (> 0). sin_el: the estimate's u_z in [-1, 1].
+        Scalars broadcast against arrays.
+    """
+    Q, C, W, E = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=np.float64))
+                                       for v in (Q, C_clo, W, sin_el)))
     if np.any(W <= 0):
         raise ValueError(f"W must be > 0 s, got {W[W <= 0][:3]}")
-    return np.column_stack([np.ones_like(Q), Q, C, np.log(W)])
+    cols = {"1": np.ones_like(Q), "Q": Q, "C_clo": C, "ln_W": np.log(W),
+            "sin_el": np.clip(E, -1.0, 1.0)}
+    unknown = [n for n in names if n not in cols]
+    if unknown:
+        raise ValueError(f"unknown uncertainty features {unknown}; known: "
+                         f"{', '.join(KNOWN_FEATURES)}")
+    return np.column_stack([cols[n] for n in names])
 
 
 @dataclass(frozen=True)
@@ -78,8 +102,9 @@ class UncertaintyModel:
 
     Attributes:
         localizer: the localizer name.
-        coef_u: (4,) coefficients of ln sigma_u on FEATURES.
-        coef_logr: (4,) coefficients of ln sigma_log_range on FEATURES.
+        coef_u: coefficients of ln sigma_u on `features`.
+        coef_logr: coefficients of ln sigma_log_range on `features`.
+        features: the names of the regressors (KNOWN_FEATURES), in coefficient order.
         calibrated: False for the documented fallback (constants, nothing fitted).
         info: the card's other keys for this entry (coverage, n, sessions, command).
     """
@@ -87,38 +112,59 @@ class UncertaintyModel:
     localizer: str
     coef_u: tuple[float, ...]
     coef_logr: tuple[float, ...]
+    features: tuple[str, ...] = DEFAULT_FEATURES
     calibrated: bool = True
     info: dict[str, Any] = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
+        names = tuple(str(n) for n in self.features)
+        bad = [n for n in names if n not in KNOWN_FEATURES]
+        if bad or not names:
+            raise ValueError(f"uncertainty model {self.localizer!r}: features {list(names)} "
+                             f"must be among {', '.join(KNOWN_FEATURES)}")
+        object.__setattr__(self, "features", names)
         for name in ("coef_u", "coef_logr"):
             c = tuple(float(v) for v in getattr(self, name))
-            if len(c) != len(FEATURES) or not all(math.isfinite(v) for v in c):
+            if len(c) != len(names) or not all(math.isfinite(v) for v in c):
                 raise ValueError(f"uncertainty model {self.localizer!r}: {name} = {c} must be "
-                                 f"{len(FEATURES)} finite numbers ({', '.join(FEATURES)})")
+                                 f"{len(names)} finite numbers ({', '.join(names)})")
             object.__setattr__(self, name, c)
 
-    def sigma_u(self, Q: float, C_clo: float, W: float) -> float:
-        """1-sigma direction error per tangent axis, rad."""
-        x = features(Q, C_clo, W)[0]
-        return float(np.clip(np.exp(x @ np.array(self.coef_u)), SIGMA_U_MIN, SIGMA_U_MAX))
+    def design(self, Q: np.ndarray | float, C_clo: np.ndarray | float, W: np.ndarray | float,
+               sin_el: np.ndarray | float) -> np.ndarray:
+        """(K, F) this model's design matrix (`features` with its names)."""
+        return features(Q, C_clo, W, sin_el, self.features)
 
-    def sigma_log_range(self, Q: float, C_clo: float, W: float) -> float:
+    def sigma_u(self, Q: float, C_clo: float, W: float, sin_el: float) -> float:
+        """1-sigma direction error per tangent axis, rad."""
+        return float(self.sigmas_u(Q, C_clo, W, sin_el)[0])
+
+    def sigma_log_range(self, Q: float, C_clo: float, W: float, sin_el: float) -> float:
         """1-sigma of ln(range)."""
-        x = features(Q, C_clo, W)[0]
-        return float(np.clip(np.exp(x @ np.array(self.coef_logr)), SIGMA_LOGR_MIN,
-                             SIGMA_LOGR_MAX))
+        return float(self.sigmas_log_range(Q, C_clo, W, sin_el)[0])
+
+    def sigmas_u(self, Q: np.ndarray | float, C_clo: np.ndarray | float,
+                 W: np.ndarray | float, sin_el: np.ndarray | float) -> np.ndarray:
+        """(K,) sigma_u of K steps, rad."""
+        x = self.design(Q, C_clo, W, sin_el)
+        return np.clip(np.exp(x @ np.array(self.coef_u)), SIGMA_U_MIN, SIGMA_U_MAX)
+
+    def sigmas_log_range(self, Q: np.ndarray | float, C_clo: np.ndarray | float,
+                         W: np.ndarray | float, sin_el: np.ndarray | float) -> np.ndarray:
+        """(K,) sigma_log_range of K steps."""
+        x = self.design(Q, C_clo, W, sin_el)
+        return np.clip(np.exp(x @ np.array(self.coef_logr)), SIGMA_LOGR_MIN, SIGMA_LOGR_MAX)
 
     def to_dict(self) -> dict[str, Any]:
         """The card entry of this model (JSON-ready)."""
-        return {**self.info, "coef_u": list(self.coef_u), "coef_logr": list(self.coef_logr)}
+        return {**self.info, "features": list(self.features), "coef_u": list(self.coef_u),
+                "coef_logr": list(self.coef_logr)}
 
 
 def fallback_model(localizer: str) -> UncertaintyModel:
     """The documented constants for a localizer the card has no entry for."""
-    return UncertaintyModel(localizer=localizer,
-                            coef_u=(math.log(FALLBACK_SIGMA_U_RAD), 0.0, 0.0, 0.0),
-                            coef_logr=(math.log(FALLBACK_SIGMA_LOG_RANGE), 0.0, 0.0, 0.0),
+    return UncertaintyModel(localizer=localizer, coef_u=(math.log(FALLBACK_SIGMA_U_RAD),),
+                            coef_logr=(math.log(FALLBACK_SIGMA_LOG_RANGE),), features=("1",),
                             calibrated=False, info={"fallback": True})
 
 
@@ -135,15 +181,17 @@ def read_uncertainty_card(path: str | Path = UNCERTAINTY_JSON) -> dict[str, Unce
         raise ValueError(f"{p}: not JSON ({e})") from None
     if not isinstance(card, dict) or not isinstance(card.get("localizers"), dict):
         raise ValueError(f"{p}: an uncertainty card needs a 'localizers' table")
-    if list(card.get("features", [])) != list(FEATURES):
-        raise ValueError(f"{p}: features {card.get('features')!r}, expected {list(FEATURES)}")
     out: dict[str, UncertaintyModel] = {}
     for name, entry in card["localizers"].items():
         if not isinstance(entry, dict) or "coef_u" not in entry or "coef_logr" not in entry:
             raise ValueError(f"{p}: localizer {name!r} needs coef_u and coef_logr")
-        info = {k: v for k, v in entry.items() if k not in ("coef_u", "coef_logr")}
-        out[name] = UncertaintyModel(localizer=name, coef_u=tuple(entry["coef_u"]),
-                                     coef_logr=tuple(entry["coef_logr"]), info=info)
+        info = {k: v for k, v in entry.items() if k not in ("coef_u", "coef_logr", "features")}
+        try:
+            out[name] = UncertaintyModel(localizer=name, coef_u=tuple(entry["coef_u"]),
+                                         coef_logr=tuple(entry["coef_logr"]),
+                                         features=tuple(entry.get("features", ())), info=info)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{p}: {e}") from None
     return out
 
 
@@ -161,8 +209,7 @@ def write_uncertainty_card(models: list[UncertaintyModel], path: str | Path,
                            meta: dict[str, Any] | None = None) -> Path:
     """Write a card holding `models` (and `meta` at the top level)."""
     p = Path(path)
-    card = {**(meta or {}), "features": list(FEATURES),
-            "localizers": {m.localizer: m.to_dict() for m in models}}
+    card = {**(meta or {}), "localizers": {m.localizer: m.to_dict() for m in models}}
     p.write_text(json.dumps(card, indent=2, sort_keys=False) + "\n")
     return p
 

@@ -3,7 +3,8 @@
 The localizer's raw estimate p (array frame, m) gives the direction u = p / |p| and the
 range |p|; `ArrayPlacement.dir_to_site` rotates u into the site ENU frame and the placement's
 origin is where u starts. The uncertainties come from the localizer's calibrated
-`UncertaintyModel` evaluated on the step's cues (Q, C_clo) and window W.
+`UncertaintyModel` evaluated on the step's cues (Q, C_clo), window W and the estimate's
+elevation.
 """
 
 from __future__ import annotations
@@ -39,13 +40,14 @@ def measurement_from_step(step: StepResult, placement: ArrayPlacement,
     if r < MIN_RANGE_M:
         return None
     Q, C, W = float(step.cues.Q), float(step.cues.C_clo), float(step.estimate.W)
+    sin_el = float(p[2] / r)  # the array frame's z is the site's up
     u = placement.dir_to_site(p / r)
     u = u / np.linalg.norm(u)
     if use_range:
-        range_m, s_logr = r, uncertainty.sigma_log_range(Q, C, W)
+        range_m, s_logr = r, uncertainty.sigma_log_range(Q, C, W, sin_el)
     else:
         range_m, s_logr = math.nan, math.inf
     return Measurement(array_id=placement.array_id, t_k=step.t_k, utc=step.utc_k, u=u,
-                       origin=placement.origin, sigma_u_rad=uncertainty.sigma_u(Q, C, W),
+                       origin=placement.origin, sigma_u_rad=uncertainty.sigma_u(Q, C, W, sin_el),
                        range_m=range_m, sigma_log_range=s_logr, W=W,
                        alpha=step.estimate.alpha, cues=step.cues)

@@ -71,10 +71,17 @@ def scenario(seed: int, k: int = 100) -> tuple[np.ndarray, list[Measurement]]:
     return x, ms
 
 
+NEES_SCANS = (25, 50, 75, 99)
+"""Scans whose NEES is sampled: 2.5 s apart, so one run's samples are nearly independent (the
+filter forgets in a few scans; the NEES of consecutive scans is correlated, which would make a
+band computed as if they were independent too narrow)."""
+
+
 def test_three_arrays_recover_a_moving_target_within_its_covariance() -> None:
-    """Mean position NEES over 20 runs x 90 scans (after 10 of burn-in) in its 95 % band."""
+    """Position NEES over 30 runs x 4 spaced scans: mean inside its chi-2 95 % band (3 dof);
+    every scan after birth confirmed, E over scans 10.. below 0.3 m."""
     nees, err = [], []
-    for seed in range(20):
+    for seed in range(30):
         x, ms = scenario(seed)
         steps = run(ms)
         assert len(steps) == len(x)
@@ -86,10 +93,13 @@ def test_three_arrays_recover_a_moving_target_within_its_covariance() -> None:
                 continue
             assert tr.status == TrackStatus.CONFIRMED
             e = tr.x[:3] - x[i, :3]
-            nees.append(float(e @ np.linalg.solve(tr.P[:3, :3], e)))
             err.append(float(np.linalg.norm(e)))
+            if i in NEES_SCANS:
+                nees.append(float(e @ np.linalg.solve(tr.P[:3, :3], e)))
     n = len(nees)
     lo, hi = chi2.ppf([0.025, 0.975], 3 * n) / n
+    print(f"NEES mean {np.mean(nees):.3f} in [{lo:.3f}, {hi:.3f}] (n={n}); "
+          f"E {np.mean(err):.3f} m")
     assert lo <= np.mean(nees) <= hi, (np.mean(nees), lo, hi)
     assert np.mean(err) < 0.3  # 0.4 deg bearings from 20 m apart: decimetres
 
@@ -211,35 +221,54 @@ def test_measurement_rejects_bad_values() -> None:
         Measurement(**{**base, "utc": 0.0})
 
 
-SESSION = Path(__file__).resolve().parents[2] / "data_cache" / "rooftop-val-quick"
+CACHE = Path(__file__).resolve().parents[2] / "data_cache"
 
 
-def single_array_e(session_dir: Path) -> tuple[float, float, int]:
-    """(E_track of today's Tracker, E_track of the fusion, confirmed steps) on one replay."""
+def single_array_errors(session_dir: Path, out_dir: Path) -> tuple[list[float], list[float]]:
+    """Per-step 3-D errors (m) of the confirmed track with the drone present: today's
+    Tracker (the replay's own), and the FusionTracker fed the same steps as Measurements."""
     from sim_harness.eval.replay import confirmed_mask, replay_session
 
     res = replay_session(session_dir, policy_spec="fixed:0.5", localizer_name="classical",
-                         out_dir=session_dir.parent / (session_dir.name + "_fusion_test"))
+                         out_dir=out_dir)
     assert res.truth is not None and res.present is not None
-    placement = ArrayPlacement("mmaud-rig")  # the array frame is the site frame
+    placement = ArrayPlacement("mmaud-rig")  # the site frame is the array frame
     model = load_uncertainty("classical")
     f = FusionTracker()
     fused: dict[int, np.ndarray] = {}
-    for s in res.steps:
-        m = measurement_from_step(s, placement, model)
-        new = f.push(m) if m is not None else f.tick(s.utc_k)
+
+    def keep(new: list) -> None:
         for fs in new:
             conf = [t for t in fs.tracks if t.status == TrackStatus.CONFIRMED]
             if conf:
                 fused[round(fs.t * 10)] = conf[0].x[:3]
-    for fs in f.flush():
-        conf = [t for t in fs.tracks if t.status == TrackStatus.CONFIRMED]
-        if conf:
-            fused[round(fs.t * 10)] = conf[0].x[:3]
+
+    for s in res.steps:
+        m = measurement_from_step(s, placement, model)
+        keep(f.push(m) if m is not None else f.tick(s.utc_k))
+    keep(f.flush())
     mask = confirmed_mask(res.steps) & res.present
-    e_today = [np.linalg.norm(s.track.x[:3] - p) for s, p, ok in
+    e_today = [float(np.linalg.norm(s.track.x[:3] - p)) for s, p, ok in
                zip(res.steps, res.truth, mask, strict=True) if ok]
-    e_fused = [np.linalg.norm(fused[round(s.t_k * 10)] - p) for s, p, pres in
+    e_fused = [float(np.linalg.norm(fused[round(s.t_k * 10)] - p)) for s, p, pres in
                zip(res.steps, res.truth, res.present, strict=True)
                if pres and round(s.t_k * 10) in fused]
-    return float(np.mean(e_today)), float(np.mean(e_fused)), len(e_fused)
+    return e_today, e_fused
+
+
+@pytest.mark.parametrize("benchmark", ["rooftop-val", "rooftop-test"])
+def test_a_single_array_site_matches_todays_tracker(benchmark: str, tmp_path: Path) -> None:
+    """Pooled over a benchmark's two quick sessions (classical, fixed 0.5 s): the fused
+    E_track is within 5 % of the Tracker's, with as many confirmed steps within 10 %."""
+    from sim_harness.world.benchmarks import materialize_benchmark
+
+    today, fused = [], []
+    for i, d in enumerate(materialize_benchmark(benchmark, CACHE, quick=True, progress=False)):
+        a, b = single_array_errors(d, tmp_path / f"r{i}")
+        today += a
+        fused += b
+    e_today, e_fused = float(np.mean(today)), float(np.mean(fused))
+    print(f"{benchmark}-quick: E_track today {e_today:.3f} m ({len(today)} steps), fused "
+          f"{e_fused:.3f} m ({len(fused)} steps), {100 * (e_fused / e_today - 1):+.1f} %")
+    assert abs(e_fused - e_today) <= 0.05 * e_today
+    assert abs(len(fused) - len(today)) <= 0.1 * len(today)
