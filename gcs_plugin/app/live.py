@@ -29,6 +29,15 @@ row of the same tracks.csv a replay writes (gcs_plugin.cues.tracks_csv; truth
 columns empty), flushed per row; with several arrays, one file per array,
 PATH with `-<array>` before its suffix.
 
+A site of several placed arrays ([fusion] enabled: gcs_plugin.app.config.FusionConfig) is
+fused instead (gcs_plugin.app.site_live): every array's steps go out as measurements on
+`cuas/<site>/array/<array>/measurements` and one SiteFusion makes one track per drone,
+on `cuas/<site>/tracks/fused-<id>` and to the sinks; `--role edge` runs only the arrays
+(no cue sinks), `--role fusion` only the fusion of the measurements it receives, `--role
+all` (the default) both. The stop line then has a "fusion" object (measurements_in,
+ticks_in, late_dropped, scans, tracks, confirmed_tracks, and the fusion node's received /
+rejected / unknown_array counts).
+
 On SIGINT/SIGTERM or after `--duration`, the runner stops cleanly and prints
 ONE JSON line with every counter (per array and totals, and "cues": what the
 sinks sent: MAVLink messages by type, signing rejections, gimbal refusals, SBS-1
@@ -63,6 +72,17 @@ from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
 from gcs_plugin.acoustic.reflection_ranging import ReflectorSite
 from gcs_plugin.app.config import ArrayConfig, ModelsConfig, SiteConfig, load_config
 from gcs_plugin.app.signals import stop_on_signals
+from gcs_plugin.app.site_live import (
+    FUSED_ARRAY_ID,
+    ROLES,
+    EdgeReporter,
+    FusedTrackPublisher,
+    FusionNode,
+    FusionSubscriber,
+    NoCueSink,
+    check_fusion_site,
+    fused_site,
+)
 from gcs_plugin.cues.cue_sink import CueSink, LoggingCueSink, MultiCueSink
 from gcs_plugin.cues.mavlink.config import MavlinkConfig
 from gcs_plugin.cues.mavlink.link import Transport
@@ -267,6 +287,8 @@ def build_sinks(cfg: SiteConfig, tlog: Path | None = None,
     """
     sinks: list[CueSink] = [LoggingCueSink()]
     sites = {a.array_id: a.site for a in cfg.arrays}
+    if cfg.fusion.enabled:  # the fused tracks, site frame
+        sites[FUSED_ARRAY_ID] = fused_site(cfg)
     mav = cfg.mavlink
     if mav is None and mavlink_transport is not None:
         mav = MavlinkConfig()
@@ -306,6 +328,8 @@ class LiveRunner:
         tracks_csv: live tracks.csv path (default config.tracks_csv; see tracks_csv_path).
         site_array_ids: every array of the site (a worker runs some of them; the file
             names follow the whole site's count).
+        role: with [fusion] enabled, "all" (the arrays and their fusion) or "edge" (the
+            arrays only: measurements out, no cue sinks); ignored without fusion.
     """
 
     def __init__(self, config: SiteConfig, zenoh: ZenohSettings | None = None,
@@ -313,22 +337,42 @@ class LiveRunner:
                  on_step: Callable[[str, StepResult, dict[str, Any]], None] | None = None,
                  tlog: Path | None = None, ready_event: str = "ready",
                  tracks_csv: Path | None = None,
-                 site_array_ids: list[str] | None = None) -> None:
+                 site_array_ids: list[str] | None = None, role: str = "all") -> None:
         self.config = config
         self.ready_event = ready_event
         self.zenoh_settings = zenoh or config.zenoh
+        fused = config.fusion.enabled
+        if fused:
+            check_fusion_site(config)
         self.session = open_session(self.zenoh_settings)
         try:
-            self.sink = sink if sink is not None else make_sinks(config, tlog)
+            if sink is not None:
+                self.sink = sink
+            elif fused and role == "edge":
+                self.sink = NoCueSink()
+            else:
+                self.sink = make_sinks(config, tlog)
         except Exception:
             self.session.close()
             raise
         self.publisher = TrackPublisher(self.session, config.site.name)
+        self.node: FusionNode | None = None
+        self.fused_publisher: FusedTrackPublisher | None = None
+        self.reporter: EdgeReporter | None = None
+        step_publisher: TrackPublisher | EdgeReporter = self.publisher
+        array_sink = self.sink
+        if fused:  # the arrays report measurements; only the fusion makes cues
+            if role == "all":
+                self.fused_publisher = FusedTrackPublisher(self.session, config.site.name)
+                self.node = FusionNode(config, self.sink, self.fused_publisher)
+            self.reporter = EdgeReporter(self.session, config, self.node,
+                                         simulated=lambda aid: self.source.simulated(aid))
+            step_publisher, array_sink = self.reporter, NoCueSink()
         clock = time.perf_counter
         csv_path = tracks_csv if tracks_csv is not None else config.tracks_csv
         ids = site_array_ids or [a.array_id for a in config.arrays]
-        self.runners = {a.array_id: ArrayRunner(a, config.models, self.publisher, self.sink,
-                                                clock, on_step,
+        self.runners = {a.array_id: ArrayRunner(a, config.models, step_publisher,  # type: ignore[arg-type]
+                                                array_sink, clock, on_step,
                                                 tracks_csv_path(csv_path, a.array_id, ids),
                                                 max_gap_s=config.ingest.max_jump_s)
                         for a in config.arrays}
@@ -378,7 +422,11 @@ class LiveRunner:
                                         ).summary_ms()
         totals_d["overhead_ms"] = merged([r.counters.overhead for r in self.runners.values()]
                                          ).summary_ms()
-        return {"arrays": arrays, "totals": totals_d, "cues": self.sink.counters()}
+        out = {"arrays": arrays, "totals": totals_d, "cues": self.sink.counters()}
+        if self.reporter is not None:
+            out["fusion"] = ({} if self.node is None else self.node.stats()) | {
+                "reports_sent": self.reporter.sent}
+        return out
 
     def close(self) -> dict[str, Any]:
         """Stop the source (joins the workers), close sinks and the session; final counters."""
@@ -388,6 +436,71 @@ class LiveRunner:
         self.source.close()
         for r in self.runners.values():
             r.close()
+        if self.node is not None:
+            self.node.flush()
+        out = self.counters()
+        if self.reporter is not None:
+            self.reporter.close()
+        if self.fused_publisher is not None:
+            self.fused_publisher.close()
+        self.publisher.close()
+        self.sink.close()
+        self.session.close()
+        return out
+
+
+class FusionRunner:
+    """`--role fusion`: the site's fusion node on one zenoh session, fed by the edges'
+    measurements (gcs_plugin.app.site_live.FusionSubscriber), fused tracks to the sinks and
+    on `cuas/<site>/tracks/fused-<id>`.
+
+    Args:
+        config: the site ([fusion] enabled; its arrays are the ones fused).
+        zenoh: session settings (default config.zenoh). sink: default `make_sinks(config)`.
+    """
+
+    def __init__(self, config: SiteConfig, zenoh: ZenohSettings | None = None,
+                 sink: CueSink | None = None, tlog: Path | None = None) -> None:
+        if not config.fusion.enabled:
+            raise ValueError(f"{config.source}: --role fusion needs [fusion] enabled (two or "
+                             "more [[arrays]] with a placement, or [fusion] enabled = true)")
+        self.config = config
+        self.zenoh_settings = zenoh or config.zenoh
+        check_fusion_site(config)
+        self.session = open_session(self.zenoh_settings)
+        try:
+            self.sink = sink if sink is not None else make_sinks(config, tlog)
+        except Exception:
+            self.session.close()
+            raise
+        self.publisher = FusedTrackPublisher(self.session, config.site.name)
+        self.node = FusionNode(config, self.sink, self.publisher)
+        self.subscriber: FusionSubscriber | None = None
+        self.runners: dict[str, ArrayRunner] = {}
+        self._closed = False
+
+    def start(self) -> None:
+        self.subscriber = FusionSubscriber(self.session, self.config.site.name, self.node)
+        log_event(_log, "ready", site=self.config.site.name, role="fusion",
+                  arrays=",".join(self.node.fusion.arrays),
+                  listen=list(self.zenoh_settings.listen),
+                  connect=list(self.zenoh_settings.connect))
+
+    def tick(self) -> None:
+        self.sink.tick(Utc.now())
+
+    def counters(self) -> dict[str, Any]:
+        sub = self.subscriber.stats() if self.subscriber is not None else {}
+        return {"fusion": self.node.stats() | sub, "cues": self.sink.counters()}
+
+    def close(self) -> dict[str, Any]:
+        """Stop receiving, release the held scans, close sinks and the session."""
+        if self._closed:
+            return self.counters()
+        self._closed = True
+        if self.subscriber is not None:
+            self.subscriber.close()
+        self.node.flush()
         out = self.counters()
         self.publisher.close()
         self.sink.close()
@@ -399,15 +512,20 @@ def run_live(config: SiteConfig, stop: threading.Event, duration_s: float | None
              zenoh: ZenohSettings | None = None, tlog: Path | None = None,
              sink: CueSink | None = None, latencies_out: Path | None = None,
              ready_event: str = "ready", tracks_csv: Path | None = None,
-             site_array_ids: list[str] | None = None) -> dict[str, Any]:
+             site_array_ids: list[str] | None = None, role: str = "all") -> dict[str, Any]:
     """Run until `stop` is set or `duration_s` passes; returns the final counters.
 
     `latencies_out`: also write the added-latency and overhead histograms there as JSON
     (LatencyHistogram.to_json; run_workers merges them).
     `tracks_csv`: write the steps there (default [log] tracks_csv; see tracks_csv_path).
+    `role`: "all", "edge" or "fusion" (a site with [fusion] enabled; gcs_plugin.app.site_live).
     """
-    runner = LiveRunner(config, zenoh=zenoh, tlog=tlog, sink=sink, ready_event=ready_event,
-                        tracks_csv=tracks_csv, site_array_ids=site_array_ids)
+    runner: LiveRunner | FusionRunner
+    if role == "fusion":
+        runner = FusionRunner(config, zenoh=zenoh, sink=sink, tlog=tlog)
+    else:
+        runner = LiveRunner(config, zenoh=zenoh, tlog=tlog, sink=sink, ready_event=ready_event,
+                            tracks_csv=tracks_csv, site_array_ids=site_array_ids, role=role)
     t0 = time.monotonic()
     reason = "stopped"
     try:
@@ -428,8 +546,11 @@ def run_live(config: SiteConfig, stop: threading.Event, duration_s: float | None
                                    for r in runner.runners.values()]).to_json(),
                 "overhead": merged([r.counters.overhead
                                     for r in runner.runners.values()]).to_json()}))
-    return {"event": "stopped", "reason": reason,
-            "duration_s": round(time.monotonic() - t0, 3)} | counters
+    head: dict[str, Any] = {"event": "stopped", "reason": reason,
+                            "duration_s": round(time.monotonic() - t0, 3)}
+    if config.fusion.enabled:
+        head["role"] = role
+    return head | counters
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -445,6 +566,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override [zenoh].mode")
     parser.add_argument("--array", action="append", default=None, metavar="ID",
                         help="run only this configured array (repeatable; default: all)")
+    parser.add_argument("--arrays", default=None, metavar="A,B",
+                        help="run (--role edge) or fuse (--role fusion) only these configured "
+                             "arrays, comma-separated (as --array repeated)")
+    parser.add_argument("--role", choices=ROLES, default="all",
+                        help="with [fusion] enabled (two or more placed arrays): edge = run "
+                             "the arrays and publish their measurements (no cue sinks), "
+                             "fusion = fuse the measurements received and emit the cues, "
+                             "all = both in this process (default)")
     parser.add_argument("--workers", type=int, default=1,
                         help="run the arrays in this many worker processes (default 1: all in "
                              "this process); the parent becomes a zenoh router on the listen "
@@ -574,7 +703,21 @@ def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
 
 def run(args: argparse.Namespace) -> int:
     full = load_config(args.config)
-    cfg = _select(full, args.array)
+    chosen = list(args.array or [])
+    if args.arrays is not None:
+        extra = [a.strip() for a in args.arrays.split(",")]
+        if not all(extra):
+            raise ValueError(f"--arrays {args.arrays!r}: expected comma-separated array ids "
+                             "like a,b")
+        chosen += extra
+    cfg = _select(full, chosen)
+    if args.role != "all" and not full.fusion.enabled:
+        raise ValueError(f"{full.source}: --role {args.role} needs [fusion] enabled (two or "
+                         "more [[arrays]] with a placement, or [fusion] enabled = true)")
+    if full.fusion.enabled and args.workers > 1 and not args.worker:
+        raise ValueError(f"--workers {args.workers}: a fused site ([fusion] enabled) runs its "
+                         "arrays as --role edge processes and one --role fusion process "
+                         "(docs/site.md)")
     if args.duration is not None and not args.duration > 0:
         raise ValueError(f"--duration {args.duration}: expected a positive number of seconds")
     if args.workers < 1:
@@ -592,6 +735,6 @@ def run(args: argparse.Namespace) -> int:
                           latencies_out=args.latencies_out,
                           ready_event="worker_ready" if args.worker else "ready",
                           tracks_csv=args.tracks_csv,
-                          site_array_ids=[a.array_id for a in full.arrays])
+                          site_array_ids=[a.array_id for a in full.arrays], role=args.role)
     print(json.dumps(result), flush=True)
     return 0
