@@ -112,9 +112,10 @@ def fit_trimmed(X: np.ndarray, err: np.ndarray, dof: int) -> tuple[np.ndarray, f
 def collect_steps(session_dirs: list[Path], localizer: str, windows: list[float],
                   out_root: Path) -> dict[str, np.ndarray]:
     """Replay every session at every W; per localized step with the drone present:
-    Q, C_clo, W, sin_el (the estimate's), theta (rad), log_ratio: (K,) arrays by name."""
+    Q, C_clo, W, sin_el (the estimate's), theta (rad), log_ratio, el_true (the truth's
+    elevation, rad), el_err (estimated minus true elevation, rad): (K,) arrays by name."""
     cols: dict[str, list[float]] = {k: [] for k in ("Q", "C_clo", "W", "sin_el", "theta",
-                                                     "log_ratio")}
+                                                     "log_ratio", "el_true", "el_err")}
     for sdir in session_dirs:
         for W in windows:
             out = out_root / f"{sdir.name}_{localizer.replace('+', '_')}_{W:g}"
@@ -135,9 +136,35 @@ def collect_steps(session_dirs: list[Path], localizer: str, windows: list[float]
                 cols["C_clo"].append(float(s.cues.C_clo))
                 cols["W"].append(float(s.estimate.W))
                 cols["sin_el"].append(float(p[2] / r_hat))
+                el_true = float(np.arcsin(np.clip(p_true[2] / r_true, -1.0, 1.0)))
+                cols["el_true"].append(el_true)
+                cols["el_err"].append(float(np.arcsin(np.clip(p[2] / r_hat, -1.0, 1.0)))
+                                      - el_true)
                 cols["theta"].append(float(np.arccos(cos)))
                 cols["log_ratio"].append(float(np.log(r_hat / r_true)))
     return {k: np.asarray(v, dtype=np.float64) for k, v in cols.items()}
+
+
+ELEVATION_BINS_DEG = (("el_below_30_deg", -90.0, 30.0), ("el_30_60_deg", 30.0, 60.0),
+                      ("el_above_60_deg", 60.0, 90.1))
+"""Truth-elevation bins of the per-bin error figures in the card."""
+
+
+def by_elevation(data: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+    """Per truth-elevation bin: steps, median direction error and median elevation error
+    (estimated minus true, deg): where the errors are and whether they are biased."""
+    el = np.degrees(data["el_true"])
+    out = {}
+    for name, lo, hi in ELEVATION_BINS_DEG:
+        m = (el >= lo) & (el < hi)
+        if not m.any():
+            continue
+        out[name] = {
+            "n_steps": int(m.sum()),
+            "theta_median_deg": round(float(np.degrees(np.median(data["theta"][m]))), 3),
+            "elevation_error_median_deg": round(float(np.degrees(np.median(
+                data["el_err"][m]))), 3)}
+    return out
 
 
 def sigmas(model: UncertaintyModel, data: dict[str, np.ndarray]) -> tuple[np.ndarray,
@@ -169,7 +196,8 @@ def fit_model(localizer: str, data: dict[str, np.ndarray], sessions: list[str],
             "theta_p90_deg": round(float(np.degrees(np.percentile(data["theta"], 90))), 3),
             "sigma_u_median_deg": round(float(np.degrees(np.median(su))), 3),
             "log_ratio_median": round(float(np.median(data["log_ratio"])), 4),
-            "sigma_log_range_median": round(float(np.median(sr)), 4)}
+            "sigma_log_range_median": round(float(np.median(sr)), 4),
+            "by_elevation": by_elevation(data)}
     return UncertaintyModel(localizer=localizer, coef_u=model.coef_u, coef_logr=model.coef_logr,
                             features=names, info=info)
 
@@ -184,7 +212,8 @@ def check_model(model: UncertaintyModel, data: dict[str, np.ndarray]) -> dict[st
             "range_coverage_2sigma": round(r2, 4),
             "log_ratio_median": round(float(np.median(data["log_ratio"])), 4),
             "log_ratio_p10_p90": [round(float(np.percentile(data["log_ratio"], q)), 4)
-                                  for q in (10, 90)]}
+                                  for q in (10, 90)],
+            "by_elevation": by_elevation(data)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -209,7 +238,8 @@ def main(argv: list[str] | None = None) -> int:
                          "and flights it never saw")
     args = ap.parse_args(argv)
     if "test" in args.benchmark:
-        raise SystemExit(f"--benchmark {args.benchmark}: fit on validation sets only")
+        raise ValueError(f"--benchmark {args.benchmark}: the fit takes validation sets only "
+                         "(a test set is for --check)")
     t0 = time.perf_counter()
     dirs = materialize_benchmark(args.benchmark, args.cache, quick=args.quick, progress=False)
     names = [d.name for d in dirs]

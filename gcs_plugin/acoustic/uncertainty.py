@@ -13,13 +13,10 @@ of the localizer's own estimate, its u_z: the array frame's z is the site's up);
 features it was fitted on.
 
 The shipped card uses DEFAULT_FEATURES = ("1", "ln_W", "sin_el"), not the cues, because
-that is what transfers (docs/fusion.md has the figures): on the validation flights the
-classical direction error has a median of 0.26 deg with the drone above 60 deg elevation and
-1.1 deg below 30 deg (the roof reflection arrives close to the direct path and biases the
-elevation), so elevation matters; Q and C_clo, fitted on the same flights (quiet drones, Q
-median 0.2-0.3), predict far smaller errors for the loud test drones (Q 0.5-0.7) than they
-make (their errors at low elevation are a bias that Q does not see): with them the fit covers
-33 % / 57 % of rooftop-test's direction errors at 1 / 2 sigma, without them 81 % / 88 %.
+that is what transfers to drones the fit never saw (docs/fusion.md has the figures): the
+direction error grows several-fold at low elevation, so elevation is in; Q and C_clo, fitted
+on the validation flights, predict far smaller errors for the louder test drones than they
+make, so they are out (`python -m models.fit_uncertainty --features ...` fits either).
 
 Conventions (what "1 sigma" means, and so what coverage counts):
 

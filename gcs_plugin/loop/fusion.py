@@ -411,7 +411,7 @@ class FusionTracker:
                 break
             p, Pp, used = born
             self._start(p, Pp, utc, QUALITY_TRIANGULATED, used)
-            left = [m for m in left if m not in used]
+            left = [m for m in left if not any(m is u for u in used)]
         ranged = [m for m in left if m.has_range]
         if ranged and not self._tracks:  # (deleted this scan counts: as the Tracker, which
             # starts again only on the step after a deletion)

@@ -104,6 +104,22 @@ def test_three_arrays_recover_a_moving_target_within_its_covariance() -> None:
     assert np.mean(err) < 0.3  # 0.4 deg bearings from 20 m apart: decimetres
 
 
+def test_two_drones_heard_by_three_arrays_give_two_tracks() -> None:
+    """Nearest-neighbour association keeps two targets 26 m apart on two tracks, no ghost."""
+    rng = np.random.default_rng(1)
+    xa = truth_run(rng, 60)
+    xb = xa.copy()
+    xb[:, :3] += np.array([-15.0, 20.0, 5.0])
+    ms = [bearing(a, x[i, :3], i * DT, rng) for i in range(60) for a in ARRAYS
+          for x in (xa, xb)]
+    last = run(ms)[-1]
+    assert len(last.tracks) == 2
+    assert all(t.status == TrackStatus.CONFIRMED for t in last.tracks)
+    errs = sorted(min(np.linalg.norm(t.x[:3] - x[-1, :3]) for t in last.tracks)
+                  for x in (xa, xb))
+    assert errs[1] < 0.3
+
+
 def test_track_is_born_from_two_crossing_bearings() -> None:
     rng = np.random.default_rng(5)
     p = np.array([10.0, 8.0, 15.0])
