@@ -373,3 +373,37 @@ def test_a_20ms_clock_offset_on_one_array_moves_the_fused_track(sites: dict[str,
     assert moved > 0  # the offset reaches the fusion
     assert tomllib.loads((sites["offset"] / "meta.toml").read_text())["arrays"][1][
         "clock_offset_s"] == 0.020
+
+
+def test_fusion_subscriber_refuses_and_counts_unknown_arrays_and_bad_reports(
+        sites: dict[str, Path], tmp_path: Path) -> None:
+    from adapters.zenoh_keys import measurements_key
+    from gcs_plugin.app.site_live import FusionNode, FusionSubscriber, NoCueSink
+    from gcs_plugin.loop.measurement_wire import StepReport, encode_report
+
+    endpoint = free_loopback_endpoint()
+    cfg = load_config(_site_toml(sites["plain"], tmp_path / "site.toml", endpoint))
+    listen = open_session(ZenohSettings(mode="peer", listen=(endpoint,)))
+    talk = open_session(ZenohSettings(mode="peer", connect=(endpoint,)))
+    try:
+        node = FusionNode(cfg, NoCueSink())
+        sub = FusionSubscriber(listen, "tri", node)
+        time.sleep(0.5)
+        tick = encode_report(StepReport("a", 0.1, Utc.parse("2025-01-01T00:00:00.1Z")))
+        puts = [("a", tick), ("zz", tick), ("b", b"{not json"), ("b", tick),
+                ("c", b'{"v": 9, "kind": "tick"}'), ("c", b"NaN")]
+        for aid, payload in puts:
+            talk.put(measurements_key("tri", aid), payload)
+        t_end = time.monotonic() + 5
+        while sub.stats()["received"] < len(puts) and time.monotonic() < t_end:
+            time.sleep(0.05)
+        st = sub.stats()
+        sub.close()
+    finally:
+        talk.close()
+        listen.close()
+    assert st["received"] == 6 and st["unknown_array"] == 1
+    assert st["unknown_array_ids"] == ["zz"]
+    assert st["rejected"]["json"] == 2 and st["rejected"]["value"] == 1  # a's report on b
+    assert st["rejected"]["version"] == 1
+    assert node.stats()["ticks_in"] == 1
