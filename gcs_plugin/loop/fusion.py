@@ -220,10 +220,15 @@ class FusionTracker:
         min_crossing_deg: smallest angle between two bearings a track may be born from.
         epoch: UTC of t = 0 for Track.t; default the first measurement's stream (its
             utc - t_k), so a single-array site's Track.t is that array's t_k.
+        xi_min: the xi_bar needed to confirm (default the lifecycle's). An honest k-dof
+            measurement has E[exp(-0.5 d2)] = 2^(-k/2) (0.5 for a bearing, 0.35 with a
+            range), below the Tracker's 0.5, which was set for its isotropic sigma_r: a
+            site chooses its own on validation sets (sim_harness.eval.site_replay).
     """
 
     def __init__(self, lifecycle: Tracker | None = None, lag_s: float = 0.3,
-                 min_crossing_deg: float = 10.0, epoch: Utc | None = None) -> None:
+                 min_crossing_deg: float = 10.0, epoch: Utc | None = None,
+                 xi_min: float | None = None) -> None:
         self.lc = lifecycle if lifecycle is not None else Tracker()
         if not lag_s >= 0:
             raise ValueError(f"lag_s must be >= 0, got {lag_s}")
@@ -235,6 +240,9 @@ class FusionTracker:
         self.gate_p = float(chi2.cdf(self.lc.gate_d2, 3))
         self._gate = {k: float(chi2.ppf(self.gate_p, k)) for k in (1, 2, 3, 4, 5, 6)}
         self.epoch = epoch
+        self.xi_min = self.lc.xi_min if xi_min is None else float(xi_min)
+        if not 0.0 <= self.xi_min <= 1.0:
+            raise ValueError(f"xi_min must be in [0, 1], got {xi_min}")
         self._grid0: Utc | None = None
         self._next_scan = 0
         self._buffer: dict[int, list[Measurement]] = {}
@@ -389,7 +397,7 @@ class FusionTracker:
             tr.hits = 0
             tr.misses += 1
         if tr.status == TrackStatus.TENTATIVE:
-            if hit and tr.hits >= lc.n_confirm and tr.xi_bar >= lc.xi_min:
+            if hit and tr.hits >= lc.n_confirm and tr.xi_bar >= self.xi_min:
                 tr.status = TrackStatus.CONFIRMED
             elif tr.misses >= lc.max_tentative_misses:
                 tr.status = TrackStatus.DELETED

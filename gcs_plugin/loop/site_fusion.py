@@ -70,13 +70,16 @@ class SiteFusion:
         step_s: the pipelines' step period, s (default 1 / STEP_RATE_HZ).
         epoch: UTC of t = 0 for the tracks' `t` (default: the tracker's, the first
             measurement's stream start).
+        xi_min: the tracker's confirmation threshold on xi_bar (default the lifecycle's;
+            FusionTracker says why a site sets its own).
     """
 
     def __init__(self, placements: Mapping[str, ArrayPlacement],
                  uncertainty: UncertaintyModel | Mapping[str, UncertaintyModel],
                  lifecycle: Tracker | None = None, lag_s: float = 0.5,
                  min_crossing_deg: float = 10.0, use_range: bool = True,
-                 step_s: float = 1.0 / STEP_RATE_HZ, epoch: Utc | None = None) -> None:
+                 step_s: float = 1.0 / STEP_RATE_HZ, epoch: Utc | None = None,
+                 xi_min: float | None = None) -> None:
         if not placements:
             raise ValueError("SiteFusion needs at least one array placement")
         for aid, p in placements.items():
@@ -100,12 +103,15 @@ class SiteFusion:
         self.lag_s = float(lag_s)
         self.step_s = float(step_s)
         self.tracker = FusionTracker(lifecycle=lifecycle, lag_s=0.0,
-                                     min_crossing_deg=min_crossing_deg, epoch=epoch)
+                                     min_crossing_deg=min_crossing_deg, epoch=epoch,
+                                     xi_min=xi_min)
         self._latest: dict[str, Utc] = {}
         self._held: list[tuple[int, str, int, Measurement]] = []
         self._seq = itertools.count()
         self._released: Utc | None = None
         self.n_measurements = 0
+        self.last_measurement: Measurement | None = None
+        """The measurement the last push_step made (None: that step did not localize)."""
 
     # -- input ---------------------------------------------------------------------------
     def push_step(self, array_id: str, step: StepResult) -> list[FusionStep]:
@@ -113,6 +119,7 @@ class SiteFusion:
         placement = self._placement(array_id)
         m = measurement_from_step(step, placement, self.uncertainty[array_id],
                                   use_range=self.use_range)
+        self.last_measurement = m
         if m is not None:
             return self.push_measurement(m)
         return self._advance(array_id, step.utc_k)
