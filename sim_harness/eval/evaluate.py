@@ -96,7 +96,7 @@ from sim_harness.eval.metrics import (
     coverage,
 )
 from sim_harness.eval.replay import replay_session
-from sim_harness.world.benchmarks import materialize_benchmark
+from sim_harness.world.benchmarks import SITE_BENCHMARKS, materialize_benchmark
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CACHE = REPO / "data_cache"
@@ -540,7 +540,8 @@ def is_eval_output(out: Path) -> bool:
     (BENCH or BENCH-quick holding manifest.json or runs/): eval's own output from before
     adapters.output_dir's marker file, which it resumes."""
     entries = [p for p in Path(out).iterdir() if p.name != OUTPUT_MARKER]
-    names = set(EVAL_BENCHMARKS) | {f"{b}-quick" for b in EVAL_BENCHMARKS}
+    known = (*EVAL_BENCHMARKS, *SITE_BENCHMARKS)
+    names = set(known) | {f"{b}-quick" for b in known}
     return bool(entries) and all(
         p.is_dir() and p.name in names
         and ((p / "manifest.json").is_file() or (p / "runs").is_dir()) for p in entries)
@@ -704,8 +705,12 @@ def evaluate_benchmark(cfg: EvalConfig) -> dict[str, Any]:
 
 # -- CLI -------------------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--benchmark", action="append", required=True, choices=EVAL_BENCHMARKS,
-                        help="benchmark to evaluate (repeatable)")
+    parser.add_argument("--benchmark", action="append", required=True,
+                        choices=EVAL_BENCHMARKS + tuple(SITE_BENCHMARKS),
+                        help="benchmark to evaluate (repeatable); a site benchmark "
+                             "(rooftop-test-tri3, ...) runs every array and the fusion "
+                             "(sim_harness.eval.site_eval; default policies fixed:0.23 "
+                             "adaptive)")
     parser.add_argument("--policies", nargs="+", default=None,
                         help="policy specs (e.g. adaptive fixed:0.5 constant); default: the plan "
                              "of the report's tables")
@@ -766,6 +771,18 @@ def run(args: argparse.Namespace) -> int:
                          else tuple(args.causal_windows),
                          localizer_model=args.localizer_model, force=args.force,
                          command=_command(args), exclude=tuple(args.exclude))
+        if b in SITE_BENCHMARKS:
+            # function-local: site_eval builds on this module (an import cycle otherwise)
+            from sim_harness.eval.site_eval import (  # noqa: PLC0415
+                evaluate_site_benchmark,
+                site_summary_table,
+            )
+            doc = evaluate_site_benchmark(cfg)
+            print(site_summary_table(doc))
+            bdir = bench_dir(args.out, b, args.quick)
+            print(f"wrote {bdir / 'metrics.json'}, {bdir / 'metrics.csv'}")
+            failed |= any(e["status"] == "error" for e in doc["cells"].values())
+            continue
         doc = evaluate_benchmark(cfg)
         print(summary_table(doc))
         bdir = bench_dir(args.out, b, args.quick)
