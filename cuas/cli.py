@@ -31,7 +31,9 @@ from adapters.logs import add_log_arguments, setup_logging
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("sim_harness.world.cli_sim", "write a simulated session"),
-    "replay": ("sim_harness.eval.replay", "run the loop on a session, write tracks.csv (+ tlog)"),
+    "replay": ("sim_harness.eval.site_replay",
+               "run the loop on a session (or every array of a site session and the "
+               "fusion), write tracks.csv (+ tlog)"),
     "run": ("gcs_plugin.app.live", "live: zenoh in, MAVLink out"),
     "publish": ("gcs_plugin.app.cli_publish", "play a session onto zenoh"),
     "record": ("gcs_plugin.app.cli_record", "write what arrives on zenoh into a session"),
@@ -39,7 +41,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "survey": ("gcs_plugin.app.cli_survey", "find the reflecting plane below an array (no truth)"),
     "train": ("models.cli_train", "stage I/II localizer, stage III policy"),
     "export": ("models.export", "torch -> ONNX with parity check and model card"),
-    "eval": ("sim_harness.eval.evaluate", "metrics tables on a benchmark of sessions"),
+    "eval": ("sim_harness.eval.site_eval", "metrics tables on a benchmark of sessions "
+             "(or of site sessions)"),
     "report": ("sim_harness.eval.report", "tables + figures (Markdown + PNG)"),
     "bench": ("cuas.bench", "performance figures"),
     "import": ("gcs_plugin.app.cli_import", "a field recording (WAV/FLAC/RF64) into a session"),

@@ -771,18 +771,6 @@ def run(args: argparse.Namespace) -> int:
                          else tuple(args.causal_windows),
                          localizer_model=args.localizer_model, force=args.force,
                          command=_command(args), exclude=tuple(args.exclude))
-        if b in SITE_BENCHMARKS:
-            # function-local: site_eval builds on this module (an import cycle otherwise)
-            from sim_harness.eval.site_eval import (  # noqa: PLC0415
-                evaluate_site_benchmark,
-                site_summary_table,
-            )
-            doc = evaluate_site_benchmark(cfg)
-            print(site_summary_table(doc))
-            bdir = bench_dir(args.out, b, args.quick)
-            print(f"wrote {bdir / 'metrics.json'}, {bdir / 'metrics.csv'}")
-            failed |= any(e["status"] == "error" for e in doc["cells"].values())
-            continue
         doc = evaluate_benchmark(cfg)
         print(summary_table(doc))
         bdir = bench_dir(args.out, b, args.quick)

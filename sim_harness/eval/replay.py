@@ -36,7 +36,6 @@ from tqdm import tqdm
 import sim_harness.eval.oracle  # noqa: F401 - registers --policy oracle (needs truth)
 from adapters.output_dir import is_session_dir, prepare_output_dir
 from adapters.session import META_FILE, Session, read_session
-from adapters.site_session import is_site_session
 from adapters.types import AudioChunk
 from gcs_plugin.acoustic.reflection_ranging import ReflectorSite, site_from_scene, speed_of_sound
 from gcs_plugin.acoustic.registry import (
@@ -287,9 +286,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(or write into another non-empty directory)")
     parser.add_argument("--metrics-json", type=Path, default=None,
                         help="also write the metrics as JSON here")
-    parser.add_argument("--arrays", default=None, metavar="A,B",
-                        help="a site session only: replay and fuse only these arrays "
-                             "(default all; sim_harness.eval.site_replay)")
     parser.add_argument("--allow-short", action="store_true",
                         help="replay an audio.wav shorter than meta.toml says (e.g. a "
                              "recording killed mid-write) with a warning giving its real "
@@ -299,13 +295,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if not Path(args.session).is_dir():
         raise FileNotFoundError(f"session directory {args.session} does not exist")
-    if is_site_session(args.session):
-        # function-local: site_replay builds on this module (an import cycle otherwise)
-        from sim_harness.eval.site_replay import run_site  # noqa: PLC0415
-        return run_site(args)
-    if getattr(args, "arrays", None):
-        raise ValueError(f"--arrays {args.arrays}: {args.session} is a single-array session, "
-                         "not a site session")
     reflector: ReflectorSite | None = None
     if (args.reflector_z is None) != (args.air_temp is None):
         raise ValueError("--reflector-z and --air-temp go together")

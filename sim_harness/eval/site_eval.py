@@ -32,6 +32,7 @@ the site frame of every preset layout: array a stands at the site origin with ya
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import time
@@ -44,12 +45,14 @@ from typing import Any
 import numpy as np
 
 from adapters.clock import Utc
+from adapters.output_dir import prepare_output_dir
 from adapters.session import read_session
 from adapters.site_session import ARRAYS_DIR, SiteSession, read_site_session
 from gcs_plugin.acoustic.uncertainty import load_uncertainty
 from gcs_plugin.cues.tracks_csv import cue_positions
 from gcs_plugin.loop.pipeline import StepResult
 from gcs_plugin.types import AcousticState, Action, Estimate, Track, TrackStatus
+from sim_harness.eval import evaluate
 from sim_harness.eval.baselines import mean_training_position
 from sim_harness.eval.evaluate import (
     ALL_METRIC_KEYS,
@@ -66,6 +69,7 @@ from sim_harness.eval.evaluate import (
     explicit_plan,
     fingerprint,
     git_commit,
+    is_eval_output,
     load_steps,
     missing_reason,
     run_constant,
@@ -340,3 +344,35 @@ def site_summary_table(doc: dict[str, Any]) -> str:
                          f"{m.get('false_cue_s', nan):7.1f} {m.get('NEES_mean', nan):6.2f} "
                          f"{m.get('confirmed_tracks', '')!s:>4}")
     return "\n".join(lines)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """`cuas eval`'s arguments (sim_harness.eval.evaluate's; --benchmark takes site sets)."""
+    evaluate.add_arguments(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    """`cuas eval`: single-array benchmarks through evaluate.run, site benchmarks here
+    (the same --out, resumed; --policies default SITE_POLICIES, no causal cells)."""
+    site = [b for b in dict.fromkeys(args.benchmark) if b in SITE_BENCHMARKS]
+    single = [b for b in dict.fromkeys(args.benchmark) if b not in SITE_BENCHMARKS]
+    rc = 0
+    if single:
+        rc = evaluate.run(argparse.Namespace(**{**vars(args), "benchmark": single}))
+    if not site:
+        return rc
+    if args.jobs < 1:
+        raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
+    prepare_output_dir(args.out, "eval", args.force, resumable=True, is_own=is_eval_output)
+    failed = False
+    for b in site:
+        cfg = EvalConfig(benchmark=b, out=args.out, cache_dir=args.cache_dir, quick=args.quick,
+                         jobs=args.jobs, localizers=tuple(args.localizers),
+                         policies=None if args.policies is None else tuple(args.policies),
+                         localizer_model=args.localizer_model,
+                         command=evaluate._command(args))
+        doc = evaluate_site_benchmark(cfg)
+        print(site_summary_table(doc))
+        print(f"wrote {bench_out(cfg) / 'metrics.json'}, {bench_out(cfg) / 'metrics.csv'}")
+        failed |= any(e["status"] == "error" for e in doc["cells"].values())
+    return 1 if failed or rc else 0

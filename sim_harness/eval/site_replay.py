@@ -47,7 +47,12 @@ from scipy.stats import chi2
 from adapters.clock import Utc
 from adapters.output_dir import prepare_output_dir
 from adapters.placement import ArrayPlacement
-from adapters.site_session import SiteSession, read_site_session, site_array_dir
+from adapters.site_session import (
+    SiteSession,
+    is_site_session,
+    read_site_session,
+    site_array_dir,
+)
 from gcs_plugin.acoustic.uncertainty import UncertaintyModel, load_uncertainty
 from gcs_plugin.cues.cue_sink import CueSink, LoggingCueSink
 from gcs_plugin.cues.mavlink.config import MavlinkConfig
@@ -59,6 +64,7 @@ from gcs_plugin.loop.pipeline import StepResult
 from gcs_plugin.loop.policy import STEP_RATE_HZ
 from gcs_plugin.loop.site_fusion import SiteFusion
 from gcs_plugin.types import Action, Estimate, Measurement, ProbeCues, Track, TrackStatus
+from sim_harness.eval import replay as single_replay
 from sim_harness.eval.metrics import (
     CueMetrics,
     Metrics,
@@ -376,3 +382,22 @@ def run_site(args: argparse.Namespace) -> int:
         Path(args.metrics_json).write_text(json.dumps(res.as_dict(), indent=2) + "\n")
         print(f"wrote {args.metrics_json}")
     return 0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """`cuas replay`'s arguments: the single-array replay's, plus --arrays."""
+    single_replay.add_arguments(parser)
+    parser.add_argument("--arrays", default=None, metavar="A,B",
+                        help="a site session only: replay and fuse only these arrays "
+                             "(default all)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """`cuas replay PATH`: a site session through `run_site`, any other through the
+    single-array replay (sim_harness.eval.replay.run)."""
+    if Path(args.session).is_dir() and is_site_session(args.session):
+        return run_site(args)
+    if args.arrays:
+        raise ValueError(f"--arrays {args.arrays}: {args.session} is a single-array session, "
+                         "not a site session")
+    return single_replay.run(args)
