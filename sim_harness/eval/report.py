@@ -37,6 +37,7 @@ import numpy as np
 from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER
 from gcs_plugin.loop.policy import STATE_CUES, StateControl
 from sim_harness.eval.evaluate import FIXED_WINDOWS, REPO, load_steps
+from sim_harness.eval.site_report import write_fusion_results
 
 # --------------------------------------------------------------------------------------------
 # The paper's numbers. Source: H. Lei, M. Feng, D. Wang, S. Yuan, "Audio-based UAV
@@ -184,6 +185,8 @@ def load_evals(eval_dir: Path) -> dict[str, BenchEval]:
     found: dict[str, BenchEval] = {}
     for mj in sorted(Path(eval_dir).glob("*/metrics.json")):
         doc = json.loads(mj.read_text())
+        if doc.get("site"):
+            continue  # a site benchmark: sim_harness.eval.site_report
         man_p = mj.with_name("manifest.json")
         man = json.loads(man_p.read_text()) if man_p.is_file() else {}
         be = BenchEval(doc["benchmark"], bool(doc["quick"]), mj.parent, doc, man)
@@ -666,6 +669,13 @@ def run(args: argparse.Namespace) -> int:
     if not Path(args.eval_dir).is_dir():
         raise FileNotFoundError(f"--eval {args.eval_dir} is not a directory")
     cmd = f"cuas report --eval {args.eval_dir} --out {args.out}"
+    paper = {"E": PAPER_ADAPTIVE_E} | {k: PAPER_TABLE_I["Ours"][k] for k in ("P95", "SR05", "Lt")}
+    site = write_fusion_results(Path(args.eval_dir), Path(args.out), paper, cmd)
+    if site is not None:
+        print(f"wrote {site} and {Path(args.out) / 'img'}/fusion_*.png")
+        if not any(not json.loads(p.read_text()).get("site")
+                   for p in Path(args.eval_dir).glob("*/metrics.json")):
+            return 0
     path = build_report(Path(args.eval_dir), Path(args.out), cmd)
     print(f"wrote {path} and {Path(args.out) / 'img'}/results_*.png")
     return 0

@@ -87,13 +87,17 @@ class FusionOptions:
 
     Attributes:
         lag_s: release a scan this long past its end even if an array is silent, s.
-        use_range: fuse the localizers' ranges (False: bearings only).
+        use_range: fuse the localizers' ranges (False: bearings only); None (default):
+            bearings only with two or more arrays, ranges with one (a single array has no
+            other way to place a track). Chosen on rooftop-val-tri3 (fixed:0.23@classical,
+            pooled): fused E 0.35 m bearings only, 0.66 m with the loudness ranges, which
+            are biased by a drone's unknown source level and pull the crossing bearings.
         min_crossing_deg: smallest crossing angle of a triangulated birth, deg.
         xi_min: the confirmation threshold on xi_bar (None: the Tracker's).
     """
 
     lag_s: float = 0.5
-    use_range: bool = True
+    use_range: bool | None = None
     min_crossing_deg: float = 10.0
     xi_min: float | None = None
 
@@ -135,9 +139,10 @@ def fuse_arrays(steps: Mapping[str, Sequence[StepResult]],
         uncertainty: the localizer's error model.
         epoch: UTC of t = 0 (the site's utc_start).
     """
+    use_range = len(steps) == 1 if options.use_range is None else options.use_range
     fusion = SiteFusion({a: placements[a] for a in steps}, uncertainty, lag_s=options.lag_s,
-                        min_crossing_deg=options.min_crossing_deg,
-                        use_range=options.use_range, epoch=epoch, xi_min=options.xi_min)
+                        min_crossing_deg=options.min_crossing_deg, use_range=use_range,
+                        epoch=epoch, xi_min=options.xi_min)
     out: list[FusedScan] = []
     meas: list[Measurement] = []
     for aid, s in arrival_order(steps):
