@@ -42,6 +42,7 @@ from gcs_plugin.loop.policy import (
     StateControl,
     action_to_unit,
     parse_state_mask,
+    window_fraction,
 )
 from gcs_plugin.types import Action
 from models.dataclass_flags import field_docs
@@ -143,7 +144,7 @@ def evaluate_policy(benchmark: str, policy_spec: str, args: PolicyTrainArgs,
     m = compute_metrics(e, t, w, a["L_i"], v)
     ok = v & np.all(np.isfinite(e), axis=1)
     err = np.linalg.norm(e[ok] - t[ok], axis=1)
-    reward = -LAMBDA_E * err - LAMBDA_W * (w[ok] - W_MIN) / (W_MAX - W_MIN) \
+    reward = -LAMBDA_E * err - LAMBDA_W * window_fraction(w[ok]) \
         - LAMBDA_XI * (1 - x[ok])
     return {"policy": policy_spec, "benchmark": benchmark, "metrics": m.as_dict(),
             "reward": float(reward.mean()), "W_mean": float(w[v].mean()),

@@ -50,7 +50,7 @@ from gcs_plugin.acoustic.range_calibration import RangeCalibration
 from gcs_plugin.acoustic.reflection_ranging import site_from_scene
 from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER, LocalizerSpec, make_localizer
 from gcs_plugin.artifacts import LOCALIZER_ONNX, REPO_ROOT, read_card
-from gcs_plugin.loop.policy import STEP_RATE_HZ, W_MAX, W_MIN
+from gcs_plugin.loop.policy import ALPHA_GRID, STEP_RATE_HZ, W_MAX, W_MIN, WINDOW_GRID
 from gcs_plugin.types import ProbeCues
 from models.train_localizer import load_checkpoint
 from sim_harness.world.benchmarks import get_benchmark, materialize_benchmark, session_name
@@ -60,12 +60,10 @@ DEFAULT_RUNS = REPO_ROOT / "runs" / "policy"
 DEFAULT_DATA = REPO_ROOT / "data_cache"
 """Where benchmark sessions are simulated / cached by default."""
 
-GRID_W: tuple[float, ...] = (0.1, 0.14, 0.18, 0.22, 0.3, 0.4, 0.52, 0.68, 0.88, 1.16, 1.52, 2.0)
-"""Default window grid of the training cache, s: 12 values about log-spaced over
-[W_min, W_max] (np.geomspace(0.1, 2.0, 12) rounded to 0.02 s, so that every grid window
-starts on the 10 ms frame grid of the Mel front-end: see `build_cache_torch`)."""
-GRID_ALPHA: tuple[float, ...] = (0.0, 0.5, 1.0)
-"""Default alpha grid of the training cache."""
+GRID_W: tuple[float, ...] = WINDOW_GRID
+"""Default window grid of the training cache, s (gcs_plugin.loop.policy.WINDOW_GRID)."""
+GRID_ALPHA: tuple[float, ...] = ALPHA_GRID
+"""Default alpha grid of the training cache (gcs_plugin.loop.policy.ALPHA_GRID)."""
 
 
 def centred_window(audio: np.ndarray, t_k: float, W: float, fs: int) -> np.ndarray:

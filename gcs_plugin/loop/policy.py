@@ -32,6 +32,14 @@ W_MAX = 2.0
 """Longest window, seconds."""
 STEP_RATE_HZ = 10.0
 """The decision rate: one policy step (and one track update) every 1 / STEP_RATE_HZ s."""
+WINDOW_GRID: tuple[float, ...] = (0.1, 0.14, 0.18, 0.22, 0.3, 0.4, 0.52, 0.68, 0.88, 1.16, 1.52,
+                                  2.0)
+"""The window grid, s: 12 values about log-spaced over [W_MIN, W_MAX] (np.geomspace(0.1, 2.0,
+12) rounded to 0.02 s, so every grid window starts on the 10 ms frame grid of the Mel
+front-end). The PPO training cache is computed on it (models.policy_cache) and the
+evaluation-only oracle picks from it (sim_harness.eval.oracle)."""
+ALPHA_GRID: tuple[float, ...] = (0.0, 0.5, 1.0)
+"""The alpha grid of the training cache and the oracle."""
 STATE_CUES = ("Q", "D", "C", "X")
 """The state entries by letter, in AcousticState.as_vector() order: Q, D, C = C_clo,
 X = xi_bar (the letters of `--state-mask`)."""
@@ -73,13 +81,22 @@ def unit_to_action(a: np.ndarray, w_min: float = W_MIN, w_max: float = W_MAX) ->
     return Action(W=float(w_min + u[0] * (w_max - w_min)), alpha=float(u[1]))
 
 
+def window_fraction(W: np.ndarray | float, w_min: float = W_MIN,
+                    w_max: float = W_MAX) -> np.ndarray:
+    """W~ = (W - w_min) / (w_max - w_min), elementwise float64, unclipped: the W part of h's
+    inverse, also the window term of the reward (a window the replay shrank at a stream edge
+    may lie below w_min and gives W~ < 0)."""
+    return (np.asarray(W, dtype=np.float64) - w_min) / (w_max - w_min)
+
+
 def action_to_unit(action: Action, w_min: float = W_MIN, w_max: float = W_MAX) -> np.ndarray:
     """Inverse of h(.): Action -> (2,) float64 [a_W, a_feat] in [0, 1]."""
     if not w_min <= action.W <= w_max:
         raise ValueError(f"W={action.W} s outside [{w_min}, {w_max}] s")
     if not 0.0 <= action.alpha <= 1.0:
         raise ValueError(f"alpha={action.alpha} outside [0, 1]")
-    return np.array([(action.W - w_min) / (w_max - w_min), action.alpha], dtype=np.float64)
+    return np.array([float(window_fraction(action.W, w_min, w_max)), action.alpha],
+                    dtype=np.float64)
 
 
 class FixedPolicy(Policy):

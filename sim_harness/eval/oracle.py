@@ -16,13 +16,13 @@ from typing import Any
 import numpy as np
 
 from gcs_plugin.loop.policies import PolicyContext, register_policy
-from gcs_plugin.loop.policy import Policy
+from gcs_plugin.loop.policy import ALPHA_GRID, WINDOW_GRID, Policy
 from gcs_plugin.types import AcousticState, Action
 
-ORACLE_W: tuple[float, ...] = (0.1, 0.14, 0.18, 0.22, 0.3, 0.4, 0.52, 0.68, 0.88, 1.16, 1.52, 2.0)
-"""Oracle candidate windows, s (the window grid of the training cache, models.env.GRID_W)."""
-ORACLE_ALPHA: tuple[float, ...] = (0.0, 0.5, 1.0)
-"""Oracle candidate alphas."""
+ORACLE_W: tuple[float, ...] = WINDOW_GRID
+"""Oracle candidate windows, s (gcs_plugin.loop.policy.WINDOW_GRID, the training cache's)."""
+ORACLE_ALPHA: tuple[float, ...] = ALPHA_GRID
+"""Oracle candidate alphas (gcs_plugin.loop.policy.ALPHA_GRID)."""
 
 
 class OraclePolicy(Policy):
