@@ -19,7 +19,10 @@ carpark-test-quad4, rooftop-absent-tri3 and the -val sets) is scored in two stag
 Outputs under OUT/BENCH[-quick]:
 
     runs/CELL_ID/SITE/arrays/ID/{result.json, steps.npz, tracks.csv}   stage 1
-    runs/CELL_ID/SITE/fused/{steps.npz, result.json}                   stage 2
+    runs/CELL_ID/SITE/fused/{steps.npz, result.json}                   stage 2: STEP_KEYS
+                                        of the fused rows (site frame) plus nees, n_meas
+                                        (arrays that measured), n_used (measurements that
+                                        updated a track), n_tracks (live tracks) per scan
     metrics.json, metrics.csv   per cell, pooled over every scan of every site session:
                                 the fused metrics (evaluate.ALL_METRIC_KEYS plus NEES, the
                                 2-array triangulation and the confirmed-track count), and
@@ -91,8 +94,8 @@ FUSED_DIR = "fused"
 SITE_KEYS = ("NEES_mean", "NEES_in95", "confirmed_tracks", "E_multi", "E_single",
              "steps_multi", "E_track_multi", "E_track_single")
 """The fused metrics beyond ALL_METRIC_KEYS: the NEES of the confirmed track, distinct
-tracks ever confirmed, and E / E_track split by scans where >= 2 arrays measured (multi)
-or exactly 1 did (single)."""
+tracks ever confirmed, and E / E_track split by scans where >= 2 measurements updated a
+track (multi: crossing bearings) or exactly 1 did (single)."""
 
 
 def site_cells(cfg: EvalConfig) -> list[Cell]:
@@ -177,6 +180,8 @@ def fuse_site_cell(cell: Cell, site_dir: Path, runs: Path,
                         load_uncertainty(cell.localizer), site.utc_start, options)
     rows = fused_steps(scans, site.utc_start)
     arrays = fused_arrays(rows, [len(fs.measurements) for fs in scans], site)
+    arrays["n_used"] = np.array([fs.scan.n_used for fs in scans], dtype=np.int16)
+    arrays["n_tracks"] = np.array([len(fs.scan.tracks) for fs in scans], dtype=np.int16)
     out = cdir / FUSED_DIR
     out.mkdir(parents=True, exist_ok=True)
     _save_steps(out, arrays)
@@ -226,7 +231,8 @@ def site_metrics(arrays: dict[str, np.ndarray]) -> dict[str, float | int]:
     et = np.linalg.norm(arrays["track"].astype(np.float64) - arrays["truth"], axis=1)
     ok = arrays["present"] & np.isfinite(e)
     okt = arrays["present"] & arrays["confirmed"] & np.isfinite(et)
-    multi, single = arrays["n_meas"] >= 2, arrays["n_meas"] == 1
+    n = arrays["n_used"] if "n_used" in arrays else arrays["n_meas"]
+    multi, single = n >= 2, n == 1
 
     def mean(v: np.ndarray, mask: np.ndarray) -> float:
         return float(v[mask].mean()) if mask.any() else float("nan")
@@ -267,12 +273,18 @@ def aggregate_site_cell(cell: Cell, sites: Sequence[Path], runs: Path,
                     "sessions": {s.name: results[s.name]["metrics"] for s in sites}}
 
 
-def evaluate_site_benchmark(cfg: EvalConfig, options: FusionOptions = DEFAULT_FUSION
-                            ) -> dict[str, Any]:
-    """Run (or resume) a site benchmark: stage 1, stage 2, metrics.json/csv, manifest."""
+def evaluate_site_benchmark(cfg: EvalConfig, options: FusionOptions = DEFAULT_FUSION,
+                            stage1: bool = True) -> dict[str, Any]:
+    """Run (or resume) a site benchmark: stage 1, stage 2, metrics.json/csv, manifest.
+    stage1=False: fuse what stage 1 has already written (nothing replayed; a cell whose
+    arrays are not all done is an error entry)."""
     t0 = time.perf_counter()
     cells = site_cells(cfg)
-    sites = run_array_replays(cfg, cells)
+    if stage1:
+        sites = run_array_replays(cfg, cells)
+    else:
+        sites = materialize_benchmark(cfg.benchmark, cfg.cache_dir, quick=cfg.quick,
+                                      progress=False)
     bdir = bench_out(cfg)
     runs = bdir / "runs"
     position = mean_training_position()

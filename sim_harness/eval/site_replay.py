@@ -94,12 +94,19 @@ class FusionOptions:
             are biased by a drone's unknown source level and pull the crossing bearings.
         min_crossing_deg: smallest crossing angle of a triangulated birth, deg.
         xi_min: the confirmation threshold on xi_bar (None: the Tracker's).
+        sigma_u_scale: every bearing's sigma_u times this (the card's model scaled). The
+            card's ML fit of a heavy-tailed error (coverage 73 % / 85 % at 1 / 2 sigma for
+            classical) gives a sigma too wide for the typical bearing and a fused covariance
+            too large. Chosen on rooftop-val-tri3 (fixed:0.23@classical): scale 1.0 / 0.7 /
+            0.6 / 0.5 gave NEES mean 1.10 / 1.70 / 2.17 / 3.30, in the 95 % band 0.72 / 0.85
+            / 0.88 / 0.88, E 0.347 / 0.336 / 0.336 / 0.466 m.
     """
 
     lag_s: float = 0.5
     use_range: bool | None = None
     min_crossing_deg: float = 10.0
     xi_min: float | None = None
+    sigma_u_scale: float = 0.6
 
 
 DEFAULT_FUSION = FusionOptions()
@@ -121,6 +128,22 @@ class FusedScan:
     measurements: list[Measurement] = field(default_factory=list)
 
 
+def scaled_uncertainty(model: UncertaintyModel, sigma_u_scale: float) -> UncertaintyModel:
+    """`model` with sigma_u times `sigma_u_scale` (its constant coefficient moved by the log;
+    a model without the constant feature gets it appended)."""
+    if not (math.isfinite(sigma_u_scale) and sigma_u_scale > 0):
+        raise ValueError(f"sigma_u_scale must be > 0, got {sigma_u_scale}")
+    if sigma_u_scale == 1.0:
+        return model
+    feats, cu, cr = list(model.features), list(model.coef_u), list(model.coef_logr)
+    if "1" not in feats:
+        feats, cu, cr = [*feats, "1"], [*cu, 0.0], [*cr, 0.0]
+    cu[feats.index("1")] += math.log(sigma_u_scale)
+    return UncertaintyModel(localizer=model.localizer, coef_u=tuple(cu), coef_logr=tuple(cr),
+                            features=tuple(feats), calibrated=model.calibrated,
+                            info=model.info)
+
+
 def arrival_order(steps: Mapping[str, Sequence[StepResult]]) -> list[tuple[str, StepResult]]:
     """Every (array id, step) in the order a fusion node receives them: utc_out, then
     utc_k, then array id."""
@@ -140,6 +163,7 @@ def fuse_arrays(steps: Mapping[str, Sequence[StepResult]],
         epoch: UTC of t = 0 (the site's utc_start).
     """
     use_range = len(steps) == 1 if options.use_range is None else options.use_range
+    uncertainty = scaled_uncertainty(uncertainty, options.sigma_u_scale)
     fusion = SiteFusion({a: placements[a] for a in steps}, uncertainty, lag_s=options.lag_s,
                         min_crossing_deg=options.min_crossing_deg, use_range=use_range,
                         epoch=epoch, xi_min=options.xi_min)

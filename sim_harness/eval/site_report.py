@@ -166,7 +166,7 @@ def write_fusion_results(eval_dir: Path, out_dir: Path, paper: dict[str, float],
             "E/P95/SR05 score the fused estimate, the primary track's position on scans it "
             "was updated in; E_track/E_cue/detect/false_cue_s the confirmed track; NEES of the "
             "confirmed track, 3 dof, ideal mean 3 and 0.95 in its band; E_multi/E_single: E on "
-            "scans where >= 2 arrays / exactly 1 array measured). Array rows: that array's "
+            "scans where >= 2 / exactly 1 bearing updated the track). Array rows: that array's "
             "own single-array loop against its own truth. Errors m, SR %, times s.", ""]
     out = Path(out_dir) / "fusion_results.md"
     out.parent.mkdir(parents=True, exist_ok=True)
