@@ -388,27 +388,9 @@ class FusionTracker:
         return F @ tr.x, F @ tr.P @ F.T + Qm
 
     def _lifecycle(self, tr: _FusedTrack, hit: bool) -> None:
-        """The Tracker's transitions (gcs_plugin.loop.tracker), one scan = one step."""
-        lc = self.lc
-        if hit:
-            tr.hits += 1
-            tr.misses = 0
-        else:
-            tr.hits = 0
-            tr.misses += 1
-        if tr.status == TrackStatus.TENTATIVE:
-            if hit and tr.hits >= lc.n_confirm and tr.xi_bar >= self.xi_min:
-                tr.status = TrackStatus.CONFIRMED
-            elif tr.misses >= lc.max_tentative_misses:
-                tr.status = TrackStatus.DELETED
-        elif tr.status == TrackStatus.CONFIRMED:
-            if not hit:
-                tr.status = TrackStatus.COASTING
-        elif tr.status == TrackStatus.COASTING:
-            if hit:
-                tr.status = TrackStatus.CONFIRMED
-            elif tr.misses >= lc.max_coast:
-                tr.status = TrackStatus.DELETED
+        """The Tracker's transitions (Tracker.next_status), one scan = one step."""
+        tr.status, tr.hits, tr.misses = self.lc.next_status(tr.status, tr.hits, tr.misses,
+                                                            hit, tr.xi_bar, self.xi_min)
 
     # -- birth ---------------------------------------------------------------------------
     def _births(self, free: list[Measurement], utc: Utc) -> None:

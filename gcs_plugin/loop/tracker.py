@@ -192,27 +192,39 @@ class Tracker:
         self._lifecycle(hit)
         return self._snapshot(t)
 
-    def _lifecycle(self, hit: bool) -> None:
-        if hit:
-            self._hits += 1
-            self._misses = 0
-        else:
-            self._hits = 0
-            self._misses += 1
-        st = self._status
-        if st == TrackStatus.TENTATIVE:
-            if hit and self._hits >= self.n_confirm and self._xi_bar >= self.xi_min:
-                self._status = TrackStatus.CONFIRMED
-            elif self._misses >= self.max_tentative_misses:
-                self._delete()
-        elif st == TrackStatus.CONFIRMED:
+    def next_status(self, status: TrackStatus, hits: int, misses: int, hit: bool,
+                    xi_bar: float, xi_min: float | None = None
+                    ) -> tuple[TrackStatus, int, int]:
+        """The lifecycle rule, one step: (status, consecutive hits, consecutive misses) and
+        whether this step was a hit -> the new (status, hits, misses). A tentative track is
+        confirmed after `n_confirm` hits with xi_bar >= xi_min (default `self.xi_min`) and
+        deleted after `max_tentative_misses` misses; a confirmed track coasts on a miss; a
+        coasting one is confirmed again on a hit and deleted after `max_coast` misses. The
+        site's FusionTracker applies the same rule per scan."""
+        xi_min = self.xi_min if xi_min is None else xi_min
+        hits, misses = (hits + 1, 0) if hit else (0, misses + 1)
+        if status == TrackStatus.TENTATIVE:
+            if hit and hits >= self.n_confirm and xi_bar >= xi_min:
+                status = TrackStatus.CONFIRMED
+            elif misses >= self.max_tentative_misses:
+                status = TrackStatus.DELETED
+        elif status == TrackStatus.CONFIRMED:
             if not hit:
-                self._status = TrackStatus.COASTING
-        elif st == TrackStatus.COASTING:
+                status = TrackStatus.COASTING
+        elif status == TrackStatus.COASTING:
             if hit:
-                self._status = TrackStatus.CONFIRMED
-            elif self._misses >= self.max_coast:
-                self._delete()
+                status = TrackStatus.CONFIRMED
+            elif misses >= self.max_coast:
+                status = TrackStatus.DELETED
+        return status, hits, misses
+
+    def _lifecycle(self, hit: bool) -> None:
+        status, self._hits, self._misses = self.next_status(
+            self._status, self._hits, self._misses, hit, self._xi_bar)
+        if status == TrackStatus.DELETED:
+            self._delete()
+        else:
+            self._status = status
 
     def _delete(self) -> None:
         self._status = TrackStatus.DELETED
