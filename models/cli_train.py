@@ -1,4 +1,4 @@
-"""`cuas train {localizer,policy,classical} ...`: the training commands.
+"""`cuas train {localizer,policy,classical,uncertainty} ...`: the training commands.
 
 - `localizer`: stages I/II of the Mamba localizer (`models.train_localizer`);
   every field of `TrainArgs` is a flag (`--steps`, `--batch-size`, ...), its
@@ -10,6 +10,9 @@
   cache (`models.policy_cache`), models.imitation and `models.finalize_policy`.
 - `classical`: source-level calibration of the classical localizer
   (`models.train_classical.calibrate_main`, which calls `calibrate_source_level`).
+- `uncertainty`: each localizer's calibrated sigma_u and sigma_log_range, fitted on
+  validation sessions (`models.fit_uncertainty.main`), written to
+  models/artifacts/uncertainty.json.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from gcs_plugin.artifacts import ACTOR_ONNX, ARTIFACTS_DIR, read_card, write_car
 from gcs_plugin.loop.policy import parse_state_mask
 from models.dataclass_flags import add_dataclass_flags, dataclass_from_args
 from models.finalize_policy import export_ablation, finalize, oracle_from_cache
+from models.fit_uncertainty import main as fit_uncertainty_main
 from models.imitation import build_baselines
 from models.policy_cache import get_or_build_cache, load_cache
 from models.policy_net import ENTROPY_MODES
@@ -32,7 +36,7 @@ from models.train_classical import calibrate_main
 from models.train_localizer import TrainArgs, train
 from models.train_policy import CRITICS, PolicyTrainArgs, make_tracker_factory, run_one
 
-TARGETS = ("localizer", "policy", "classical")
+TARGETS = ("localizer", "policy", "classical", "uncertainty")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -50,6 +54,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     cla = sub.add_parser("classical", help="calibrate the classical localizer's source level")
     cla.add_argument("rest", nargs=argparse.REMAINDER,
                      help="arguments for models.train_classical.calibrate_main")
+    unc = sub.add_parser("uncertainty", help="fit each localizer's calibrated sigma_u and "
+                                             "sigma_log_range on validation")
+    unc.add_argument("rest", nargs=argparse.REMAINDER,
+                     help="arguments for models.fit_uncertainty (`cuas train uncertainty -- "
+                          "--help`)")
 
 
 def _rest(rest: list[str]) -> list[str]:
@@ -63,6 +72,8 @@ def run(args: argparse.Namespace) -> int:
         return run_policy(args)
     if args.target == "classical":
         return int(calibrate_main(_rest(args.rest)) or 0)
+    if args.target == "uncertainty":
+        return int(fit_uncertainty_main(_rest(args.rest)) or 0)
     raise ValueError(f"unknown target {args.target!r} (choose from {', '.join(TARGETS)})")
 
 
