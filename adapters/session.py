@@ -67,30 +67,87 @@ class Site:
 class Truth:
     """Ground truth of a session.
 
+    One drone: K rows, one per time. Several drones: one row per drone per time, and
+    `drone` says whose row it is (truth.csv's `drone` column); `for_drone(i)` is drone
+    i's own one-drone Truth. `position_at`/`present_at` answer for a one-drone truth
+    only (a truth of several drones raises ValueError naming `for_drone`).
+
     Attributes:
         t: (K,) float64 seconds since stream start (sample index / fs).
         pos: (K, 3) float64 ENU metres in the array frame.
         present: (K,) bool, whether the drone is there (audible) at t.
+        drone: (K,) int64 drone index (>= 0) of each row, or None for a one-drone truth
+            (the format without a `drone` column).
     """
 
     t: np.ndarray
     pos: np.ndarray
     present: np.ndarray
+    drone: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.t.ndim != 1 or self.pos.shape != (self.t.shape[0], 3):
             raise ValueError(f"truth shapes disagree: t {self.t.shape}, pos {self.pos.shape}")
         if self.present.shape != self.t.shape:
             raise ValueError(f"truth present shape {self.present.shape} != t {self.t.shape}")
+        if self.drone is not None:
+            if self.drone.shape != self.t.shape:
+                raise ValueError(f"truth drone shape {self.drone.shape} != t {self.t.shape}")
+            if self.drone.size and int(np.min(self.drone)) < 0:
+                raise ValueError(f"truth drone index {int(np.min(self.drone))} < 0")
+
+    @property
+    def drones(self) -> tuple[int, ...]:
+        """The drone indices, ascending: (0,) for a one-drone truth."""
+        if self.drone is None:
+            return (0,)
+        return tuple(int(v) for v in np.unique(self.drone))
+
+    def for_drone(self, index: int) -> Truth:
+        """Drone `index`'s rows as a one-drone Truth (itself for a one-drone truth and 0).
+
+        Raises:
+            ValueError: no such drone (the message lists the drones there are).
+        """
+        if index not in self.drones:
+            raise ValueError(f"truth has no drone {index}; drones: {list(self.drones)}")
+        if self.drone is None:
+            return self
+        rows = self.drone == index
+        return Truth(t=self.t[rows].copy(), pos=self.pos[rows].copy(),
+                     present=self.present[rows].copy())
+
+    @classmethod
+    def of_drones(cls, truths: list[Truth]) -> Truth:
+        """One truth of several drones from each drone's one-drone truth (drone i =
+        truths[i]), rows ordered by time, then drone. One truth is returned as it is."""
+        if len(truths) == 1:
+            return truths[0]
+        if not truths or any(tr.drone is not None for tr in truths):
+            raise ValueError("of_drones takes one or more one-drone truths")
+        t = np.concatenate([tr.t for tr in truths])
+        drone = np.concatenate([np.full(tr.t.size, i, dtype=np.int64)
+                                for i, tr in enumerate(truths)])
+        order = np.lexsort((drone, t))
+        return cls(t=t[order], pos=np.concatenate([tr.pos for tr in truths])[order],
+                   present=np.concatenate([tr.present for tr in truths])[order],
+                   drone=drone[order])
+
+    def _one(self, what: str) -> None:
+        if self.drone is not None:
+            raise ValueError(f"{what} of a truth of drones {list(self.drones)}: pick one "
+                             "with for_drone(i)")
 
     def position_at(self, t: np.ndarray | float) -> np.ndarray:
         """Linearly interpolated truth position(s): (3,) for a scalar t, (T, 3) for (T,)."""
+        self._one("position_at")
         tt = np.atleast_1d(np.asarray(t, dtype=np.float64))
         out = np.stack([np.interp(tt, self.t, self.pos[:, a]) for a in range(3)], axis=-1)
         return out[0] if np.ndim(t) == 0 else out
 
     def present_at(self, t: np.ndarray | float) -> np.ndarray:
         """Nearest-row presence flag(s) at t."""
+        self._one("present_at")
         tt = np.atleast_1d(np.asarray(t, dtype=np.float64))
         idx = np.clip(np.searchsorted(self.t, tt), 0, len(self.t) - 1)
         prev = np.clip(idx - 1, 0, len(self.t) - 1)
@@ -192,13 +249,7 @@ def write_session(session: Session, out_dir: str | Path) -> Path:
     else:
         sf.write(out / AUDIO_FILE, audio.T, session.fs, subtype="FLOAT")
     if session.truth is not None:
-        with open(out / TRUTH_FILE, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(TRUTH_HEADER)
-            tr = session.truth
-            for k in range(len(tr.t)):
-                w.writerow([f"{tr.t[k]:.6f}", f"{tr.pos[k, 0]:.6f}", f"{tr.pos[k, 1]:.6f}",
-                            f"{tr.pos[k, 2]:.6f}", int(bool(tr.present[k]))])
+        write_truth(session.truth, out / TRUTH_FILE)
     elif (out / TRUTH_FILE).exists():
         (out / TRUTH_FILE).unlink()
     return out
@@ -258,37 +309,69 @@ def check_wav_complete(path: Path, allow_short: bool = False) -> None:
             offset += 8 + n + (n & 1)
 
 
+def write_truth(truth: Truth, path: Path) -> None:
+    """Write truth.csv: `t,x,y,z,present` (6 decimals), plus a `drone` column only for a
+    truth of several drones (`Truth.drone` not None)."""
+    multi = truth.drone is not None
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(TRUTH_HEADER + (["drone"] if multi else []))
+        for k in range(len(truth.t)):
+            row = [f"{truth.t[k]:.6f}", f"{truth.pos[k, 0]:.6f}", f"{truth.pos[k, 1]:.6f}",
+                   f"{truth.pos[k, 2]:.6f}", int(bool(truth.present[k]))]
+            if truth.drone is not None:
+                row.append(int(truth.drone[k]))
+            w.writerow(row)
+
+
 def read_truth(path: Path) -> Truth:
-    """Read truth.csv (`t,x,y,z[,present]`)."""
+    """Read truth.csv (`t,x,y,z[,present[,drone]]`).
+
+    Without a `drone` column: one drone, t strictly increasing. With it: one row per
+    drone per time, each drone's t strictly increasing, drone a non-negative integer.
+    """
     try:
         with open(path, newline="") as fh:
             rows = list(csv.reader(fh))
     except OSError as exc:
         raise SessionError(f"{path}: cannot read ({exc})") from exc
     if not rows:
-        raise SessionError(f"{path}: empty (expected header t,x,y,z[,present])")
+        raise SessionError(f"{path}: empty (expected header t,x,y,z[,present[,drone]])")
     header = [h.strip() for h in rows[0]]
     if header[:4] != ["t", "x", "y", "z"]:
         raise SessionError(f"{path}: header {header} does not start with t,x,y,z")
     has_present = len(header) >= 5 and header[4] == "present"
+    has_drone = has_present and len(header) >= 6 and header[5] == "drone"
+    width = 6 if has_drone else 5 if has_present else 4
     try:
-        body = np.array([[float(v) for v in r[: 5 if has_present else 4]] for r in rows[1:] if r],
+        body = np.array([[float(v) for v in r[:width]] for r in rows[1:] if r],
                         dtype=np.float64)
     except (ValueError, IndexError) as exc:
         raise SessionError(f"{path}: malformed row ({exc})") from exc
     if body.ndim != 2 or body.shape[0] < 1:
         raise SessionError(f"{path}: no data rows")
-    if body.shape[1] != (5 if has_present else 4):
+    if body.shape[1] != width:
         raise SessionError(f"{path}: rows have {body.shape[1]} values, header {header} "
-                           f"needs {5 if has_present else 4}")
+                           f"needs {width}")
     if not np.all(np.isfinite(body)):
         r, c = (int(v) for v in np.argwhere(~np.isfinite(body))[0])
         raise SessionError(f"{path}: row {r + 2}, column {header[c]}: {body[r, c]} is not a "
                            "finite number")
-    if np.any(np.diff(body[:, 0]) <= 0):
-        raise SessionError(f"{path}: column t is not strictly increasing")
     present = body[:, 4] > 0.5 if has_present else np.ones(body.shape[0], dtype=bool)
-    return Truth(t=body[:, 0].copy(), pos=body[:, 1:4].copy(), present=present)
+    if not has_drone:
+        if np.any(np.diff(body[:, 0]) <= 0):
+            raise SessionError(f"{path}: column t is not strictly increasing")
+        return Truth(t=body[:, 0].copy(), pos=body[:, 1:4].copy(), present=present)
+    dcol = body[:, 5]
+    bad = np.flatnonzero((dcol < 0) | (dcol != np.round(dcol)))
+    if bad.size:
+        raise SessionError(f"{path}: row {int(bad[0]) + 2}, column drone: {dcol[bad[0]]} is "
+                           "not a drone index (an integer >= 0)")
+    drone = dcol.astype(np.int64)
+    for i in np.unique(drone):
+        if np.any(np.diff(body[drone == i, 0]) <= 0):
+            raise SessionError(f"{path}: column t is not strictly increasing for drone {i}")
+    return Truth(t=body[:, 0].copy(), pos=body[:, 1:4].copy(), present=present, drone=drone)
 
 
 def _number(table: dict[str, Any], key: str, path: Path, section: str, lo: float, hi: float,

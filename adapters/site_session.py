@@ -9,7 +9,8 @@ A site session is a directory:
                                 and clock_offset_s where that array's clock is off
     truth.csv        the drone in the SITE frame (ENU m at the site origin), the header of
                      a single-array session's truth.csv (t, x, y, z, present; t in s since
-                     the site's utc_start); absent when there is no truth
+                     the site's utc_start; several drones add its `drone` column, one row
+                     per drone per time); absent when there is no truth
     arrays/<id>/     a complete single-array session (adapters.session): its meta.toml
                      [site] is the array's own lat/lon/alt_amsl and yaw_deg, its truth.csv
                      is in that array's frame, so every single-array command (`cuas
@@ -32,7 +33,6 @@ Glossary: A arrays, K truth rows.
 
 from __future__ import annotations
 
-import csv
 import math
 import tomllib
 from collections.abc import Mapping
@@ -49,7 +49,6 @@ from adapters.placement import ArrayPlacement, placement_from_geodetic
 from adapters.session import (
     META_FILE,
     TRUTH_FILE,
-    TRUTH_HEADER,
     Session,
     SessionError,
     Site,
@@ -57,6 +56,7 @@ from adapters.session import (
     read_session,
     read_truth,
     write_session,
+    write_truth,
 )
 
 __all__ = ["ARRAYS_DIR", "PLACEMENT_TOLERANCE_M", "YAW_TOLERANCE_DEG", "SiteSession",
@@ -78,7 +78,7 @@ class SiteSession:
         placements: (A,) every array's placement, in the order of meta.toml [[arrays]].
         arrays: array id -> that array's single-array Session (its own frame and Site).
         utc_start: UTC of sample 0 on the site clock.
-        truth: the drone in the site frame (t s since utc_start), or None.
+        truth: the drone(s) in the site frame (t s since utc_start), or None.
         clock_offsets_s: array id -> how far that array's clock is off, s (its utc_start
             minus the site's); arrays not named are on the site clock.
         scene: the [scene] table (free-form: what made the session).
@@ -157,15 +157,6 @@ def is_site_session(path: str | Path) -> bool:
     return isinstance(meta.get("arrays"), list)
 
 
-def _write_truth(truth: Truth, path: Path) -> None:
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(TRUTH_HEADER)
-        for k in range(len(truth.t)):
-            w.writerow([f"{truth.t[k]:.6f}", f"{truth.pos[k, 0]:.6f}", f"{truth.pos[k, 1]:.6f}",
-                        f"{truth.pos[k, 2]:.6f}", int(bool(truth.present[k]))])
-
-
 def write_site_meta(out_dir: str | Path, site: Site, placements: tuple[ArrayPlacement, ...],
                     utc_start: Utc, truth: Truth | None = None,
                     clock_offsets_s: Mapping[str, float] | None = None,
@@ -191,7 +182,7 @@ def write_site_meta(out_dir: str | Path, site: Site, placements: tuple[ArrayPlac
     }
     (out / META_FILE).write_text(tomli_w.dumps(meta))
     if truth is not None:
-        _write_truth(truth, out / TRUTH_FILE)
+        write_truth(truth, out / TRUTH_FILE)
     elif (out / TRUTH_FILE).exists():
         (out / TRUTH_FILE).unlink()
     return out
