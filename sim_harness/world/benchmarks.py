@@ -58,6 +58,19 @@ sim_harness.world.site_sim; materialize_benchmark returns the site session direc
   314), on `carpark-4`.
 - `rooftop-absent-val-tri3`: 2 x 60 s drone-absent, seeds 120 and 121, on `triangle-3`.
 
+Sets of several drones at once (`SimConfig.extra_drones`; truth.csv with a `drone` column):
+
+- `rooftop-test-pair` (one `mmaud-rig`) and `rooftop-test-tri3-pair` (`triangle-3`): the
+  Avata flight (avata) and the M300 flight (m300) flown together, the M300's turned 20 deg
+  (seed 250) or 340 deg (seed 251) about z so that the two cross and separate (as flown
+  they share one sector, 9 deg apart in median; at 20 deg their azimuths cross 9 times and
+  are >= 15 deg apart 93 % of the time), 205 s each (to the end of the M300 flight).
+- `rooftop-test-tri3-trio`: the pair plus a second Avata, the same flight 100 s later,
+  turned +-40 deg (seeds 260, 261), on `triangle-3`.
+- `rooftop-val-pair`, `rooftop-val-tri3-pair`: the validation counterparts from the
+  training flights: the Mavic2 and Mavic3 validation spans together (the Mavic3's turned
+  20 deg, seed 150), the Phantom4 and Mavic2 spans (340 deg, seed 151), 34 and 38 s.
+
 Each array of a site set is one session of the config's length, so a site set costs its
 arrays' count times the single set (rooftop-test-tri3: 3 x 1034 s of audio, 5 min 31 s
 wall and 1.2 GB peak RSS to materialize on the shared 2-core development machine).
@@ -83,7 +96,7 @@ from tqdm import tqdm
 
 from adapters.session import META_FILE, write_session
 from sim_harness.world.layouts import Layout, get_layout
-from sim_harness.world.simulate import SIM_VERSION, SimConfig, simulate_session
+from sim_harness.world.simulate import SIM_VERSION, DroneSpec, SimConfig, simulate_session
 from sim_harness.world.site_sim import write_simulated_site
 from sim_harness.world.sources import novel_drone_overrides
 from sim_harness.world.trajectories import load_mmaud
@@ -271,6 +284,51 @@ def _carpark_val() -> list[SimConfig]:
     return out
 
 
+# several drones: (seed, M300 rotation, deg) per session; the rotation about z puts the two
+# flights (both mostly 65-80 deg azimuth, 9 deg apart in median as flown) into crossing
+# paths: at 20 deg the azimuths cross 9 times and are >= 15 deg apart 93 % of the time
+PAIR_TEST = ((250, 20.0), (251, 340.0))
+TRIO_TEST = ((260, 20.0), (261, 340.0))
+TRIO_THIRD_START_S = 100.0  # the second Avata flies the same flight 100 s later ...
+TRIO_THIRD_ROT_DEG = 40.0  # ... turned 40 deg (between the other two)
+PAIR_VAL = ((150, ("Mavic2", "mavic2"), ("Mavic3", "mavic3"), 20.0),
+            (151, ("Phantom4", "phantom4"), ("Mavic2", "mavic2"), 340.0))
+
+
+def _rooftop_test_pair() -> list[SimConfig]:
+    """Avata (avata) and the M300 flight (m300) rotated by 20 / 340 deg, whole (205 s: the
+    shorter flight), one seed each: two drones crossing and separating."""
+    return [SimConfig(drone="avata", trajectory="mmaud:Avata", seed=s,
+                      extra_drones=(DroneSpec(drone="m300", trajectory="mmaud:M300",
+                                              rotate_deg=rot),))
+            for s, rot in PAIR_TEST]
+
+
+def _rooftop_test_trio() -> list[SimConfig]:
+    """The pair plus the Avata flight again, TRIO_THIRD_START_S later and turned
+    +-TRIO_THIRD_ROT_DEG (205 s)."""
+    return [SimConfig(drone="avata", trajectory="mmaud:Avata", seed=s,
+                      extra_drones=(DroneSpec(drone="m300", trajectory="mmaud:M300",
+                                              rotate_deg=rot),
+                                    DroneSpec(drone="avata", trajectory="mmaud:Avata",
+                                              start_s=TRIO_THIRD_START_S,
+                                              rotate_deg=TRIO_THIRD_ROT_DEG if rot < 180
+                                              else -TRIO_THIRD_ROT_DEG)))
+            for s, rot in TRIO_TEST]
+
+
+def _rooftop_val_pair() -> list[SimConfig]:
+    """Two validation spans of the training flights at once (their drones), the second
+    rotated by 20 / 340 deg, to the end of the shorter span (34 and 38 s)."""
+    return [SimConfig(drone=d0, trajectory=f"mmaud:{f0}", start_s=val_start_s(f0), seed=s,
+                      extra_drones=(DroneSpec(drone=d1, trajectory=f"mmaud:{f1}",
+                                              start_s=val_start_s(f1), rotate_deg=rot),))
+            for s, (f0, d0), (f1, d1), rot in PAIR_VAL]
+
+
+BENCHMARKS["rooftop-test-pair"] = _rooftop_test_pair
+BENCHMARKS["rooftop-val-pair"] = _rooftop_val_pair
+
 # site benchmark -> (layout preset, its configs)
 SITE_BENCHMARKS: dict[str, tuple[str, Any]] = {
     "rooftop-test-tri3": ("triangle-3", _rooftop_test),
@@ -279,6 +337,9 @@ SITE_BENCHMARKS: dict[str, tuple[str, Any]] = {
     "rooftop-val-tri3": ("triangle-3", _rooftop_val),
     "carpark-val-quad4": ("carpark-4", _carpark_val),
     "rooftop-absent-val-tri3": ("triangle-3", lambda: _rooftop_absent((120, 121))),
+    "rooftop-test-tri3-pair": ("triangle-3", _rooftop_test_pair),
+    "rooftop-test-tri3-trio": ("triangle-3", _rooftop_test_trio),
+    "rooftop-val-tri3-pair": ("triangle-3", _rooftop_val_pair),
 }
 
 
@@ -289,9 +350,15 @@ def benchmark_layout(name: str) -> Layout | None:
 
 def _quick(cfgs: list[SimConfig]) -> list[SimConfig]:
     picked = [cfgs[0], cfgs[-1]]
+
+    def later(start_s: float, trajectory: str) -> float:
+        return start_s + (10.0 if trajectory.startswith("mmaud:") else 0.0)
+
     return [dataclasses.replace(c, duration_s=QUICK_DURATION_S,
-                                start_s=c.start_s + (10.0 if c.trajectory.startswith("mmaud:")
-                                                     else 0.0))
+                                start_s=later(c.start_s, c.trajectory),
+                                extra_drones=tuple(
+                                    dataclasses.replace(d, start_s=later(d.start_s, d.trajectory))
+                                    for d in c.extra_drones))
             for c in picked]
 
 
@@ -319,10 +386,15 @@ def session_name(cfg: SimConfig) -> str:
         fields[key] = dict(fields[key])
     if fields.get("rotate_deg") == 0.0:
         del fields["rotate_deg"]  # keeps the names of sessions made before the field existed
+    if not cfg.extra_drones:
+        del fields["extra_drones"]  # likewise
+    else:
+        fields["extra_drones"] = [d.to_dict() for d in cfg.extra_drones]
     desc = json.dumps(fields, sort_keys=True, default=str) + SIM_VERSION
     digest = hashlib.sha256(desc.encode()).hexdigest()[:10]
     traj = cfg.trajectory.replace(":", "-").replace("/", "_")[-40:]
-    return f"{cfg.scene}_{cfg.drone}_{traj}_t{cfg.start_s:g}_s{cfg.seed}_{digest}"
+    drones = "".join([cfg.drone] + [f"+{d.drone}" for d in cfg.extra_drones])
+    return f"{cfg.scene}_{drones}_{traj}_t{cfg.start_s:g}_s{cfg.seed}_{digest}"
 
 
 def site_session_name(cfg: SimConfig, layout: Layout) -> str:

@@ -12,6 +12,16 @@ a site session (adapters.site_session) whose arrays are the layout's, so `--arra
 `--clock-offset ID=SECONDS` (repeatable) records array ID's clock as that far off
 (sim_harness.world.site_sim).
 
+Several drones: `--drone`/`--trajectory` given more than once (matched in order; `--start`
+once for every drone or once per drone), or `--scenario FILE` (sim_harness.world.scenario:
+each drone's profile, trajectory, start, level and rotation). Every drone's sound is summed
+into the one session (single array or site); truth.csv then has a `drone` column. One drone
+writes the one-drone session it always has, byte for byte.
+
+    cuas sim --drone avata --trajectory mmaud:Avata --drone m300 --trajectory mmaud:M300 \\
+        --duration 30 --out sessions/pair
+    cuas sim --layout triangle-3 --scenario pair.toml --duration 30 --out sessions/site-pair
+
 The same arguments and seed give the same bytes. `--out` must be new or empty,
 or an earlier `cuas sim` session with `--force`; a session it did not write
 (recorded, imported) is refused even with `--force` (adapters.output_dir).
@@ -32,8 +42,9 @@ from adapters.output_dir import prepare_output_dir
 from adapters.session import SAMPLE_FORMATS, write_session
 from adapters.site_session import read_site_session
 from sim_harness.world.layouts import LAYOUTS, get_layout
+from sim_harness.world.scenario import load_scenario, with_drones
 from sim_harness.world.scenes import SCENES
-from sim_harness.world.simulate import SimConfig, simulate_session
+from sim_harness.world.simulate import DroneSpec, SimConfig, simulate_session
 from sim_harness.world.site_sim import write_simulated_site
 from sim_harness.world.sources import DRONE_PROFILES
 
@@ -54,10 +65,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--clock-offset", action="append", default=[], metavar="ID=SECONDS",
                         help="record array ID's clock as SECONDS off (its utc_start shifted, "
                              "audio unchanged); repeatable; a layout of several arrays only")
-    parser.add_argument("--drone", default="mavic2", choices=sorted(DRONE_PROFILES))
-    parser.add_argument("--trajectory", default="mmaud:Mavic2",
-                        help="mmaud:NAME | csv:PATH | synthetic:{hover,pass,orbit,approach} | none")
-    parser.add_argument("--start", type=float, default=0.0, help="flight time of sample 0, s")
+    parser.add_argument("--drone", action="append", default=None, choices=sorted(DRONE_PROFILES),
+                        help="drone profile (default mavic2); repeat for several drones, "
+                             "each matched with the --trajectory of the same position")
+    parser.add_argument("--trajectory", action="append", default=None,
+                        help="mmaud:NAME | csv:PATH | synthetic:{hover,pass,orbit,approach} | none "
+                             "(default mmaud:Mavic2); repeatable, one per --drone")
+    parser.add_argument("--start", action="append", type=float, default=None,
+                        help="flight time of sample 0, s (default 0); once for every drone "
+                             "or once per drone")
+    parser.add_argument("--scenario", type=Path, default=None, metavar="FILE",
+                        help="TOML listing the drones ([[drones]] profile, trajectory, start_s, "
+                             "level_db, rotate_deg); instead of --drone/--trajectory/--start")
     parser.add_argument("--duration", type=float, default=None,
                         help="seconds (default: to the end of the flight; 60 for synthetic/none)")
     parser.add_argument("--seed", type=int, default=0)
@@ -113,18 +132,52 @@ def _run_site(args: argparse.Namespace, cfg: SimConfig, utc_start: Utc | None) -
             f" {np.linalg.norm(tr.pos[tr.present], axis=1).min():.1f}-"
             f"{np.linalg.norm(tr.pos[tr.present], axis=1).max():.1f} m")
         parts.append(f"{p.array_id}{rng}")
-    dur = site.truth.t.size / 10.0 if site.truth is not None else 0.0
+    dur = np.unique(site.truth.t).size / 10.0 if site.truth is not None else 0.0
+    n_drones = "" if cfg.extra_drones == () else f", {1 + len(cfg.extra_drones)} drones"
     print(f"wrote {out}: site session of {len(site.placements)} arrays (layout "
-          f"{layout.name}), {dur:.1f} s; range per array: {', '.join(parts)}",
+          f"{layout.name}), {dur:.1f} s{n_drones}; range per array: {', '.join(parts)}",
           file=sys.stderr)
     return 0
 
 
+def _drones(args: argparse.Namespace) -> list[DroneSpec]:
+    """The drones the arguments name, in order (see the module docstring)."""
+    if args.scenario is not None:
+        given = [f"--{k}" for k in ("drone", "trajectory", "start") if getattr(args, k)]
+        if given:
+            raise ValueError(f"--scenario {args.scenario} lists the drones: drop "
+                             f"{', '.join(given)}")
+        return list(load_scenario(args.scenario))
+    drones = args.drone or ["mavic2"]
+    trajs = args.trajectory or ["mmaud:Mavic2"]
+    if len(drones) != len(trajs):
+        raise ValueError(f"{len(drones)} --drone and {len(trajs)} --trajectory: give one "
+                         "--trajectory per --drone (matched in order)")
+    starts = args.start or [0.0]
+    if len(starts) == 1:
+        starts = starts * len(drones)
+    if len(starts) != len(drones):
+        raise ValueError(f"{len(starts)} --start for {len(drones)} drones: give --start once "
+                         "or once per --drone")
+    if len(drones) > 1 and "none" in trajs:
+        raise ValueError("--trajectory none is a session without a drone; it cannot be one "
+                         f"of {len(drones)} drones")
+    return [DroneSpec(drone=d, trajectory=t, start_s=s)
+            for d, t, s in zip(drones, trajs, starts, strict=True)]
+
+
 def run(args: argparse.Namespace) -> int:
-    cfg = SimConfig(scene=args.scene, array=args.array, drone=args.drone,
-                    trajectory=args.trajectory, start_s=args.start, duration_s=args.duration,
+    cfg = SimConfig(scene=args.scene, array=args.array, duration_s=args.duration,
                     seed=args.seed, fs=args.fs, sample_format=args.sample_format,
                     range_scale=args.range_scale, array_id=args.array_id)
+    if args.scenario is None and all(len(getattr(args, k) or [0]) == 1
+                                     for k in ("drone", "trajectory", "start")):
+        # one drone (trajectory `none` included): the one-drone config as it always was
+        cfg = replace(cfg, drone=(args.drone or ["mavic2"])[0],
+                      trajectory=(args.trajectory or ["mmaud:Mavic2"])[0],
+                      start_s=(args.start or [0.0])[0])
+    else:
+        cfg = with_drones(cfg, _drones(args))
     utc_start = None if args.utc_start is None else Utc.parse(args.utc_start)
     if args.layout != "single":
         return _run_site(args, cfg, utc_start)
@@ -142,6 +195,8 @@ def run(args: argparse.Namespace) -> int:
         f", range {np.linalg.norm(truth.pos[truth.present], axis=1).min():.1f}-"
         f"{np.linalg.norm(truth.pos[truth.present], axis=1).max():.1f} m")
     print(f"wrote {out}: {session.duration_s:.1f} s, {session.geometry.n_mics} mics, "
-          f"{session.fs} Hz {session.sample_format}, drone present {100 * present:.0f} %{rng}",
+          f"{session.fs} Hz {session.sample_format}, "
+          f"{'drone' if not cfg.extra_drones else f'{1 + len(cfg.extra_drones)} drones'} "
+          f"present {100 * present:.0f} %{rng}",
           file=sys.stderr)
     return 0

@@ -19,6 +19,16 @@ signals (seed streams "source", "machinery") stay those of `cfg.seed`: every arr
 same drone. Without `placement` the session is the array at the origin of its own frame,
 as before, byte for byte.
 
+Several drones: `SimConfig.extra_drones` (`DroneSpec`, one per drone after the first, whose
+profile, flight and start are the config's own fields) are each synthesised, propagated and
+summed into the same audio; drone i >= 1 draws its source from its own stream
+(SeedSequence([seed, 1, 2000 + i])), its synthetic flight from seed + 1000 i, and shares the
+config's range_scale and placement. truth.csv then holds one row per drone per 10 Hz time
+with a `drone` column (adapters.session.Truth.drone); meta.toml [scene] gains a `drones`
+list (profile, trajectory, start_s, rotate_deg, source level, ...; drone 0 first). With
+`duration_s` None the session runs to the end of the first flight to end. A config without
+extra drones is the one-drone session, byte for byte.
+
 Glossary: M microphones, N samples, K truth rows, Tc control-rate samples.
 """
 
@@ -74,6 +84,63 @@ def _tool_version() -> str:
 
 
 @dataclass(frozen=True)
+class DroneSpec:
+    """One more drone of a session of several (`SimConfig.extra_drones`).
+
+    Attributes:
+        drone: drone profile (`mavic2`, `mavic3`, `phantom4`, `avata`, `m300`).
+        trajectory: `mmaud:NAME`, `csv:PATH` or `synthetic:KIND` (not `none`).
+        start_s: flight time at session time 0, s.
+        level_db: hover source level at 1 m, dB SPL (the profile's per-session jitter
+            still applies); None = the profile's.
+        rotate_deg: rotate its flight counter-clockwise about the array's z axis, deg.
+        absent: (start, end) session-time intervals in which it is silent, s.
+        drone_overrides: DroneProfile fields to replace.
+    """
+
+    drone: str
+    trajectory: str
+    start_s: float = 0.0
+    level_db: float | None = None
+    rotate_deg: float = 0.0
+    absent: tuple[tuple[float, float], ...] = ()
+    drone_overrides: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "drone_overrides", MappingProxyType(dict(self.drone_overrides)))
+        object.__setattr__(self, "absent", tuple((float(a), float(b)) for a, b in self.absent))
+        if self.trajectory == "none":
+            raise ValueError(f"drone {self.drone!r}: trajectory 'none' is for a session "
+                             "without a drone, not for one of several drones")
+        if self.start_s < 0:
+            raise ValueError(f"drone {self.drone!r}: start must be >= 0 s, got {self.start_s}")
+        if self.level_db is not None and not 0.0 < self.level_db < 140.0:
+            raise ValueError(f"drone {self.drone!r}: level_db {self.level_db} is not a source "
+                             "level in dB SPL at 1 m (0-140)")
+        for a, b in self.absent:
+            if not b > a:
+                raise ValueError(f"absent interval ({a}, {b}) must have end > start")
+
+    def resolved_drone(self) -> DroneProfile:
+        """The drone profile with `drone_overrides` and `level_db` applied."""
+        over = dict(self.drone_overrides)
+        if self.level_db is not None:
+            over["source_level_db"] = float(self.level_db)
+        return _replace(get_profile(self.drone), over, "drone")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Its fields as plain values (None left out), for names and meta.toml."""
+        out: dict[str, Any] = {"drone": self.drone, "trajectory": self.trajectory,
+                               "start_s": float(self.start_s),
+                               "rotate_deg": float(self.rotate_deg),
+                               "absent": [list(a) for a in self.absent],
+                               "drone_overrides": dict(self.drone_overrides)}
+        if self.level_db is not None:
+            out["level_db"] = float(self.level_db)
+        return out
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """Everything that makes one simulated session.
 
@@ -96,6 +163,8 @@ class SimConfig:
         scene_overrides: Scene fields to replace (e.g. {"reflection_coeff": 0.9}).
         drone_overrides: DroneProfile fields to replace (e.g. {"fm_pct": 0.0}).
         array_id: the array's id in meta.toml (default: the preset name).
+        extra_drones: the other drones of a session of several (the first is `drone`,
+            `trajectory`, `start_s`, ...); () = one drone.
     """
 
     scene: str = "rooftop"
@@ -113,8 +182,13 @@ class SimConfig:
     scene_overrides: Mapping[str, Any] = field(default_factory=dict)
     drone_overrides: Mapping[str, Any] = field(default_factory=dict)
     array_id: str = ""
+    extra_drones: tuple[DroneSpec, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "extra_drones", tuple(self.extra_drones))
+        if self.extra_drones and self.trajectory == "none":
+            raise ValueError("a session of several drones needs a first drone: trajectory "
+                             "'none' with extra_drones")
         object.__setattr__(self, "scene_overrides", MappingProxyType(dict(self.scene_overrides)))
         object.__setattr__(self, "drone_overrides", MappingProxyType(dict(self.drone_overrides)))
         object.__setattr__(self, "absent", tuple((float(a), float(b)) for a, b in self.absent))
@@ -170,7 +244,25 @@ def _session_duration(cfg: SimConfig, traj: Trajectory | None) -> float:
     return rest
 
 
-def _presence(cfg: SimConfig, t: np.ndarray) -> np.ndarray:
+def _extra_duration(cfg: SimConfig, dur: float, trajs: list[Trajectory]) -> float:
+    """The session length with every extra drone's flight (`trajs`, the same order) in it."""
+    for spec, tr in zip(cfg.extra_drones, trajs, strict=True):
+        if spec.trajectory.startswith("synthetic:"):
+            continue
+        rest = tr.duration_s - spec.start_s
+        if rest <= 0:
+            raise ValueError(f"drone {spec.drone!r}: start {spec.start_s} s is past the end "
+                             f"of {spec.trajectory} ({tr.duration_s:.1f} s)")
+        if cfg.duration_s is None:
+            dur = min(dur, rest)
+        elif cfg.duration_s > rest + 0.5:
+            raise ValueError(f"drone {spec.drone!r}: start {spec.start_s} s + duration "
+                             f"{cfg.duration_s} s runs past the end of {spec.trajectory} "
+                             f"({tr.duration_s:.1f} s)")
+    return dur
+
+
+def _presence(cfg: SimConfig | DroneSpec, t: np.ndarray) -> np.ndarray:
     """(T,) emission gain in [0, 1]: 0 inside `absent` intervals, 50 ms ramps."""
     g = np.ones_like(t)
     for a, b in cfg.absent:
@@ -203,27 +295,39 @@ def simulate_session(cfg: SimConfig, progress: bool = False, *,
     M = mics.shape[0]
     fs = cfg.fs
     c = speed_of_sound(scene.temp_c)
-    traj = load_trajectory(cfg.trajectory, cfg.seed, cfg.duration_s, scene.max_range_m)
-    if traj is not None and cfg.range_scale != 1.0:
-        traj = traj.scaled(cfg.range_scale)
-    if traj is not None and cfg.rotate_deg != 0.0:
-        traj = traj.rotated(cfg.rotate_deg)
-    if traj is not None and placement is not None:
-        traj = Trajectory(t=traj.t, pos=placement.to_array(traj.pos), name=traj.name)
+
+    def flight(spec: str, seed: int, rotate_deg: float) -> Trajectory | None:
+        tr = load_trajectory(spec, seed, cfg.duration_s, scene.max_range_m)
+        if tr is not None and cfg.range_scale != 1.0:
+            tr = tr.scaled(cfg.range_scale)
+        if tr is not None and rotate_deg != 0.0:
+            tr = tr.rotated(rotate_deg)
+        if tr is not None and placement is not None:
+            tr = Trajectory(t=tr.t, pos=placement.to_array(tr.pos), name=tr.name)
+        return tr
+
+    traj = flight(cfg.trajectory, cfg.seed, cfg.rotate_deg)
+    extra_trajs = [flight(d.trajectory, cfg.seed + 1000 * (i + 1), d.rotate_deg)
+                   for i, d in enumerate(cfg.extra_drones)]
     ground_z = scene.ground_z_m if placement is None else scene.ground_z_m - placement.up_m
     dur = _session_duration(cfg, traj)
+    if cfg.extra_drones:
+        dur = _extra_duration(cfg, dur, [t for t in extra_trajs if t is not None])
     n = int(round(dur * fs))
     absorption = ((scene.temp_c, scene.humidity_pct, scene.pressure_kpa)
                   if scene.air_absorption else None)
     n_blocks = -(-n // BLOCK)
-    total = n_blocks * ((traj is not None) + (scene.machinery_db is not None)) + 1
+    total = n_blocks * ((traj is not None) + len(extra_trajs)
+                        + (scene.machinery_db is not None)) + 1
     bar = tqdm(total=total, desc="sim", unit="block", disable=not progress, leave=False)
     audio = np.zeros((M, n), dtype=np.float32)
     meta: dict[str, Any] = {}
     tk = np.arange(int(np.ceil(dur * TRUTH_RATE_HZ - 1e-9))) / TRUTH_RATE_HZ
-    if traj is not None:
-        tr: Trajectory = traj
-        start = cfg.start_s
+
+    def fly(tr: Trajectory, prof: DroneProfile, start: float, how: SimConfig | DroneSpec,
+            rng: np.random.Generator) -> tuple[Truth, dict[str, Any]]:
+        """Add one drone's propagated sound to `audio`; its truth and meta."""
+        nonlocal audio
 
         def direct(t: np.ndarray) -> np.ndarray:
             return np.asarray(tr.position(start + t))
@@ -249,15 +353,34 @@ def simulate_session(cfg: SimConfig, progress: bool = False, *,
         vel = np.asarray(tr.velocity(start + ctrl_t))
         acc = gaussian_filter1d(np.asarray(tr.acceleration(start + ctrl_t)), 0.3 * CTRL_FS,
                                 axis=0, mode="nearest")
-        speed = rotor_speed_factor(vel, acc, profile.drag_per_m)
-        src = synthesize_source(profile, ctrl_t, speed, t0, n_src, fs, _rng(cfg.seed, "source"),
-                                gain=_presence(cfg, ctrl_t))
+        speed = rotor_speed_factor(vel, acc, prof.drag_per_m)
+        src = synthesize_source(prof, ctrl_t, speed, t0, n_src, fs, rng,
+                                gain=_presence(how, ctrl_t))
         audio += propagate(src.signal, t0, fs, paths, mics, n, c, absorption, BLOCK,
                            on_block=lambda: bar.update(1))
-        truth = Truth(t=tk, pos=direct(tk), present=_presence(cfg, tk) > 0.5)
-        meta |= {"source_level_db": round(src.level_db, 3),
-                 "hover_bpf_hz": profile.hover_bpf_hz,
-                 "mean_speed_factor": round(float(np.mean(speed)), 5)}
+        truth = Truth(t=tk, pos=direct(tk), present=_presence(how, tk) > 0.5)
+        return truth, {"source_level_db": round(src.level_db, 3),
+                       "hover_bpf_hz": prof.hover_bpf_hz,
+                       "mean_speed_factor": round(float(np.mean(speed)), 5)}
+
+    if traj is not None:
+        truth, meta = fly(traj, profile, cfg.start_s, cfg, _rng(cfg.seed, "source"))
+        meta = dict(meta)
+        if cfg.extra_drones:
+            truths = [truth]
+            rows = [{"drone": cfg.drone, "trajectory": cfg.trajectory,
+                     "start_s": float(cfg.start_s), "rotate_deg": float(cfg.rotate_deg),
+                     "absent": [list(x) for x in cfg.absent],
+                     "drone_overrides": dict(cfg.drone_overrides)} | meta]
+            for i, (spec, tr_i) in enumerate(zip(cfg.extra_drones, extra_trajs, strict=True)):
+                assert tr_i is not None  # DroneSpec refuses 'none'
+                rng_i = np.random.default_rng(np.random.SeedSequence(
+                    [int(cfg.seed), _STREAMS["source"], 2000 + i + 1]))
+                tr_truth, m_i = fly(tr_i, spec.resolved_drone(), spec.start_s, spec, rng_i)
+                truths.append(tr_truth)
+                rows.append(spec.to_dict() | m_i)
+            truth = Truth.of_drones(truths)
+            meta["drones"] = rows
     else:
         truth = Truth(t=tk, pos=np.zeros((tk.size, 3)), present=np.zeros(tk.size, dtype=bool))
     if scene.machinery_db is not None:

@@ -22,6 +22,10 @@ array's bearings 20 ms late.
 (adapters.site_session) one array at a time (one array's audio in memory at a time);
 `simulate_site` returns it in memory (for short sessions and tests).
 
+A config of several drones (`SimConfig.extra_drones`) is heard by every array alike: each
+drone's flight is in the site frame, the site truth.csv has its `drone` column and [scene]
+its `drones` list.
+
 Glossary: A arrays, K truth rows.
 """
 
@@ -43,7 +47,8 @@ __all__ = ["simulate_site", "site_origin", "write_simulated_site"]
 
 _SITE_SCENE_KEYS = ("name", "drone", "trajectory", "seed", "start_s", "duration_s",
                     "range_scale", "rotate_deg", "absent", "speed_of_sound_m_s",
-                    "tool_version", "sim_version", "scene_overrides", "drone_overrides")
+                    "tool_version", "sim_version", "scene_overrides", "drone_overrides",
+                    "drones")
 
 
 def site_origin(cfg: SimConfig, layout: Layout) -> Site:
@@ -81,7 +86,8 @@ def _arrays(cfg: SimConfig, layout: Layout, site: Site, utc_start: Utc,
 def _site_truth(p: ArrayPlacement, s: Session) -> Truth | None:
     if s.truth is None:
         return None
-    return Truth(t=s.truth.t.copy(), pos=p.to_site(s.truth.pos), present=s.truth.present.copy())
+    return Truth(t=s.truth.t.copy(), pos=p.to_site(s.truth.pos), present=s.truth.present.copy(),
+                 drone=None if s.truth.drone is None else s.truth.drone.copy())
 
 
 def _site_scene(layout: Layout, first: Session) -> dict[str, Any]:
