@@ -7,8 +7,8 @@ prints, pooled over the benchmark's site sessions:
   (1, 2, 3+: arrays whose bearing passed the presence gate and the track's gate), and per
   axis (horizontal vs height);
 - every array's direction error (deg, its estimate vs the truth in its own frame) by range
-  bin and by elevation bin, and the fraction of its steps that localized while the drone
-  was present;
+  bin and by elevation bin, the fraction of its drone-present steps that localized and that
+  passed the trackers' presence gate (Q >= q_min, C_clo >= c_min);
 - association: scans with more than one live track, measurements that did not update a
   track (n_meas - n_used);
 - timing: E_cue - E_track (what the prediction over t_out - t_k adds), and mean t_out - t_k.
@@ -32,6 +32,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from adapters.site_session import ARRAYS_DIR, read_site_session  # noqa: E402
+from gcs_plugin.loop.tracker import Tracker  # noqa: E402
+from gcs_plugin.types import AcousticState  # noqa: E402
 from sim_harness.eval.evaluate import concat_steps, load_steps  # noqa: E402
 from sim_harness.eval.metrics import direction_error_deg  # noqa: E402
 from sim_harness.eval.site_eval import FUSED_DIR  # noqa: E402
@@ -62,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     f = concat_steps(fused_parts)
     e = np.linalg.norm(f["est"].astype(float) - f["truth"], axis=1)
     ok = f["present"] & np.isfinite(e)
-    print(f"{a.benchmark} {a.cell}: fused E {e[ok].mean():.3f} m over {ok.sum()} scans")
+    print(f"{a.benchmark} {a.cell}: fused E "
+          f"{e[ok].mean() if ok.any() else float('nan'):.3f} m over {ok.sum()} scans")
     for lo, hi, lab in ((1, 1, "1 array"), (2, 2, "2 arrays"), (3, 99, "3+ arrays")):
         m = ok & (f["n_used"] >= lo) & (f["n_used"] <= hi)
         if m.any():
@@ -70,10 +73,11 @@ def main(argv: list[str] | None = None) -> int:
                   f"{e[m].mean():.3f}, median {np.median(e[m]):.3f}, P95 "
                   f"{np.percentile(e[m], 95):.3f} m")
     d = f["est"].astype(float)[ok] - f["truth"][ok]
-    hor = np.linalg.norm(d[:, :2], axis=1).mean()
-    print(f"  per axis mean |d|: x {np.abs(d[:, 0]).mean():.3f}, y {np.abs(d[:, 1]).mean():.3f},"
-          f" z {np.abs(d[:, 2]).mean():.3f} m; horizontal {hor:.3f} m; bias z "
-          f"{d[:, 2].mean():+.3f} m")
+    hor = np.linalg.norm(d[:, :2], axis=1).mean() if ok.any() else float("nan")
+    if ok.any():
+        print(f"  per axis mean |d|: x {np.abs(d[:, 0]).mean():.3f}, y "
+              f"{np.abs(d[:, 1]).mean():.3f}, z {np.abs(d[:, 2]).mean():.3f} m; "
+              f"horizontal {hor:.3f} m; bias z {d[:, 2].mean():+.3f} m")
     pres = f["present"]
     print(f"  scans with a drone: {pres.sum()}; with no measurement "
           f"{(pres & (f['n_meas'] == 0)).sum()}, with a fused estimate {ok.sum()}")
@@ -94,9 +98,16 @@ def main(argv: list[str] | None = None) -> int:
         ang = direction_error_deg(est[m], tru[m])
         r = np.linalg.norm(tru[m], axis=1)
         el = np.degrees(np.arcsin(np.clip(tru[m][:, 2] / r, -1, 1)))
-        print(f"  array {aid}: localized {m.sum() / max(s['present'].sum(), 1):.1%} of drone "
-              f"steps; direction error median {np.median(ang):.2f}, p90 "
-              f"{np.percentile(ang, 90):.2f} deg")
+        lc = Tracker()
+        Q, C = s["state"][:, 0], s["state"][:, 2]
+        passed = np.array([lc.presence(AcousticState(float(q), 0.0, float(c), 0.0))
+                           for q, c in zip(Q, C, strict=True)], dtype=bool)
+        npres = max(int(s["present"].sum()), 1)
+        print(f"  array {aid}: localized {m.sum() / npres:.1%} of drone steps, presence gate "
+              f"(Q >= {lc.q_min}, C_clo >= {lc.c_min}) passed on "
+              f"{(passed & s['present']).sum() / npres:.1%} (Q median "
+              f"{np.median(Q[s['present']]):.2f}); direction error median "
+              f"{np.median(ang):.2f}, p90 {np.percentile(ang, 90):.2f} deg")
         meds = []
         for lo, hi in zip(RANGE_BINS[:-1], RANGE_BINS[1:], strict=True):
             b = (r >= lo) & (r < hi)

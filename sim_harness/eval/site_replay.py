@@ -94,20 +94,28 @@ class FusionOptions:
             are biased by a drone's unknown source level and pull the crossing bearings.
         min_crossing_deg: smallest crossing angle of a triangulated birth, deg.
         xi_min: the confirmation threshold on xi_bar (None: the Tracker's).
-        sigma_u_scale: every bearing's sigma_u times this (the card's model scaled). The
-            card's ML fit of a heavy-tailed error (coverage 73 % / 85 % at 1 / 2 sigma for
-            classical) gives a sigma too wide for the typical bearing and a fused covariance
-            too large. Chosen on rooftop-val-tri3 (fixed:0.23@classical): scale 1.0 / 0.7 /
-            0.6 / 0.5 gave NEES mean 1.10 / 1.70 / 2.17 / 3.30, in the 95 % band 0.72 / 0.85
-            / 0.88 / 0.88, E 0.347 / 0.336 / 0.336 / 0.466 m.
+        sigma_u_scale: every bearing's sigma_u times this (the card's model scaled);
+            None (default): SIGMA_U_SCALE of the localizer (1.0 for one it does not name).
     """
 
     lag_s: float = 0.5
     use_range: bool | None = None
     min_crossing_deg: float = 10.0
     xi_min: float | None = None
-    sigma_u_scale: float = 0.6
+    sigma_u_scale: float | None = None
 
+
+SIGMA_U_SCALE: dict[str, float] = {"classical": 0.6, "classical+refl": 0.8, "onnx": 1.0}
+"""The sigma_u scale of each localizer's card in a site's fusion, chosen on rooftop-val-tri3
+(fixed:0.23). The card's ML fit of a heavy-tailed error (coverage 73 % / 85 % at 1 / 2 sigma
+for classical on validation) gives a sigma too wide for the typical bearing and a fused
+covariance too large. classical: scale 1.0 / 0.7 / 0.6 / 0.5 gave NEES mean 1.10 / 1.70 /
+2.17 / 3.30, in the 95 % band 0.72 / 0.85 / 0.88 / 0.88, E 0.347 / 0.336 / 0.336 / 0.466 m.
+onnx: scale 2.0 / 1.5 / 1.0 / 0.8 / 0.6 gave NEES mean 0.73 / 1.15 / 2.28 / 3.37 / 6.31, in
+the band 0.82 / 0.89 / 0.93 / 0.91 / 0.76, E 0.187 / 0.184 / 0.181 / 0.181 / 0.191 m.
+classical+refl: scale 1.0 / 0.8 / 0.6 / 0.5 gave NEES mean 0.92 / 1.33 / 2.25 / 3.19, in the
+band 0.61 / 0.67 / 0.73 / 0.75, E 0.292 / 0.293 / 0.371 / 0.393 m (0.8: the same E as 1.0,
+NEES nearer 3)."""
 
 DEFAULT_FUSION = FusionOptions()
 """The fusion options of `cuas replay SITE` and `cuas eval` on site benchmarks."""
@@ -163,7 +171,9 @@ def fuse_arrays(steps: Mapping[str, Sequence[StepResult]],
         epoch: UTC of t = 0 (the site's utc_start).
     """
     use_range = len(steps) == 1 if options.use_range is None else options.use_range
-    uncertainty = scaled_uncertainty(uncertainty, options.sigma_u_scale)
+    scale = (SIGMA_U_SCALE.get(uncertainty.localizer, 1.0) if options.sigma_u_scale is None
+             else options.sigma_u_scale)
+    uncertainty = scaled_uncertainty(uncertainty, scale)
     fusion = SiteFusion({a: placements[a] for a in steps}, uncertainty, lag_s=options.lag_s,
                         min_crossing_deg=options.min_crossing_deg, use_range=use_range,
                         epoch=epoch, xi_min=options.xi_min)

@@ -1,7 +1,7 @@
 """The fusion section of `cuas report`: site benchmarks' tables and the fusion figure.
 
-For every site benchmark in a `cuas eval` output (metrics.json with "site": true; a full run
-wins over --quick), one table: per cell the fused row, then each array alone (pooled over the
+For every site benchmark in a `cuas eval` output (metrics.json with "site": true; full sets,
+then --quick ones), one table: per cell the fused row, then each array alone (pooled over the
 benchmark), then the constant predictor and the paper's adaptive row (MMAUD-V1, one array with
 a camera-free audio model; passed in by the caller, sim_harness.eval.report). Then the goals
 of the site benchmarks, each with the measured value of the best fused cell, and one figure
@@ -29,17 +29,16 @@ GOALS: dict[str, tuple[tuple[str, str, float], ...]] = {
 
 
 def load_site_evals(eval_dir: Path) -> dict[str, dict[str, Any]]:
-    """benchmark -> the metrics.json of every site benchmark under eval_dir (full over quick)."""
+    """BENCH or BENCH-quick -> the metrics.json of every site benchmark under eval_dir
+    (full sets first, then the quick ones; a full run usually has fewer cells)."""
     found: dict[str, dict[str, Any]] = {}
     for mj in sorted(Path(eval_dir).glob("*/metrics.json")):
         doc = json.loads(mj.read_text())
         if not doc.get("site"):
             continue
         doc["_dir"] = str(mj.parent)
-        b = doc["benchmark"]
-        if b not in found or (found[b]["quick"] and not doc["quick"]):
-            found[b] = doc
-    return found
+        found[mj.parent.name] = doc
+    return dict(sorted(found.items(), key=lambda kv: (kv[1]["quick"], kv[0])))
 
 
 def _f(v: Any, key: str) -> str:
@@ -125,7 +124,7 @@ def build_site_section(eval_dir: Path, out_dir: Path, paper: dict[str, float],
     for b, doc in evals.items():
         man_p = Path(doc["_dir"]) / "manifest.json"
         man = json.loads(man_p.read_text()) if man_p.is_file() else {}
-        md += [f"### {b}{' (quick)' if doc['quick'] else ''}", "",
+        md += [f"### {doc['benchmark']}{' (quick)' if doc['quick'] else ''}", "",
                f"`{man.get('command') or command}` at commit `{man.get('commit', '?')}`; "
                f"{len(doc['sessions'])} site sessions; {doc['aggregation']}; fusion options "
                f"`{json.dumps(doc.get('fusion_options', {}))}`.", "",
@@ -134,7 +133,7 @@ def build_site_section(eval_dir: Path, out_dir: Path, paper: dict[str, float],
         if gl:
             md += ["Goals:", "", *gl, ""]
         best = best_cell(doc)
-        if best is not None and not b.startswith("rooftop-absent"):
+        if best is not None and not b.startswith("rooftop-absent") and not doc["quick"]:
             e = doc["cells"][best]
             sess = doc["sessions"][0]
             man_dirs = dict(zip(man.get("sessions", []), man.get("session_dirs", []),
