@@ -71,6 +71,10 @@ Sets of several drones at once (`SimConfig.extra_drones`; truth.csv with a `dron
   training flights: the Mavic2 and Mavic3 validation spans together (the Mavic3's turned
   20 deg, seed 150), the Phantom4 and Mavic2 spans (340 deg, seed 151), 34 and 38 s.
 
+Materializing rooftop-test-pair whole (2 x 205 s, two drones each) took 41.0 s wall and
+636 MB peak RSS on the shared 2-core development machine (`materialize_benchmark(
+"rooftop-test-pair", cache)`, /usr/bin/time -v); a site pair costs about three times that.
+
 Each array of a site set is one session of the config's length, so a site set costs its
 arrays' count times the single set (rooftop-test-tri3: 3 x 1034 s of audio, 5 min 31 s
 wall and 1.2 GB peak RSS to materialize on the shared 2-core development machine).
