@@ -7,10 +7,11 @@ STAMP  := $(VENV)/.installed
 .PHONY: demo test bench fuzz lint install sysdeps clean
 
 # System packages the tests need: PortAudio (`cuas capture`, `cuas devices`) and a JACK
-# server (the capture tests play audio through `jackd -d dummy`). Installed with apt-get
+# server (the capture tests play audio through `jackd -d dummy`), and Chromium (the `cuas
+# view` page is tested in headless Chromium). Installed with apt-get
 # when this runs as root on a Debian/Ubuntu machine and one is missing; otherwise one line
 # says what is missing and set-up goes on (those tests then skip, saying why).
-SYSPKGS := libportaudio2 jackd2
+SYSPKGS := libportaudio2 jackd2 chromium
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -30,7 +31,7 @@ sysdeps:
 	      && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends \
 	         $$missing; } >/tmp/cuas-apt.log 2>&1 \
 	    && echo "installed: $$missing" \
-	    || echo "apt-get could not install $$missing (see /tmp/cuas-apt.log); the JACK capture tests will skip"; \
+	    || echo "apt-get could not install $$missing (see /tmp/cuas-apt.log); the JACK capture and browser tests will skip"; \
 	else echo "system packages missing: $$missing (not root or no apt-get; the JACK capture tests will skip; apt-get install $$missing installs them)"; fi
 
 install: sysdeps $(STAMP)

@@ -25,6 +25,11 @@ Tables:
     [fusion]      site fusion of several placed arrays (FusionConfig): enabled (default
                   true when >= 2 arrays give a placement), lag_s, min_crossing_deg,
                   use_range, uncertainty_path
+    [status]      the runners' status topic (StatusConfig: gcs_plugin.app.status): enabled
+                  (default true), rate_hz (default 1), bands (spectrogram bands, default 48)
+    [view]        the operator's web page (`cuas view`, ViewConfig): listen ("host:port",
+                  default "127.0.0.1:8080"), allow_remote (default false: a listen address
+                  off loopback is refused)
 
 Every error is a ValueError whose message names the key (`[arrays][1].fs`) and
 the value expected. `EXAMPLE_TOML` is the commented example of `cuas config
@@ -208,6 +213,34 @@ class FusionConfig:
 
 
 @dataclass(frozen=True)
+class StatusConfig:
+    """The runners' status topic ([status]; gcs_plugin.app.status).
+
+    Attributes:
+        enabled: publish it (false: no status messages at all).
+        rate_hz: messages per array per second (0.1..10).
+        bands: spectrogram bands per column (8..128).
+    """
+
+    enabled: bool = True
+    rate_hz: float = 1.0
+    bands: int = 48
+
+
+@dataclass(frozen=True)
+class ViewConfig:
+    """The operator's web page ([view]; `cuas view`, gcs_plugin.app.view).
+
+    Attributes:
+        listen: "host:port" the page is served on (default loopback port 8080).
+        allow_remote: accept a listen host off loopback (the page has no authentication).
+    """
+
+    listen: str = "127.0.0.1:8080"
+    allow_remote: bool = False
+
+
+@dataclass(frozen=True)
 class SiteConfig:
     """The whole site.toml.
 
@@ -224,6 +257,7 @@ class SiteConfig:
             (relative paths are relative to the working directory; None: no file).
         ingest: [ingest] bounds of the zenoh source (IngestLimits).
         fusion: [fusion] (FusionConfig; enabled by default with >= 2 placed arrays).
+        status: [status] (StatusConfig). view: [view] (ViewConfig).
     """
 
     site: Site
@@ -237,6 +271,8 @@ class SiteConfig:
     tracks_csv: Path | None = None
     ingest: IngestLimits = field(default_factory=IngestLimits)
     fusion: FusionConfig = field(default_factory=FusionConfig)
+    status: StatusConfig = field(default_factory=StatusConfig)
+    view: ViewConfig = field(default_factory=ViewConfig)
 
     @property
     def placements(self) -> dict[str, ArrayPlacement]:
@@ -551,6 +587,27 @@ def _parse_sbs(t: dict[str, Any], where: str = "[sbs]") -> SbsConfig:
                      max_clients=int(max_clients))
 
 
+def _parse_status(t: dict[str, Any], where: str = "[status]") -> StatusConfig:
+    _unknown(t, {"enabled", "rate_hz", "bands"}, where)
+    bands = _get(t, "bands", where, (int,), "an integer 8..128", 48)
+    if isinstance(bands, bool) or not 8 <= bands <= 128:
+        raise ValueError(f"{where}.bands = {_short(bands)}: expected an integer 8..128")
+    return StatusConfig(enabled=_get(t, "enabled", where, (bool,), "true or false", True),
+                        rate_hz=_float(t, "rate_hz", where, 0.1, 10.0, 1.0), bands=int(bands))
+
+
+def _parse_view(t: dict[str, Any], where: str = "[view]") -> ViewConfig:
+    _unknown(t, {"listen", "allow_remote"}, where)
+    listen = _get(t, "listen", where, (str,), "\"host:port\" like \"127.0.0.1:8080\"",
+                  "127.0.0.1:8080")
+    host, _, port = listen.rpartition(":")
+    if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ValueError(f"{where}.listen = {_short(listen)}: expected \"host:port\" like "
+                         "\"127.0.0.1:8080\"")
+    return ViewConfig(listen=listen, allow_remote=_get(t, "allow_remote", where, (bool,),
+                                                       "true or false", False))
+
+
 def _parse_log_tracks_csv(t: dict[str, Any], where: str = "[log]") -> Path | None:
     """[log] tracks_csv (a path string) -> Path or None."""
     _unknown(t, {"tracks_csv"}, where)
@@ -570,7 +627,7 @@ def parse_config(doc: dict[str, Any], source: str = "") -> SiteConfig:
     """
     try:
         _unknown(doc, {"site", "zenoh", "arrays", "models", "mavlink", "cameras", "sbs", "log",
-                       "ingest", "fusion"}, "site.toml")
+                       "ingest", "fusion", "status", "view"}, "site.toml")
         site = _parse_site(_table(doc, "site", True))
         zenoh = _parse_zenoh(_table(doc, "zenoh", False), site.name,
                              Path(source).parent if source else Path("."))
@@ -596,11 +653,13 @@ def parse_config(doc: dict[str, Any], source: str = "") -> SiteConfig:
         ingest = _parse_ingest(_table(doc, "ingest", False))
         fusion = _parse_fusion(_table(doc, "fusion", False), sum(a.placed for a in arrays),
                                Path(source).parent if source else Path("."))
+        status = _parse_status(_table(doc, "status", False))
+        view = _parse_view(_table(doc, "view", False))
     except ValueError as exc:
         raise ValueError(f"{source}: {exc}" if source else str(exc)) from None
     cfg = SiteConfig(site=site, zenoh=zenoh, arrays=arrays, models=models, mavlink=mav,
                      cameras=cams, sbs=sbs, source=source, tracks_csv=tracks_csv,
-                     ingest=ingest, fusion=fusion)
+                     ingest=ingest, fusion=fusion, status=status, view=view)
     try:
         check_site_security(cfg)  # app.exposure: unauthenticated listeners, [zenoh.access]
     except ValueError as exc:
@@ -720,6 +779,16 @@ max_clients = 32          # clients served at once; more are refused (counted)
 # lag_s = 0.3             # how late an array's measurement may arrive and still count, s
 # min_crossing_deg = 10.0 # a track is born from two bearings crossing at least this much
 # use_range = true        # use the localizers' ranges too (false: bearings only)
+
+# The runners' status topic (cuas/<site>/array/<array>/status: counters, level, cues,
+# W and alpha, a few spectrogram columns) and the operator's page `cuas view` (docs/view.md).
+# [status]
+# enabled = true
+# rate_hz = 1.0           # messages per array per second
+# bands = 48              # spectrogram bands per column
+# [view]
+# listen = "127.0.0.1:8080"  # off loopback needs allow_remote = true (no authentication)
+# allow_remote = false
 
 # Pan-tilt cameras to cue (optional, repeatable).
 # [[cameras]]

@@ -38,6 +38,10 @@ all` (the default) both. The stop line then has a "fusion" object (measurements_
 ticks_in, late_dropped, scans, tracks, confirmed_tracks, and the fusion node's received /
 rejected / unknown_array counts).
 
+Status: every array's counters, level, newest cues, W and alpha, track status, latency and a
+few spectrogram columns go out at [status] rate_hz on `cuas/<site>/array/<array>/status`
+(gcs_plugin.app.status; [status] enabled = false: none), for `cuas view`.
+
 On SIGINT/SIGTERM or after `--duration`, the runner stops cleanly and prints
 ONE JSON line with every counter (per array and totals, and "cues": what the
 sinks sent: MAVLink messages by type, signing rejections, gimbal refusals, SBS-1
@@ -83,6 +87,7 @@ from gcs_plugin.app.site_live import (
     check_fusion_site,
     fused_site,
 )
+from gcs_plugin.app.status import ArrayStatus, StatusPublisher
 from gcs_plugin.cues.cue_sink import CueSink, LoggingCueSink, MultiCueSink
 from gcs_plugin.cues.mavlink.config import MavlinkConfig
 from gcs_plugin.cues.mavlink.link import Transport
@@ -213,6 +218,8 @@ class ArrayRunner:
         self._simulated: bool | None = None
         self.tracks_csv = TracksCsvWriter(tracks_csv, flush_each_row=True) \
             if tracks_csv is not None else None
+        self.status: ArrayStatus | None = None
+        """What the status topic reports of this array (LiveRunner sets it; None: off)."""
 
     def set_simulated(self, simulated: bool | None) -> None:
         """The stream's `info` said whether it is simulated: tell the sink when it changes."""
@@ -248,6 +255,8 @@ class ArrayRunner:
             log_event(_log, "stream_reset", array=aid, first_sample=d.chunk.first_sample,
                       gap_frames=d.gap_frames)
         self._fed = True
+        if self.status is not None:
+            self.status.on_chunk(d.chunk)
         try:
             steps = self.pipeline.push(d.chunk)
         except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
@@ -268,6 +277,8 @@ class ArrayRunner:
             self.counters.confirmed_steps += int(s.track.status == TrackStatus.CONFIRMED)
             if self.tracks_csv is not None:
                 self.tracks_csv.write(s)
+            if self.status is not None:
+                self.status.on_step(s)
             self.sink.on_track(aid, s.track, self._utc_clock())
             if self.on_step is not None:
                 self.on_step(aid, s, msg)
@@ -380,6 +391,12 @@ class LiveRunner:
             self.session, config.site.name,
             [SourceArray(a.array_id, a.geometry) for a in config.arrays],
             self._handle, clock=clock, **config.source_kwargs())
+        self.status: StatusPublisher | None = None
+        if config.status.enabled:  # the status topic (gcs_plugin.app.status, [status])
+            self.status = StatusPublisher(self.session, config.site.name,
+                                          config.status.rate_hz)
+            for r in self.runners.values():
+                r.status = ArrayStatus(r.config.array_id, config.status.bands)
         self.started_s = 0.0
         self._closed = False
 
@@ -400,6 +417,18 @@ class LiveRunner:
 
     def tick(self) -> None:
         self.sink.tick(Utc.now())
+        if self.status is not None and self.status.due(time.monotonic()):
+            self.publish_status()
+
+    def publish_status(self) -> None:
+        """Put every array's status message on zenoh (gcs_plugin.app.status)."""
+        assert self.status is not None
+        src = self.source.counters()
+        for aid, r in self.runners.items():
+            if r.status is not None:
+                counters = src.get(aid, {}) | r.counters.as_dict()
+                self.status.publish(r.status.message(self.config.site.name, counters,
+                                                     r.counters.latency))
 
     def counters(self) -> dict[str, Any]:
         """Every counter: per array (source + runner) and totals of the integer ones."""
@@ -443,6 +472,8 @@ class LiveRunner:
             self.reporter.close()
         if self.fused_publisher is not None:
             self.fused_publisher.close()
+        if self.status is not None:
+            self.status.close()
         self.publisher.close()
         self.sink.close()
         self.session.close()
