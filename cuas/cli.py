@@ -49,6 +49,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "capture": ("gcs_plugin.app.cli_capture", "a sound card onto zenoh, as a mic node"),
     "devices": ("gcs_plugin.app.cli_devices", "the sound cards' inputs"),
     "certs": ("gcs_plugin.app.cli_certs", "a site CA and node certificates (zenoh mutual TLS)"),
+    "view": ("sim_harness.eval.view_replay", "the operator's web page: live (--config) or "
+             "a replayed session"),
 }
 
 
