@@ -353,9 +353,9 @@ def serve(hub: ViewHub, host: str, port: int, stop: threading.Event,
 
     async def main() -> None:
         hub.attach(asyncio.get_running_loop())
-        runner = web.AppRunner(make_app(hub), handle_signals=False)
+        runner = web.AppRunner(make_app(hub), handle_signals=False, shutdown_timeout=1.0)
         await runner.setup()
-        site = web.TCPSite(runner, host, port, shutdown_timeout=1.0)
+        site = web.TCPSite(runner, host, port)
         await site.start()
         bound = port
         server = site._server  # the asyncio server: its socket's port when port was 0
