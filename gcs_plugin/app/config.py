@@ -64,6 +64,7 @@ from gcs_plugin.cues.mavlink.config import (
     parse_mavlink_config,
 )
 from gcs_plugin.loop.policy import STEP_RATE_HZ
+from gcs_plugin.loop.site_fusion import DEFAULT_FUSION, FusionOptions
 
 DEFAULT_MAX_MICS = 64
 """Mics per array unless [[arrays]] max_mics says otherwise (at most the wire format's
@@ -200,16 +201,28 @@ class FusionConfig:
         lag_s: how late (UTC) an array's measurement may reach the fusion and still be
             applied in order, s (FusionTracker lag_s; the fused track is that much behind).
         min_crossing_deg: smallest angle between two arrays' bearings a track is born from.
-        use_range: use the localizers' ranges as well as their bearings.
+        use_range: use the localizers' ranges as well as their bearings; None (default):
+            FusionOptions' rule (bearings only with two or more arrays).
+        sigma_u_scale: the bearings' sigma_u scale (None: SIGMA_U_SCALE of the localizer).
         uncertainty_path: the localizer's uncertainty card, relative to the site.toml's
             directory (None: the shipped models/artifacts/uncertainty.json).
+
+    The defaults are gcs_plugin.loop.site_fusion.DEFAULT_FUSION's, the options `cuas replay
+    SITE` and `cuas eval` use, so a live site fuses as its replay does.
     """
 
     enabled: bool = False
-    lag_s: float = 0.3
-    min_crossing_deg: float = 10.0
-    use_range: bool = True
+    lag_s: float = DEFAULT_FUSION.lag_s
+    min_crossing_deg: float = DEFAULT_FUSION.min_crossing_deg
+    use_range: bool | None = DEFAULT_FUSION.use_range
+    sigma_u_scale: float | None = DEFAULT_FUSION.sigma_u_scale
     uncertainty_path: Path | None = None
+
+    def options(self) -> FusionOptions:
+        """These settings as the FusionOptions SiteFusion.from_options takes."""
+        return FusionOptions(lag_s=self.lag_s, use_range=self.use_range,
+                             min_crossing_deg=self.min_crossing_deg, xi_min=DEFAULT_FUSION.xi_min,
+                             sigma_u_scale=self.sigma_u_scale)
 
 
 @dataclass(frozen=True)
@@ -554,8 +567,8 @@ def _parse_ingest(t: dict[str, Any], where: str = "[ingest]") -> IngestLimits:
 
 def _parse_fusion(t: dict[str, Any], n_placed: int, base: Path,
                   where: str = "[fusion]") -> FusionConfig:
-    _unknown(t, {"enabled", "lag_s", "min_crossing_deg", "use_range", "uncertainty_path"},
-             where)
+    _unknown(t, {"enabled", "lag_s", "min_crossing_deg", "use_range", "sigma_u_scale",
+                 "uncertainty_path"}, where)
     d = FusionConfig()
     up = _get(t, "uncertainty_path", where, (str,), "a file path (an uncertainty card)", None)
     if up is not None and not up:
@@ -565,6 +578,8 @@ def _parse_fusion(t: dict[str, Any], n_placed: int, base: Path,
         lag_s=_float(t, "lag_s", where, 0.0, 10.0, d.lag_s),
         min_crossing_deg=_float(t, "min_crossing_deg", where, 0.1, 89.9, d.min_crossing_deg),
         use_range=_get(t, "use_range", where, (bool,), "true or false", d.use_range),
+        sigma_u_scale=(None if t.get("sigma_u_scale") is None
+                       else _float(t, "sigma_u_scale", where, 0.01, 100.0, 1.0)),
         uncertainty_path=None if up is None else base / up)
 
 
@@ -776,9 +791,10 @@ max_clients = 32          # clients served at once; more are refused (counted)
 # Site fusion (optional; enabled by default when two or more [[arrays]] give a placement).
 # [fusion]
 # enabled = true
-# lag_s = 0.3             # how late an array's measurement may arrive and still count, s
+# lag_s = 0.5             # how late an array's measurement may arrive and still count, s
 # min_crossing_deg = 10.0 # a track is born from two bearings crossing at least this much
-# use_range = true        # use the localizers' ranges too (false: bearings only)
+# use_range = false       # fuse the localizers' ranges too (default: only with one array)
+# sigma_u_scale = 0.6     # the bearings' sigma scale (default: chosen per localizer)
 
 # The runners' status topic (cuas/<site>/array/<array>/status: counters, level, cues,
 # W and alpha, a few spectrogram columns) and the operator's page `cuas view` (docs/view.md).

@@ -629,9 +629,13 @@ def tracks_csv_path(path: Path | None, array_id: str, array_ids: list[str]) -> P
 
 
 def _select(cfg: SiteConfig, arrays: list[str] | None) -> SiteConfig:
+    """The site narrowed to `arrays` (`--arrays`), with the fusion's range rule pinned to the
+    whole site (an edge running one array of three must still send bearings only, as the
+    site's fusion node and its replay expect)."""
     if not arrays:
         return cfg
-    return replace(cfg, arrays=tuple(cfg.array(a) for a in arrays))
+    fusion = replace(cfg.fusion, use_range=cfg.fusion.options().range_used(len(cfg.arrays)))
+    return replace(cfg, arrays=tuple(cfg.array(a) for a in arrays), fusion=fusion)
 
 
 def _merge(parts: list[dict[str, Any]], latencies: LatencyHistogram,

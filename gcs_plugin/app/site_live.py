@@ -23,6 +23,7 @@ as the array FUSED_ARRAY_ID, whose Site is [site] with yaw 0 (`fused_site`).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import threading
@@ -57,7 +58,7 @@ from gcs_plugin.types import Track, TrackStatus
 
 __all__ = ["FUSED_ARRAY_ID", "ROLES", "EdgeReporter", "FusedTrackPublisher", "FusionNode",
            "FusionSubscriber", "NoCueSink", "fused_site", "fused_track_message",
-           "site_uncertainty"]
+           "site_card", "site_range_used", "site_uncertainty"]
 
 _log = logging.getLogger("cuas.site")
 
@@ -74,10 +75,22 @@ def fused_site(cfg: SiteConfig) -> Site:
     return replace(cfg.site, yaw_deg=0.0)
 
 
-def site_uncertainty(cfg: SiteConfig) -> UncertaintyModel:
-    """The localizer's uncertainty model ([fusion] uncertainty_path, else the shipped card)."""
+def site_card(cfg: SiteConfig) -> UncertaintyModel:
+    """The localizer's uncertainty card ([fusion] uncertainty_path, else the shipped one)."""
     path = cfg.fusion.uncertainty_path or UNCERTAINTY_JSON
     return load_uncertainty(cfg.models.localizer, path)
+
+
+def site_uncertainty(cfg: SiteConfig) -> UncertaintyModel:
+    """The uncertainty model this site's measurements carry: the card with the site's
+    sigma_u scale (FusionOptions.site_uncertainty, as `cuas replay SITE` applies it)."""
+    return cfg.fusion.options().site_uncertainty(site_card(cfg))
+
+
+def site_range_used(cfg: SiteConfig) -> bool:
+    """Whether this site's measurements carry the localizers' ranges (FusionOptions'
+    rule on the configured arrays: bearings only with two or more)."""
+    return cfg.fusion.options().range_used(len(cfg.arrays))
 
 
 def check_fusion_site(cfg: SiteConfig) -> None:
@@ -170,10 +183,10 @@ class FusionNode:
         check_fusion_site(cfg)
         ids = array_ids or [a.array_id for a in cfg.arrays]
         placements: Mapping[str, ArrayPlacement] = {i: cfg.array(i).placement for i in ids}
-        self.fusion = SiteFusion(placements, site_uncertainty(cfg), lag_s=cfg.fusion.lag_s,
-                                 min_crossing_deg=cfg.fusion.min_crossing_deg,
-                                 use_range=cfg.fusion.use_range,
-                                 step_s=1.0 / cfg.models.step_rate_hz)
+        # the range rule on the whole site, as its edges apply it (a node may fuse a subset)
+        opts = dataclasses.replace(cfg.fusion.options(), use_range=site_range_used(cfg))
+        self.fusion = SiteFusion.from_options(placements, site_card(cfg), opts,
+                                              step_s=1.0 / cfg.models.step_rate_hz)
         self.sink = sink
         self.publisher = publisher
         self._utc_clock = utc_clock
@@ -252,7 +265,7 @@ class EdgeReporter:
         self.site = cfg.site.name
         self.placements = cfg.placements
         self.uncertainty = site_uncertainty(cfg)
-        self.use_range = cfg.fusion.use_range
+        self.use_range = site_range_used(cfg)
         self.node = node
         self._simulated = simulated
         self._pubs: dict[str, Any] = {}

@@ -38,9 +38,11 @@ import heapq
 import itertools
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 from adapters.clock import Utc
 from adapters.placement import ArrayPlacement
+from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER
 from gcs_plugin.acoustic.uncertainty import UncertaintyModel
 from gcs_plugin.loop.fusion import FusionStep, FusionTracker
 from gcs_plugin.loop.measurement import measurement_from_step
@@ -53,6 +55,75 @@ __all__ = ["SiteFusion"]
 
 RELEASE_EPS_S = 1e-6
 """Slack on the release point, s (UTC arithmetic is exact to the nanosecond)."""
+
+
+@dataclass(frozen=True)
+class FusionOptions:
+    """How a site's SiteFusion runs, in `cuas replay SITE`, `cuas eval` and `cuas run` alike
+    (site.toml's [fusion] table gives these; defaults chosen on -val sets).
+
+    Attributes:
+        lag_s: release a scan this long past its end even if an array is silent, s.
+        use_range: fuse the localizers' ranges (False: bearings only); None (default):
+            bearings only with two or more arrays, ranges with one (a single array has no
+            other way to place a track). Chosen on rooftop-val-tri3 (fixed:0.23@classical,
+            pooled): fused E 0.35 m bearings only, 0.66 m with the loudness ranges, which
+            are biased by a drone's unknown source level and pull the crossing bearings.
+        min_crossing_deg: smallest crossing angle of a triangulated birth, deg.
+        xi_min: the confirmation threshold on xi_bar (None: the Tracker's).
+        sigma_u_scale: every bearing's sigma_u times this (the card's model scaled);
+            None (default): SIGMA_U_SCALE of the localizer (1.0 for one it does not name).
+    """
+
+    lag_s: float = 0.5
+    use_range: bool | None = None
+    min_crossing_deg: float = 10.0
+    xi_min: float | None = None
+    sigma_u_scale: float | None = None
+
+    def range_used(self, n_arrays: int) -> bool:
+        """Whether the localizers' ranges are fused on a site of `n_arrays` arrays."""
+        return n_arrays == 1 if self.use_range is None else bool(self.use_range)
+
+    def site_uncertainty(self, model: UncertaintyModel) -> UncertaintyModel:
+        """The localizer's card model with this site's sigma_u scale applied (SIGMA_U_SCALE
+        of the localizer unless `sigma_u_scale` is set): what every array's measurements
+        carry, at the edge as in a replay."""
+        scale = (SIGMA_U_SCALE.get(model.localizer, 1.0) if self.sigma_u_scale is None
+                 else self.sigma_u_scale)
+        return scaled_uncertainty(model, scale)
+
+
+SIGMA_U_SCALE: dict[str, float] = {"classical": 0.6, REFLECTION_LOCALIZER: 0.8, "onnx": 1.0}
+"""The sigma_u scale of each localizer's card in a site's fusion, chosen on rooftop-val-tri3
+(fixed:0.23). The card's ML fit of a heavy-tailed error (coverage 73 % / 85 % at 1 / 2 sigma
+for classical on validation) gives a sigma too wide for the typical bearing and a fused
+covariance too large. classical: scale 1.0 / 0.7 / 0.6 / 0.5 gave NEES mean 1.10 / 1.70 /
+2.17 / 3.30, in the 95 % band 0.72 / 0.85 / 0.88 / 0.88, E 0.347 / 0.336 / 0.336 / 0.466 m.
+onnx: scale 2.0 / 1.5 / 1.0 / 0.8 / 0.6 gave NEES mean 0.73 / 1.15 / 2.28 / 3.37 / 6.31, in
+the band 0.82 / 0.89 / 0.93 / 0.91 / 0.76, E 0.187 / 0.184 / 0.181 / 0.181 / 0.191 m.
+classical+refl: scale 1.0 / 0.8 / 0.6 / 0.5 gave NEES mean 0.92 / 1.33 / 2.25 / 3.19, in the
+band 0.61 / 0.67 / 0.73 / 0.75, E 0.292 / 0.293 / 0.371 / 0.393 m (0.8: the same E as 1.0,
+NEES nearer 3)."""
+
+DEFAULT_FUSION = FusionOptions()
+"""The fusion options of `cuas replay SITE`, `cuas eval` on site benchmarks and `cuas run`
+on a site without a [fusion] table."""
+
+def scaled_uncertainty(model: UncertaintyModel, sigma_u_scale: float) -> UncertaintyModel:
+    """`model` with sigma_u times `sigma_u_scale` (its constant coefficient moved by the log;
+    a model without the constant feature gets it appended)."""
+    if not (math.isfinite(sigma_u_scale) and sigma_u_scale > 0):
+        raise ValueError(f"sigma_u_scale must be > 0, got {sigma_u_scale}")
+    if sigma_u_scale == 1.0:
+        return model
+    feats, cu, cr = list(model.features), list(model.coef_u), list(model.coef_logr)
+    if "1" not in feats:
+        feats, cu, cr = [*feats, "1"], [*cu, 0.0], [*cr, 0.0]
+    cu[feats.index("1")] += math.log(sigma_u_scale)
+    return UncertaintyModel(localizer=model.localizer, coef_u=tuple(cu), coef_logr=tuple(cr),
+                            features=tuple(feats), calibrated=model.calibrated,
+                            info=model.info)
 
 
 class SiteFusion:
@@ -112,6 +183,18 @@ class SiteFusion:
         self.n_measurements = 0
         self.last_measurement: Measurement | None = None
         """The measurement the last push_step made (None: that step did not localize)."""
+
+    @classmethod
+    def from_options(cls, placements: Mapping[str, ArrayPlacement], model: UncertaintyModel,
+                     options: FusionOptions = DEFAULT_FUSION, *, epoch: Utc | None = None,
+                     step_s: float = 1.0 / STEP_RATE_HZ,
+                     lifecycle: Tracker | None = None) -> SiteFusion:
+        """The SiteFusion of a site from its options: the one way replay, eval and the live
+        fusion node build it (range rule and sigma_u scale resolved by `options`)."""
+        return cls(placements, options.site_uncertainty(model), lifecycle=lifecycle,
+                   lag_s=options.lag_s, min_crossing_deg=options.min_crossing_deg,
+                   use_range=options.range_used(len(placements)), step_s=step_s,
+                   epoch=epoch, xi_min=options.xi_min)
 
     # -- input ---------------------------------------------------------------------------
     def push_step(self, array_id: str, step: StepResult) -> list[FusionStep]:

@@ -54,6 +54,7 @@ from adapters.site_session import ARRAYS_DIR, SiteSession, read_site_session
 from gcs_plugin.acoustic.uncertainty import load_uncertainty
 from gcs_plugin.cues.tracks_csv import cue_positions
 from gcs_plugin.loop.pipeline import StepResult
+from gcs_plugin.loop.site_fusion import DEFAULT_FUSION, FusionOptions
 from gcs_plugin.types import AcousticState, Action, Estimate, Track, TrackStatus
 from sim_harness.eval import evaluate
 from sim_harness.eval.baselines import mean_training_position
@@ -78,8 +79,6 @@ from sim_harness.eval.evaluate import (
     run_constant,
 )
 from sim_harness.eval.site_replay import (
-    DEFAULT_FUSION,
-    FusionOptions,
     confirmed_track_ids,
     fuse_arrays,
     fused_steps,

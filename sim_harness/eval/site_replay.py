@@ -62,7 +62,7 @@ from gcs_plugin.cues.tracks_csv import cue_positions, write_tracks_csv
 from gcs_plugin.loop.fusion import FusionStep
 from gcs_plugin.loop.pipeline import StepResult
 from gcs_plugin.loop.policy import STEP_RATE_HZ
-from gcs_plugin.loop.site_fusion import SiteFusion
+from gcs_plugin.loop.site_fusion import DEFAULT_FUSION, FusionOptions, SiteFusion
 from gcs_plugin.types import Action, Estimate, Measurement, ProbeCues, Track, TrackStatus
 from sim_harness.eval import replay as single_replay
 from sim_harness.eval.metrics import (
@@ -81,45 +81,6 @@ FUSED_STREAM = "fused"
 _STATUS_RANK = {TrackStatus.CONFIRMED: 0, TrackStatus.COASTING: 1, TrackStatus.TENTATIVE: 2}
 
 
-@dataclass(frozen=True)
-class FusionOptions:
-    """How SiteFusion runs in a replay (its arguments; defaults chosen on -val sets).
-
-    Attributes:
-        lag_s: release a scan this long past its end even if an array is silent, s.
-        use_range: fuse the localizers' ranges (False: bearings only); None (default):
-            bearings only with two or more arrays, ranges with one (a single array has no
-            other way to place a track). Chosen on rooftop-val-tri3 (fixed:0.23@classical,
-            pooled): fused E 0.35 m bearings only, 0.66 m with the loudness ranges, which
-            are biased by a drone's unknown source level and pull the crossing bearings.
-        min_crossing_deg: smallest crossing angle of a triangulated birth, deg.
-        xi_min: the confirmation threshold on xi_bar (None: the Tracker's).
-        sigma_u_scale: every bearing's sigma_u times this (the card's model scaled);
-            None (default): SIGMA_U_SCALE of the localizer (1.0 for one it does not name).
-    """
-
-    lag_s: float = 0.5
-    use_range: bool | None = None
-    min_crossing_deg: float = 10.0
-    xi_min: float | None = None
-    sigma_u_scale: float | None = None
-
-
-SIGMA_U_SCALE: dict[str, float] = {"classical": 0.6, "classical+refl": 0.8, "onnx": 1.0}
-"""The sigma_u scale of each localizer's card in a site's fusion, chosen on rooftop-val-tri3
-(fixed:0.23). The card's ML fit of a heavy-tailed error (coverage 73 % / 85 % at 1 / 2 sigma
-for classical on validation) gives a sigma too wide for the typical bearing and a fused
-covariance too large. classical: scale 1.0 / 0.7 / 0.6 / 0.5 gave NEES mean 1.10 / 1.70 /
-2.17 / 3.30, in the 95 % band 0.72 / 0.85 / 0.88 / 0.88, E 0.347 / 0.336 / 0.336 / 0.466 m.
-onnx: scale 2.0 / 1.5 / 1.0 / 0.8 / 0.6 gave NEES mean 0.73 / 1.15 / 2.28 / 3.37 / 6.31, in
-the band 0.82 / 0.89 / 0.93 / 0.91 / 0.76, E 0.187 / 0.184 / 0.181 / 0.181 / 0.191 m.
-classical+refl: scale 1.0 / 0.8 / 0.6 / 0.5 gave NEES mean 0.92 / 1.33 / 2.25 / 3.19, in the
-band 0.61 / 0.67 / 0.73 / 0.75, E 0.292 / 0.293 / 0.371 / 0.393 m (0.8: the same E as 1.0,
-NEES nearer 3)."""
-
-DEFAULT_FUSION = FusionOptions()
-"""The fusion options of `cuas replay SITE` and `cuas eval` on site benchmarks."""
-
 
 @dataclass
 class FusedScan:
@@ -134,22 +95,6 @@ class FusedScan:
     scan: FusionStep
     released_by: StepResult | None
     measurements: list[Measurement] = field(default_factory=list)
-
-
-def scaled_uncertainty(model: UncertaintyModel, sigma_u_scale: float) -> UncertaintyModel:
-    """`model` with sigma_u times `sigma_u_scale` (its constant coefficient moved by the log;
-    a model without the constant feature gets it appended)."""
-    if not (math.isfinite(sigma_u_scale) and sigma_u_scale > 0):
-        raise ValueError(f"sigma_u_scale must be > 0, got {sigma_u_scale}")
-    if sigma_u_scale == 1.0:
-        return model
-    feats, cu, cr = list(model.features), list(model.coef_u), list(model.coef_logr)
-    if "1" not in feats:
-        feats, cu, cr = [*feats, "1"], [*cu, 0.0], [*cr, 0.0]
-    cu[feats.index("1")] += math.log(sigma_u_scale)
-    return UncertaintyModel(localizer=model.localizer, coef_u=tuple(cu), coef_logr=tuple(cr),
-                            features=tuple(feats), calibrated=model.calibrated,
-                            info=model.info)
 
 
 def arrival_order(steps: Mapping[str, Sequence[StepResult]]) -> list[tuple[str, StepResult]]:
@@ -170,13 +115,8 @@ def fuse_arrays(steps: Mapping[str, Sequence[StepResult]],
         uncertainty: the localizer's error model.
         epoch: UTC of t = 0 (the site's utc_start).
     """
-    use_range = len(steps) == 1 if options.use_range is None else options.use_range
-    scale = (SIGMA_U_SCALE.get(uncertainty.localizer, 1.0) if options.sigma_u_scale is None
-             else options.sigma_u_scale)
-    uncertainty = scaled_uncertainty(uncertainty, scale)
-    fusion = SiteFusion({a: placements[a] for a in steps}, uncertainty, lag_s=options.lag_s,
-                        min_crossing_deg=options.min_crossing_deg, use_range=use_range,
-                        epoch=epoch, xi_min=options.xi_min)
+    fusion = SiteFusion.from_options({a: placements[a] for a in steps}, uncertainty, options,
+                                     epoch=epoch)
     out: list[FusedScan] = []
     meas: list[Measurement] = []
     for aid, s in arrival_order(steps):

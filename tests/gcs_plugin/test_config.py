@@ -227,7 +227,10 @@ def test_array_placements_in_the_site_frame_and_fusion_default() -> None:
     assert np.allclose(back.origin, b.placement.origin, atol=1e-6)
     assert b.site.name == cfg.site.name and b.site.yaw_deg == 115.0
     assert cfg.placements == {"a": a.placement, "b": b.placement, "c": c.placement}
-    assert cfg.fusion.lag_s == 0.3 and cfg.fusion.use_range
+    # the defaults are the replay's (DEFAULT_FUSION): bearings only on a site of 3 arrays
+    assert cfg.fusion.lag_s == 0.5 and cfg.fusion.use_range is None
+    assert cfg.fusion.options().range_used(3) is False
+    assert cfg.fusion.options().range_used(1) is True
 
 
 def test_one_placed_array_or_none_keeps_todays_independent_arrays() -> None:

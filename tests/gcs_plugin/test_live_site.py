@@ -1,5 +1,5 @@
 """A live site of three placed arrays, fused: three edge processes + one fusion process, one
-`--role all` process, and the replayed steps through SiteFusion give the same fused track.
+`--role all` process, and `cuas replay SITE` (replay_site) give the same fused track.
 
 Real parts: `cuas sim --layout triangle-3` writes the site session; `cuas run` processes on
 loopback zenoh (the fusion node is the router the edges and the mic nodes connect to, as in
@@ -43,11 +43,9 @@ from adapters.types import AudioChunk
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
 from adapters.zenoh_keys import tracks_key
 from adapters.zenoh_publisher import MicNodePublisher
-from gcs_plugin.acoustic.uncertainty import load_uncertainty
 from gcs_plugin.app.config import load_config
-from gcs_plugin.loop.site_fusion import SiteFusion
 from gcs_plugin.types import TrackStatus
-from sim_harness.eval.replay import replay_session
+from sim_harness.eval.site_replay import replay_site
 
 REPO = Path(__file__).resolve().parents[2]
 POLICY = "fixed:0.5"
@@ -213,39 +211,29 @@ def _confirmed(msgs: list[dict[str, Any]], utc0: Utc | None = None
     return out
 
 
-_REPLAYED: dict[Path, tuple[dict[int, list[np.ndarray]], SiteFusion]] = {}
+_REPLAYED: dict[Path, dict[int, list[np.ndarray]]] = {}
 
 
-def _replayed(site_dir: Path, cfg_path: Path, tmp: Path) -> tuple[dict[int, list[np.ndarray]],
-                                                                  SiteFusion]:
-    """The arrays' replayed steps, in UTC order, through SiteFusion (the live fusion's path);
-    once per site session (both tests use the plain one)."""
+def _replayed(site_dir: Path, cfg_path: Path, tmp: Path) -> dict[int, list[np.ndarray]]:
+    """The confirmed fused positions of `cuas replay SITE` (replay_site) with the site.toml's
+    [fusion] options, the options `cuas run` fuses with; once per site session."""
     if site_dir not in _REPLAYED:
         _REPLAYED[site_dir] = _replay_fused(site_dir, cfg_path, tmp)
     return _REPLAYED[site_dir]
 
 
-def _replay_fused(site_dir: Path, cfg_path: Path, tmp: Path
-                  ) -> tuple[dict[int, list[np.ndarray]], SiteFusion]:
+def _replay_fused(site_dir: Path, cfg_path: Path, tmp: Path) -> dict[int, list[np.ndarray]]:
     cfg = load_config(cfg_path)
     ss = read_site_session(site_dir, load_audio=False)
-    steps = []
-    for p in ss.placements:
-        r = replay_session(site_array_dir(site_dir, p.array_id), policy_spec=POLICY,
-                           out_dir=tmp / p.array_id)
-        steps += [(s.utc_k.ns, p.array_id, s) for s in r.steps]
-    fusion = SiteFusion(cfg.placements, load_uncertainty("classical"), lag_s=cfg.fusion.lag_s)
-    scans = []
-    for _, aid, s in sorted(steps, key=lambda x: (x[0], x[1])):
-        scans += fusion.push_step(aid, s)
-    scans += fusion.flush()
+    res = replay_site(site_dir, POLICY, cfg.models.localizer, out_dir=tmp,
+                      options=cfg.fusion.options())
     out: dict[int, list[np.ndarray]] = {}
-    for sc in scans:
-        for tr in sc.tracks:
+    for fs in res.scans:
+        for tr in fs.scan.tracks:
             if tr.status == TrackStatus.CONFIRMED:
-                out.setdefault(int(round(sc.utc.seconds_since(ss.utc_start) / 0.1)),
+                out.setdefault(int(round(fs.scan.utc.seconds_since(ss.utc_start) / 0.1)),
                                []).append(tr.x[:3])
-    return out, fusion
+    return out
 
 
 def _max_diff(a: dict[int, list[np.ndarray]], b: dict[int, list[np.ndarray]]
@@ -317,7 +305,7 @@ def test_edges_and_fusion_match_role_all_and_the_replay(sites: dict[str, Path],
     site_dir = sites["plain"]
     split, edge_final, split_msgs = _run_split(site_dir, tmp_path)
     alone, all_msgs = _run_all(site_dir, tmp_path)
-    replay, rep_fusion = _replayed(site_dir, tmp_path / "site.toml", tmp_path / "replay")
+    replay = _replayed(site_dir, tmp_path / "site.toml", tmp_path / "replay")
 
     f = split["fusion"]
     assert split["role"] == "fusion" and alone["role"] == "all"
@@ -355,7 +343,7 @@ def test_a_20ms_clock_offset_on_one_array_moves_the_fused_track(sites: dict[str,
     errs, confs = {}, {}
     for name in ("plain", "offset"):
         cfg = _site_toml(sites[name], tmp_path / f"{name}.toml", free_loopback_endpoint())
-        conf, _ = _replayed(sites[name], cfg, tmp_path / name)
+        conf = _replayed(sites[name], cfg, tmp_path / name)
         confs[name] = conf
         e = [float(np.linalg.norm(p - ss.truth.position_at(k * 0.1)))
              for k, ps in conf.items() for p in ps]
