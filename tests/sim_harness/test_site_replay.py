@@ -13,6 +13,7 @@ from cuas.cli import main
 from gcs_plugin.cues.tracks_csv import TRACKS_HEADER
 from sim_harness.eval.metrics import CUE_METRIC_KEYS, METRIC_KEYS
 from sim_harness.eval.site_replay import replay_site
+from sim_harness.world.benchmarks import ABSENT_MACHINERY
 from sim_harness.world.layouts import get_layout
 from sim_harness.world.simulate import SimConfig
 from sim_harness.world.site_sim import write_simulated_site
@@ -82,3 +83,16 @@ def test_unknown_array_and_single_session_arrays_are_refused(
     assert main(["replay", str(site / "arrays" / "a"), "--arrays", "a", "--out",
                  str(tmp_path / "o2")]) != 0
     assert "is a single-array session, not a site session" in capsys.readouterr().err
+
+
+def test_a_drone_absent_site_confirms_no_track(tmp_path: Path) -> None:
+    """No drone (rooftop ambient, wind and the machinery of rooftop-absent-tri3): the
+    fused replay of the three arrays never confirms a track and cues nothing."""
+    cfg = SimConfig(trajectory="none", drone="mavic2", duration_s=8.0, seed=221,
+                    scene_overrides=ABSENT_MACHINERY)
+    site = write_simulated_site(cfg, get_layout("triangle-3"), tmp_path / "absent")
+    res = replay_site(site, "fixed:0.23", "classical", out_dir=tmp_path / "out")
+    assert res.extra["confirmed_tracks"] == 0
+    assert len(res.scans) >= 70  # the replay ran: a scan per step
+    doc = res.as_dict()
+    assert doc.get("false_cue_s", 0.0) == 0.0
