@@ -1,6 +1,10 @@
 """`cuas bench --suite live`: 1, 4 and 16 arrays published concurrently in real time on loopback.
 
-16 arrays are measured twice: all in one runner process, and with `--workers 2`.
+16 arrays are measured twice: all in one runner process, and with `--workers 2`. 4 arrays
+are measured once more with the operator's page running beside the runner (`cuas view
+--config` as its own process, subscribed to the site, with one client reading its event
+stream as an open page does), against the same 4 arrays without it in the same run: the
+view's load on the runner is its zenoh deliveries of tracks and status, nothing else.
 
 For each N, `cuas run` runs as its own process (loopback-only zenoh, classical
 localizer, fixed:0.5 policy); this process publishes N arrays at once, each a
@@ -24,11 +28,13 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -103,10 +109,43 @@ def compute_baseline_ms(audio: np.ndarray) -> float:
     return float(np.median(li) * 1e3)
 
 
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _start_view(cfg: Path, ep: str, env: dict[str, str]) -> tuple[subprocess.Popen[str],
+                                                                  threading.Event]:
+    """`cuas view --config` beside the runner and one client on its /events stream."""
+    port = _free_port()
+    view = subprocess.Popen([sys.executable, "-m", "cuas.cli", "view", "--config", str(cfg),
+                             "--connect", ep, "--listen", f"127.0.0.1:{port}"], cwd=REPO,
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            text=True)
+    got = threading.Event()
+
+    def client() -> None:
+        for _ in range(100):  # wait for the server to listen
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/events", timeout=5) as r:
+                    for line in r:
+                        if line.startswith(b"data:"):
+                            got.set()
+            except OSError:
+                time.sleep(0.2)
+                if view.poll() is not None:
+                    return
+
+    threading.Thread(target=client, daemon=True).start()
+    return view, got
+
+
 def measure_live(n_arrays: int, seconds: float, audio: np.ndarray,
-                 workers: int = 1) -> dict[str, Any]:
+                 workers: int = 1, with_view: bool = False) -> dict[str, Any]:
     """Publish `n_arrays` arrays for `seconds` against a `cuas run` process (with `workers`
-    worker processes); its figures. CPU counts the runner and its workers."""
+    worker processes, and `cuas view` beside it when `with_view`); its figures. CPU counts
+    the runner and its workers (not the view)."""
     work = Path(tempfile.mkdtemp(prefix="cuas-bench-live-"))
     ep = free_loopback_endpoint()
     cfg = _site_toml(work / "site.toml", ep, n_arrays)
@@ -124,9 +163,12 @@ def measure_live(n_arrays: int, seconds: float, audio: np.ndarray,
 
     threading.Thread(target=drain, daemon=True).start()
     sess = None
+    view: subprocess.Popen[str] | None = None
     try:
         if not ready.wait(60):
             raise RuntimeError("cuas run did not come up for the live bench")
+        if with_view:
+            view, view_got = _start_view(cfg, ep, env)
         sess = open_session(ZenohSettings(connect=(ep,)))
         time.sleep(1.0)  # connected, subscriptions declared
         pubs = [MicNodePublisher(sess, SITE, ArrayGeometry(np.array(POS), FS, f"a{i}"))
@@ -152,10 +194,18 @@ def measure_live(n_arrays: int, seconds: float, audio: np.ndarray,
             p.close()
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=30)
+        if view is not None and not view_got.is_set():
+            raise RuntimeError("cuas view sent its page no event during the live bench")
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(10)
+        if view is not None:
+            view.terminate()
+            try:
+                view.wait(10)
+            except subprocess.TimeoutExpired:
+                view.kill()
         if sess is not None:
             sess.close()
     line = [ln for ln in out.splitlines() if ln.startswith("{")][-1]
@@ -176,12 +226,15 @@ def bench(quick: bool) -> list[BenchRow]:
     base_ms = compute_baseline_ms(audio)
     rows: list[BenchRow] = []
     cpu1 = float("nan")
+    cpu4 = p99_4 = float("nan")
     for n, w in ((1, 1), (4, 1), (16, 1), (16, 2)):
         print(f"[bench live] {n} array(s), {w} process(es), {seconds:g} s ...", file=sys.stderr,
               flush=True)
         r = measure_live(n, seconds, audio, workers=w)
         if n == 1:
             cpu1 = r["cpu_pct_per_array"]
+        if (n, w) == (4, 1):
+            cpu4, p99_4 = r["cpu_pct_per_array"], r["latency_p99_ms"]
         label = f"{n}" if w == 1 else f"{n} ({w} workers)"
         rows += [
             BenchRow("live", f"{label} arrays: chunks lost", float(r["lost"]), "chunks",
@@ -199,6 +252,18 @@ def bench(quick: bool) -> list[BenchRow]:
             BenchRow("live", f"{label} arrays: publisher max lateness", r["max_late_s"] * 1e3,
                      "ms"),
         ]
+    print(f"[bench live] 4 array(s) with cuas view beside the runner, {seconds:g} s ...",
+          file=sys.stderr, flush=True)
+    v = measure_live(4, seconds, audio, with_view=True)
+    rows += [
+        BenchRow("live", "4 arrays + cuas view: chunks lost", float(v["lost"]), "chunks",
+                 "chunks published", float(v["published"]), "0", v["lost"] == 0),
+        BenchRow("live", "4 arrays + cuas view: added latency p99", float(v["latency_p99_ms"]),
+                 "ms", "4 arrays without the view, same run", p99_4, "< 20 ms",
+                 v["latency_p99_ms"] < 20.0),
+        BenchRow("live", "4 arrays + cuas view: runner CPU per array", v["cpu_pct_per_array"],
+                 "% of a core", "4 arrays without the view, same run", cpu4),
+    ]
     return rows
 
 
