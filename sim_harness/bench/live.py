@@ -267,7 +267,33 @@ def bench(quick: bool) -> list[BenchRow]:
     return rows
 
 
+def view_load(repeats: int = 3, seconds: float = 15.0, n_arrays: int = 4) -> dict[str, Any]:
+    """The runner with and without `cuas view` beside it, alternating, `repeats` times each:
+    medians of p99 added latency and runner CPU per array, and the chunks lost / unprocessed
+    (`python -m sim_harness.bench.live view [REPEATS] [SECONDS]`; docs/view.md)."""
+    audio = synthetic_audio(10.0)
+    runs: dict[str, list[dict[str, Any]]] = {"without": [], "with": []}
+    for rep in range(repeats):
+        for mode in ("without", "with"):
+            r = measure_live(n_arrays, seconds, audio, with_view=mode == "with")
+            runs[mode].append(r)
+            print(f"[view load] {rep + 1}/{repeats} {mode} view: p99 {r['latency_p99_ms']:.1f} ms, "
+                  f"CPU {r['cpu_pct_per_array']:.2f} % per array", file=sys.stderr, flush=True)
+    return {mode: {"p99_ms_median": float(np.median([x["latency_p99_ms"] for x in rs])),
+                   "cpu_pct_per_array_median": float(np.median([x["cpu_pct_per_array"]
+                                                                for x in rs])),
+                   "cpu_pct_per_array_range": [float(min(x["cpu_pct_per_array"] for x in rs)),
+                                               float(max(x["cpu_pct_per_array"] for x in rs))],
+                   "lost": int(sum(x["lost"] for x in rs)),
+                   "unprocessed": int(sum(x["behind"] for x in rs))}
+            for mode, rs in runs.items()}
+
+
 if __name__ == "__main__":
+    if sys.argv[1:2] == ["view"]:
+        print(json.dumps(view_load(int(sys.argv[2]) if len(sys.argv) > 2 else 3,
+                                   float(sys.argv[3]) if len(sys.argv) > 3 else 15.0), indent=1))
+        sys.exit(0)
     secs = float(sys.argv[2]) if len(sys.argv) > 2 else 10.0
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 1
     wk = int(sys.argv[3]) if len(sys.argv) > 3 else 1
