@@ -57,11 +57,12 @@ plane), and a board of 6-13 cm sees range only from the received level.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from adapters.toml_file import read_toml
 
 _H = 0.3  # half side of the mmaud-rig square, m
 _DZ = 0.1  # height offset of the raised/lowered corners, m
@@ -220,10 +221,7 @@ def load_geometry_file(path: str | Path) -> ArrayPreset:
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"{p}: geometry file not found")
-    try:
-        doc = tomllib.loads(p.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{p}: not valid TOML ({exc})") from None
+    doc = read_toml(p)
     allowed = {"name", "fs", "device_channels", "channels", "mic_positions"}
     extra = sorted(set(doc) - allowed)
     if extra:

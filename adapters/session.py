@@ -23,7 +23,6 @@ from __future__ import annotations
 import csv
 import logging
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,6 +32,7 @@ import soundfile as sf
 import tomli_w
 
 from adapters.clock import DEFAULT_SESSION_UTC_START, Utc
+from adapters.toml_file import read_toml
 from adapters.types import ArrayGeometry
 from adapters.wire import MAX_ABS_SAMPLE, MAX_CHANNELS, MAX_FS
 
@@ -273,10 +273,7 @@ def read_meta(session_dir: str | Path) -> dict[str, Any]:
         raise SessionError(f"{d}: not a session directory (no {META_FILE}, no {AUDIO_FILE})")
     if not path.is_file():
         raise SessionError(f"{path}: missing (a session needs meta.toml)")
-    try:
-        return tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise SessionError(f"{path}: not valid TOML ({exc})") from exc
+    return read_toml(path, SessionError)
 
 
 def check_wav_complete(path: Path, allow_short: bool = False) -> None:

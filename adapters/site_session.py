@@ -58,6 +58,7 @@ from adapters.session import (
     write_session,
     write_truth,
 )
+from adapters.toml_file import read_toml
 
 __all__ = ["ARRAYS_DIR", "PLACEMENT_TOLERANCE_M", "YAW_TOLERANCE_DEG", "SiteSession",
            "array_site", "is_site_session", "read_site_session", "site_array_dir",
@@ -283,10 +284,7 @@ def read_site_session(site_dir: str | Path, *, load_audio: bool = True,
         raise SessionError(f"{d}: not a site session directory (no such directory)")
     if not mpath.is_file():
         raise SessionError(f"{mpath}: missing (a site session needs meta.toml)")
-    try:
-        meta = tomllib.loads(mpath.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise SessionError(f"{mpath}: not valid TOML ({exc})") from exc
+    meta = read_toml(mpath, SessionError)
     site = _site_table(meta, mpath)
     stream = meta.get("stream")
     if not isinstance(stream, dict) or "utc_start" not in stream:

@@ -31,7 +31,6 @@ arrays share a plane; yaws differ so each array's frame is exercised.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,6 +38,7 @@ from typing import Any
 from adapters.arrays import ARRAY_PRESETS
 from adapters.placement import ArrayPlacement, placement_from_geodetic
 from adapters.session import Site
+from adapters.toml_file import read_toml
 
 __all__ = ["LAYOUTS", "Layout", "LayoutArray", "get_layout", "load_layout_file"]
 
@@ -180,10 +180,7 @@ def load_layout_file(path: str | Path) -> Layout:
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"layout file {p} does not exist")
-    try:
-        doc = tomllib.loads(p.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{p}: not valid TOML ({exc})") from None
+    doc = read_toml(p)
     site = _site(doc, p)
     rows = doc.get("arrays")
     if not isinstance(rows, list) or not rows:

@@ -19,10 +19,10 @@
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 
+from adapters.toml_file import read_toml
 from sim_harness.world.simulate import DroneSpec, SimConfig
 
 __all__ = ["SCENARIO_KEYS", "load_scenario", "with_drones"]
@@ -47,10 +47,7 @@ def load_scenario(path: str | Path) -> tuple[DroneSpec, ...]:
         FileNotFoundError when the file is missing.
     """
     p = Path(path)
-    try:
-        doc = tomllib.loads(p.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{p}: not valid TOML ({exc})") from None
+    doc = read_toml(p)
     rows = doc.get("drones")
     if not isinstance(rows, list) or not rows:
         raise ValueError(f"{p}: expected one or more [[drones]] tables")
