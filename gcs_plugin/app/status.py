@@ -111,7 +111,7 @@ class ArrayStatus:
         self._audio: collections.deque[np.ndarray] = collections.deque()
         self._audio_frames = 0
         self._fs = 0
-        self._step: dict[str, Any] | None = None
+        self._step: StepResult | None = None
         self.seq = 0
 
     def on_chunk(self, chunk: AudioChunk) -> None:
@@ -129,14 +129,10 @@ class ArrayStatus:
                 self._audio_frames -= len(self._audio.popleft())
 
     def on_step(self, step: StepResult) -> None:
-        """Remember the newest step's window, cues and track status."""
-        tr, est = step.track, step.estimate
-        d = {"t_k": float(step.t_k), "W": float(est.W), "alpha": float(est.alpha),
-             "Q": _num(step.cues.Q), "D": _num(step.cues.D), "C_clo": _num(step.cues.C_clo),
-             "xi_bar": _num(tr.xi_bar), "track_id": int(tr.track_id),
-             "status": tr.status.value, "localized": bool(step.localized)}
+        """Remember the newest step (a reference: its summary is made at `message` time, at
+        the status rate, not on the per-step path)."""
         with self._lock:
-            self._step = d
+            self._step = step
 
     def message(self, site: str, counters: dict[str, Any], latency: LatencyHistogram | None
                 ) -> dict[str, Any]:
@@ -145,9 +141,10 @@ class ArrayStatus:
         with self._lock:
             parts = list(self._audio)
             fs = self._fs
-            step = self._step
+            newest = self._step
             seq = self.seq
             self.seq += 1
+        step = None if newest is None else _step_summary(newest)
         level: float | None = None
         spec: dict[str, Any] | None = None
         if parts and fs > 0:
@@ -177,6 +174,15 @@ class ArrayStatus:
                              "stream_resets", "pipeline_errors")}},
             "level_dbfs": level, "step": step, "latency_ms": lat, "spec": spec,
         }
+
+
+def _step_summary(step: StepResult) -> dict[str, Any]:
+    """A step's window, cues and track status as the status message's `step` object."""
+    tr, est = step.track, step.estimate
+    return {"t_k": float(step.t_k), "W": float(est.W), "alpha": float(est.alpha),
+            "Q": _num(step.cues.Q), "D": _num(step.cues.D), "C_clo": _num(step.cues.C_clo),
+            "xi_bar": _num(tr.xi_bar), "track_id": int(tr.track_id),
+            "status": tr.status.value, "localized": bool(step.localized)}
 
 
 class StatusPublisher:

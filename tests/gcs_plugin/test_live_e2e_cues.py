@@ -38,11 +38,9 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
 import tomllib
@@ -52,6 +50,7 @@ from typing import Any
 import numpy as np
 import pytest
 import tomli_w
+from cli_helpers import cuas_cmd, cuas_env
 from pymavlink.dialects.v20 import common as mavlink2
 
 from adapters.clock import Utc
@@ -131,18 +130,6 @@ class GcsAndGimbalManager:
         self.sock.close()
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if "PYTHONPATH" in env
-                                     else "")
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
-
-
-def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "cuas.cli", *args]
-
-
 def _wait_line(proc: subprocess.Popen[str], text: str, timeout_s: float,
                seen: list[str]) -> bool:
     """Read proc.stderr lines into `seen` until one contains `text` (False on EOF/timeout)."""
@@ -188,9 +175,9 @@ def test_live_cues_tslc_simulated_position_gimbal_and_replay_agree(hover: Path,
     peer = GcsAndGimbalManager()
     cfg, cam = _site_toml(hover, tmp_path, endpoint, peer.port)
     live_tlog, live_csv = tmp_path / "live.tlog", tmp_path / "live_tracks.csv"
-    runner = subprocess.Popen(_cli("run", "--config", str(cfg), "--tlog", str(live_tlog),
+    runner = subprocess.Popen(cuas_cmd("run", "--config", str(cfg), "--tlog", str(live_tlog),
                                    "--tracks-csv", str(live_csv)),
-                              cwd=REPO, env=_env(), stdout=subprocess.PIPE,
+                              cwd=REPO, env=cuas_env(), stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True)
     log: list[str] = []
     publisher = None
@@ -199,8 +186,8 @@ def test_live_cues_tslc_simulated_position_gimbal_and_replay_agree(hover: Path,
         drain = threading.Thread(target=lambda: log.extend(iter(runner.stderr.readline, "")),
                                  daemon=True)
         drain.start()
-        publisher = subprocess.run(_cli("publish", str(hover), "--config", str(cfg),
-                                        "--no-progress"), cwd=REPO, env=_env(),
+        publisher = subprocess.run(cuas_cmd("publish", str(hover), "--config", str(cfg),
+                                        "--no-progress"), cwd=REPO, env=cuas_env(),
                                    capture_output=True, text=True, timeout=60)
         assert publisher.returncode == 0, publisher.stderr[-2000:]
         time.sleep(1.0)  # the last chunks' steps

@@ -21,10 +21,8 @@ counted `late_dropped`) or a step the live run never ran (the last one, before t
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 import tomllib
@@ -35,6 +33,7 @@ import numpy as np
 import pytest
 import tomli_w
 import zenoh
+from cli_helpers import cuas_cmd, cuas_env
 
 from adapters.clock import Utc
 from adapters.session import read_session
@@ -54,21 +53,9 @@ LAG_S = 1.0  # generous on a loaded 2-core CI machine: 5 processes share it
 CHUNK = 960
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if "PYTHONPATH" in env
-                                     else "")
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
-
-
-def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "cuas.cli", *args]
-
-
 def _sim(out: Path, *extra: str) -> Path:
-    r = subprocess.run(_cli("sim", "--layout", "triangle-3", "--duration", str(DURATION_S),
-                            "--out", str(out), *extra), cwd=REPO, env=_env(),
+    r = subprocess.run(cuas_cmd("sim", "--layout", "triangle-3", "--duration", str(DURATION_S),
+                            "--out", str(out), *extra), cwd=REPO, env=cuas_env(),
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     return out
@@ -106,7 +93,7 @@ class _Proc:
     """A `cuas run` process whose stderr is drained on a thread."""
 
     def __init__(self, *args: str) -> None:
-        self.p = subprocess.Popen(_cli("run", *args), cwd=REPO, env=_env(),
+        self.p = subprocess.Popen(cuas_cmd("run", *args), cwd=REPO, env=cuas_env(),
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.lines: list[str] = []
         self._ready = threading.Event()

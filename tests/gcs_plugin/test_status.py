@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import base64
 import json
-import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 import tomllib
@@ -18,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 import tomli_w
+from cli_helpers import cuas_cmd, cuas_env
 
 from adapters.session import write_session
 from adapters.types import AudioChunk
@@ -81,17 +80,6 @@ def test_status_config_table_and_its_errors() -> None:
         parse_config(base | {"view": {"colour": "red"}})
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if "PYTHONPATH" in env
-                                     else "")
-    return env
-
-
-def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "cuas.cli", *args]
-
-
 def test_a_zenoh_subscriber_sees_the_status_during_cuas_run(tmp_path: Path) -> None:
     session = write_session(simulate_session(SimConfig(
         scene="anechoic", trajectory="synthetic:hover", duration_s=4.0, seed=5,
@@ -101,7 +89,7 @@ def test_a_zenoh_subscriber_sees_the_status_during_cuas_run(tmp_path: Path) -> N
     doc = tomllib.loads(cfg.read_text())
     doc["status"] = {"rate_hz": 4.0}
     cfg.write_text(tomli_w.dumps(doc))
-    runner = subprocess.Popen(_cli("run", "--config", str(cfg)), cwd=REPO, env=_env(),
+    runner = subprocess.Popen(cuas_cmd("run", "--config", str(cfg)), cwd=REPO, env=cuas_env(),
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     got: list[dict[str, Any]] = []
     lock = threading.Lock()
@@ -123,8 +111,8 @@ def test_a_zenoh_subscriber_sees_the_status_during_cuas_run(tmp_path: Path) -> N
                     sample.payload.to_bytes()))
 
         sub = sub_session.declare_subscriber(status_key(SITE, "*"), on)
-        pub = subprocess.run(_cli("publish", str(session), "--config", str(cfg),
-                                  "--no-progress"), cwd=REPO, env=_env(), capture_output=True,
+        pub = subprocess.run(cuas_cmd("publish", str(session), "--config", str(cfg),
+                                  "--no-progress"), cwd=REPO, env=cuas_env(), capture_output=True,
                              text=True, timeout=60)
         assert pub.returncode == 0, pub.stderr[-2000:]
         time.sleep(1.0)

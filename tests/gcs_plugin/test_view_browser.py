@@ -10,17 +10,16 @@ messages, a confirmed track updated after the restart) without being reloaded. S
 from __future__ import annotations
 
 import asyncio
-import os
 import signal
 import socket
 import subprocess
-import sys
 import time
 import tomllib
 from pathlib import Path
 
 import pytest
 import tomli_w
+from cli_helpers import cuas_cmd, cuas_env
 
 from adapters.session import write_session
 from adapters.zenoh_config import free_loopback_endpoint
@@ -36,22 +35,10 @@ pytestmark = pytest.mark.skipif(not CHROMIUM.is_file(),
 CONFIRMED_ROW = "document.querySelector('#tracks tr[data-status=\"confirmed\"]')"
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"] if "PYTHONPATH" in env
-                                     else "")
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
-
-
-def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "cuas.cli", *args]
-
-
 def _start(args: list[str], ready: str, log: Path) -> subprocess.Popen[str]:
     """Start a `cuas` process, its stderr into `log`; wait until a line says `ready`."""
     f = log.open("w")
-    p = subprocess.Popen(_cli(*args), cwd=REPO, env=_env(), stdout=subprocess.DEVNULL,
+    p = subprocess.Popen(cuas_cmd(*args), cwd=REPO, env=cuas_env(), stdout=subprocess.DEVNULL,
                          stderr=f, text=True)
     t_end = time.monotonic() + 60.0
     while ready not in log.read_text():
@@ -92,7 +79,7 @@ def test_the_page_shows_a_confirmed_track_updates_the_panel_and_survives_a_resta
     doc["status"] = {"rate_hz": 2.0}
     cfg.write_text(tomli_w.dumps(doc))
     port = _free_port()
-    publish = _cli("publish", str(session), "--config", str(cfg), "--no-progress")
+    publish = cuas_cmd("publish", str(session), "--config", str(cfg), "--no-progress")
     procs: list[subprocess.Popen[str]] = []
     try:
         runner = _start(["run", "--config", str(cfg)], "ready", tmp_path / "run1.log")
@@ -105,7 +92,7 @@ def test_the_page_shows_a_confirmed_track_updates_the_panel_and_survives_a_resta
             out: dict[str, float] = {}
             async with HeadlessPage(f"http://127.0.0.1:{port}/") as page:
                 await page.wait_for("document.getElementById('conn').className === 'ok'", 20)
-                pub = subprocess.Popen(publish, cwd=REPO, env=_env(),
+                pub = subprocess.Popen(publish, cwd=REPO, env=cuas_env(),
                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
                 procs.append(pub)  # type: ignore[arg-type]
                 await page.wait_for(f"!!{CONFIRMED_ROW}", 30)
@@ -135,7 +122,7 @@ def test_the_page_shows_a_confirmed_track_updates_the_panel_and_survives_a_resta
                                     tmp_path / "run2.log"))
                 await page.wait_for(f"+document.getElementById('array-rig1').dataset.seq "
                                     f"< {seq_before}", 20)  # the new runner's messages
-                pub2 = subprocess.Popen(publish, cwd=REPO, env=_env(),
+                pub2 = subprocess.Popen(publish, cwd=REPO, env=cuas_env(),
                                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
                 procs.append(pub2)  # type: ignore[arg-type]
                 await page.wait_for(
