@@ -53,6 +53,7 @@ from gcs_plugin.loop.pipeline import StepResult, make_pipeline
 from gcs_plugin.loop.policies import PolicyContext
 from gcs_plugin.loop.policy import STEP_RATE_HZ
 from gcs_plugin.types import TrackStatus
+from sim_harness.eval.drone_truth import single_target_truth
 from sim_harness.eval.metrics import (
     CueMetrics,
     Metrics,
@@ -224,15 +225,15 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
     cue_metrics = None
     if session.truth is not None and steps:
         tk = np.array([s.t_k for s in steps])
-        truth = session.truth.position_at(tk).reshape(-1, 3)
-        present = np.asarray(session.truth.present_at(tk), dtype=bool).reshape(-1)
         est = np.array([s.estimate.p for s in steps]).reshape(-1, 3)
+        # several drones: the one nearest the estimate (sim_harness.eval.drone_truth)
+        truth, present = single_target_truth(session.truth, tk, est)
         metrics = compute_metrics(est, truth, np.array([s.estimate.W for s in steps]),
                                   np.array([s.estimate.L_i for s in steps]), present,
                                   window_anchor=window_anchor)
         t_out = np.array([s.estimate.t_out for s in steps])
-        truth_out = session.truth.position_at(t_out).reshape(-1, 3)
-        present_out = np.asarray(session.truth.present_at(t_out), dtype=bool).reshape(-1)
+        truth_out, present_out = single_target_truth(session.truth, t_out,
+                                                     cue_positions(steps))
         cue_metrics = compute_cue_metrics(
             np.array([s.track.x[:3] for s in steps], dtype=np.float64).reshape(-1, 3),
             cue_positions(steps), confirmed_mask(steps), truth, present, truth_out,

@@ -23,11 +23,23 @@ Outputs under OUT/BENCH[-quick]:
                                         of the fused rows (site frame) plus nees, n_meas
                                         (arrays that measured), n_used (measurements that
                                         updated a track), n_tracks (live tracks) per scan
+    runs/CELL_ID/SITE/fused/mot.npz    per-scan GOSPA, every confirmed track row and the
+                                        truth rows (sim_harness.eval.mot_eval)
     metrics.json, metrics.csv   per cell, pooled over every scan of every site session:
                                 the fused metrics (evaluate.ALL_METRIC_KEYS plus NEES, the
-                                2-array triangulation and the confirmed-track count), and
-                                "arrays": {ID: the same keys for that array alone, pooled}
+                                2-array triangulation and the confirmed-track count),
+                                "arrays": {ID: the same keys for that array alone, pooled},
+                                and "mot": every confirmed fused track against every drone
+                                (sim_harness.eval.mot_eval.pool_mot: GOSPA and its loc /
+                                missed / false parts, per-drone E and detect, false tracks,
+                                id switches, swap events, fragmentations; "sessions_mot"
+                                per session); metrics.csv's mot_* columns
     manifest.json               commit, command, cells, sessions, wall time
+
+Several drones (the -pair and -trio sets): the single-target metrics score each scan's
+primary track against the drone nearest to it (sim_harness.eval.drone_truth), and "mot"
+scores every confirmed track against every drone. Each array's truth in stage 1 is chosen
+the same way (nearest the array's estimate).
 
 The constant predictor scores the mean rooftop-train position (array a's frame, which is
 the site frame of every preset layout: array a stands at the site origin with yaw 0).
@@ -58,6 +70,7 @@ from gcs_plugin.loop.site_fusion import DEFAULT_FUSION, FusionOptions
 from gcs_plugin.types import AcousticState, Action, Estimate, Track, TrackStatus
 from sim_harness.eval import evaluate
 from sim_harness.eval.baselines import mean_training_position
+from sim_harness.eval.drone_truth import single_target_truth
 from sim_harness.eval.evaluate import (
     ALL_METRIC_KEYS,
     STEP_DTYPES,
@@ -78,6 +91,7 @@ from sim_harness.eval.evaluate import (
     missing_reason,
     run_constant,
 )
+from sim_harness.eval.mot_eval import mot_of_scans, pool_mot, save_mot, scan_times
 from sim_harness.eval.site_replay import (
     confirmed_track_ids,
     fuse_arrays,
@@ -184,11 +198,15 @@ def fuse_site_cell(cell: Cell, site_dir: Path, runs: Path,
     out = cdir / FUSED_DIR
     out.mkdir(parents=True, exist_ok=True)
     _save_steps(out, arrays)
+    if site.truth is None:  # fused_arrays has refused it already; for the type checker
+        raise ValueError(f"site session {site_dir} has no truth")
+    mot, track_rows = mot_of_scans(scans, site.truth)
+    save_mot(out, mot, scan_times(scans), track_rows, site.truth)
     res = {"status": "ok", "cell": cell.name, "session": site_dir.name,
            "confirmed_tracks": len(confirmed_track_ids(scans)),
            "metrics": site_metrics(arrays) | {"confirmed_tracks":
                                               len(confirmed_track_ids(scans))},
-           "options": asdict(options)}
+           "mot": mot.as_dict(), "options": asdict(options)}
     _atomic_json(out / "result.json", res)
     return res
 
@@ -202,20 +220,22 @@ def fused_arrays(rows: Sequence[StepResult], n_meas: Sequence[int], site: SiteSe
     t_out = np.array([s.estimate.t_out for s in rows], dtype=np.float64)
     if site.truth is None:
         raise ValueError("a site session without truth cannot be scored")
-    truth = site.truth.position_at(tk).reshape(-1, 3)
-    present = np.asarray(site.truth.present_at(tk), dtype=bool).reshape(-1)
+    est = np.array([s.estimate.p for s in rows]).reshape(-1, 3)
+    track = np.array([s.track.x[:3] for s in rows]).reshape(-1, 3)
+    # several drones: the one nearest the track (else the estimate) at each scan
+    truth, present = single_target_truth(site.truth, tk,
+                                         np.where(np.isfinite(track), track, est))
+    cue = cue_positions(list(rows)).reshape(-1, 3)
+    truth_out, present_out = single_target_truth(site.truth, t_out, cue)
     conf = np.array([s.track.status == TrackStatus.CONFIRMED for s in rows], dtype=bool)
     arrays: dict[str, np.ndarray] = {
-        "t_k": tk, "est": np.array([s.estimate.p for s in rows]).reshape(-1, 3),
-        "truth": truth, "present": present,
+        "t_k": tk, "est": est, "truth": truth, "present": present,
         "W": np.array([s.estimate.W for s in rows]), "alpha": np.array(
             [s.estimate.alpha for s in rows]),
         "L_i": np.array([s.estimate.L_i for s in rows]),
         "state": np.full((K, 4), np.nan), "localized": np.array([s.localized for s in rows]),
-        "confirmed": conf, "track": np.array([s.track.x[:3] for s in rows]).reshape(-1, 3),
-        "t_out": t_out, "cue": cue_positions(list(rows)).reshape(-1, 3),
-        "truth_out": site.truth.position_at(t_out).reshape(-1, 3),
-        "present_out": np.asarray(site.truth.present_at(t_out), dtype=bool).reshape(-1)}
+        "confirmed": conf, "track": track, "t_out": t_out, "cue": cue,
+        "truth_out": truth_out, "present_out": present_out}
     arrays = {k: np.asarray(arrays[k]).astype(STEP_DTYPES[k]) for k in STEP_KEYS}
     arrays["nees"] = nees(rows, truth, present)
     arrays["n_meas"] = np.asarray(n_meas, dtype=np.int16)
@@ -269,7 +289,9 @@ def aggregate_site_cell(cell: Cell, sites: Sequence[Path], runs: Path,
                 load_steps(runs / cell.cell_id / s.name / ARRAYS_DIR / a))
     arrays = {a: all_metrics_of(concat_steps(p)) for a, p in sorted(per_array.items())}
     return entry | {"status": "ok", "metrics": m, "arrays": arrays,
-                    "sessions": {s.name: results[s.name]["metrics"] for s in sites}}
+                    "mot": pool_mot([results[s.name]["mot"] for s in sites]),
+                    "sessions": {s.name: results[s.name]["metrics"] for s in sites},
+                    "sessions_mot": {s.name: results[s.name]["mot"] for s in sites}}
 
 
 def evaluate_site_benchmark(cfg: EvalConfig, options: FusionOptions = DEFAULT_FUSION,
@@ -322,17 +344,38 @@ def evaluate_site_benchmark(cfg: EvalConfig, options: FusionOptions = DEFAULT_FU
     return doc
 
 
+MOT_COLUMNS = ("gospa_mean", "loc_m2", "missed_m2", "false_m2", "false_tracks",
+               "id_switches", "id_swap_events", "fragmentations")
+"""The mot block's scalars in metrics.csv (columns mot_KEY, the fused row only; per-drone
+E and detect as mot_E_i / mot_detect_i)."""
+
+
+def mot_csv_fields(mot: dict[str, Any] | None, n_drones: int) -> list[Any]:
+    """The mot_* cells of one metrics.csv row (blank without a block)."""
+    if not mot:
+        return [""] * (len(MOT_COLUMNS) + 2 * n_drones)
+    per = [(mot["E"][i] if i < len(mot["E"]) else None,
+            mot["detect"][i] if i < len(mot["detect"]) else None) for i in range(n_drones)]
+    return [("" if mot.get(k) is None else mot[k]) for k in MOT_COLUMNS] + [
+        "" if v is None else v for pair in per for v in pair]
+
+
 def write_site_table(path: Path, entries: dict[str, Any]) -> None:
-    """metrics.csv: one row per (cell, what): what = fused or array ID."""
+    """metrics.csv: one row per (cell, what): what = fused or array ID; the fused row's
+    mot_* columns (MOT_COLUMNS, then mot_E_i, mot_detect_i per drone)."""
     cols = list(ALL_METRIC_KEYS) + list(SITE_KEYS)
+    n_d = max([len((e.get("mot") or {}).get("E", [])) for e in entries.values()] + [0])
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["cell", "what", "status", *cols])
+        w.writerow(["cell", "what", "status", *cols, *[f"mot_{k}" for k in MOT_COLUMNS],
+                    *[f"mot_{k}_{i}" for i in range(n_d) for k in ("E", "detect")]])
         for name, e in entries.items():
-            rows = [("fused" if e["policy"] != "constant" else "constant", e.get("metrics"))]
-            rows += [(f"array {a}", m) for a, m in e.get("arrays", {}).items()]
-            for what, m in rows:
-                w.writerow([name, what, e["status"], *[(m or {}).get(k, "") for k in cols]])
+            rows = [("fused" if e["policy"] != "constant" else "constant", e.get("metrics"),
+                     e.get("mot"))]
+            rows += [(f"array {a}", m, None) for a, m in e.get("arrays", {}).items()]
+            for what, m, mot in rows:
+                w.writerow([name, what, e["status"], *[(m or {}).get(k, "") for k in cols],
+                            *mot_csv_fields(mot, n_d)])
 
 
 def site_summary_table(doc: dict[str, Any]) -> str:
@@ -354,7 +397,28 @@ def site_summary_table(doc: dict[str, Any]) -> str:
                          f"{m.get('E_cue', nan):6.2f} {m.get('detect', nan):6.3f} "
                          f"{m.get('false_cue_s', nan):7.1f} {m.get('NEES_mean', nan):6.2f} "
                          f"{m.get('confirmed_tracks', '')!s:>4}")
+    mot_lines = [mot_summary_line(name, e["mot"]) for name, e in doc["cells"].items()
+                 if e["status"] == "ok" and e.get("mot")]
+    if mot_lines:
+        lines += ["every confirmed fused track vs every drone (GOSPA c = 5 m, p = 2):",
+                  f"{'cell':<28} {'GOSPA':>6} {'loc':>6} {'miss':>6} {'false':>6} "
+                  f"{'E per drone':>18} {'detect per drone':>18} {'ghost':>5} {'idsw':>4} "
+                  f"{'swap':>4} {'frag':>4}", *mot_lines]
     return "\n".join(lines)
+
+
+def _fmt_list(values: Sequence[float | None], fmt: str) -> str:
+    return " ".join("-" if v is None else format(v, fmt) for v in values)
+
+
+def mot_summary_line(name: str, mot: dict[str, Any]) -> str:
+    """One row of the text table of a cell's mot block (GOSPA parts in m^2)."""
+    def f(v: float | None) -> str:
+        return f"{'-':>6}" if v is None else f"{v:6.2f}"
+    return (f"{name:<28} {f(mot['gospa_mean'])} {f(mot['loc_m2'])} {f(mot['missed_m2'])} "
+            f"{f(mot['false_m2'])} {_fmt_list(mot['E'], '.2f'):>18} "
+            f"{_fmt_list(mot['detect'], '.3f'):>18} {mot['false_tracks']:5d} "
+            f"{mot['id_switches']:4d} {mot['id_swap_events']:4d} {mot['fragmentations']:4d}")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
