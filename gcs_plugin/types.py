@@ -16,6 +16,7 @@ from adapters.clock import Utc
 __all__ = [
     "AcousticState",
     "Action",
+    "DirectionDetection",
     "Estimate",
     "Measurement",
     "ProbeCues",
@@ -86,6 +87,42 @@ class Estimate:
     L_i: float
 
 
+@dataclass(frozen=True)
+class DirectionDetection:
+    """One source a multi-source direction front-end found in a window (array frame).
+
+    Made by `gcs_plugin.acoustic.multi_source.MultiSourceFrontEnd.detect`.
+
+    Attributes:
+        u: (3,) float64 unit vector from the array's reference point towards the source,
+            array frame.
+        sigma_u_rad: 1-sigma direction error per axis of the tangent plane, rad (> 0).
+        score: the detection score the source passed (peak-to-background ratio of its
+            SRP-PHAT peak, dimensionless, >= the front-end's threshold).
+        level_db: band level steered towards the source (delay-and-sum), dB SPL; NaN
+            when not computed.
+    """
+
+    u: np.ndarray
+    sigma_u_rad: float
+    score: float
+    level_db: float = float("nan")
+
+    def __post_init__(self) -> None:
+        u = np.asarray(self.u, dtype=np.float64).reshape(-1)
+        if u.shape != (3,) or not np.all(np.isfinite(u)) or abs(np.linalg.norm(u) - 1) > 1e-6:
+            raise ValueError(f"DirectionDetection: u = {self.u!r} is not a finite (3,) unit "
+                             "vector")
+        object.__setattr__(self, "u", u)
+        for name in ("sigma_u_rad", "score", "level_db"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        if not (np.isfinite(self.sigma_u_rad) and self.sigma_u_rad > 0):
+            raise ValueError(f"DirectionDetection: sigma_u_rad = {self.sigma_u_rad} must be "
+                             "finite and > 0")
+        if not np.isfinite(self.score):
+            raise ValueError(f"DirectionDetection: score = {self.score} is not finite")
+
+
 class TrackStatus(StrEnum):
     """Track lifecycle (see gcs_plugin.loop.tracker for the thresholds)."""
 
@@ -150,6 +187,9 @@ class Measurement:
         sigma_log_range: 1-sigma of ln(range), dimensionless; inf when there is no range.
         W: window length used, s. alpha: feature weight used.
         cues: the step's cues (ProbeCues or AcousticState: Q and C_clo are read).
+        source_index: 0 for the step's dominant source (the localizer's estimate); 1, 2, ...
+            for the further sources a multi-source front-end found in the same step
+            (`gcs_plugin.loop.measurement.measurements_from_step`: bearings only).
     """
 
     array_id: str
@@ -163,10 +203,16 @@ class Measurement:
     W: float
     alpha: float
     cues: ProbeCues | AcousticState
+    source_index: int = 0
 
     def __post_init__(self) -> None:
         if not self.array_id:
             raise ValueError("Measurement.array_id must be a non-empty string")
+        si = self.source_index
+        if isinstance(si, bool) or not isinstance(si, int | np.integer) or si < 0:
+            raise ValueError(f"measurement of {self.array_id!r}: source_index = "
+                             f"{self.source_index!r} must be an integer >= 0")
+        object.__setattr__(self, "source_index", int(self.source_index))
         if not isinstance(self.utc, Utc):
             raise TypeError(f"Measurement.utc must be a Utc, got {self.utc!r}")
         u = np.asarray(self.u, dtype=np.float64).reshape(-1)

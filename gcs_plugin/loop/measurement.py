@@ -5,11 +5,16 @@ range |p|; `ArrayPlacement.dir_to_site` rotates u into the site ENU frame and th
 origin is where u starts. The uncertainties come from the localizer's calibrated
 `UncertaintyModel` evaluated on the step's cues (Q, C_clo), window W and the estimate's
 elevation.
+
+`measurements_from_step` adds one bearing-only measurement (range NaN, sigma_log_range inf,
+`source_index` 1, 2, ...) per further source a multi-source front-end found in the step
+(`StepResult.sources`, gcs_plugin.acoustic.multi_source), each with its own sigma_u.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -51,3 +56,25 @@ def measurement_from_step(step: StepResult, placement: ArrayPlacement,
                        origin=placement.origin, sigma_u_rad=uncertainty.sigma_u(Q, C, W, sin_el),
                        range_m=range_m, sigma_log_range=s_logr, W=W,
                        alpha=step.estimate.alpha, cues=step.cues)
+
+
+def measurements_from_step(step: StepResult, placement: ArrayPlacement,
+                           uncertainty: UncertaintyModel,
+                           use_range: bool = True) -> list[Measurement]:
+    """Every site-frame measurement of one step: the dominant one first
+    (`measurement_from_step`, source_index 0), then one bearing-only measurement per
+    further source (`step.sources`, source_index 1, 2, ... in their order, sigma_u their
+    own); [] when the step did not localize.
+
+    Args: as `measurement_from_step`; use_range applies to the dominant one only.
+    """
+    first = measurement_from_step(step, placement, uncertainty, use_range)
+    if first is None:
+        return []
+    out = [first]
+    for i, det in enumerate(step.sources, start=1):
+        u = placement.dir_to_site(np.asarray(det.u, dtype=np.float64).reshape(3))
+        u = u / np.linalg.norm(u)
+        out.append(replace(first, u=u, sigma_u_rad=det.sigma_u_rad, range_m=math.nan,
+                           sigma_log_range=math.inf, source_index=i))
+    return out

@@ -27,6 +27,14 @@ nanoseconds since the Unix epoch):
     cues               {"kind": "probe", "Q", "D", "C_clo", "tau": [P], "q": [P]} (ProbeCues)
                        or {"kind": "state", "Q", "D", "C_clo", "xi_bar"} (AcousticState);
                        a cue number may be null (NaN: the step's own cue was undefined)
+    extra              optional, kind "measurement" only: the step's further sources (a
+                       multi-source front-end, gcs_plugin.loop.measurement.
+                       measurements_from_step), a list of at most MAX_EXTRA objects
+                       {"source_index": int >= 1, "u": [e, n, u], "sigma_u_rad": > 0};
+                       each is a bearing-only Measurement sharing the rest of the fields
+                       with the dominant one (range null, sigma_log_range null). Absent:
+                       none. A reader that predates the field ignores it (and sees the
+                       dominant source only), and this reader reads reports without it.
 
 `decode_report` never raises anything but `ReportError`, whose `reason` names what was
 wrong (REASONS), so a receiver can drop and count any payload.
@@ -36,7 +44,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -44,13 +52,15 @@ import numpy as np
 from adapters.clock import Utc
 from gcs_plugin.types import AcousticState, Measurement, ProbeCues
 
-__all__ = ["MAX_REPORT_BYTES", "REASONS", "WIRE_VERSION", "ReportError", "StepReport",
+__all__ = ["MAX_EXTRA", "MAX_REPORT_BYTES", "REASONS", "WIRE_VERSION", "ReportError", "StepReport",
            "decode_report", "encode_report"]
 
 WIRE_VERSION = 1
 MAX_REPORT_BYTES = 2 << 20
 """A report larger than this is refused before parsing (a 256-mic array's probe cues, 32640
 pairs of tau and q, take ~1.3 MB)."""
+MAX_EXTRA = 16
+"""The most further sources one report may carry."""
 MAX_PAIRS = 256 * 255 // 2
 """The most microphone pairs a ProbeCues may carry (the wire's 256 channels)."""
 REASONS = ("too_big", "json", "version", "kind", "field", "value")
@@ -75,6 +85,9 @@ class StepReport:
         array_id: the array. t_k: step time, s on its stream clock. utc: t_k in UTC.
         measurement: the step's measurement, or None (a tick: the step did not localize).
         simulated: whether the array's audio is simulated (None: not known).
+        extra: the step's further sources' measurements (source_index >= 1, bearings only,
+            the same array, t_k, utc, origin, W, alpha and cues as `measurement`); only
+            with a measurement.
     """
 
     array_id: str
@@ -82,6 +95,12 @@ class StepReport:
     utc: Utc
     measurement: Measurement | None = None
     simulated: bool | None = None
+    extra: tuple[Measurement, ...] = ()
+
+    @property
+    def measurements(self) -> list[Measurement]:
+        """The dominant measurement then the extras ([] for a tick)."""
+        return [] if self.measurement is None else [self.measurement, *self.extra]
 
 
 def _num(v: float) -> float | None:
@@ -114,6 +133,21 @@ def encode_report(report: StepReport) -> bytes:
               "sigma_u_rad": m.sigma_u_rad,
               "range_m": _num(m.range_m), "sigma_log_range": _num(m.sigma_log_range),
               "W": m.W, "alpha": m.alpha, "cues": _cues_dict(m.cues)}
+    if report.extra:
+        if m is None:
+            raise ValueError(f"report of {report.array_id!r}: extra sources need the "
+                             "dominant measurement")
+        if len(report.extra) > MAX_EXTRA:
+            raise ValueError(f"report of {report.array_id!r}: {len(report.extra)} extra "
+                             f"sources, at most {MAX_EXTRA}")
+        for e in report.extra:
+            if e.source_index < 1 or e.has_range or e.array_id != m.array_id \
+                    or e.utc != m.utc:
+                raise ValueError(f"report of {report.array_id!r}: extra source "
+                                 f"{e.source_index} is not a bearing-only further source "
+                                 "of the same array and step")
+        d["extra"] = [{"source_index": e.source_index, "u": [float(v) for v in e.u],
+                       "sigma_u_rad": e.sigma_u_rad} for e in report.extra]
     return json.dumps(d, allow_nan=False, separators=(",", ":")).encode()
 
 
@@ -220,4 +254,31 @@ def decode_report(payload: bytes, array_id: str | None = None) -> StepReport:
         raise
     except (ValueError, TypeError) as exc:
         raise ReportError("value", f"{where}: {str(exc)[:160]}") from None
-    return StepReport(aid, t_k, utc, m, sim)
+    return StepReport(aid, t_k, utc, m, sim, _extra(d, m, where))
+
+
+def _extra(d: dict[str, Any], m: Measurement, where: str) -> tuple[Measurement, ...]:
+    v = d.get("extra")
+    if v is None:
+        return ()
+    if not isinstance(v, list) or len(v) > MAX_EXTRA:
+        raise ReportError("field", f"{where}: extra is not a list of at most {MAX_EXTRA} "
+                          "objects")
+    out = []
+    for k, e in enumerate(v):
+        w = f"{where}.extra[{k}]"
+        if not isinstance(e, dict):
+            raise ReportError("field", f"{w}: not an object")
+        si = _field(e, "source_index", w)
+        if isinstance(si, bool) or not isinstance(si, int) or not 1 <= si <= MAX_EXTRA:
+            raise ReportError("field", f"{w}: source_index is not an integer in "
+                              f"[1, {MAX_EXTRA}]")
+        try:
+            out.append(replace(m, u=_reals(e, "u", w, 3),
+                               sigma_u_rad=_real(e, "sigma_u_rad", w), range_m=math.nan,
+                               sigma_log_range=math.inf, source_index=si))
+        except ReportError:
+            raise
+        except (ValueError, TypeError) as exc:
+            raise ReportError("value", f"{w}: {str(exc)[:160]}") from None
+    return tuple(out)

@@ -62,12 +62,20 @@ from adapters.clock import StreamClock, Utc
 from adapters.types import ArrayGeometry, AudioChunk
 from gcs_plugin.acoustic.aacs import AcousticStateExtractor
 from gcs_plugin.acoustic.localizer import Localizer
+from gcs_plugin.acoustic.multi_source import MultiSourceFrontEnd
 from gcs_plugin.acoustic.registry import CLASSICAL_NAMES, LocalizerSpec, make_localizer
 from gcs_plugin.loop.policies import PolicyContext, make_policy
 from gcs_plugin.loop.policy import STEP_RATE_HZ, W_MAX, W_MIN, Policy
 from gcs_plugin.loop.ring_buffer import RingBuffer
 from gcs_plugin.loop.tracker import Tracker
-from gcs_plugin.types import AcousticState, Action, Estimate, ProbeCues, Track
+from gcs_plugin.types import (
+    AcousticState,
+    Action,
+    DirectionDetection,
+    Estimate,
+    ProbeCues,
+    Track,
+)
 
 
 @dataclass(frozen=True)
@@ -80,6 +88,9 @@ class StepResult:
         track: the tracker's output (its `utc` set). localized: whether the localizer ran.
         gap: whether the probe or window had missing samples.
         utc_k: t_k in UTC. utc_out: t_out (estimate.t_out) in UTC.
+        sources: the further sources a multi-source front-end found in the step's window
+            (array frame, strongest first), those farther than its dominant_separation_deg
+            from the localizer's direction; () without a front-end or on a gap step.
     """
 
     t_k: float
@@ -92,6 +103,7 @@ class StepResult:
     gap: bool
     utc_k: Utc
     utc_out: Utc
+    sources: tuple[DirectionDetection, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -119,13 +131,16 @@ class Pipeline:
         w_min, w_max: probe length and longest window, s.
         window_anchor: "centre" (the paper's centred windows) or "causal" (windows
             ending at t_k; see the module docstring).
+        multi_source: a multi-source direction front-end run on each step's window (its
+            time counts in L_i) for StepResult.sources; None: off.
     """
 
     def __init__(self, geometry: ArrayGeometry, extractor: AcousticStateExtractor,
                  policy: Policy, localizer: Localizer, tracker: Tracker,
                  step_rate_hz: float = STEP_RATE_HZ, first_t_k: float | None = None,
                  clock: Callable[[], float] = time.perf_counter, w_min: float = W_MIN,
-                 w_max: float = W_MAX, window_anchor: str = "centre") -> None:
+                 w_max: float = W_MAX, window_anchor: str = "centre",
+                 multi_source: MultiSourceFrontEnd | None = None) -> None:
         if window_anchor not in ("centre", "causal"):
             raise ValueError(f"window_anchor must be 'centre' or 'causal', got {window_anchor!r}")
         self.causal = window_anchor == "causal"
@@ -135,6 +150,7 @@ class Pipeline:
             raise ValueError(f"localizer expects M={localizer.n_mics}, fs={localizer.fs}; "
                              f"array has M={geometry.n_mics}, fs={geometry.fs}")
         self.geometry = geometry
+        self.multi_source = multi_source
         self.extractor = extractor
         self.policy = policy
         self.localizer = localizer
@@ -259,6 +275,11 @@ class Pipeline:
             p = np.asarray(self.localizer.localize(window, pend.action.alpha), dtype=np.float64)
         clock = self.stream_clock
         assert clock is not None  # set by the push that filled the buffer
+        sources: tuple[DirectionDetection, ...] = ()
+        if p is not None and self.multi_source is not None:
+            n_p = float(np.linalg.norm(p))
+            sources = self.multi_source.extra_sources(
+                self.multi_source.detect(window), p / n_p if n_p > 0 else None)
         track = self.tracker.step(pend.t_k, p, pend.cues)
         track = replace(track, utc=clock.utc(track.t))
         L_i = pend.elapsed + (self.clock() - t1)
@@ -268,13 +289,15 @@ class Pipeline:
                        t_out=pend.t_k + (0.0 if self.causal else W / 2) + L_i, L_i=L_i)
         return StepResult(t_k=pend.t_k, cues=pend.cues, state=pend.state, action=pend.action,
                           estimate=est, track=track, localized=p is not None, gap=gap,
-                          utc_k=clock.utc(pend.t_k), utc_out=clock.utc(est.t_out))
+                          utc_k=clock.utc(pend.t_k), utc_out=clock.utc(est.t_out),
+                          sources=sources)
 
 
 def make_pipeline(geometry: ArrayGeometry, localizer: LocalizerSpec, policy_spec: str, *,
                   full_scale_pa: float, policy_context: PolicyContext | None = None,
                   step_rate_hz: float = STEP_RATE_HZ, window_anchor: str = "centre",
-                  clock: Callable[[], float] = time.perf_counter) -> Pipeline:
+                  clock: Callable[[], float] = time.perf_counter, sources: str = "single",
+                  max_sources: int = 3) -> Pipeline:
     """The loop of one array, built the one way `cuas replay` and `cuas run` both use.
 
     Args:
@@ -287,7 +310,12 @@ def make_pipeline(geometry: ArrayGeometry, localizer: LocalizerSpec, policy_spec
         step_rate_hz: decision rate, Hz (the tracker's dt is its inverse).
         window_anchor: "centre" or "causal" (see Pipeline).
         clock: seconds, monotonic (for L_i).
+        sources: "single" (the localizer's one source per step) or "multi" (also a
+            `MultiSourceFrontEnd` with its defaults: StepResult.sources).
+        max_sources: the front-end's most sources per window ("multi" only).
     """
+    if sources not in ("single", "multi"):
+        raise ValueError(f"sources must be 'single' or 'multi', got {sources!r}")
     options = {"full_scale_pa": full_scale_pa} if localizer.kind in CLASSICAL_NAMES else {}
     loc = make_localizer(localizer, geometry, **options)
     extractor = AcousticStateExtractor(geometry.mic_positions, geometry.fs)
@@ -295,5 +323,7 @@ def make_pipeline(geometry: ArrayGeometry, localizer: LocalizerSpec, policy_spec
                       extractor=extractor)
     policy = make_policy(policy_spec, context)
     tracker = Tracker(dt=1.0 / step_rate_hz)
+    front = (MultiSourceFrontEnd(geometry, max_sources=max_sources, full_scale_pa=full_scale_pa)
+             if sources == "multi" else None)
     return Pipeline(geometry, extractor, policy, loc, tracker, step_rate_hz=step_rate_hz,
-                    clock=clock, window_anchor=window_anchor)
+                    clock=clock, window_anchor=window_anchor, multi_source=front)
