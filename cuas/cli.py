@@ -41,8 +41,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "survey": ("gcs_plugin.app.cli_survey", "find the reflecting plane below an array (no truth)"),
     "train": ("models.cli_train", "stage I/II localizer, stage III policy"),
     "export": ("models.export", "torch -> ONNX with parity check and model card"),
-    "eval": ("sim_harness.eval.site_eval", "metrics tables on a benchmark of sessions "
-             "(or of site sessions)"),
+    "eval": ("sim_harness.eval.eval_cli", "metrics tables on a benchmark of sessions "
+             "(or of site sessions, or of several drones)"),
     "report": ("sim_harness.eval.report", "tables + figures (Markdown + PNG)"),
     "bench": ("cuas.bench", "performance figures"),
     "import": ("gcs_plugin.app.cli_import", "a field recording (WAV/FLAC/RF64) into a session"),

@@ -101,6 +101,9 @@ from sim_harness.world.benchmarks import SITE_BENCHMARKS, materialize_benchmark
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CACHE = REPO / "data_cache"
 EVAL_BENCHMARKS = ("rooftop-test", "carpark-test", "rooftop-val")
+MULTI_DRONE_BENCHMARKS = ("rooftop-test-pair", "rooftop-val-pair")
+"""Single-array benchmarks of several drones: `cuas eval` scores them with
+sim_harness.eval.multi_eval (every confirmed track vs every drone, direction per drone)."""
 FIXED_WINDOWS = (0.1, 0.23, 0.5, 1.0, 2.0)
 CAUSAL_WINDOWS = (0.23, 1.0, 2.0)
 LEARNED_POLICIES = ("adaptive", "grid", "heuristic", "imitation", "oracle")
@@ -540,7 +543,7 @@ def is_eval_output(out: Path) -> bool:
     (BENCH or BENCH-quick holding manifest.json or runs/): eval's own output from before
     adapters.output_dir's marker file, which it resumes."""
     entries = [p for p in Path(out).iterdir() if p.name != OUTPUT_MARKER]
-    known = (*EVAL_BENCHMARKS, *SITE_BENCHMARKS)
+    known = (*EVAL_BENCHMARKS, *MULTI_DRONE_BENCHMARKS, *SITE_BENCHMARKS)
     names = set(known) | {f"{b}-quick" for b in known}
     return bool(entries) and all(
         p.is_dir() and p.name in names
@@ -706,11 +709,14 @@ def evaluate_benchmark(cfg: EvalConfig) -> dict[str, Any]:
 # -- CLI -------------------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--benchmark", action="append", required=True,
-                        choices=EVAL_BENCHMARKS + tuple(SITE_BENCHMARKS),
+                        choices=EVAL_BENCHMARKS + MULTI_DRONE_BENCHMARKS
+                        + tuple(SITE_BENCHMARKS),
                         help="benchmark to evaluate (repeatable); a site benchmark "
                              "(rooftop-test-tri3, ...) runs every array and the fusion "
                              "(sim_harness.eval.site_eval; default policies fixed:0.23 "
-                             "adaptive)")
+                             "adaptive); a single-array set of several drones "
+                             "(rooftop-test-pair, rooftop-val-pair) its tracks vs every "
+                             "drone (sim_harness.eval.multi_eval; the same policies)")
     parser.add_argument("--policies", nargs="+", default=None,
                         help="policy specs (e.g. adaptive fixed:0.5 constant); default: the plan "
                              "of the report's tables")
