@@ -26,7 +26,10 @@ vector (array frame) with a sigma, a detection score and the band level towards 
    background, score = SRP(u_peak) / (std_bg / sqrt(P)), std_bg the RMS of the pairs'
    GCCs over the lags no source can make (|l| > K, the whole rest of the correlation):
    a peak-to-background ratio in noise sigmas. A source is kept when score >=
-   `threshold`.
+   `threshold` (10) and, for the second and later sources, score >= `relative_threshold`
+   (0.4) times the strongest source's score: what the suppression leaves of a loud source
+   (sidelobes of the 4-mic SRP, 40-57 deg away, score 8-16 next to its 30-60) fails the
+   second test.
 6. Suppression: the band bins whose phase agrees with the found source (mean over pairs
    of Re(C_ij(f) e^{j 2 pi f tau_ij(u)}) >= `mask_coherence`) are removed from every
    pair's C_ij, the GCCs recomputed, and the search repeated, at most `max_sources` times.
@@ -49,16 +52,19 @@ from adapters.types import ArrayGeometry
 from gcs_plugin.acoustic.aacs import pair_indices
 from gcs_plugin.types import DirectionDetection
 
-__all__ = ["DEFAULT_THRESHOLD", "DOMINANT_SEPARATION_DEG", "MultiSourceFrontEnd",
+__all__ = ["DEFAULT_RELATIVE_THRESHOLD", "DEFAULT_THRESHOLD", "DOMINANT_SEPARATION_DEG",
+           "MultiSourceFrontEnd",
            "angle_deg", "fibonacci_directions"]
 
 P_REF = 20e-6  # Pa, reference pressure of dB SPL
 DEFAULT_BAND_HZ = (200.0, 8000.0)
-DEFAULT_THRESHOLD = 8.0
+DEFAULT_THRESHOLD = 10.0
 """Peak-to-background score a source must reach (step 5 of the module docstring)."""
+DEFAULT_RELATIVE_THRESHOLD = 0.4
+"""Score a further source must reach as a fraction of the strongest one's (step 5)."""
 DOMINANT_SEPARATION_DEG = 8.0
 """A detection within this angle of the localizer's direction is the dominant source."""
-SIGMA_U_K = 0.5
+SIGMA_U_K = 0.4
 SIGMA_U_MIN = math.radians(0.5)
 SIGMA_U_MAX = math.radians(20.0)
 
@@ -90,6 +96,8 @@ class MultiSourceFrontEnd:
         geometry: the array (mic positions, fs).
         max_sources: most sources per window (>= 1).
         threshold: detection score a source needs (peak-to-background, noise sigmas).
+        relative_threshold: the fraction of the strongest source's score a further
+            source needs.
         band_hz: (lo, hi) analysis band, Hz (hi <= fs/2).
         n_grid: points of the full Fibonacci sphere the grid is cut from.
         min_elevation_deg: lowest elevation searched, deg (array frame).
@@ -105,6 +113,7 @@ class MultiSourceFrontEnd:
 
     def __init__(self, geometry: ArrayGeometry, max_sources: int = 3,
                  threshold: float = DEFAULT_THRESHOLD,
+                 relative_threshold: float = DEFAULT_RELATIVE_THRESHOLD,
                  band_hz: tuple[float, float] = DEFAULT_BAND_HZ, n_grid: int = 20000,
                  min_elevation_deg: float = 0.0, min_separation_deg: float = 8.0,
                  mask_coherence: float = 0.5, refine_steps: int = 6,
@@ -130,6 +139,7 @@ class MultiSourceFrontEnd:
         self.c = float(c)
         self.max_sources = int(max_sources)
         self.threshold = float(threshold)
+        self.relative_threshold = float(relative_threshold)
         self.band_hz = (float(lo), float(hi))
         self.min_elevation_deg = float(min_elevation_deg)
         self.min_separation_deg = float(min_separation_deg)
@@ -287,7 +297,8 @@ class MultiSourceFrontEnd:
             u, val = self._refine(Cm, f, u0, n_band)
             noise = float(np.sqrt(np.mean(bg * bg))) / math.sqrt(P)
             score = val / max(noise, 1e-12)
-            if score < self.threshold:
+            if score < self.threshold or (
+                    found and score < self.relative_threshold * found[0].score):
                 break
             mirror = u * np.array([1.0, 1.0, -1.0])
             if any(min(angle_deg(u, d.u), angle_deg(mirror, d.u)) < self.min_separation_deg
