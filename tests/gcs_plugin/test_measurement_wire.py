@@ -139,3 +139,58 @@ def test_random_corruptions_raise_only_report_error() -> None:
         except ReportError as exc:
             outcomes[exc.reason] += 1
     assert outcomes["json"] > 0 and sum(outcomes.values()) == 2000
+
+
+def _extra(m: Measurement, index: int, u: np.ndarray, sigma: float) -> Measurement:
+    return Measurement(array_id=m.array_id, t_k=m.t_k, utc=m.utc, u=u, origin=m.origin,
+                       sigma_u_rad=sigma, range_m=math.nan, sigma_log_range=math.inf,
+                       W=m.W, alpha=m.alpha, cues=m.cues, source_index=index)
+
+
+def test_further_sources_round_trip_and_old_reports_still_read() -> None:
+    m = _measurement()
+    e1 = _extra(m, 1, np.array([0.0, 0.6, 0.8]), 0.021)
+    e2 = _extra(m, 2, np.array([-0.6, 0.0, 0.8]), 0.05)
+    payload = encode_report(StepReport("b", m.t_k, m.utc, m, simulated=True, extra=(e1, e2)))
+    got = decode_report(payload, "b")
+    assert [x.source_index for x in got.measurements] == [0, 1, 2]
+    for a, b in zip((m, e1, e2), got.measurements, strict=True):
+        _same(a, b)
+    # a report without the field (every report before it) reads with no extras, and an
+    # old reader's view of the new one is the dominant measurement exactly
+    d = json.loads(payload)
+    assert len(d.pop("extra")) == 2
+    old = decode_report(json.dumps(d).encode(), "b")
+    assert old.extra == () and old.measurements == [old.measurement]
+    _same(old.measurement, got.measurement)
+    # no extras: the payload is what it was before the field existed
+    plain = encode_report(StepReport("b", m.t_k, m.utc, m, simulated=True))
+    assert b"extra" not in plain
+
+
+@pytest.mark.parametrize("extra, reason", [
+    ("x", "field"),
+    ([1], "field"),
+    ([{"u": [0, 0, 1], "sigma_u_rad": 0.1}], "field"),
+    ([{"source_index": 0, "u": [0, 0, 1], "sigma_u_rad": 0.1}], "field"),
+    ([{"source_index": True, "u": [0, 0, 1], "sigma_u_rad": 0.1}], "field"),
+    ([{"source_index": 1, "u": [0, 0, 2], "sigma_u_rad": 0.1}], "value"),
+    ([{"source_index": 1, "u": [0, 0, 1], "sigma_u_rad": -0.1}], "value"),
+    ([{"source_index": 1, "u": [0, 1], "sigma_u_rad": 0.1}], "field"),
+    ([{"source_index": 1, "u": [0, 0, 1], "sigma_u_rad": 0.1}] * 17, "field"),
+])
+def test_bad_further_sources_are_refused_with_a_reason(extra: object, reason: str) -> None:
+    m = _measurement()
+    d = json.loads(encode_report(StepReport("b", m.t_k, m.utc, m)))
+    d["extra"] = extra
+    with pytest.raises(ReportError) as err:
+        decode_report(json.dumps(d).encode(), "b")
+    assert err.value.reason == reason
+
+
+def test_extras_must_be_bearing_only_further_sources_of_the_step() -> None:
+    m = _measurement()
+    with pytest.raises(ValueError, match="need the dominant"):
+        encode_report(StepReport("b", m.t_k, m.utc, None, extra=(_extra(m, 1, m.u, 0.1),)))
+    with pytest.raises(ValueError, match="bearing-only"):
+        encode_report(StepReport("b", m.t_k, m.utc, m, extra=(m,)))
