@@ -96,7 +96,7 @@ from sim_harness.eval.metrics import (
     coverage,
 )
 from sim_harness.eval.replay import replay_session
-from sim_harness.world.benchmarks import SITE_BENCHMARKS, materialize_benchmark
+from sim_harness.world.benchmarks import SITE_BENCHMARKS, get_benchmark, materialize_benchmark
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CACHE = REPO / "data_cache"
@@ -199,12 +199,16 @@ def missing_reason(cell: Cell, localizer_model: Path) -> str | None:
     return None
 
 
-def fingerprint(cell: Cell, localizer_model: Path) -> str:
-    """sha256 of the cell spec and of every artifact it uses (what makes a result stale)."""
+def fingerprint(cell: Cell, localizer_model: Path, sources: str = "single") -> str:
+    """sha256 of the cell spec and of every artifact it uses (what makes a result stale);
+    sources "multi" (a multi-source replay) is part of it, "single" leaves it as it was."""
     arts = {k: _sha256(p) for k, p in sorted(cell_artifacts(cell, localizer_model).items())
             if p.is_file()}
-    desc = json.dumps({"policy": cell.policy, "localizer": cell.localizer,
-                       "anchor": cell.anchor, "artifacts": arts}, sort_keys=True)
+    spec: dict[str, Any] = {"policy": cell.policy, "localizer": cell.localizer,
+                            "anchor": cell.anchor, "artifacts": arts}
+    if sources != "single":
+        spec["sources"] = sources
+    desc = json.dumps(spec, sort_keys=True)
     return hashlib.sha256(desc.encode()).hexdigest()
 
 
@@ -325,6 +329,7 @@ class Task:
     out_dir: Path
     fingerprint: str
     localizer_model: Path
+    sources: str = "single"
 
 
 def _atomic_json(path: Path, obj: Any) -> None:
@@ -363,12 +368,38 @@ STEP_DTYPES: dict[str, Any] = {
     "localized": bool, "confirmed": bool, "track": np.float32, "t_out": np.float64,
     "cue": np.float32, "truth_out": np.float32, "present_out": bool}
 """How steps.npz stores each of STEP_KEYS."""
+SOURCE_KEYS = ("src_u", "src_sigma", "src_score")
+"""The further sources of a multi-source replay in steps.npz (Task.sources == "multi"):
+src_u (K, J, 3) float32 unit vectors (array frame), src_sigma (K, J) float32 sigma_u, rad,
+src_score (K, J) float32 detection scores; J the most sources of any step, rows NaN-padded
+(StepResult.sources, strongest first). Absent from single-source steps.npz."""
+
+
+def benchmark_sources(benchmark: str) -> str:
+    """The front-end a benchmark's replays run with: "multi" (make_pipeline's multi-source
+    front-end, StepResult.sources stored as SOURCE_KEYS) for a set of several drones (a
+    config with extra drones: the -pair and -trio sets), else "single" (the localizer's
+    one bearing per step, every one-drone set as before)."""
+    several = any(c.extra_drones for c in get_benchmark(benchmark, quick=True))
+    return "multi" if several else "single"
+
+
+def source_arrays(steps: Sequence[Any]) -> dict[str, np.ndarray]:
+    """SOURCE_KEYS arrays of StepResults' `sources` (NaN-padded to the most of any step)."""
+    J = max([len(s.sources) for s in steps] + [0])
+    u = np.full((len(steps), J, 3), np.nan, dtype=np.float32)
+    sig = np.full((len(steps), J), np.nan, dtype=np.float32)
+    score = np.full((len(steps), J), np.nan, dtype=np.float32)
+    for k, s in enumerate(steps):
+        for j, d in enumerate(s.sources):
+            u[k, j], sig[k, j], score[k, j] = d.u, d.sigma_u_rad, d.score
+    return {"src_u": u, "src_sigma": sig, "src_score": score}
 
 
 def replay_steps(session_dir: Path, policy_spec: str, localizer_name: str, out_dir: Path,
                  model_path: Path | None = None, alpha: float = 1.0,
-                 window_anchor: str = "centre", progress: bool = False
-                 ) -> dict[str, np.ndarray]:
+                 window_anchor: str = "centre", progress: bool = False,
+                 sources: str = "single") -> dict[str, np.ndarray]:
     """Replay one session (`cuas replay`, no cue sinks) and collect what it did per step.
 
     The one replay-and-collect of `cuas eval` (`run_task`) and of models.finalize_policy.
@@ -381,13 +412,15 @@ def replay_steps(session_dir: Path, policy_spec: str, localizer_name: str, out_d
         model_path: the ONNX localizer for localizer_name "onnx" (None: the default).
         alpha: the feature mix of policies that do not choose it.
         window_anchor: "centre" (the paper's) or "causal" (the window ends at t_k).
+        sources: "single" or "multi" (the pipeline's multi-source front-end on).
 
     Returns:
         K steps: the STEP_KEYS arrays at full precision (est, truth, track, cue (K, 3) m;
         t_k, t_out s; W, L_i s; alpha; state (K, 4); present, localized, confirmed bool;
         truth_out (K, 3) m and present_out the truth at t_out), plus "xi" (K,) the tracker's
         temporal consistency (NaN where it had no prediction) and "W_policy" (K,) s, the W
-        the policy chose (the W used, "W", can be shorter at the stream edges).
+        the policy chose (the W used, "W", can be shorter at the stream edges); with
+        sources "multi" also SOURCE_KEYS.
 
     Raises:
         FileNotFoundError: an artifact the cell needs is missing.
@@ -396,11 +429,12 @@ def replay_steps(session_dir: Path, policy_spec: str, localizer_name: str, out_d
     res = replay_session(session_dir, policy_spec=policy_spec, alpha=alpha,
                          localizer_name=localizer_name, out_dir=out_dir, sinks=[],
                          model_path=model_path if localizer_name == "onnx" else None,
-                         window_anchor=window_anchor, progress=progress)
+                         window_anchor=window_anchor, progress=progress, sources=sources)
     if res.truth is None or res.present is None:
         raise ValueError(f"session {session_dir} has no truth.csv: cannot evaluate it")
     st = res.steps
-    return {
+    extra = source_arrays(st) if sources == "multi" else {}
+    return extra | {
         "t_k": np.array([s.t_k for s in st], dtype=np.float64),
         "est": np.asarray(res.estimates, dtype=np.float64).reshape(-1, 3),
         "truth": np.asarray(res.truth, dtype=np.float64).reshape(-1, 3),
@@ -431,13 +465,14 @@ def run_task(task: Task) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
         steps = replay_steps(task.session_dir, cell.policy, cell.localizer, task.out_dir,
-                             model_path=task.localizer_model, window_anchor=cell.anchor)
+                             model_path=task.localizer_model, window_anchor=cell.anchor,
+                             sources=task.sources)
     except FileNotFoundError as exc:
         return {"status": "missing", "reason": str(exc), "cell": cell.name,
                 "session": task.session_dir.name}
     wall = time.perf_counter() - t0
     arrays = {k: steps[k].astype(STEP_DTYPES[k]) for k in STEP_KEYS}
-    _save_steps(task.out_dir, arrays)
+    _save_steps(task.out_dir, arrays | {k: steps[k] for k in SOURCE_KEYS if k in steps})
     m = all_metrics_of(arrays, cell.anchor)
     out = {"status": "ok", "cell": cell.name, "session": task.session_dir.name,
            "fingerprint": task.fingerprint, "metrics": m, "step_keys": list(STEP_KEYS),

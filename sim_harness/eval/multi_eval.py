@@ -7,7 +7,8 @@ benchmark is (sim_harness.eval.site_eval), with a site of one array:
 
 1. **Replay.** sim_harness.eval.evaluate's `run_task` on the session (steps.npz,
    result.json, resumable; the single-target metrics against the drone nearest the
-   estimate, sim_harness.eval.drone_truth).
+   estimate, sim_harness.eval.drone_truth), with the multi-source front-end on
+   (evaluate.benchmark_sources: the further bearings stored as evaluate.SOURCE_KEYS).
 2. **Tracks.** The steps go through `gcs_plugin.loop.site_fusion.SiteFusion` with one
    placement (the identity: the array frame is the site frame) and the localizer's
    ranges used (FusionOptions.range_used with one array), the multi-target tracker a
@@ -69,6 +70,7 @@ from sim_harness.eval.evaluate import (
     _command,
     _run_tasks,
     all_metrics_of,
+    benchmark_sources,
     concat_steps,
     fingerprint,
     git_commit,
@@ -265,8 +267,9 @@ def evaluate_multi_benchmark(cfg: EvalConfig, options: FusionOptions = DEFAULT_F
     runs = bdir / "runs"
     runs.mkdir(parents=True, exist_ok=True)
     runnable = [c for c in cells if missing_reason(c, cfg.localizer_model) is None]
-    tasks = [Task(c, s, runs / c.cell_id / s.name, fingerprint(c, cfg.localizer_model),
-                  cfg.localizer_model) for c in runnable for s in sessions]
+    sources = benchmark_sources(cfg.benchmark)
+    tasks = [Task(c, s, runs / c.cell_id / s.name, fingerprint(c, cfg.localizer_model, sources),
+                  cfg.localizer_model, sources) for c in runnable for s in sessions]
     _run_tasks(tasks, cfg.jobs, cfg.progress, f"eval {bdir.name}")
     entries: dict[str, Any] = {}
     for c in cells:

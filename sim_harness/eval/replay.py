@@ -146,7 +146,7 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
                    calibration_path: str | Path | None = None, progress: bool = False,
                    chunk_s: float = CHUNK_S, window_anchor: str = "centre",
                    reflector: ReflectorSite | None = None,
-                   allow_short: bool = False) -> ReplayResult:
+                   allow_short: bool = False, sources: str = "single") -> ReplayResult:
     """Run the loop over a session and write tracks.csv.
 
     Args:
@@ -166,6 +166,8 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
             instead of the session's (gcs_plugin.acoustic.reflection_ranging); None: the session's.
         allow_short: replay an audio.wav shorter than meta.toml says (a recording cut
             short) with a warning giving its real length, instead of the SessionError.
+        sources: "single" (default) or "multi": the pipeline's multi-source front-end
+            (make_pipeline's `sources`; the further bearings in StepResult.sources).
 
     Raises:
         ValueError: an unknown localizer name, out_dir is the session directory or another
@@ -193,7 +195,8 @@ def replay_session(session_dir: str | Path, policy_spec: str = "fixed:1.0", alph
     pipe = make_pipeline(geom, spec, policy_spec, full_scale_pa=session.full_scale_pa,
                          policy_context=PolicyContext(alpha=alpha, truth=session.truth,
                                                       session=session),
-                         step_rate_hz=STEP_RATE_HZ, window_anchor=window_anchor)
+                         step_rate_hz=STEP_RATE_HZ, window_anchor=window_anchor,
+                         sources=sources)
     sink_list = build_sinks(out, session) if sinks is None else sinks
     steps: list[StepResult] = []
 

@@ -9,7 +9,10 @@ carpark-test-quad4, rooftop-absent-tri3 and the -val sets) is scored in two stag
    SITE/arrays/<id> with sim_harness.eval.evaluate's `run_task` (the same task, steps.npz,
    result.json and resumability as a single-array benchmark; the array's metrics are against
    that array's own truth, in its frame). These are the expensive part: C x S x A replays,
-   run in `--jobs` processes.
+   run in `--jobs` processes. A set of several drones (evaluate.benchmark_sources) runs
+   them with the pipeline's multi-source front-end on and stores each step's further
+   bearings (evaluate.SOURCE_KEYS in steps.npz), which stage 2 gives back to the fusion
+   (`steps_from_arrays`).
 2. **Fusion.** Each (cell, site session) then feeds its arrays' steps, in arrival (UTC)
    order, through `gcs_plugin.loop.site_fusion.SiteFusion` (sim_harness.eval.site_replay's
    `fuse_arrays`, the path `cuas replay SITE` takes) and scores the fused track against the
@@ -67,7 +70,14 @@ from gcs_plugin.acoustic.uncertainty import load_uncertainty
 from gcs_plugin.cues.tracks_csv import cue_positions
 from gcs_plugin.loop.pipeline import StepResult
 from gcs_plugin.loop.site_fusion import DEFAULT_FUSION, FusionOptions
-from gcs_plugin.types import AcousticState, Action, Estimate, Track, TrackStatus
+from gcs_plugin.types import (
+    AcousticState,
+    Action,
+    DirectionDetection,
+    Estimate,
+    Track,
+    TrackStatus,
+)
 from sim_harness.eval import evaluate
 from sim_harness.eval.baselines import mean_training_position
 from sim_harness.eval.drone_truth import single_target_truth
@@ -82,6 +92,7 @@ from sim_harness.eval.evaluate import (
     _run_tasks,
     _save_steps,
     all_metrics_of,
+    benchmark_sources,
     concat_steps,
     explicit_plan,
     fingerprint,
@@ -124,17 +135,18 @@ def array_ids(site_dir: Path) -> tuple[str, ...]:
 
 
 def array_tasks(cells: Sequence[Cell], site_dirs: Sequence[Path], runs: Path,
-                model: Path) -> list[Task]:
-    """Stage 1: one evaluate.Task per (cell, site session, array), cells that can run only."""
+                model: Path, sources: str = "single") -> list[Task]:
+    """Stage 1: one evaluate.Task per (cell, site session, array), cells that can run only;
+    sources: the pipelines' front-end (evaluate.benchmark_sources)."""
     out: list[Task] = []
     ids = {s: array_ids(s) for s in site_dirs}
     for c in cells:
         if c.policy == "constant" or missing_reason(c, model) is not None:
             continue
-        fp = fingerprint(c, model)
+        fp = fingerprint(c, model, sources)
         for s in site_dirs:
             out += [Task(c, s / ARRAYS_DIR / a, runs / c.cell_id / s.name / ARRAYS_DIR / a,
-                         fp, model) for a in ids[s]]
+                         fp, model, sources) for a in ids[s]]
     return out
 
 
@@ -153,17 +165,20 @@ def run_array_replays(cfg: EvalConfig, cells: Sequence[Cell] | None = None) -> l
     runs = bench_out(cfg) / "runs"
     runs.mkdir(parents=True, exist_ok=True)
     tasks = array_tasks(site_cells(cfg) if cells is None else cells, sites, runs,
-                        cfg.localizer_model)
+                        cfg.localizer_model, benchmark_sources(cfg.benchmark))
     _run_tasks(tasks, cfg.jobs, cfg.progress, f"eval {bench_out(cfg).name} arrays")
     return sites
 
 
 # -- stage 2 ---------------------------------------------------------------------------------
 def steps_from_arrays(arrays: dict[str, np.ndarray], utc0: Utc) -> list[StepResult]:
-    """The StepResults a fusion needs (estimate, cues, W, alpha, times) back from one
-    array's steps.npz; utc0: that array's stream start. The track is not stored: NONE."""
+    """The StepResults a fusion needs (estimate, cues, W, alpha, times, the further
+    sources of a multi-source replay) back from one array's steps.npz; utc0: that array's
+    stream start. The track is not stored: NONE. A steps.npz without SOURCE_KEYS (a
+    single-source replay, or one written before they existed) gives sources ()."""
     out = []
     nan6 = np.full(6, np.nan)
+    srcs = source_detections(arrays)
     for k in range(arrays["t_k"].shape[0]):
         t_k, t_out = float(arrays["t_k"][k]), float(arrays["t_out"][k])
         Q, D, C, xb = (float(v) for v in arrays["state"][k])
@@ -176,7 +191,27 @@ def steps_from_arrays(arrays: dict[str, np.ndarray], utc0: Utc) -> list[StepResu
         out.append(StepResult(t_k=t_k, cues=st, state=st,  # type: ignore[arg-type]
                               action=Action(W=W, alpha=a), estimate=est, track=tr,
                               localized=bool(arrays["localized"][k]), gap=False,
-                              utc_k=utc0 + t_k, utc_out=utc0 + t_out))
+                              utc_k=utc0 + t_k, utc_out=utc0 + t_out, sources=srcs[k]))
+    return out
+
+
+def source_detections(arrays: dict[str, np.ndarray]) -> list[tuple[DirectionDetection, ...]]:
+    """Per step, the DirectionDetections stored as SOURCE_KEYS (NaN rows are padding);
+    all () without them."""
+    K = arrays["t_k"].shape[0]
+    if "src_u" not in arrays:
+        return [()] * K
+    u = arrays["src_u"].astype(np.float64)
+    out: list[tuple[DirectionDetection, ...]] = []
+    for k in range(K):
+        row = []
+        for j in range(u.shape[1]):
+            if not np.all(np.isfinite(u[k, j])):
+                continue
+            v = u[k, j] / np.linalg.norm(u[k, j])  # float32 storage: renormalise
+            row.append(DirectionDetection(u=v, sigma_u_rad=float(arrays["src_sigma"][k, j]),
+                                          score=float(arrays["src_score"][k, j])))
+        out.append(tuple(row))
     return out
 
 

@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from adapters.session import Truth
+from adapters.session import Truth, read_session
 from gcs_plugin.artifacts import LOCALIZER_ONNX
 from sim_harness.eval.drone_truth import single_target_truth
-from sim_harness.eval.evaluate import Cell, run_task
+from sim_harness.eval.evaluate import Cell, benchmark_sources, load_steps, run_task
 from sim_harness.eval.mot_eval import MOT_FILE, load_mot, pool_mot
 from sim_harness.eval.mot_metrics import compute_mot_metrics, track_rows
 from sim_harness.eval.site_eval import (
@@ -22,6 +22,7 @@ from sim_harness.eval.site_eval import (
     array_tasks,
     fuse_site_cell,
     site_summary_table,
+    steps_from_arrays,
     write_site_table,
 )
 from sim_harness.world.layouts import get_layout
@@ -87,9 +88,26 @@ def pair_site(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_a_two_drone_site_gets_a_mot_block_of_every_confirmed_track(pair_site: Path,
                                                                     tmp_path: Path) -> None:
     runs = tmp_path / "runs"
-    for t in array_tasks([CELL], [pair_site], runs, LOCALIZER_ONNX):
+    assert benchmark_sources("rooftop-val-tri3-pair") == "multi"
+    assert benchmark_sources("rooftop-val-tri3") == "single"
+    tasks = array_tasks([CELL], [pair_site], runs, LOCALIZER_ONNX, "multi")
+    for t in tasks:
         res = run_task(t)  # each array's single-target metrics: nearest drone
         assert res["status"] == "ok" and res["metrics"]["steps"] > 0
+    # the further bearings are stored and read back as the pipeline gave them (the array
+    # that found the most: the front-end finds the second drone on some arrays only)
+    task = max(tasks, key=lambda t: np.isfinite(load_steps(t.out_dir)["src_sigma"]).sum())
+    stored = load_steps(task.out_dir)
+    assert stored["src_u"].shape[:2] == stored["src_sigma"].shape == stored["src_score"].shape
+    assert np.isfinite(stored["src_sigma"]).any(), "no further source on any array"
+    back = steps_from_arrays(stored, read_session(task.session_dir, load_audio=False).utc0)
+    n_src = np.isfinite(stored["src_sigma"]).sum(axis=1)
+    assert [len(s.sources) for s in back] == n_src.tolist()
+    for s, u in zip(back, stored["src_u"], strict=True):
+        for j, d in enumerate(s.sources):
+            np.testing.assert_allclose(d.u, u[j], atol=1e-6)
+    no_src = {k: v for k, v in stored.items() if not k.startswith("src_")}
+    assert all(s.sources == () for s in steps_from_arrays(no_src, back[0].utc_k))
     res = fuse_site_cell(CELL, pair_site, runs)
     mot = res["mot"]
     assert len(mot["E"]) == len(mot["detect"]) == 2 and mot["steps"] > 0
