@@ -143,12 +143,27 @@ class AcousticStateExtractor:
         self._nfft_cache: dict[int, int] = {}
         self._lag_idx_cache: dict[int, np.ndarray] = {}
         self._row_cache: dict[int, np.ndarray] = {}
+        self._pad_cache: dict[tuple[int, ...], np.ndarray] = {}
+        self._lags_f = self._lags.astype(np.float64)
 
     # -- helpers ------------------------------------------------------------------------
     def _nfft(self, n: int) -> int:
         if n not in self._nfft_cache:
             self._nfft_cache[n] = sfft.next_fast_len(n + self.Lmax + 2, real=True)
         return self._nfft_cache[n]
+
+    def _padded(self, shape: tuple[int, ...], used: tuple[int, ...]) -> np.ndarray:
+        """A float32 scratch array of `shape` whose samples past `used` (per sub-probe, along
+        the last axis) are zero: the rfft input zero-padded in place, so scipy.fft does not
+        copy it into a padded temporary (measured: 71 -> 53 us for a 4 x 5000 rfft). The
+        caller fills [..., :used] and must not keep the array."""
+        buf = self._pad_cache.get(shape)
+        if buf is None:
+            buf = self._pad_cache[shape] = np.zeros(shape, dtype=np.float32)
+        else:
+            for s, u in enumerate(used):
+                (buf[:, s] if len(used) > 1 else buf)[..., u:] = 0.0
+        return buf
 
     def _lag_idx(self, nfft: int) -> np.ndarray:
         """(L+2,) positions of self._lags in an irfft output of length nfft (circular)."""
@@ -258,8 +273,11 @@ class AcousticStateExtractor:
     def spectrum(self, x: np.ndarray) -> tuple[np.ndarray, int]:
         """rfft of one block x (M, N), zero-padded for linear correlation: (M, F) and nfft."""
         x = self._check(x)
-        nfft = self._nfft(x.shape[1])
-        return sfft.rfft(x.astype(np.float32, copy=False), n=nfft, axis=-1, workers=1), nfft
+        n = x.shape[1]
+        nfft = self._nfft(n)
+        buf = self._padded((self.n_mics, nfft), (n,))
+        buf[:, :n] = x
+        return sfft.rfft(buf, axis=-1, workers=1), nfft
 
     def tdoa_from_spectrum(self, X: np.ndarray, nfft: int, overwrite: bool = False,
                            ) -> tuple[np.ndarray, np.ndarray]:
@@ -283,16 +301,19 @@ class AcousticStateExtractor:
         Returns:
             ProbeCues with Q, D, C_clo in [0, 1], tau (P,) s and q (P,).
         """
-        x = self._check(probe).astype(np.float32, copy=False)
+        x = self._check(probe)
         n = x.shape[1]
         h = n // 2
         nfft, nfft_h = self._nfft(n), self._nfft(n - h)
-        X = sfft.rfft(x, n=nfft, axis=-1, workers=1)  # (M, F)
-        if n == 2 * h:  # both halves in one rfft: (M, 2, h) is a view of x
-            Xh = sfft.rfft(x.reshape(self.n_mics, 2, h), n=nfft_h, axis=-1, workers=1)
-        else:  # the first half is one sample shorter: zero-padded like the second
-            Xh = np.stack([sfft.rfft(x[:, :h], n=nfft_h, axis=-1, workers=1),
-                           sfft.rfft(x[:, h:], n=nfft_h, axis=-1, workers=1)], axis=1)
+        buf = self._padded((self.n_mics, nfft), (n,))
+        buf[:, :n] = x
+        X = sfft.rfft(buf, axis=-1, workers=1)  # (M, F)
+        # both halves in one rfft (M, 2, nfft_h); an odd first half is one sample shorter,
+        # zero-padded like the second
+        bh = self._padded((self.n_mics, 2, nfft_h), (h, n - h))
+        bh[:, 0, :h] = x[:, :h]
+        bh[:, 1, :n - h] = x[:, h:]
+        Xh = sfft.rfft(bh, axis=-1, workers=1)
         G = np.concatenate([self._corr(X, nfft, True)[:, None, :], self._corr(Xh, nfft_h, True)],
                            axis=1)
         tau, q = self._peaks(G)  # (P, 3): whole, first half, second half

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import scipy.fft as sfft
 
 RANGE_GRID_M: tuple[float, float, int] = (1.5, 200.0, 300)
 """(lo, hi, n): the default log-spaced range grid of the search, m."""
@@ -179,26 +180,36 @@ class ReflectionRanger:
         self.el_offsets = np.radians(_offsets(el_half_deg, el_step_deg))
         self.az_offsets = np.radians(_offsets(az_half_deg, az_step_deg))
         f = np.fft.rfftfreq(self.frame, 1.0 / self.fs)
-        self._band = (f >= lo) & (f <= hi)
-        self._window = np.hanning(self.frame)
+        band = np.flatnonzero((f >= lo) & (f <= hi))
+        self._band = slice(int(band[0]), int(band[-1]) + 1)  # contiguous: a view, no copy
+        self._window = np.hanning(self.frame).astype(np.float32)
         m = self.mics.shape[0]
         pairs = [(i, j) for i in range(m) for j in range(m) if i != j]
         self._pi = np.array([i for i, _ in pairs])
         self._pj = np.array([j for _, j in pairs])
+        n_lag = self.frame * self.upsample
+        self._lag_mask = n_lag - 1 if n_lag & (n_lag - 1) == 0 else None  # k & mask = k % n
+        self._centre_to_mic = self.centre[None, :] - self.mics  # (M, 3)
+        image_centre = self.centre.copy()
+        image_centre[2] = 2.0 * site.plane_z_m - image_centre[2]
+        self._image_to_mic = image_centre[None, :] - self.mics  # (M, 3)
 
     def _spectra(self, window: np.ndarray) -> np.ndarray:
-        """window (M, N) -> (M, F, K_band) Hann-windowed STFT frames, in band."""
-        x = np.asarray(window, dtype=np.float64)
+        """window (M, N) -> (M, F, K_band) complex64 Hann-windowed STFT frames, in band
+        (float32 throughout: the audio is float32; scipy.fft, one thread)."""
+        x = np.asarray(window)
         if x.ndim != 2 or x.shape[0] != self.mics.shape[0]:
             raise ValueError(f"window must have shape (M={self.mics.shape[0]}, N), "
                              f"got {x.shape}")
+        x = x.astype(np.float32, copy=False)
         n = x.shape[1]
         if n >= self.frame:
             fr = np.lib.stride_tricks.sliding_window_view(x, self.frame, axis=1)
             fr = fr[:, ::self.frame // 2] * self._window
         else:
-            fr = (x * np.hanning(n))[:, None, :]
-        return np.fft.rfft(fr, n=self.frame, axis=-1)[..., self._band]
+            fr = (x * np.hanning(n).astype(np.float32))[:, None, :]
+        X = sfft.rfft(fr, n=self.frame, axis=-1, workers=1, overwrite_x=True)
+        return X[..., self._band]
 
     def _blocks(self, X: np.ndarray) -> list[slice]:
         """Slices of the P ordered pairs, each block's buffers at most BLOCK_BYTES."""
@@ -210,11 +221,14 @@ class ReflectionRanger:
     def _pair_correlations(self, X: np.ndarray, sl: slice) -> np.ndarray:
         """Spectra (M, F, K_band) -> (B, L) PHAT correlations of the pairs in `sl`."""
         pi, pj = self._pi[sl], self._pj[sl]
-        S = np.einsum("pfk,pfk->pk", X[pi].conj(), X[pj]) / X.shape[1]
-        S /= np.abs(S) + 1e-30
-        full = np.zeros((S.shape[0], self.frame // 2 + 1), dtype=np.complex128)
+        # frame-averaged cross-spectra of the block's pairs; the 1 / F of the average
+        # cancels in the PHAT normalisation below
+        S = np.einsum("pfk,pfk->pk", X[pi].conj(), X[pj])
+        S *= self.upsample / (np.abs(S) + 1e-30)
+        full = np.zeros((S.shape[0], self.frame // 2 + 1), dtype=np.complex64)
         full[:, self._band] = S
-        return np.fft.irfft(full, n=self.frame * self.upsample, axis=-1) * self.upsample
+        return sfft.irfft(full, n=self.frame * self.upsample, axis=-1, workers=1,
+                          overwrite_x=True)
 
     def correlations(self, window: np.ndarray) -> np.ndarray:
         """window (M, N) -> (P, L) PHAT correlations; lag k is k / (fs * upsample) s
@@ -227,13 +241,34 @@ class ReflectionRanger:
     def candidates(self, direction: np.ndarray) -> np.ndarray:
         """(3,) unit vector -> (G, 3) grid positions, m: ranges (from the array centroid)
         x azimuth x elevation offsets around it."""
+        U = self._directions(direction)
+        return (self.centre + U[:, None, :] * self.ranges[None, :, None]).reshape(-1, 3)
+
+    def _directions(self, direction: np.ndarray) -> np.ndarray:
+        """(3,) vector -> (D, 3) unit vectors of the offsets searched around it (azimuth
+        major, then elevation: the order of `candidates`)."""
         u = np.asarray(direction, dtype=np.float64)
         u = u / max(float(np.linalg.norm(u)), 1e-12)
         az0, el0 = math.atan2(u[1], u[0]), math.asin(max(-1.0, min(1.0, u[2])))
-        A, E, R = np.meshgrid(az0 + self.az_offsets, el0 + self.el_offsets, self.ranges,
-                              indexing="ij")
-        U = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1)
-        return self.centre + (U * R[..., None]).reshape(-1, 3)
+        A, E = np.meshgrid(az0 + self.az_offsets, el0 + self.el_offsets, indexing="ij")
+        return np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)],
+                        axis=-1).reshape(-1, 3)
+
+    def _grid_path_lags(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Directions (D, 3) -> direct and image paths (G, M), lag units, of the candidates
+        centre + u r (G = D x R, the order of `candidates`), without forming the (G, M, 3)
+        differences: |c + u r - m|^2 = r^2 + 2 r u.(c - m) + |c - m|^2 (|u| = 1), and the
+        image of c + u r is c' + u' r (c' the mirrored centroid, u' = u with -u_z)."""
+        scale = self.fs * self.upsample / self.site.speed_of_sound_m_s
+        r = self.ranges[None, :, None]  # (1, R, 1)
+        Ui = U * np.array([1.0, 1.0, -1.0])
+
+        def paths(dirs: np.ndarray, to_mic: np.ndarray) -> np.ndarray:
+            proj = dirs @ to_mic.T  # (D, M)
+            sq = (r + 2.0 * proj[:, None, :]) * r + (to_mic * to_mic).sum(axis=1)
+            return (np.sqrt(np.maximum(sq, 0.0)) * scale).reshape(-1, to_mic.shape[0])
+
+        return paths(U, self._centre_to_mic), paths(Ui, self._image_to_mic)
 
     def _path_lags(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(G, 3) positions -> direct (G, M) and image (G, M) paths in lag units."""
@@ -248,11 +283,27 @@ class ReflectionRanger:
                      sl: slice) -> np.ndarray:
         """(B, L) correlations of the pairs in `sl`, paths (G, M) -> (G, B) cross-terms."""
         lag = e[:, self._pj[sl]] - d[:, self._pi[sl]]  # G, B
-        k0 = np.floor(lag).astype(np.int64)
-        frac = lag - k0
+        k0f = np.floor(lag)
+        frac = lag - k0f
+        k0 = k0f.astype(np.intp)
         n_lag = cc.shape[1]
-        rows = np.arange(cc.shape[0])[None, :]
-        return cc[rows, k0 % n_lag] * (1.0 - frac) + cc[rows, (k0 + 1) % n_lag] * frac
+        k1 = k0 + 1
+        if self._lag_mask is not None and n_lag == self.frame * self.upsample:
+            k0 &= self._lag_mask  # circular lag index: & (n - 1) = mod n for a power of two
+            k1 &= self._lag_mask
+        else:
+            k0 %= n_lag
+            k1 %= n_lag
+        rows = np.arange(cc.shape[0]) * n_lag  # flat row offsets: one 1-D take per end
+        k0 += rows
+        k1 += rows
+        flat = cc.reshape(-1)
+        v0 = flat.take(k0)
+        v1 = flat.take(k1)
+        v1 -= v0
+        out = v1 * frac  # float64 from here: the sums over pairs do not depend on blocking
+        out += v0
+        return out
 
     def scores(self, cc: np.ndarray, positions: np.ndarray) -> np.ndarray:
         """(P, L) correlations, (G, 3) positions -> (G,) mean cross-term correlation."""
@@ -275,10 +326,11 @@ class ReflectionRanger:
 
     def profile(self, window: np.ndarray, direction: np.ndarray) -> RangeProfile:
         """The cross-term scores of a window (M, N) on the grid around `direction` (3,)."""
-        P = self.candidates(direction)
+        U = self._directions(direction)
         n_r = len(self.ranges)
+        P = (self.centre + U[:, None, :] * self.ranges[None, :, None]).reshape(-1, 3)
         X = self._spectra(window)
-        d, e = self._path_lags(P)
+        d, e = self._grid_path_lags(U)
         total = np.zeros(len(P))
         for sl in self._blocks(X):  # pair blocks: memory O(M + block), not O(P L)
             total += self._pair_values(self._pair_correlations(X, sl), d, e, sl).sum(axis=1)

@@ -66,9 +66,12 @@ def test_reflection_profile_in_blocks_equals_all_pairs_and_is_bounded():
     full = ReflectionRanger(pos, 48000, site)
     cc = full.correlations(w)
     ref = full.scores(cc, full.candidates(u))
-    np.testing.assert_allclose(full.profile(w, u).scores.reshape(-1), ref, rtol=1e-12)
+    prof = full.profile(w, u).scores.reshape(-1)
+    # profile() forms the grid's path lengths from ranges and directions, scores() from
+    # the positions: the same lags to ~1e-11 of a lag
+    np.testing.assert_allclose(prof, ref, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(_SmallRangerBlocks(pos, 48000, site).profile(w, u).scores
-                               .reshape(-1), ref, rtol=1e-12)
+                               .reshape(-1), prof, rtol=1e-12)
     big = ReflectionRanger(ring(24), 48000, site)
     wb = rng.standard_normal((24, 9600))
     peak = _peak(lambda: big.profile(wb, u))
