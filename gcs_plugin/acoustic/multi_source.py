@@ -39,6 +39,28 @@ vector (array frame) with a sigma, a detection score and the band level towards 
 7. sigma_u = clip(SIGMA_U_K / score, SIGMA_U_MIN, SIGMA_U_MAX) rad per source.
    level_db: the band level of the delay-and-sum beam towards the source over the bins
    the source owns, dB SPL (needs `full_scale_pa`; NaN without).
+
+Chosen and measured on validation sessions only (0.5 s windows every 0.5 s, defaults),
+`python -m sim_harness.eval.multi_source_eval data_cache/rooftop-val-pair/*/` and the same
+on `data_cache/rooftop-val/*/` (the six one-drone sessions):
+
+- the thresholds: with the test at score >= 3, the further detections that matched no drone
+  were SRP sidelobes of the loud one 40-57 deg away (score 8-16, 0.2-0.4 of the strongest)
+  and, for a drone near the horizon, its ground image just below it at the grid's floor;
+  score >= 10 with the 0.4 ratio kept 51 of the 64 true second drones (1 s steps) and 1 of
+  466 false further detections on the one-drone sessions.
+- rooftop-val-pair (2 sessions, 142 steps): per-drone direction error median 0.30 / 0.69
+  deg (Mavic2 + Mavic3), 0.48 / 0.28 deg (Phantom4 + Mavic2); pooled median 0.38, P90 1.32
+  deg; when the drones are >= 15 deg apart median 0.50, P90 1.39 deg; detect 100 / 88 %
+  and 91 / 63 % (the second pair is < 15 deg apart in a good part of its span);
+  4 detections matched to no drone (0.028 per step).
+- extra-source false-alarm rate on the one-drone sessions: 0.9 % of the steps (4 of 468)
+  have a second detection; direction error median 0.53, P90 1.68 deg.
+- sigma_u: SIGMA_U_K chosen so that the RMS of err / (sqrt(2) sigma_u) is near 1: 0.73
+  (rooftop-val-pair), 1.01 (the one-drone sessions).
+- cost: 30-70 ms per call on a 0.5 s window of the 4-mic mmaud-rig on the shared 2-core
+  development machine (the evaluation prints its mean; up to 130 ms while other jobs ran);
+  most of it the per-pair irfft of each suppression round and the grid interpolation.
 """
 
 from __future__ import annotations
