@@ -91,11 +91,16 @@ import numpy as np
 from scipy.stats import chi2
 
 from adapters.clock import Utc
+from gcs_plugin.loop.association import gnn_assign
 from gcs_plugin.loop.tracker import Tracker
 from gcs_plugin.types import Measurement, Track, TrackStatus
 
 QUALITY_TRIANGULATED = "triangulated"
 QUALITY_SINGLE_RANGE = "single-range"
+
+BIRTH_SCANS = 3
+"""Scans in a row a pair of two arrays' bearings must persist before a track is born from
+it when only two arrays hear (module docstring, "Birth")."""
 
 
 def cv_transition(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
@@ -207,6 +212,23 @@ class _FusedTrack:
     hits: int = 1
     misses: int = 0
     arrays_seen: set[str] = field(default_factory=set)
+    birth_arrays: frozenset[str] = frozenset()
+    verified: bool = True
+
+
+@dataclass(frozen=True)
+class _Candidate:
+    """A birth candidate: indices `members` of free bearings (>= 2 arrays, one each), the
+    miss d2 of all of them at their least-squares point (`dof` degrees of freedom), and the
+    point p (3,) and covariance Pp (3, 3), m^2, of its best-crossing pair (crossing angle
+    `ang`, rad), where the track starts."""
+
+    members: tuple[int, ...]
+    p: np.ndarray
+    Pp: np.ndarray
+    d2: float
+    dof: int
+    ang: float
 
 
 class FusionTracker:
@@ -228,8 +250,11 @@ class FusionTracker:
 
     def __init__(self, lifecycle: Tracker | None = None, lag_s: float = 0.3,
                  min_crossing_deg: float = 10.0, epoch: Utc | None = None,
-                 xi_min: float | None = None) -> None:
+                 xi_min: float | None = None, birth_scans: int = BIRTH_SCANS) -> None:
         self.lc = lifecycle if lifecycle is not None else Tracker()
+        if isinstance(birth_scans, bool) or not isinstance(birth_scans, int) or birth_scans < 1:
+            raise ValueError(f"birth_scans must be an integer >= 1, got {birth_scans!r}")
+        self.birth_scans = birth_scans
         if not lag_s >= 0:
             raise ValueError(f"lag_s must be >= 0, got {lag_s}")
         if not 0 < min_crossing_deg < 90:
@@ -302,7 +327,7 @@ class FusionTracker:
         """Every live (not deleted) track predicted to `utc` (never backwards)."""
         out = []
         for tr in self._tracks:
-            if tr.status == TrackStatus.DELETED:
+            if tr.status == TrackStatus.DELETED or not tr.verified:
                 continue
             dt = max(utc.seconds_since(tr.utc), 0.0)
             F, Qm = cv_transition(dt, self.lc.q)
@@ -329,37 +354,17 @@ class FusionTracker:
         nearest: dict[int, float] = {}
         used_arrays: dict[int, set[str]] = {tr.track_id: set() for tr in self._tracks}
         free: list[Measurement] = []
-        for m in ms:
-            present = self.lc.presence(m.cues)  # type: ignore[arg-type]
-            best: tuple[float, _FusedTrack, np.ndarray, np.ndarray] | None = None
-            for tr in self._tracks:
-                x, P = self._predicted(tr, m.utc)
-                nu, H, R = measurement_model(x, m)
-                S = H @ P @ H.T + R
-                d2 = float(nu @ np.linalg.solve(S, nu))
-                if d2 < nearest.get(tr.track_id, math.inf):
-                    nearest[tr.track_id] = d2
-                if d2 > self.gate(len(nu)) or m.array_id in used_arrays[tr.track_id]:
-                    continue
-                if best is None or d2 < best[0]:
-                    best = (d2, tr, x, P)
-            if best is None or not present:
-                if present:
-                    free.append(m)
-                continue
-            d2, tr, x, P = best
-            nu, H, R = measurement_model(x, m)
-            S = H @ P @ H.T + R
-            K = np.linalg.solve(S, H @ P).T
-            tr.x = x + K @ nu
-            IKH = np.eye(6) - K @ H
-            tr.P = IKH @ P @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric PSD
-            tr.utc = m.utc
-            took[tr.track_id].append(math.exp(-0.5 * d2))
-            used_arrays[tr.track_id].add(m.array_id)
-            tr.arrays_seen.add(m.array_id)
+        i = 0
+        while i < len(ms):  # one group: one array's measurements of one step
+            j = i + 1
+            while j < len(ms) and (ms[j].utc, ms[j].array_id) == (ms[i].utc, ms[i].array_id):
+                j += 1
+            left = self._associate(ms[i:j], [t for t in self._tracks if t.verified], took,
+                                   nearest, used_arrays)
+            free += self._associate(left, [t for t in self._tracks if not t.verified], took,
+                                    nearest, used_arrays)
+            i = j
         n_used = sum(len(v) for v in took.values())
-        out_tracks: list[Track] = []
         for tr in list(self._tracks):
             if tr.utc < scan_utc:
                 tr.x, tr.P = self._predicted(tr, scan_utc)
@@ -373,19 +378,64 @@ class FusionTracker:
             if hit or tr.track_id in nearest:
                 tr.xi_bar = self.lc.beta_xi * tr.xi_bar + (1 - self.lc.beta_xi) * tr.xi
             self._lifecycle(tr, hit)
+            if not tr.verified and tr.status != TrackStatus.DELETED and (
+                    tr.hits >= self.birth_scans or tr.arrays_seen - tr.birth_arrays):
+                tr.verified = True
         self._births(free, scan_utc)
         out_tracks = [self._snapshot(tr, tr.x, tr.P, tr.utc)
-                      for tr in sorted(self._tracks, key=lambda t: t.track_id)]
+                      for tr in sorted(self._tracks, key=lambda t: t.track_id) if tr.verified]
         self._tracks = [tr for tr in self._tracks if tr.status != TrackStatus.DELETED]
         assert self.epoch is not None
+        shown = {t.track_id for t in out_tracks}
         return FusionStep(utc=scan_utc, t=scan_utc.seconds_since(self.epoch), tracks=out_tracks,
                           n_measurements=len(ms), n_used=n_used,
-                          updated=tuple(sorted(k for k, v in took.items() if v)))
+                          updated=tuple(sorted(k for k, v in took.items() if v and k in shown)))
+
+    def _associate(self, group: list[Measurement], tracks: list[_FusedTrack],
+                   took: dict[int, list[float]], nearest: dict[int, float],
+                   used_arrays: dict[int, set[str]]) -> list[Measurement]:
+        """GNN of one array's measurements of one step (same UTC) to `tracks`: update the
+        tracks they are assigned to; returns the free ones (presence passed, none)."""
+        if not group:
+            return []
+        present = [self.lc.presence(m.cues) for m in group]  # type: ignore[arg-type]
+        d2 = np.zeros((len(group), len(tracks)))
+        allowed = np.zeros(d2.shape, dtype=bool)
+        pred = []
+        for c, tr in enumerate(tracks):
+            x, P = self._predicted(tr, group[0].utc)
+            pred.append((x, P))
+            for r, m in enumerate(group):
+                nu, H, R = measurement_model(x, m)
+                d2[r, c] = float(nu @ np.linalg.solve(H @ P @ H.T + R, nu))
+                if d2[r, c] < nearest.get(tr.track_id, math.inf):
+                    nearest[tr.track_id] = d2[r, c]
+                allowed[r, c] = (present[r] and d2[r, c] <= self.gate(len(nu))
+                                 and m.array_id not in used_arrays[tr.track_id])
+        assigned = set()
+        for r, c in gnn_assign(d2, allowed):
+            m, tr = group[r], tracks[c]
+            x, P = pred[c]
+            nu, H, R = measurement_model(x, m)
+            S = H @ P @ H.T + R
+            K = np.linalg.solve(S, H @ P).T
+            tr.x = x + K @ nu
+            IKH = np.eye(6) - K @ H
+            tr.P = IKH @ P @ IKH.T + K @ R @ K.T  # Joseph form: stays symmetric PSD
+            tr.utc = m.utc
+            took[tr.track_id].append(math.exp(-0.5 * d2[r, c]))
+            used_arrays[tr.track_id].add(m.array_id)
+            tr.arrays_seen.add(m.array_id)
+            assigned.add(r)
+        return [m for r, m in enumerate(group) if present[r] and r not in assigned]
 
     def _predicted(self, tr: _FusedTrack, utc: Utc) -> tuple[np.ndarray, np.ndarray]:
-        dt = max(utc.seconds_since(tr.utc), 0.0)
-        F, Qm = cv_transition(dt, self.lc.q)
-        return F @ tr.x, F @ tr.P @ F.T + Qm
+        return self._predict(tr.x, tr.P, utc.seconds_since(tr.utc))
+
+    def _predict(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """(x, P) dt s later under the motion model (never backwards)."""
+        F, Qm = cv_transition(max(dt, 0.0), self.lc.q)
+        return F @ x, F @ P @ F.T + Qm
 
     def _lifecycle(self, tr: _FusedTrack, hit: bool) -> None:
         """The Tracker's transitions (Tracker.next_status), one scan = one step."""
@@ -394,25 +444,37 @@ class FusionTracker:
 
     # -- birth ---------------------------------------------------------------------------
     def _births(self, free: list[Measurement], utc: Utc) -> None:
-        left = list(free)
-        while left:
-            born = self._birth_pair(left)
-            if born is None:
-                break
-            p, Pp, used = born
-            self._start(p, Pp, utc, QUALITY_TRIANGULATED, used)
-            left = [m for m in left if not any(m is u for u in used)]
-        ranged = [m for m in left if m.has_range]
-        if ranged and not self._tracks:  # (deleted this scan counts: as the Tracker, which
-            # starts again only on the step after a deletion)
-            m = min(ranged, key=lambda m: m.sigma_u_rad * m.range_m)
-            info = measurement_position_info(m, m.range_m)
-            self._start(m.position, np.linalg.inv(info), utc, QUALITY_SINGLE_RANGE, [m])
+        """New tracks from the scan's free measurements (module docstring, "Birth")."""
+        deleting = any(tr.status == TrackStatus.DELETED for tr in self._tracks)
+        cands = self._candidates(free)
+        used: set[int] = set()
+        for c in sorted((c for c in cands if len(c.members) >= 3),
+                        key=lambda c: (-len(c.members), c.d2 / c.dof)):
+            if used.isdisjoint(c.members) and not self._near_track(c.p, c.Pp):
+                self._start(c.p, c.Pp, utc, QUALITY_TRIANGULATED, [free[i] for i in c.members])
+                used |= set(c.members)
+        for c in sorted((c for c in cands if len(c.members) == 2), key=lambda c: -c.ang):
+            if used.isdisjoint(c.members) and not self._near_track(c.p, c.Pp):
+                self._start(c.p, c.Pp, utc, QUALITY_TRIANGULATED, [free[i] for i in c.members],
+                            verified=False)
+                used |= set(c.members)
+        if deleting:  # as the Tracker, which starts again only on the step after a deletion
+            return
+        ranged = [m for i, m in enumerate(free) if i not in used and m.has_range]
+        for m in sorted(ranged, key=lambda m: m.sigma_u_rad * m.range_m):
+            alone = not self._tracks
+            if alone or not any(self._bearing_d2(m, *self._predicted(tr, m.utc)) <= self.gate(2)
+                                for tr in self._tracks):
+                info = measurement_position_info(m, m.range_m)
+                self._start(m.position, np.linalg.inv(info), utc, QUALITY_SINGLE_RANGE, [m],
+                            verified=alone)
 
-    def _birth_pair(self, ms: list[Measurement]) -> tuple[np.ndarray, np.ndarray,
-                                                          list[Measurement]] | None:
-        """The best-crossing pair of bearings of different arrays that gives a valid point."""
-        best = None
+    def _candidates(self, ms: list[Measurement]) -> list[_Candidate]:
+        """Every pair of bearings of different arrays that may be one drone (crossing angle,
+        in front of both, miss distance in the gate), each with the best supporting bearing
+        of every other array whose ray passes within the gate of the pair's point; distinct
+        member sets only."""
+        out: dict[frozenset[int], _Candidate] = {}
         for i in range(len(ms)):
             for j in range(i + 1, len(ms)):
                 a, b = ms[i], ms[j]
@@ -422,30 +484,70 @@ class FusionTracker:
                 if ang < self.min_crossing_rad:
                     continue
                 p, Pp = triangulate([a, b])
-                if any(float((p - m.origin) @ m.u) <= 0 for m in (a, b)):
-                    continue  # behind an array
-                d2 = 0.0
-                for m in (a, b):
-                    x = np.concatenate([p, np.zeros(3)])
-                    nu, _, R = measurement_model(x, m)
-                    d2 += float(nu @ np.linalg.solve(R, nu))
-                if d2 > self.gate(1):  # 4 rows, 3 unknowns: 1 dof of miss
+                d2 = self._miss_d2([a, b], p)
+                if d2 is None or d2 > self.gate(1):  # 4 rows, 3 unknowns: 1 dof of miss
                     continue
-                if best is None or ang > best[0]:
-                    best = (ang, p, Pp, [a, b])
-        if best is None:
+                best: dict[str, tuple[float, int]] = {}
+                for k, m in enumerate(ms):
+                    if m.array_id in (a.array_id, b.array_id):
+                        continue
+                    dk = self._bearing_d2(m, p, Pp)
+                    if dk <= self.gate(2) and dk < best.get(m.array_id, (math.inf, -1))[0]:
+                        best[m.array_id] = (dk, k)
+                cand = _Candidate((i, j), p, Pp, d2, 1, ang)
+                if best:
+                    members = (i, j, *sorted(k for _, k in best.values()))
+                    group = [ms[k] for k in members]
+                    dq = self._miss_d2(group, triangulate(group)[0])
+                    dof = sum(3 if m.has_range else 2 for m in group) - 3
+                    if dq is not None and dq <= self.gate(dof):
+                        cand = _Candidate(members, p, Pp, dq, dof, ang)
+                key = frozenset(cand.members)
+                if key not in out or cand.ang > out[key].ang:
+                    out[key] = cand
+        return list(out.values())
+
+    def _miss_d2(self, ms: list[Measurement], p: np.ndarray) -> float | None:
+        """Sum over `ms` of nu^T R^-1 nu at point p (None: p behind one of the arrays)."""
+        if any(float((p - m.origin) @ m.u) <= 0 for m in ms):
             return None
-        return best[1], best[2], best[3]
+        x = np.concatenate([p, np.zeros(3)])
+        total = 0.0
+        for m in ms:
+            nu, _, R = measurement_model(x, m)
+            total += float(nu @ np.linalg.solve(R, nu))
+        return total
+
+    def _bearing_d2(self, m: Measurement, p: np.ndarray, P: np.ndarray) -> float:
+        """Mahalanobis d2 of m's bearing (2 rows, its range left out) at a point p with
+        covariance P ((3, 3) or a (6, 6) state's)."""
+        x = np.concatenate([p[:3], np.zeros(3)])
+        nu, H, R = measurement_model(x, m)
+        Hb = H[:2, :3]
+        S = Hb @ P[:3, :3] @ Hb.T + R[:2, :2]
+        return float(nu[:2] @ np.linalg.solve(S, nu[:2]))
+
+    def _near_track(self, p: np.ndarray, Pp: np.ndarray) -> bool:
+        """Whether point p lies inside the 3-dof position gate of a live track (no birth
+        there: that drone has a track)."""
+        for tr in self._tracks:
+            if tr.status == TrackStatus.DELETED:
+                continue
+            e = p - tr.x[:3]
+            if float(e @ np.linalg.solve(tr.P[:3, :3] + Pp, e)) <= self.gate(3):
+                return True
+        return False
 
     def _start(self, p: np.ndarray, Pp: np.ndarray, utc: Utc, quality: str,
-               used: list[Measurement]) -> None:
+               used: list[Measurement], verified: bool = True) -> None:
         x = np.concatenate([p, np.zeros(3)])
         P = np.zeros((6, 6))
         P[:3, :3] = Pp
         P[3:, 3:] = self.lc.init_vel_std ** 2 * np.eye(3)
+        arrays = {m.array_id for m in used}
         tr = _FusedTrack(track_id=self._next_id, x=x, P=P, utc=utc, quality=quality,
-                         xi_bar=self.lc.xi_bar_init,
-                         arrays_seen={m.array_id for m in used})
+                         xi_bar=self.lc.xi_bar_init, arrays_seen=set(arrays),
+                         birth_arrays=frozenset(arrays), verified=verified)
         self._next_id += 1
         self._tracks.append(tr)
 

@@ -13,6 +13,7 @@ from adapters.clock import Utc
 from adapters.placement import ArrayPlacement
 from gcs_plugin.acoustic.uncertainty import load_uncertainty
 from gcs_plugin.loop.fusion import (
+    BIRTH_SCANS,
     QUALITY_SINGLE_RANGE,
     QUALITY_TRIANGULATED,
     FusionTracker,
@@ -120,15 +121,19 @@ def test_two_drones_heard_by_three_arrays_give_two_tracks() -> None:
     assert errs[1] < 0.3
 
 
-def test_track_is_born_from_two_crossing_bearings() -> None:
+def test_track_is_born_from_two_crossing_bearings_once_they_persist() -> None:
+    """Two arrays hearing: the pair's track is shown only once it has been hit BIRTH_SCANS
+    scans in a row (until then it is an unverified track, in no FusionStep)."""
     rng = np.random.default_rng(5)
     p = np.array([10.0, 8.0, 15.0])
     f = FusionTracker()
-    f.push(bearing(ARRAYS[0], p, 0.0, rng))
-    f.push(bearing(ARRAYS[1], p, 0.0, rng))
+    for k in range(BIRTH_SCANS):
+        f.push(bearing(ARRAYS[0], p, k * DT, rng))
+        f.push(bearing(ARRAYS[1], p, k * DT, rng))
     steps = f.flush()
-    (tr,) = steps[0].tracks
-    assert tr.status == TrackStatus.TENTATIVE
+    assert [len(s.tracks) for s in steps] == [0] * (BIRTH_SCANS - 1) + [1]
+    (tr,) = steps[-1].tracks
+    assert tr.status in (TrackStatus.TENTATIVE, TrackStatus.CONFIRMED)
     assert f.quality(tr.track_id) == QUALITY_TRIANGULATED
     assert np.linalg.norm(tr.x[:3] - p) < 0.5
 
