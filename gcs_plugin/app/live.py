@@ -54,6 +54,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import subprocess
 import sys
@@ -102,6 +103,58 @@ from gcs_plugin.loop.policies import PolicyContext
 from gcs_plugin.types import Track, TrackStatus
 
 _log = logging.getLogger("cuas.live")
+
+ARRAYS_PER_PROCESS = 8
+"""`--workers auto`: arrays one runner process takes before the arrays are spread over
+worker processes (one GIL: 16 arrays in one process fell behind real time on the 2-core
+machine, 4 did not; docs/performance.md)."""
+
+
+def default_workers(n_arrays: int, fused: bool, cores: int | None = None) -> int:
+    """`--workers auto`: 1 for a fused site (its arrays run as --role edge processes) or up to
+    ARRAYS_PER_PROCESS arrays; else ceil(n / ARRAYS_PER_PROCESS) processes, at most one per
+    core this process may run on (`os.sched_getaffinity`) and one per array."""
+    if cores is None:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") \
+            else (os.cpu_count() or 1)
+    if fused or n_arrays <= ARRAYS_PER_PROCESS:
+        return 1
+    return max(1, min(int(cores), n_arrays, -(-n_arrays // ARRAYS_PER_PROCESS)))
+
+
+def balance_arrays(arrays: list[ArrayConfig], k: int) -> list[list[ArrayConfig]]:
+    """Deal arrays over k workers by their loop cost, the pair count M (M - 1) / 2 (a
+    geometry the mic node announces later counts as 4 mics): largest first, each to the
+    least loaded worker (ties: the lower index), so equal arrays go round-robin."""
+    if k < 1:
+        raise ValueError(f"need at least one worker, got {k}")
+    load = [0] * k
+    out: list[list[ArrayConfig]] = [[] for _ in range(k)]
+
+    def cost(a: ArrayConfig) -> int:
+        m = a.geometry.n_mics if a.geometry is not None else 4
+        return m * (m - 1) // 2
+
+    for a in sorted(arrays, key=cost, reverse=True):  # stable: config order among equals
+        w = load.index(min(load))
+        out[w].append(a)
+        load[w] += cost(a)
+    return out
+
+
+def workers_arg(text: str) -> int | str:
+    """argparse type of --workers: a positive int or 'auto'."""
+    if text == "auto":
+        return text
+    try:
+        k = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number of processes or 'auto', "
+                                         f"got {text!r}") from None
+    if k < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive number of processes, got {k}")
+    return k
+
 
 MAX_GAP_S = 3.0
 """A forward jump longer than this is a new stream (the source's max_jump_s, counted `jumps`):
@@ -605,10 +658,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "the arrays and publish their measurements (no cue sinks), "
                              "fusion = fuse the measurements received and emit the cues, "
                              "all = both in this process (default)")
-    parser.add_argument("--workers", type=int, default=1,
-                        help="run the arrays in this many worker processes (default 1: all in "
-                             "this process); the parent becomes a zenoh router on the listen "
-                             "endpoints and owns the MAVLink output")
+    parser.add_argument("--workers", type=workers_arg, default="auto", metavar="K|auto",
+                        help="run the arrays in K worker processes (1: all in this process); "
+                             "the parent becomes a zenoh router on the listen endpoints and "
+                             "owns the MAVLink output. Default auto: one process up to "
+                             f"{ARRAYS_PER_PROCESS} arrays or a fused site, else one per "
+                             f"{ARRAYS_PER_PROCESS} arrays, at most one per core")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--latencies-out", type=Path, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--tlog", type=Path, default=None,
@@ -656,7 +711,8 @@ def _merge(parts: list[dict[str, Any]], latencies: LatencyHistogram,
 def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
                 stop: threading.Event) -> dict[str, Any]:
     """Parent of `--workers K`: a zenoh router on `zs.listen`, K `cuas run --worker` clients
-    (arrays dealt round-robin), the cue sinks fed from the workers' track messages."""
+    (arrays balanced by `balance_arrays`), the cue sinks fed from the workers' track
+    messages."""
     k = min(int(args.workers), len(cfg.arrays))
     listen = zs.listen or (free_loopback_endpoint(),)
     router = replace(zs, mode="router", listen=listen)
@@ -672,8 +728,8 @@ def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
     t0 = time.monotonic()
     reason = "signal"
     try:
-        for w in range(k):
-            ids = [a.array_id for a in cfg.arrays[w::k]]
+        for w, part in enumerate(balance_arrays(list(cfg.arrays), k)):
+            ids = [a.array_id for a in part]
             lat = tmp / f"lat{w}.json"
             cmd = [sys.executable, "-m", "cuas.cli", "run", "--config", str(args.config),
                    "--worker", "--zenoh-mode", "client", "--no-listen", "--connect",
@@ -749,6 +805,9 @@ def run(args: argparse.Namespace) -> int:
     if args.role != "all" and not full.fusion.enabled:
         raise ValueError(f"{full.source}: --role {args.role} needs [fusion] enabled (two or "
                          "more [[arrays]] with a placement, or [fusion] enabled = true)")
+    if args.workers == "auto":
+        args.workers = 1 if args.worker else default_workers(len(cfg.arrays),
+                                                             full.fusion.enabled)
     if full.fusion.enabled and args.workers > 1 and not args.worker:
         raise ValueError(f"--workers {args.workers}: a fused site ([fusion] enabled) runs its "
                          "arrays as --role edge processes and one --role fusion process "
