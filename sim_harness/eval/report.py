@@ -1,6 +1,8 @@
 """`cuas report --eval DIR --out DIR`: the paper's tables and figures from a `cuas eval` run.
 
-Writes OUT/results.md and OUT/img/results_*.png (defaults: docs/). The output
+Writes OUT/results.md and OUT/img/results_*.png (defaults: docs/); site sets also
+OUT/fusion_results.md (sim_harness.eval.site_report) and sets of several drones
+OUT/multi_target_results.md with OUT/img/mot_*.png (sim_harness.eval.multi_report). The output
 depends only on the eval directory (and the model cards it recorded, and
 runs/policy for learning curves), so running it twice gives the same bytes.
 
@@ -37,6 +39,7 @@ import numpy as np
 from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER
 from gcs_plugin.loop.policy import STATE_CUES, StateControl
 from sim_harness.eval.evaluate import FIXED_WINDOWS, REPO, load_steps
+from sim_harness.eval.multi_report import write_multi_results
 from sim_harness.eval.site_report import write_fusion_results
 
 # --------------------------------------------------------------------------------------------
@@ -185,8 +188,8 @@ def load_evals(eval_dir: Path) -> dict[str, BenchEval]:
     found: dict[str, BenchEval] = {}
     for mj in sorted(Path(eval_dir).glob("*/metrics.json")):
         doc = json.loads(mj.read_text())
-        if doc.get("site"):
-            continue  # a site benchmark: sim_harness.eval.site_report
+        if doc.get("site") or doc.get("multi_drone"):
+            continue  # a site or several-drone set: sim_harness.eval.site_report/multi_report
         man_p = mj.with_name("manifest.json")
         man = json.loads(man_p.read_text()) if man_p.is_file() else {}
         be = BenchEval(doc["benchmark"], bool(doc["quick"]), mj.parent, doc, man)
@@ -673,8 +676,12 @@ def run(args: argparse.Namespace) -> int:
     site = write_fusion_results(Path(args.eval_dir), Path(args.out), paper, cmd)
     if site is not None:
         print(f"wrote {site} and {Path(args.out) / 'img'}/fusion_*.png")
-        if not any(not json.loads(p.read_text()).get("site")
-                   for p in Path(args.eval_dir).glob("*/metrics.json")):
+    multi = write_multi_results(Path(args.eval_dir), Path(args.out), cmd)
+    if multi is not None:
+        print(f"wrote {multi} and {Path(args.out) / 'img'}/mot_*.png")
+    if site is not None or multi is not None:
+        docs = [json.loads(p.read_text()) for p in Path(args.eval_dir).glob("*/metrics.json")]
+        if not any(not d.get("site") and not d.get("multi_drone") for d in docs):
             return 0
     path = build_report(Path(args.eval_dir), Path(args.out), cmd)
     print(f"wrote {path} and {Path(args.out) / 'img'}/results_*.png")

@@ -8,6 +8,9 @@ the truth and the fused confirmed track; and beside it the height z against time
 fused confirmed track, and each array's own raw estimate in the site frame, whose height
 comes from its loudness range).
 
+`plot_mot(...)` draws the multi-target figure of a session of several drones: every drone's
+truth and every confirmed track (by id) in plan view, and the GOSPA per step.
+
 Inputs are the files `cuas eval` writes (sim_harness.eval.site_eval): the fused steps.npz
 (site frame) and each array's steps.npz (array frame; rotated into the site frame by the
 site session's placements).
@@ -21,6 +24,7 @@ import numpy as np
 
 from adapters.site_session import ARRAYS_DIR, read_site_session
 from sim_harness.eval.evaluate import load_steps
+from sim_harness.eval.mot_eval import load_mot
 from sim_harness.eval.site_eval import FUSED_DIR
 
 COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink")
@@ -80,6 +84,61 @@ def plot_site_fusion(cell_dir: Path, site_dir: Path, out_png: Path,
     az.set_ylabel("z up (m)")
     az.legend(fontsize=7, loc="best", ncol=2)
     az.set_title("height", fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=90)
+    plt.close(fig)
+    return out_png
+
+
+def plot_mot(fused_dir: Path, out_png: Path, title: str = "",
+             t_span: tuple[float, float] | None = None) -> Path:
+    """The multi-target figure of one (cell, session) from its fused/mot.npz
+    (sim_harness.eval.mot_eval.save_mot): the plan view (x east, y north) of every drone's
+    truth (black, one line style each) and every confirmed track (one colour per track id,
+    labelled with it), and the per-step GOSPA against time. Returns out_png."""
+    # function-local: matplotlib is an optional heavy dependency (the eval extra)
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    z = load_mot(fused_dir)
+    t = z["t"]
+    t0, t1 = t_span if t_span is not None else (float(t[0]), float(t[-1])) if t.size else (0, 0)
+    fig, (ax, ag) = plt.subplots(1, 2, figsize=(11, 4.8),
+                                 gridspec_kw={"width_ratios": [1.1, 1.4]})
+    styles = ("-", "--", ":", "-.")
+    tt = z["truth_t"]
+    for i in np.unique(z["truth_drone"]):
+        sel = (z["truth_drone"] == i) & z["truth_present"].astype(bool) & (tt >= t0) & (tt <= t1)
+        p = z["truth_pos"][sel]
+        ax.plot(p[:, 0], p[:, 1], "k", ls=styles[int(i) % len(styles)], lw=1.6,
+                label=f"drone {int(i)} truth")
+    rt = z["track_t"]
+    for n, tid in enumerate(np.unique(z["track_id"])):
+        sel = (z["track_id"] == tid) & (rt >= t0) & (rt <= t1)
+        if not sel.any():
+            continue
+        p = z["track_pos"][sel]
+        col = COLOURS[n % len(COLOURS)]
+        ax.plot(p[:, 0], p[:, 1], ".", color=col, ms=2.5, label=f"track {int(tid)}")
+        ax.annotate(str(int(tid)), p[0, :2], color=col, fontsize=8)
+    ax.plot(0.0, 0.0, "^", color="grey", ms=9, mec="k")
+    ax.set_xlabel("x east (m)")
+    ax.set_ylabel("y north (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=7, loc="best", ncol=2)
+    ax.set_title("plan view: drones and confirmed tracks", fontsize=9)
+    sel = (t >= t0) & (t <= t1)
+    ag.plot(t[sel], z["gospa"][sel], "k-", lw=1.0)
+    ag.set_xlim(t0, t1)
+    ag.set_xlabel("t (s)")
+    ag.set_ylabel("GOSPA (m; c = 5, p = 2)")
+    ag.set_title("GOSPA per step", fontsize=9)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()

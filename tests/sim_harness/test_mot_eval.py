@@ -16,6 +16,7 @@ from sim_harness.eval.drone_truth import single_target_truth
 from sim_harness.eval.evaluate import Cell, benchmark_sources, load_steps, run_task
 from sim_harness.eval.mot_eval import MOT_FILE, load_mot, pool_mot
 from sim_harness.eval.mot_metrics import compute_mot_metrics, track_rows
+from sim_harness.eval.multi_report import write_multi_results
 from sim_harness.eval.site_eval import (
     FUSED_DIR,
     aggregate_site_cell,
@@ -87,7 +88,8 @@ def pair_site(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_a_two_drone_site_gets_a_mot_block_of_every_confirmed_track(pair_site: Path,
                                                                     tmp_path: Path) -> None:
-    runs = tmp_path / "runs"
+    bdir = tmp_path / "eval" / "rooftop-val-tri3-pair-quick"
+    runs = bdir / "runs"
     assert benchmark_sources("rooftop-val-tri3-pair") == "multi"
     assert benchmark_sources("rooftop-val-tri3") == "single"
     tasks = array_tasks([CELL], [pair_site], runs, LOCALIZER_ONNX, "multi")
@@ -132,7 +134,16 @@ def test_a_two_drone_site_gets_a_mot_block_of_every_confirmed_track(pair_site: P
         rows = list(csv.DictReader(fh))
     assert rows[0]["what"] == "fused" and rows[0]["mot_detect_1"] != ""
     assert rows[1]["what"] == "array a" and rows[1]["mot_gospa_mean"] == ""
-    json.dumps(entry, allow_nan=True)
+    # cuas report: the mot table and the figure from what cuas eval wrote
+    doc = {"benchmark": "rooftop-val-tri3-pair", "quick": True, "site": True,
+           "aggregation": "pooled", "sessions": [pair_site.name], "cells": {CELL.name: entry}}
+    (bdir / "metrics.json").write_text(json.dumps(doc, allow_nan=True))
+    md = write_multi_results(tmp_path / "eval", tmp_path / "report", "cuas report ...")
+    assert md is not None and (tmp_path / "report" / "img" /
+                               "mot_rooftop-val-tri3-pair-quick.png").stat().st_size > 0
+    text = md.read_text()
+    assert f"| {CELL.name} | {mot['gospa_mean']:.2f} |" in text
+    assert "ghost tracks" in text and "mot_rooftop-val-tri3-pair-quick.png" in text
 
 
 def _truth_of(z: dict[str, np.ndarray]) -> Truth:
