@@ -36,6 +36,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run only this suite (repeatable); default: all")
     parser.add_argument("--quick", action="store_true", help="fewer repetitions (smoke run)")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
+    parser.add_argument("--arrays", type=int, default=None, metavar="N",
+                        help="with --suite live: only N arrays published against one `cuas "
+                             "run` (instead of the suite's 1/4/16), with --workers and --seconds")
+    parser.add_argument("--workers", default="auto", metavar="K|auto",
+                        help="with --arrays: the runner's --workers (default auto)")
+    parser.add_argument("--seconds", type=float, default=60.0, metavar="S",
+                        help="with --arrays: seconds of publishing (default 60)")
 
 
 def _fmt(v: float) -> str:
@@ -87,6 +94,24 @@ def run_suites(names: list[str], quick: bool) -> tuple[list[BenchRow], dict[str,
 
 def run(args: argparse.Namespace) -> int:
     names = args.suite or list(SUITES)
+    if args.arrays is not None:
+        if names != ["live"]:
+            raise ValueError(f"--arrays {args.arrays}: only with --suite live (got suites "
+                             f"{', '.join(names)})")
+        if args.arrays < 1 or not args.seconds > 0:
+            raise ValueError(f"--arrays {args.arrays} --seconds {args.seconds}: expected a "
+                             "positive number of arrays and of seconds")
+        workers = args.workers if args.workers == "auto" else int(args.workers)
+        from sim_harness.bench.live import bench_one  # lazily, like the suites: start-up time
+
+        rows = bench_one(args.arrays, workers, args.seconds)
+        print(format_rows(rows))
+        if args.json is not None:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps({"rows": [asdict(r) | {"ratio": r.ratio}
+                                                      for r in rows]}, indent=2,
+                                            allow_nan=True) + "\n")
+        return 0
     rows, failed = run_suites(names, bool(args.quick))
     print(format_rows(rows))
     missed = [r for r in rows if r.met is False]

@@ -86,6 +86,41 @@ def _cpu_tree_s(pid: int) -> float:
     return total
 
 
+def _rss_tree_mb(pid: int) -> float:
+    """Resident memory (MiB) of `pid` and its live children (the worker processes)."""
+    def rss(p: int) -> float:
+        with open(f"/proc/{p}/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+        return 0.0
+
+    total = rss(pid)
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as fh:
+            kids = [int(c) for c in fh.read().split()]
+    except OSError:
+        kids = []
+    for k in kids:
+        try:
+            total += rss(k)
+        except OSError:
+            continue
+    return total
+
+
+def rss_flatness(samples: list[tuple[float, float]], last_s: float) -> float:
+    """(max - min) / min of the RSS samples (t s, MiB) in the last `last_s` seconds (NaN with
+    fewer than two): 0.05 = flat within 5 %."""
+    if not samples:
+        return float("nan")
+    t_end = samples[-1][0]
+    tail = [m for t, m in samples if t >= t_end - last_s]
+    if len(tail) < 2 or min(tail) <= 0:
+        return float("nan")
+    return (max(tail) - min(tail)) / min(tail)
+
+
 def _site_toml(path: Path, endpoint: str, n: int) -> Path:
     doc = {"site": {"name": SITE, "lat": 47.0, "lon": 8.0, "alt_amsl": 400.0},
            "zenoh": {"mode": "peer", "listen": [endpoint], "connect": [],
@@ -142,10 +177,11 @@ def _start_view(cfg: Path, ep: str, env: dict[str, str]) -> tuple[subprocess.Pop
 
 
 def measure_live(n_arrays: int, seconds: float, audio: np.ndarray,
-                 workers: int = 1, with_view: bool = False) -> dict[str, Any]:
+                 workers: int | str = 1, with_view: bool = False) -> dict[str, Any]:
     """Publish `n_arrays` arrays for `seconds` against a `cuas run` process (with `workers`
-    worker processes, and `cuas view` beside it when `with_view`); its figures. CPU counts
-    the runner and its workers (not the view)."""
+    worker processes, or "auto", and `cuas view` beside it when `with_view`); its figures.
+    CPU and RSS (sampled every second while publishing: `rss_mb`, [(t s, MiB)]) count the
+    runner and its workers (not the view)."""
     work = Path(tempfile.mkdtemp(prefix="cuas-bench-live-"))
     ep = free_loopback_endpoint()
     cfg = _site_toml(work / "site.toml", ep, n_arrays)
@@ -184,7 +220,13 @@ def measure_live(n_arrays: int, seconds: float, audio: np.ndarray,
         cpu0, w0 = _cpu_tree_s(proc.pid), time.monotonic()
         for th in threads:
             th.start()
-        time.sleep(seconds)
+        rss: list[tuple[float, float]] = []
+        while time.monotonic() - w0 < seconds:
+            try:
+                rss.append((round(time.monotonic() - w0, 2), round(_rss_tree_mb(proc.pid), 1)))
+            except OSError:
+                break
+            time.sleep(max(0.0, min(1.0, seconds - (time.monotonic() - w0))))
         stop.set()
         for th in threads:
             th.join(10)
@@ -216,7 +258,43 @@ def measure_live(n_arrays: int, seconds: float, audio: np.ndarray,
             "behind": tot["unprocessed_at_stop"], "steps": tot["steps"],
             "latency_p50_ms": tot["latency_ms"]["p50"], "latency_p99_ms": tot["latency_ms"]["p99"],
             "cpu_pct_per_array": 100.0 * (cpu1 - cpu0) / (w1 - w0) / n_arrays,
-            "max_late_s": max(s.max_late_s for s in stats if s is not None)}
+            "max_late_s": max(s.max_late_s for s in stats if s is not None),
+            "workers": json.loads(line).get("workers", 1), "rss_mb": rss}
+
+
+def bench_one(n_arrays: int, workers: int | str, seconds: float) -> list[BenchRow]:
+    """`cuas bench --suite live --arrays N --workers K --seconds S`: one configuration's rows
+    (the goals are those of 64 arrays at 10 Hz: 0 lost, 0 unprocessed at stop, p99 added
+    latency <= 50 ms, RSS flat within 5 % over the last 50 s, or the last 5/6 of a shorter
+    run). Prints the RSS samples to stderr."""
+    audio = synthetic_audio(10.0)
+    base_ms = compute_baseline_ms(audio)
+    la = os.getloadavg()[0]
+    r = measure_live(n_arrays, seconds, audio, workers=workers)
+    last = min(50.0, seconds * 5 / 6)
+    flat = rss_flatness(r["rss_mb"], last)
+    print(f"[bench live] RSS (t s, MiB): {r['rss_mb']}", file=sys.stderr, flush=True)
+    label = f"{n_arrays} arrays, {r['workers']} worker(s), {seconds:g} s (load {la:.1f})"
+    rss = [m for _, m in r["rss_mb"]]
+    return [
+        BenchRow("live", f"{label}: chunks lost", float(r["lost"]), "chunks",
+                 "chunks published", float(r["published"]), "0", r["lost"] == 0),
+        BenchRow("live", f"{label}: chunks not yet processed at stop", float(r["behind"]),
+                 "chunks", "chunks received", float(r["received"]), "0", r["behind"] == 0),
+        BenchRow("live", f"{label}: added latency p50", float(r["latency_p50_ms"]), "ms",
+                 "step compute L_i median, in-process", base_ms),
+        BenchRow("live", f"{label}: added latency p99", float(r["latency_p99_ms"]), "ms",
+                 "step compute L_i median, in-process", base_ms, "<= 50 ms",
+                 r["latency_p99_ms"] <= 50.0),
+        BenchRow("live", f"{label}: runner CPU per array", r["cpu_pct_per_array"],
+                 "% of a core", goal="<= 2.5 % of a core", met=r["cpu_pct_per_array"] <= 2.5),
+        BenchRow("live", f"{label}: RSS at the end (runner + workers)",
+                 rss[-1] if rss else float("nan"), "MiB", "RSS at the start",
+                 rss[0] if rss else float("nan")),
+        BenchRow("live", f"{label}: RSS (max - min) / min over the last {last:.0f} s",
+                 100.0 * flat, "%", goal="<= 5 %", met=bool(flat <= 0.05)),
+        BenchRow("live", f"{label}: publisher max lateness", r["max_late_s"] * 1e3, "ms"),
+    ]
 
 
 def bench(quick: bool) -> list[BenchRow]:
