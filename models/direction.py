@@ -72,6 +72,12 @@ class GccDirection(nn.Module):
 
     def peak_lags(self, gcc: torch.Tensor, n_valid: torch.Tensor | None = None) -> torch.Tensor:
         """gcc (b, l, P L) -> (b, P) sub-sample peak lags of the frame-averaged GCC, samples."""
+        return self.peaks(gcc, n_valid)[0]
+
+    def peaks(self, gcc: torch.Tensor, n_valid: torch.Tensor | None = None
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+        """gcc (b, l, P L) -> ((b, P) sub-sample peak lags, samples; (b, P) heights of the
+        frame-averaged GCC at its peaks: how dominant each pair's delay is)."""
         b, l, f = gcc.shape
         P, L = self.n_pairs, 2 * self.half_lags + 1
         if f != self.n_features:
@@ -91,10 +97,16 @@ class GccDirection(nn.Module):
         off = torch.where(den < 0, 0.5 * (ym - yp) / torch.where(den < 0, den, -1.0),
                           torch.zeros_like(den))
         off = off.clamp(-0.5, 0.5)
-        return (k.to(G.dtype) - self.half_lags + off).squeeze(-1)
+        return (k.to(G.dtype) - self.half_lags + off).squeeze(-1), y0.squeeze(-1)
 
     def forward(self, gcc: torch.Tensor, n_valid: torch.Tensor | None = None) -> torch.Tensor:
         """gcc (b, l, P L) GCC-PHAT features, n_valid (b,) or None -> (b, 3) unit vectors
         from the array centroid towards the source (no gradient flows through the argmax)."""
-        u = self.peak_lags(gcc, n_valid) @ self.pinv  # (b, 3)
-        return u / torch.linalg.norm(u, dim=-1, keepdim=True).clamp_min(1e-6)
+        return self.forward_with_heights(gcc, n_valid)[0]
+
+    def forward_with_heights(self, gcc: torch.Tensor, n_valid: torch.Tensor | None = None
+                             ) -> tuple[torch.Tensor, torch.Tensor]:
+        """As `forward`, and the (b, P) GCC peak heights of `peaks`."""
+        lags, heights = self.peaks(gcc, n_valid)
+        u = lags @ self.pinv  # (b, 3)
+        return u / torch.linalg.norm(u, dim=-1, keepdim=True).clamp_min(1e-6), heights

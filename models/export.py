@@ -1,7 +1,8 @@
 """`cuas export localizer`: torch checkpoint -> ONNX, parity check, model card.
 
 The graph (the ONNX contract of docs/models.md): `audio` float32 [1, M, N] with N dynamic and
-`alpha` float32 [1] -> `position` float32 [1, 3] (ENU m). The Mel (+GCC)
+`alpha` float32 [1] -> `position` float32 [1, 3] (ENU m), and for a model with a sigma
+head also `sigma_u` float32 [1] (rad) and `sigma_log_range` float32 [1]. The Mel (+GCC)
 front-end, the feature standardisation and the output scaling are inside.
 The selective scan is exported through torch's `scan` higher-order op, so it
 becomes one ONNX `Scan` whose trip count follows N.
@@ -39,20 +40,35 @@ from models.train_localizer import load_checkpoint
 from sim_harness.world.benchmarks import materialize_benchmark
 
 PARITY_TOL_M = 1e-4
+SIGMA_PARITY_RTOL = 1e-4
 PARITY_WINDOWS = (0.1, 0.23, 0.5, 1.0, 2.0)
 DEFAULT_OUT = LOCALIZER_ONNX
 DEFAULT_CHECKPOINT = Path("runs/localizer_melgcc/stage2_best.pt")
 
 
+SIGMA_OUTPUTS = ("sigma_u", "sigma_log_range")
+
+
 class OnnxGraph(nn.Module):
-    """The exported function: (audio (1, M, N), alpha (1,)) -> position (1, 3)."""
+    """The exported function: (audio (1, M, N), alpha (1,)) -> position (1, 3), and with a
+    sigma head sigma_u (1,) rad and sigma_log_range (1,)."""
 
     def __init__(self, model: MambaLocalizer) -> None:
         super().__init__()
         self.model = model
 
-    def forward(self, audio: torch.Tensor, alpha: torch.Tensor) -> torch.Tensor:
-        return self.model(audio, alpha, scan_impl="hop")
+    def forward(self, audio: torch.Tensor, alpha: torch.Tensor
+                ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        if self.model.sigma_net is None:
+            return self.model(audio, alpha, scan_impl="hop")
+        p, sig = self.model.forward_with_sigma(audio, alpha, scan_impl="hop")
+        assert sig is not None
+        return p, sig[:, 0], sig[:, 1]
+
+
+def output_names(model: MambaLocalizer) -> list[str]:
+    """The graph's output names (docs/models.md, ONNX contract)."""
+    return ["position", *(SIGMA_OUTPUTS if model.sigma_net is not None else ())]
 
 
 def export_onnx(model: MambaLocalizer, out: Path, w_max: float = W_MAX) -> Path:
@@ -65,7 +81,7 @@ def export_onnx(model: MambaLocalizer, out: Path, w_max: float = W_MAX) -> Path:
     n_dim = torch.export.Dim("N", min=model.cfg.features.n_fft,
                              max=int(math.ceil(w_max * fs)) * 2)
     torch.onnx.export(OnnxGraph(model), example, str(out), input_names=["audio", "alpha"],
-                      output_names=["position"], dynamo=True,
+                      output_names=output_names(model), dynamo=True,
                       dynamic_shapes={"audio": {2: n_dim}, "alpha": None}, optimize=True,
                       external_data=False)
     return out
@@ -74,7 +90,8 @@ def export_onnx(model: MambaLocalizer, out: Path, w_max: float = W_MAX) -> Path:
 def parity(model: MambaLocalizer, onnx_path: Path, windows: tuple[float, ...] = PARITY_WINDOWS,
            seed: int = 0) -> dict[str, float]:
     """Max |position_onnx - position_torch| (m) per window length, over alpha in {0, .5, 1};
-    random audio at -40 dBFS plus a tone, so every frame differs."""
+    random audio at -40 dBFS plus a tone, so every frame differs. With a sigma head, also
+    the max relative difference of the sigmas (keys `sigma W=...`)."""
     sess = onnx_session(onnx_path)
     rng = np.random.default_rng(seed)
     fs = model.cfg.features.fs
@@ -86,15 +103,26 @@ def parity(model: MambaLocalizer, onnx_path: Path, windows: tuple[float, ...] = 
         x = (0.01 * rng.standard_normal((1, M, N))
              + 0.05 * np.sin(2 * np.pi * 180.0 * t)[None, None]).astype(np.float32)
         worst = 0.0
+        worst_sig = 0.0
+        names = output_names(model)
         for a in (0.0, 0.5, 1.0):
             al = np.array([a], dtype=np.float32)
             with torch.no_grad():
-                ref = model(torch.from_numpy(x), torch.from_numpy(al), scan_impl="ref").numpy()
-            got = sess.run(["position"], {"audio": x, "alpha": al})[0]
+                ref_t, sig_t = model.forward_with_sigma(torch.from_numpy(x), torch.from_numpy(al),
+                                                        scan_impl="ref")
+            ref = ref_t.numpy()
+            outs = sess.run(names, {"audio": x, "alpha": al})
+            got = outs[0]
             if got.shape != (1, 3):
                 raise RuntimeError(f"ONNX output shape {got.shape} != (1, 3) at W={W} s")
             worst = max(worst, float(np.abs(got - ref).max()))
+            if sig_t is not None:
+                for k in (0, 1):
+                    want = float(sig_t[0, k])
+                    worst_sig = max(worst_sig, abs(float(outs[1 + k][0]) - want) / want)
         out[f"W={W:g}"] = worst
+        if model.sigma_net is not None:
+            out[f"sigma W={W:g}"] = worst_sig
     return out
 
 
@@ -139,7 +167,12 @@ def build_card(model: MambaLocalizer, ck: dict[str, Any], onnx_path: Path,
                              "N": f"dynamic, floor(W fs) for W in [{W_MIN}, {W_MAX}] s"},
                    "alpha": {"dtype": "float32", "shape": [1], "range": [0.0, 1.0]}},
         "outputs": {"position": {"dtype": "float32", "shape": [1, 3],
-                                 "units": "m, ENU in the array frame"}},
+                                 "units": "m, ENU in the array frame"},
+                    **({"sigma_u": {"dtype": "float32", "shape": [1],
+                                    "units": "rad, 1-sigma direction error per tangent axis"},
+                        "sigma_log_range": {"dtype": "float32", "shape": [1],
+                                            "units": "1-sigma of ln(r_hat / r_true)"}}
+                       if model.sigma_net is not None else {})},
         "fs": fs,
         "n_mics": model.cfg.n_mics,
         "W_min": W_MIN,
@@ -217,7 +250,11 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     export_onnx(model, args.out)
     par = parity(model, args.out)
-    worst = max(par.values())
+    worst = max(v for k, v in par.items() if not k.startswith("sigma"))
+    worst_sig = max([v for k, v in par.items() if k.startswith("sigma")], default=0.0)
+    if worst_sig > SIGMA_PARITY_RTOL:
+        raise ValueError(f"sigma parity failed: onnxruntime vs torch differ by {worst_sig:.3e} "
+                         f"(relative, > {SIGMA_PARITY_RTOL}): {par}")
     print(f"exported {args.out} ({args.out.stat().st_size / 1e6:.2f} MB) in "
           f"{time.perf_counter() - t0:.1f} s; parity max |dp| = {worst:.2e} m", file=sys.stderr)
     if worst > PARITY_TOL_M:

@@ -21,6 +21,19 @@ least squares) and the network gives only the range:
     r  = exp(MLP([Pool(LN(Y)), u]) * range_log_std + range_log_mean)     (b,) metres
     p  = centre + r u                          (b, 3) ENU metres
 
+With `sigma_head` ("direction+range" only) a second MLP gives the model's own 1-sigma
+errors, heteroscedastic, from what the window shows (no gradient reaches the position
+path: its inputs are detached):
+
+    [sigma_u, sigma_log_range] = exp(clip(MLP_s([Pool(LN(Y)), u, g, ln l, h])))   (b, 2)
+
+with g (b, P) the heights of the frame-averaged GCC-PHAT peaks (`GccDirection.peaks`),
+l the valid frame count and h the range head's standardised output; sigma_u (rad) is the
+per-axis std of the direction error in the plane perpendicular to the true direction,
+sigma_log_range the std of ln(r_hat / r_true) (the conventions of
+`gcs_plugin.acoustic.uncertainty`), clipped to that module's bounds. They are trained by
+the Gaussian negative log-likelihood of the detached residuals (`sigma_nll`).
+
 Pool is the mean over valid frames (a mask from per-window frame counts);
 the Mamba blocks are causal, so frames after the valid ones (padding) change
 nothing before the pool. The feature standardisation and the output scaling
@@ -44,6 +57,10 @@ from models.mamba import MambaBlock, ScanImpl
 
 HEADS = ("position", "direction+range")
 LOG_R_MIN, LOG_R_MAX = math.log(0.5), math.log(1000.0)  # ln range clip of the range head, m
+SIGMA_U_BOUNDS = (1e-3, 0.6)  # rad; = gcs_plugin.acoustic.uncertainty's clip
+SIGMA_LOGR_BOUNDS = (0.02, 3.0)  # = gcs_plugin.acoustic.uncertainty's clip
+SIGMA_U_INIT, SIGMA_LOGR_INIT = 0.02, 0.3  # the sigma head's starting output
+SIGMA_HIDDEN = 64
 
 
 @dataclass(frozen=True)
@@ -63,6 +80,7 @@ class LocalizerConfig:
         head: "position" (the MLP gives p) or "direction+range" (the direction from the
             fixed GCC layer, the MLP gives log range; needs GCC features and mic_positions).
         mic_positions: (M, 3) m of the training array ("direction+range" only).
+        sigma_head: also output sigma_u and sigma_log_range ("direction+range" only).
     """
 
     n_mics: int
@@ -76,10 +94,13 @@ class LocalizerConfig:
     mlp_hidden: int = 128
     head: str = "position"
     mic_positions: tuple[tuple[float, ...], ...] = ()
+    sigma_head: bool = False
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:
             raise ValueError(f"head must be one of {HEADS}, got {self.head!r}")
+        if self.sigma_head and self.head != "direction+range":
+            raise ValueError(f"sigma_head needs head 'direction+range', got {self.head!r}")
         if self.head == "direction+range":
             if "gcc" not in self.features.feature_set:
                 raise ValueError(f"head 'direction+range' needs GCC features, got feature set "
@@ -137,6 +158,16 @@ class MambaLocalizer(nn.Module):
             n_out, n_in = 1, cfg.d_model + 3
         self.head = nn.Sequential(nn.Linear(n_in, cfg.mlp_hidden), nn.GELU(),
                                   nn.Linear(cfg.mlp_hidden, n_out))
+        self.sigma_net: nn.Sequential | None = None
+        if cfg.sigma_head and self.direction is not None:
+            n_s = cfg.d_model + 3 + self.direction.n_pairs + 2
+            self.sigma_net = nn.Sequential(nn.Linear(n_s, SIGMA_HIDDEN), nn.GELU(),
+                                           nn.Linear(SIGMA_HIDDEN, 2))
+            with torch.no_grad():
+                last = self.sigma_net[2]
+                assert isinstance(last, nn.Linear)
+                last.weight.mul_(0.1)
+                last.bias.copy_(torch.tensor([math.log(SIGMA_U_INIT), math.log(SIGMA_LOGR_INIT)]))
 
     def set_normalisation(self, feat_mean: np.ndarray, feat_std: np.ndarray,
                           pos_mean: np.ndarray, pos_scale: np.ndarray,
@@ -168,7 +199,25 @@ class MambaLocalizer(nn.Module):
                          scan_impl: ScanImpl = "ref") -> torch.Tensor:
         """feats (b, l, f) from `FrontEnd`, alpha (b,), n_valid (b,) frame counts or None
         (all l valid) -> (b, 3) metres."""
-        u = self.direction_of(feats, n_valid)
+        return self.forward_features_with_sigma(feats, alpha, n_valid, scan_impl)[0]
+
+    def forward_with_sigma(self, audio: torch.Tensor, alpha: torch.Tensor,
+                           scan_impl: ScanImpl = "ref"
+                           ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """audio (b, M, N), alpha (b,) -> ((b, 3) metres, (b, 2) [sigma_u rad,
+        sigma_log_range] or None without a sigma head)."""
+        return self.forward_features_with_sigma(self.frontend(audio), alpha, None, scan_impl)
+
+    def forward_features_with_sigma(self, feats: torch.Tensor, alpha: torch.Tensor,
+                                    n_valid: torch.Tensor | None = None,
+                                    scan_impl: ScanImpl = "ref"
+                                    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """As `forward_features`, and the sigma head's (b, 2) [sigma_u, sigma_log_range]
+        (None without one)."""
+        u, heights = None, None
+        if self.direction is not None:
+            u, heights = self.direction.forward_with_heights(
+                feats[..., feats.shape[-1] - self.direction.n_features:], n_valid)
         x = (feats - self.feat_mean) / self.feat_std
         Z = self.embed(x)  # (b, l, m)
         Y = Z
@@ -182,7 +231,20 @@ class MambaLocalizer(nn.Module):
             mask = (torch.arange(Y.shape[1], device=Y.device)[None, :]
                     < n_valid[:, None]).to(Y.dtype)  # (b, l)
             pooled = (Y * mask[..., None]).sum(1) / mask.sum(1, keepdim=True).clamp_min(1.0)
-        return self.readout(pooled, u)
+        if self.sigma_net is None or u is None or heights is None:
+            return self.readout(pooled, u), None
+        h = self.head(torch.cat([pooled, u], dim=-1))  # (b, 1) standardised ln range
+        if n_valid is None:
+            n_frames = torch.ones_like(feats[:, :, 0]).sum(dim=1, keepdim=True)  # (b, 1)
+        else:
+            n_frames = n_valid.to(feats.dtype)[:, None]
+        z = torch.cat([pooled.detach(), u, heights, torch.log(n_frames.clamp_min(1.0)),
+                       h.detach()], dim=-1)
+        raw = self.sigma_net(z)  # (b, 2) ln sigmas
+        lo = torch.tensor([math.log(SIGMA_U_BOUNDS[0]), math.log(SIGMA_LOGR_BOUNDS[0])])
+        hi = torch.tensor([math.log(SIGMA_U_BOUNDS[1]), math.log(SIGMA_LOGR_BOUNDS[1])])
+        sig = torch.exp(torch.maximum(torch.minimum(raw, hi), lo))
+        return self._position_from_h(h, u), sig
 
     def direction_of(self, feats: torch.Tensor, n_valid: torch.Tensor | None = None
                      ) -> torch.Tensor | None:
@@ -197,9 +259,40 @@ class MambaLocalizer(nn.Module):
         head) -> (b, 3) metres."""
         if self.direction is None or u is None:
             return self.head(pooled) * self.pos_scale + self.pos_mean
-        h = self.head(torch.cat([pooled, u], dim=-1))  # (b, 1)
+        return self._position_from_h(self.head(torch.cat([pooled, u], dim=-1)), u)
+
+    def _position_from_h(self, h: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """(b, 1) standardised ln range and (b, 3) directions -> (b, 3) metres."""
+        assert self.direction is not None
         r = torch.exp((h * self.range_log_std + self.range_log_mean).clamp(LOG_R_MIN, LOG_R_MAX))
         return self.direction.centre + r * u
+
+
+def sigma_nll(p: torch.Tensor, sigma: torch.Tensor, target: torch.Tensor,
+              centre: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gaussian negative log-likelihoods (mean over the batch, constants dropped) of the
+    detached residuals under the sigma head's output.
+
+    Args:
+        p: (b, 3) estimates, m. sigma: (b, 2) [sigma_u rad, sigma_log_range].
+        target: (b, 3) truth, m. centre: (3,) array centroid, m.
+
+    Returns:
+        (direction NLL, log-range NLL): theta^2 / (2 sigma_u^2) + 2 ln sigma_u (the angle
+        to the truth, isotropic 2-D tangent-plane Gaussian) and e^2 / (2 s^2) + ln s with
+        e = ln(r_hat / r_true).
+    """
+    d_hat = (p - centre).detach()
+    d_true = target - centre
+    r_hat = torch.linalg.norm(d_hat, dim=-1).clamp_min(1e-6)
+    r_true = torch.linalg.norm(d_true, dim=-1).clamp_min(1e-6)
+    cos = ((d_hat * d_true).sum(-1) / (r_hat * r_true)).clamp(-1.0, 1.0)
+    theta = torch.atan2(torch.sqrt((1 - cos * cos).clamp_min(0.0)), cos)
+    e = torch.log(r_hat / r_true)
+    su, sr = sigma[:, 0], sigma[:, 1]
+    nll_u = (theta**2 / (2 * su**2) + 2 * torch.log(su)).mean()
+    nll_r = (e**2 / (2 * sr**2) + torch.log(sr)).mean()
+    return nll_u, nll_r
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -1,7 +1,10 @@
 """`cuas train localizer`: stages I and II of the Mamba localizer (paper Sec. III-E).
 
 Stage I: W = W_max, alpha = 1. Stage II: W ~ U(W_min, W_max), alpha ~ U(0, 1),
-one draw per window. Both minimise the mean Euclidean error (1/b) sum ||p - p_gt||.
+one draw per window. Both minimise the mean Euclidean error (1/b) sum ||p - p_gt||;
+with `sigma_head` the sigma head's Gaussian negative log-likelihood of the detached
+direction and log-range residuals is added (`models.localizer.sigma_nll`; it trains only
+the sigma head, so the position path sees the same loss as without it).
 Windows are centred on truth times of the training benchmark; the checkpoint
 kept is the one with the lowest error on the validation benchmark (never the
 test benchmark). Deterministic for a seed on a fixed thread count.
@@ -34,7 +37,7 @@ from models.dataset import (
     range_log_stats,
 )
 from models.features import FeatureConfig, FrontEnd, gcc_half_lags_for
-from models.localizer import LocalizerConfig, MambaLocalizer, count_parameters
+from models.localizer import LocalizerConfig, MambaLocalizer, count_parameters, sigma_nll
 from sim_harness.world.benchmarks import materialize_benchmark
 
 
@@ -52,6 +55,9 @@ class TrainArgs:
     head: str = "position"
     """output head: "position" (the network gives p) or "direction+range" (the direction from
     the fixed GCC-PHAT layer of models.direction, the network gives the range; GCC features)."""
+    sigma_head: bool = False
+    """also learn sigma_u and sigma_log_range (heteroscedastic, Gaussian NLL of the residuals;
+    head direction+range only); exported as the graph's outputs sigma_u, sigma_log_range."""
     train_benchmark: str = "rooftop-train"
     """benchmark whose sessions are fitted."""
     val_benchmark: str = "rooftop-val"
@@ -132,7 +138,8 @@ def build_model(args: TrainArgs, mic_positions: np.ndarray, fs: int) -> MambaLoc
             if args.head == "direction+range" else ())
     cfg = LocalizerConfig(n_mics=int(mic_positions.shape[0]), features=fcfg,
                           d_model=args.d_model, n_layers=args.n_layers, d_state=args.d_state,
-                          dropout=args.dropout, head=args.head, mic_positions=mics)
+                          dropout=args.dropout, head=args.head, mic_positions=mics,
+                          sigma_head=args.sigma_head)
     return MambaLocalizer(cfg)
 
 
@@ -217,6 +224,9 @@ def train(args: TrainArgs, train_sessions: list[SessionFeatures] | None = None,
                              f"{model.cfg.features.feature_set!r}, not {args.features!r}")
         if model.cfg.head != args.head:
             raise ValueError(f"--init checkpoint has head {model.cfg.head!r}, not {args.head!r}")
+        if model.cfg.sigma_head != args.sigma_head:
+            raise ValueError(f"--init checkpoint has sigma_head {model.cfg.sigma_head}, not "
+                             f"{args.sigma_head}")
     if train_sessions is None or val_sessions is None:
         train_dirs = materialize(args.train_benchmark, args.cache_dir, args.quick)
         val_dirs = materialize(args.val_benchmark, args.cache_dir, args.quick)
@@ -272,13 +282,23 @@ def train(args: TrainArgs, train_sessions: list[SessionFeatures] | None = None,
                 (gain_db * math.log(10.0) / 10.0).astype(np.float32))[:, None, None]
         for g in opt.param_groups:
             g["lr"] = _lr_at(step, args)
-        p = model.forward_features(bt.feats, bt.alpha, bt.n_valid)
-        loss = torch.linalg.norm(p - bt.target, dim=-1).mean()
+        p, sig = model.forward_features_with_sigma(bt.feats, bt.alpha, bt.n_valid)
+        err = torch.linalg.norm(p - bt.target, dim=-1).mean()
+        loss = err
+        if sig is not None and model.direction is not None:
+            nll_u, nll_r = sigma_nll(p, sig, bt.target, model.direction.centre)
+            loss = err + nll_u + nll_r
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), args.grad_clip)
+        # the sigma head is clipped on its own: its NLL gradients must not scale the rest's
+        sig_ids = ({id(q) for q in model.sigma_net.parameters()}
+                   if model.sigma_net is not None else set())
+        torch.nn.utils.clip_grad_norm_([q for q in model.parameters() if id(q) not in sig_ids],
+                                       args.grad_clip)
+        if model.sigma_net is not None:
+            torch.nn.utils.clip_grad_norm_(model.sigma_net.parameters(), args.grad_clip)
         opt.step()
-        lv = float(loss.detach())
+        lv = float(err.detach())  # the position error (the NLL is not in the EMA)
         run_loss = lv if run_loss != run_loss else 0.95 * run_loss + 0.05 * lv
         bar.set_postfix(loss=f"{run_loss:.3f}")
         if (step + 1) % args.val_every == 0 or step + 1 == args.steps:

@@ -2,7 +2,11 @@
 
 ONNX contract (docs/models.md): inputs `audio` float32 [1, M, N] (N dynamic,
 from round(W_min fs) to round(W_max fs)) and `alpha` float32 [1]; output
-`position` float32 [1, 3], ENU metres in the array frame. The model card
+`position` float32 [1, 3], ENU metres in the array frame; a graph trained with a sigma head
+also has `sigma_u` float32 [1] (rad, the 1-sigma direction error per tangent axis) and
+`sigma_log_range` float32 [1] (1-sigma of ln(r_hat / r_true)), the conventions of
+`gcs_plugin.acoustic.uncertainty`. `localize` returns the position and keeps the sigmas of
+that window in `last_sigma` (None for a graph without them). The model card
 (`<model>.json` beside the `.onnx`) gives fs, M and the window range; the
 window is checked against them before it reaches the graph.
 
@@ -21,6 +25,7 @@ from gcs_plugin.acoustic.localizer import Localizer
 from gcs_plugin.artifacts import LOCALIZER_CARD_KEYS, onnx_session, read_card
 
 MIC_POSITION_TOL_M = 0.01  # a direction+range model rejects an array moved by more than this
+SIGMA_OUTPUTS = ("sigma_u", "sigma_log_range")
 
 
 class OnnxLocalizer(Localizer):
@@ -72,6 +77,13 @@ class OnnxLocalizer(Localizer):
         if names != {"audio", "alpha"}:
             raise ValueError(f"model {path.name} has inputs {sorted(names)}, expected "
                              "['alpha', 'audio']")
+        outs = [o.name for o in self._session.get_outputs()]
+        if "position" not in outs:
+            raise ValueError(f"model {path.name} has outputs {outs}, expected 'position'")
+        self.has_sigma = all(n in outs for n in SIGMA_OUTPUTS)
+        self._outputs = ["position", *(SIGMA_OUTPUTS if self.has_sigma else ())]
+        self.last_sigma: tuple[float, float] | None = None
+        """(sigma_u rad, sigma_log_range) of the last window, None without sigma outputs."""
 
     def localize(self, window: np.ndarray, alpha: float) -> np.ndarray:
         """window (M, N) float32 full scale, N in [fs W_min, fs W_max]; alpha in [0, 1]
@@ -89,6 +101,16 @@ class OnnxLocalizer(Localizer):
         if not np.all(np.isfinite(x)):
             raise ValueError("window contains NaN or Inf samples; expected finite float32 "
                              f"audio of shape (M={self.n_mics}, N)")
-        out = self._session.run(["position"], {"audio": x,
-                                               "alpha": np.array([a], dtype=np.float32)})[0]
-        return np.asarray(out, dtype=np.float64).reshape(3)
+        outs = self._session.run(self._outputs, {"audio": x,
+                                                 "alpha": np.array([a], dtype=np.float32)})
+        if self.has_sigma:
+            self.last_sigma = (float(np.asarray(outs[1]).reshape(-1)[0]),
+                               float(np.asarray(outs[2]).reshape(-1)[0]))
+        return np.asarray(outs[0], dtype=np.float64).reshape(3)
+
+    def localize_with_sigma(self, window: np.ndarray, alpha: float
+                            ) -> tuple[np.ndarray, tuple[float, float] | None]:
+        """`localize`, and the graph's (sigma_u rad, sigma_log_range) for the same window
+        (None for a graph without sigma outputs)."""
+        p = self.localize(window, alpha)
+        return p, self.last_sigma

@@ -32,6 +32,14 @@ The coefficients are maximum-likelihood fits under those models on validation se
 `UNCERTAINTY_JSON`, one entry per localizer, with the coverage measured on the fitting
 steps); docs/fusion.md has the figures and the command.
 
+Learned sigma: an ONNX localizer whose graph has the outputs `sigma_u` and
+`sigma_log_range` (docs/models.md, ONNX contract) gives its own per-window sigmas;
+`uncertainty_for(localizer, name, path)` then returns a `LearnedSigmaModel`, which answers
+`sigma_u` / `sigma_log_range` with the graph's values for the window that localizer
+localized last (the pipeline asks right after its step, one localizer per array), clipped
+as above, and falls back to the card's (or the fallback) model when the localizer has no
+sigma yet. Any other localizer gets the card model as before.
+
 Fallback: a localizer without an entry in the card gets `fallback_model(name)`: constants
 (sigma_u = FALLBACK_SIGMA_U_RAD, sigma_log_range = FALLBACK_SIGMA_LOG_RANGE) that are wider
 than any fitted entry's median, flagged `calibrated = False`, so a fusion that uses it errs on
@@ -163,6 +171,60 @@ def fallback_model(localizer: str) -> UncertaintyModel:
     return UncertaintyModel(localizer=localizer, coef_u=(math.log(FALLBACK_SIGMA_U_RAD),),
                             coef_logr=(math.log(FALLBACK_SIGMA_LOG_RANGE),), features=("1",),
                             calibrated=False, info={"fallback": True})
+
+
+class SigmaSource:
+    """What `LearnedSigmaModel` reads: a localizer with `has_sigma` and `last_sigma`
+    ((sigma_u rad, sigma_log_range) of its last window, or None); OnnxLocalizer is one."""
+
+    has_sigma: bool
+    last_sigma: tuple[float, float] | None
+
+
+@dataclass(frozen=True)
+class LearnedSigmaModel(UncertaintyModel):
+    """The card model (`coef_*`, `features`) with the localizer's own sigmas preferred.
+
+    Attributes:
+        source: the localizer whose `last_sigma` is read (not compared, not serialised).
+    """
+
+    source: Any = field(default=None, compare=False, repr=False)
+
+    def _learned(self) -> tuple[float, float] | None:
+        src = self.source
+        sig = getattr(src, "last_sigma", None) if src is not None else None
+        if sig is None:
+            return None
+        su, sr = float(sig[0]), float(sig[1])
+        if not (math.isfinite(su) and math.isfinite(sr)):
+            return None
+        return (min(max(su, SIGMA_U_MIN), SIGMA_U_MAX),
+                min(max(sr, SIGMA_LOGR_MIN), SIGMA_LOGR_MAX))
+
+    def sigma_u(self, Q: float, C_clo: float, W: float, sin_el: float) -> float:
+        """The localizer's sigma_u of its last window, rad (the card model's without one)."""
+        sig = self._learned()
+        return sig[0] if sig is not None else super().sigma_u(Q, C_clo, W, sin_el)
+
+    def sigma_log_range(self, Q: float, C_clo: float, W: float, sin_el: float) -> float:
+        """The localizer's sigma_log_range of its last window (the card model's without one)."""
+        sig = self._learned()
+        return sig[1] if sig is not None else super().sigma_log_range(Q, C_clo, W, sin_el)
+
+
+def uncertainty_for(localizer: Any, name: str,
+                    path: str | Path | None = UNCERTAINTY_JSON) -> UncertaintyModel:
+    """The error model a pipeline should use for `localizer` (registered as `name`): a
+    `LearnedSigmaModel` over the card model when the localizer gives its own sigmas
+    (`has_sigma`), the card model (`load_uncertainty`) otherwise."""
+    base = load_uncertainty(name, path)
+    if not getattr(localizer, "has_sigma", False):
+        return base
+    return LearnedSigmaModel(localizer=base.localizer, coef_u=base.coef_u,
+                             coef_logr=base.coef_logr, features=base.features,
+                             calibrated=base.calibrated,
+                             info={**base.info, "learned_sigma": True}, source=localizer)
 
 
 def read_uncertainty_card(path: str | Path = UNCERTAINTY_JSON) -> dict[str, UncertaintyModel]:

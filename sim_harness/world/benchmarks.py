@@ -99,7 +99,9 @@ from typing import Any
 from tqdm import tqdm
 
 from adapters.session import META_FILE, write_session
+from sim_harness.world.alt_synthesis import AltSimConfig, simulate_alt
 from sim_harness.world.layouts import Layout, get_layout
+from sim_harness.world.randomization import randomized
 from sim_harness.world.simulate import SIM_VERSION, DroneSpec, SimConfig, simulate_session
 from sim_harness.world.site_sim import write_simulated_site
 from sim_harness.world.sources import novel_drone_overrides
@@ -241,6 +243,43 @@ def _only_drone(cfgs: list[SimConfig], drone: str) -> list[SimConfig]:
     return [c for c in cfgs if c.drone == drone]
 
 
+DR_SEGMENT_S = 45.0
+DR_DRAWS_PER_SEGMENT = 4
+DR_TRAIN_SEED0 = 3000
+DR_VAL_SEED0 = 4000
+DR_SYNTHETIC = (("mavic2", "orbit"), ("mavic3", "pass"), ("phantom4", "approach"),
+                ("mavic2", "pass"))
+
+
+def _rooftop_train_dr() -> list[SimConfig]:
+    """The training spans cut into DR_SEGMENT_S pieces, each flown DR_DRAWS_PER_SEGMENT times
+    with a domain-randomization draw (`sim_harness.world.randomization`), plus four 60 s
+    synthetic flights by the training drones, randomized the same way; seeds
+    DR_TRAIN_SEED0, DR_TRAIN_SEED0 + 1, ... (one draw per session). Training drones and
+    spans only: rooftop-val's spans and the test flights are untouched."""
+    base = []
+    for f, d in TRAIN_FLIGHTS:
+        end = val_start_s(f)
+        t = 0.0
+        while t + DR_SEGMENT_S <= end + 1e-9:
+            base.append(SimConfig(drone=d, trajectory=f"mmaud:{f}", start_s=t,
+                                  duration_s=DR_SEGMENT_S))
+            t += DR_SEGMENT_S
+    cfgs = [c for c in base for _ in range(DR_DRAWS_PER_SEGMENT)]
+    cfgs += [SimConfig(drone=d, trajectory=f"synthetic:{k}", duration_s=60.0)
+             for d, k in DR_SYNTHETIC]
+    return [randomized(c, DR_TRAIN_SEED0 + i) for i, c in enumerate(cfgs)]
+
+
+def _rooftop_val_dr() -> list[SimConfig]:
+    """The rooftop-val spans (the training flights' last 20 %), each flown twice with a
+    domain-randomization draw, seeds DR_VAL_SEED0, ...: for choosing checkpoints of a
+    model trained on rooftop-train-dr."""
+    cfgs = [c for c in _rooftop_val() if c.seed == 100]
+    return [randomized(c, DR_VAL_SEED0 + 2 * i + j) for i, c in enumerate(cfgs)
+            for j in range(2)]
+
+
 BENCHMARKS = {
     "rooftop-train": _rooftop_train,
     "rooftop-train-aug": _rooftop_train_aug,
@@ -258,6 +297,11 @@ BENCHMARKS = {
                                               NOVEL_TYPES_PER_VAL_FLIGHT, NOVEL_VAL_SEED0),
     "rooftop-test": _rooftop_test,
     "carpark-test": _carpark_test,
+    "rooftop-train-dr": _rooftop_train_dr,
+    "rooftop-val-dr": _rooftop_val_dr,
+    "rooftop-test-alt": lambda: [AltSimConfig(**{f.name: getattr(c, f.name)
+                                                 for f in dataclasses.fields(c)})
+                                 for c in _rooftop_test()],
 }
 # leave-one-drone-out folds over the training drones (cross-fitting, model selection):
 # rooftop-train-no-D (train without drone D), rooftop-train-only-D, rooftop-val-only-D
@@ -392,6 +436,8 @@ def session_name(cfg: SimConfig) -> str:
         del fields["rotate_deg"]  # keeps the names of sessions made before the field existed
     if not cfg.extra_drones:
         del fields["extra_drones"]  # likewise
+    if fields.get("clock_offset_ppm") == 0.0:
+        del fields["clock_offset_ppm"]  # likewise
     else:
         fields["extra_drones"] = [d.to_dict() for d in cfg.extra_drones]
     desc = json.dumps(fields, sort_keys=True, default=str) + SIM_VERSION
@@ -428,7 +474,9 @@ def materialize_benchmark(name: str, cache_dir: Path, quick: bool = False,
         tmp = path.with_name(path.name + f".tmp{os.getpid()}")
         if tmp.exists():
             shutil.rmtree(tmp)
-        if layout is None:
+        if isinstance(cfg, AltSimConfig):
+            write_session(simulate_alt(cfg), tmp)
+        elif layout is None:
             write_session(simulate_session(cfg, progress=progress), tmp)
         else:
             write_simulated_site(cfg, layout, tmp, progress=progress)

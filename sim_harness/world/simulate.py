@@ -165,6 +165,11 @@ class SimConfig:
         array_id: the array's id in meta.toml (default: the preset name).
         extra_drones: the other drones of a session of several (the first is `drone`,
             `trajectory`, `start_s`, ...); () = one drone.
+        clock_offset_ppm: the array's sample clock runs this many ppm fast against the
+            clock of the truth (a real ADC's crystal: a few ppm): sample k is heard at true
+            time k / (fs (1 + 1e-6 ppm)) while truth.csv stays on true time, so audio and
+            truth drift apart by ppm x 1e-6 x t (the frequencies' shift of the same size is
+            not modelled); 0 = one clock, byte for byte as before.
     """
 
     scene: str = "rooftop"
@@ -183,9 +188,13 @@ class SimConfig:
     drone_overrides: Mapping[str, Any] = field(default_factory=dict)
     array_id: str = ""
     extra_drones: tuple[DroneSpec, ...] = ()
+    clock_offset_ppm: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "extra_drones", tuple(self.extra_drones))
+        if not abs(self.clock_offset_ppm) <= 1000.0:
+            raise ValueError(f"clock_offset_ppm must be within +-1000 ppm, got "
+                             f"{self.clock_offset_ppm}")
         if self.extra_drones and self.trajectory == "none":
             raise ValueError("a session of several drones needs a first drone: trajectory "
                              "'none' with extra_drones")
@@ -295,6 +304,7 @@ def simulate_session(cfg: SimConfig, progress: bool = False, *,
     M = mics.shape[0]
     fs = cfg.fs
     c = speed_of_sound(scene.temp_c)
+    clock = 1.0 + 1e-6 * float(cfg.clock_offset_ppm)
 
     def flight(spec: str, seed: int, rotate_deg: float) -> Trajectory | None:
         tr = load_trajectory(spec, seed, cfg.duration_s, scene.max_range_m)
@@ -332,12 +342,15 @@ def simulate_session(cfg: SimConfig, progress: bool = False, *,
         def direct(t: np.ndarray) -> np.ndarray:
             return np.asarray(tr.position(start + t))
 
+        def heard(t: np.ndarray) -> np.ndarray:  # where sample time t was heard (clock offset)
+            return direct(t / clock) if clock != 1.0 else direct(t)
+
         def image(t: np.ndarray) -> np.ndarray:
-            p = np.asarray(tr.position(start + t)).copy()
+            p = heard(t).copy()
             p[..., 2] = 2 * ground_z - p[..., 2]
             return p
 
-        paths = [PathSpec("direct", direct, 1.0)]
+        paths = [PathSpec("direct", heard, 1.0)]
         if scene.reflection_coeff > 0:
             paths.append(PathSpec("reflection", image, scene.reflection_coeff))
         span = tr.position(np.clip(start + np.arange(-1.0, dur + 1.0, 0.05), 0, None))
@@ -477,4 +490,6 @@ def _scene_meta(cfg: SimConfig, scene: Scene, profile: DroneProfile, dur: float,
     }
     if cfg.rotate_deg != 0.0:
         out["rotate_deg"] = float(cfg.rotate_deg)
+    if cfg.clock_offset_ppm != 0.0:
+        out["clock_offset_ppm"] = float(cfg.clock_offset_ppm)
     return dict(_toml_value(out))
