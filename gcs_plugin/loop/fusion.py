@@ -85,7 +85,7 @@ API (what a replay or a live fusion node calls):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.stats import chi2
@@ -250,8 +250,13 @@ class FusionTracker:
 
     def __init__(self, lifecycle: Tracker | None = None, lag_s: float = 0.3,
                  min_crossing_deg: float = 10.0, epoch: Utc | None = None,
-                 xi_min: float | None = None, birth_scans: int = BIRTH_SCANS) -> None:
+                 xi_min: float | None = None, birth_scans: int = BIRTH_SCANS,
+                 lone_birth_sigma_log: float | None = None) -> None:
         self.lc = lifecycle if lifecycle is not None else Tracker()
+        if lone_birth_sigma_log is not None and not (math.isfinite(lone_birth_sigma_log)
+                                                     and lone_birth_sigma_log > 0):
+            raise ValueError(f"lone_birth_sigma_log must be > 0, got {lone_birth_sigma_log}")
+        self.lone_birth_sigma_log = lone_birth_sigma_log
         if isinstance(birth_scans, bool) or not isinstance(birth_scans, int) or birth_scans < 1:
             raise ValueError(f"birth_scans must be an integer >= 1, got {birth_scans!r}")
         self.birth_scans = birth_scans
@@ -273,6 +278,7 @@ class FusionTracker:
         self._buffer: dict[int, list[Measurement]] = {}
         self._newest: Utc | None = None
         self._tracks: list[_FusedTrack] = []
+        self._step_range: dict[tuple[str, int], float] = {}
         self._next_id = 1
         self.dropped_late = 0
 
@@ -354,6 +360,8 @@ class FusionTracker:
         nearest: dict[int, float] = {}
         used_arrays: dict[int, set[str]] = {tr.track_id: set() for tr in self._tracks}
         free: list[Measurement] = []
+        self._step_range = {(m.array_id, m.utc.ns): m.range_m for m in ms
+                            if m.source_index == 0 and m.has_range}
         i = 0
         while i < len(ms):  # one group: one array's measurements of one step
             j = i + 1
@@ -461,6 +469,11 @@ class FusionTracker:
         if deleting:  # as the Tracker, which starts again only on the step after a deletion
             return
         ranged = [m for i, m in enumerate(free) if i not in used and m.has_range]
+        if self.lone_birth_sigma_log is not None:  # extra bearings at their step's range
+            ranged += [replace(m, range_m=self._step_range[(m.array_id, m.utc.ns)],
+                               sigma_log_range=self.lone_birth_sigma_log)
+                       for i, m in enumerate(free) if i not in used and not m.has_range
+                       and (m.array_id, m.utc.ns) in self._step_range]
         for m in sorted(ranged, key=lambda m: m.sigma_u_rad * m.range_m):
             alone = not self._tracks
             if alone or not any(self._bearing_d2(m, *self._predicted(tr, m.utc)) <= self.gate(2)

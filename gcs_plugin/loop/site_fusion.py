@@ -3,9 +3,11 @@
 `SiteFusion` owns a `FusionTracker` and what it needs to be fed from pipelines: each
 array's `ArrayPlacement`, the localizer's `UncertaintyModel`, and the rule that decides when
 a scan is complete. Every array's steps go in through `push_step` (a step that localized
-becomes a `Measurement` by `measurement_from_step`; one that did not still moves that array's
-clock forward), already-made measurements (a live fusion node receiving them from edge
-nodes) through `push_measurement`.
+gives its `Measurement`s by `measurements_from_step`: the dominant, then a bearing-only one
+per extra source of a multi-source front-end; one that did not localize still moves that
+array's clock forward), already-made measurements (a live fusion node receiving them from edge
+nodes) through `push_measurements` (one array's step: all its measurements at once) or
+`push_measurement`.
 
 When a scan is released (processed by the tracker):
 
@@ -37,7 +39,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from adapters.clock import Utc
@@ -45,13 +47,18 @@ from adapters.placement import ArrayPlacement
 from gcs_plugin.acoustic.registry import REFLECTION_LOCALIZER
 from gcs_plugin.acoustic.uncertainty import UncertaintyModel
 from gcs_plugin.loop.fusion import FusionStep, FusionTracker
-from gcs_plugin.loop.measurement import measurement_from_step
+from gcs_plugin.loop.measurement import measurements_from_step
 from gcs_plugin.loop.pipeline import StepResult
 from gcs_plugin.loop.policy import STEP_RATE_HZ
 from gcs_plugin.loop.tracker import Tracker
 from gcs_plugin.types import Measurement, Track
 
 __all__ = ["SiteFusion"]
+
+LONE_BIRTH_SIGMA_LOG = 1.0
+"""A single-array site with ranges: an extra source's bearing (no range of its own) starts
+a track at its step's dominant range with this ln-range sigma (a factor e either way: the
+track is placed in direction, its range is a guess that later bearings do not correct)."""
 
 RELEASE_EPS_S = 1e-6
 """Slack on the release point, s (UTC arithmetic is exact to the nanosecond)."""
@@ -173,16 +180,19 @@ class SiteFusion:
         self.use_range = bool(use_range)
         self.lag_s = float(lag_s)
         self.step_s = float(step_s)
+        lone = LONE_BIRTH_SIGMA_LOG if len(self.placements) == 1 and self.use_range else None
         self.tracker = FusionTracker(lifecycle=lifecycle, lag_s=0.0,
                                      min_crossing_deg=min_crossing_deg, epoch=epoch,
-                                     xi_min=xi_min)
+                                     xi_min=xi_min, lone_birth_sigma_log=lone)
         self._latest: dict[str, Utc] = {}
         self._held: list[tuple[int, str, int, Measurement]] = []
         self._seq = itertools.count()
         self._released: Utc | None = None
         self.n_measurements = 0
         self.last_measurement: Measurement | None = None
-        """The measurement the last push_step made (None: that step did not localize)."""
+        """The dominant measurement the last push_step made (None: it did not localize)."""
+        self.last_measurements: list[Measurement] = []
+        """Every measurement the last push_step made (dominant first)."""
 
     @classmethod
     def from_options(cls, placements: Mapping[str, ArrayPlacement], model: UncertaintyModel,
@@ -198,13 +208,15 @@ class SiteFusion:
 
     # -- input ---------------------------------------------------------------------------
     def push_step(self, array_id: str, step: StepResult) -> list[FusionStep]:
-        """One pipeline step of `array_id` (localized or not); returns the scans released."""
+        """One pipeline step of `array_id` (localized or not): every measurement it gives
+        (the dominant, then one per extra source); returns the scans released."""
         placement = self._placement(array_id)
-        m = measurement_from_step(step, placement, self.uncertainty[array_id],
-                                  use_range=self.use_range)
-        self.last_measurement = m
-        if m is not None:
-            return self.push_measurement(m)
+        ms = measurements_from_step(step, placement, self.uncertainty[array_id],
+                                    use_range=self.use_range)
+        self.last_measurements = ms
+        self.last_measurement = ms[0] if ms else None
+        if ms:
+            return self.push_measurements(ms)
         return self._advance(array_id, step.utc_k)
 
     def push_measurement(self, m: Measurement) -> list[FusionStep]:
@@ -212,9 +224,31 @@ class SiteFusion:
         if not isinstance(m, Measurement):
             raise TypeError(f"push_measurement takes a Measurement, got {type(m).__name__}")
         self._placement(m.array_id)
+        self._hold(m)
+        return self._advance(m.array_id, m.utc)
+
+    def push_measurements(self, ms: Sequence[Measurement]) -> list[FusionStep]:
+        """Every measurement of one array's step (the dominant, then the extra sources: one
+        array, one UTC), held together before the release moves, so none of them arrives
+        after its scan was released (pushing them one by one would drop the extras of the
+        step that completes a scan); returns the scans released."""
+        if not ms:
+            raise ValueError("push_measurements needs at least one measurement")
+        for m in ms:
+            if not isinstance(m, Measurement):
+                raise TypeError(f"push_measurements takes Measurements, got {type(m).__name__}")
+            if (m.array_id, m.utc) != (ms[0].array_id, ms[0].utc):
+                raise ValueError(f"push_measurements takes one step of one array: "
+                                 f"{m.array_id!r} at {m.utc} after {ms[0].array_id!r} at "
+                                 f"{ms[0].utc}")
+            self._placement(m.array_id)
+        for m in ms:
+            self._hold(m)
+        return self._advance(ms[0].array_id, ms[0].utc)
+
+    def _hold(self, m: Measurement) -> None:
         self.n_measurements += 1
         heapq.heappush(self._held, (m.utc.ns, m.array_id, next(self._seq), m))
-        return self._advance(m.array_id, m.utc)
 
     def tick(self, array_id: str, utc: Utc) -> list[FusionStep]:
         """`array_id` has reported up to `utc` without a measurement (e.g. a status

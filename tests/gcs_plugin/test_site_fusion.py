@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,7 +15,15 @@ from gcs_plugin.loop.fusion import FusionTracker
 from gcs_plugin.loop.measurement import measurement_from_step
 from gcs_plugin.loop.pipeline import StepResult
 from gcs_plugin.loop.site_fusion import SiteFusion
-from gcs_plugin.types import AcousticState, Action, Estimate, ProbeCues, Track, TrackStatus
+from gcs_plugin.types import (
+    AcousticState,
+    Action,
+    DirectionDetection,
+    Estimate,
+    ProbeCues,
+    Track,
+    TrackStatus,
+)
 
 UTC0 = Utc.parse("2025-01-01T00:00:00Z")
 DT = 0.1
@@ -146,3 +155,42 @@ def test_unknown_array_and_bad_arguments_are_refused() -> None:
         SiteFusion(PLACEMENTS, MODEL, lag_s=-1.0)
     with pytest.raises(ValueError, match="ArrayPlacement of 'x'"):
         SiteFusion({"x": PLACEMENTS["a"]}, MODEL)
+
+
+def second_drone(t: float) -> np.ndarray:
+    """(3,) site frame: a second drone 40 deg of azimuth from target(), flying north."""
+    return np.array([-6.0, 12.0 + 1.5 * t, 10.0])
+
+
+def test_a_single_array_site_tracks_an_extra_source_as_a_second_drone() -> None:
+    """One array with ranges; each step's dominant is target() (with a range), the
+    front-end's extra source is second_drone() (bearing only): two confirmed tracks, each
+    within 2 deg of its drone in direction; without the extra (sources ()) one track."""
+    pl = PLACEMENTS["a"]
+    rng = np.random.default_rng(5)
+
+    def steps(with_extra: bool) -> list[StepResult]:
+        out = []
+        for k in range(40):
+            s = step(pl, k, rng)
+            d = pl.dir_to_array(second_drone(k * DT) - pl.origin)
+            d = d / np.linalg.norm(d) + SIGMA_U * rng.standard_normal(3)
+            extra = DirectionDetection(u=d / np.linalg.norm(d), sigma_u_rad=SIGMA_U, score=8.0)
+            out.append(replace(s, sources=(extra,) if with_extra else ()))
+        return out
+
+    for with_extra in (True, False):
+        fusion = SiteFusion({"a": pl}, MODEL, xi_min=0.3)
+        scans = [sc for s in steps(with_extra) for sc in fusion.push_step("a", s)]
+        scans += fusion.flush()
+        conf = [t for t in scans[-1].tracks if t.status == TrackStatus.CONFIRMED]
+        assert len(fusion.last_measurements) == (2 if with_extra else 1)
+        if not with_extra:
+            assert len(conf) == 1
+            continue
+        assert len(conf) == 2, [(t.track_id, t.status) for t in scans[-1].tracks]
+        for p in (target(scans[-1].t), second_drone(scans[-1].t)):
+            ang = min(np.degrees(np.arccos(np.clip(
+                (t.x[:3] - pl.origin) @ (p - pl.origin) / np.linalg.norm(t.x[:3] - pl.origin)
+                / np.linalg.norm(p - pl.origin), -1, 1))) for t in conf)
+            assert ang < 2.0, ang
