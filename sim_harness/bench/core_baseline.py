@@ -4,8 +4,9 @@
 the same run (calls interleaved), so each speed-up is a ratio at one load on one machine.
 Verbatim copies, renamed, of the classes at commit 7b10077:
 
-- `BaselineAcousticStateExtractor`: gcs_plugin.acoustic.aacs.AcousticStateExtractor;
-- `BaselineReflectionRanger`: gcs_plugin.acoustic.reflection_ranging.ReflectionRanger;
+- `BaselineAcousticStateExtractor`: gcs_plugin.acoustic.aacs.AcousticStateExtractor
+  (a subclass of the current one only so that a Pipeline takes it: every method is the copy);
+- `BaselineReflectionRanger`: gcs_plugin.acoustic.reflection_ranging.ReflectionRanger (same);
 - `BaselineClassicalLocalizer`: gcs_plugin.acoustic.localizer.ClassicalLocalizer with those
   two inside (its localize() copied; the rest is the current class).
 
@@ -26,6 +27,7 @@ import scipy.fft as sfft
 from adapters.types import ArrayGeometry
 from gcs_plugin.acoustic.aacs import (
     DEFAULT_ETA_C,
+    AcousticStateExtractor,
     _sinc_offset,
     pair_indices,
     triplet_pair_indices,
@@ -40,13 +42,14 @@ from gcs_plugin.acoustic.reflection_ranging import (
     RangeProfile,
     ReflectionFix,
     ReflectionFusion,
+    ReflectionRanger,
     ReflectorSite,
     _offsets,
 )
 from gcs_plugin.types import ProbeCues
 
 
-class BaselineAcousticStateExtractor:
+class BaselineAcousticStateExtractor(AcousticStateExtractor):
     """Computes the label-free probe cues of eqs. 1-7 for one array.
 
     (`STREAM_BINS`: spectra with at least this many bins are correlated pair by pair;
@@ -267,7 +270,7 @@ class BaselineAcousticStateExtractor:
         return self._combine(tau, q)
 
 
-class BaselineReflectionRanger:
+class BaselineReflectionRanger(ReflectionRanger):
     """Direct x image cross-term search around a given direction.
 
     Args:
@@ -311,8 +314,8 @@ class BaselineReflectionRanger:
         self.el_offsets = np.radians(_offsets(el_half_deg, el_step_deg))
         self.az_offsets = np.radians(_offsets(az_half_deg, az_step_deg))
         f = np.fft.rfftfreq(self.frame, 1.0 / self.fs)
-        self._band = (f >= lo) & (f <= hi)
-        self._window = np.hanning(self.frame)
+        self._band = (f >= lo) & (f <= hi)  # type: ignore[assignment]  # the copy: a mask
+        self._window = np.hanning(self.frame)  # type: ignore[assignment]  # the copy: float64
         m = self.mics.shape[0]
         pairs = [(i, j) for i in range(m) for j in range(m) if i != j]
         self._pi = np.array([i for i, _ in pairs])
@@ -477,9 +480,9 @@ class BaselineClassicalLocalizer(ClassicalLocalizer):
     def __init__(self, geometry: ArrayGeometry, calibration: ClassicalCalibration | None = None,
                  full_scale_pa: float = 1.0, reflector: ReflectorSite | None = None) -> None:
         super().__init__(geometry, calibration, full_scale_pa=full_scale_pa, reflector=reflector)
-        self._gcc = BaselineAcousticStateExtractor(  # type: ignore[assignment]
-            geometry.mic_positions, geometry.fs, c=self.c)
-        self._ranger = (None if reflector is None else  # type: ignore[assignment]
+        self._gcc = BaselineAcousticStateExtractor(geometry.mic_positions, geometry.fs,
+                                                   c=self.c)
+        self._ranger = (None if reflector is None else
                         BaselineReflectionRanger(geometry.mic_positions, self.fs, reflector,
                                                  ranges_m=(max(self.r_min, RANGE_GRID_M[0]),
                                                            min(self.r_max, RANGE_GRID_M[1]),

@@ -1,6 +1,8 @@
-"""`cuas bench --suite live`: 1, 4 and 16 arrays published concurrently in real time on loopback.
+"""`cuas bench --suite live`: 1, 4, 16 and 64 arrays published concurrently in real time on
+loopback.
 
-16 arrays are measured twice: all in one runner process, and with `--workers 2`. 4 arrays
+16 arrays are measured twice: all in one runner process, and with `--workers 2`; 64 with
+`--workers auto` (one worker per core here), 60 s, with the runner's RSS over time. 4 arrays
 are measured once more with the operator's page running beside the runner (`cuas view
 --config` as its own process, subscribed to the site, with one client reading its event
 stream as an open page does), against the same 4 arrays without it in the same run: the
@@ -8,8 +10,8 @@ view's load on the runner is its zenoh deliveries of tracks and status, nothing 
 
 For each N, `cuas run` runs as its own process (loopback-only zenoh, classical
 localizer, fixed:0.5 policy); this process publishes N arrays at once, each a
-MicNodePublisher on its own thread with real-time pacing, for 60 s (10 s with
-`quick`). Figures:
+MicNodePublisher on its own thread with real-time pacing, for 30 s (64 arrays: 60 s; 10 s
+each with `quick`). Figures:
 
 - chunks lost: published - arrived at the runner's zenoh callbacks, and
   chunks that arrived but were still queued when the runner was stopped 0.5 s
@@ -18,7 +20,9 @@ MicNodePublisher on its own thread with real-time pacing, for 60 s (10 s with
   (runner counters), against the baseline of the step's compute alone
   (median L_i of the same pipeline fed in-process, measured in the same run);
 - CPU per array: the runner process's user+system CPU over the publishing
-  interval / wall time / N, in % of one core, against N = 1.
+  interval / wall time / N, in % of one core, against N = 1 (goal <= 2.5 %);
+- RSS of the runner and its workers, sampled every second (64 arrays: flat within 5 %
+  over the last 50 s is the goal).
 
 Glossary: M microphones, N arrays.
 """
@@ -298,8 +302,9 @@ def bench_one(n_arrays: int, workers: int | str, seconds: float) -> list[BenchRo
 
 
 def bench(quick: bool) -> list[BenchRow]:
-    """BenchRows for 1, 4, 16 arrays (60 s each; 10 s when quick)."""
-    seconds = 10.0 if quick else 60.0
+    """BenchRows for 1, 4, 16 arrays (one process), 16 with 2 workers (30 s each) and 64 with
+    --workers auto (60 s: its goals, `bench_one`); 10 s each when quick."""
+    seconds = 10.0 if quick else 30.0
     audio = synthetic_audio(10.0)
     base_ms = compute_baseline_ms(audio)
     rows: list[BenchRow] = []
@@ -326,10 +331,14 @@ def bench(quick: bool) -> list[BenchRow]:
                      "step compute L_i median, in-process", base_ms, "< 20 ms",
                      r["latency_p99_ms"] < 20.0),
             BenchRow("live", f"{label} arrays: runner CPU per array", r["cpu_pct_per_array"],
-                     "% of a core", "1 array", cpu1),
+                     "% of a core", "1 array", cpu1, "<= 2.5 % of a core",
+                     r["cpu_pct_per_array"] <= 2.5),
             BenchRow("live", f"{label} arrays: publisher max lateness", r["max_late_s"] * 1e3,
                      "ms"),
         ]
+    print(f"[bench live] 64 arrays, --workers auto, {10.0 if quick else 60.0:g} s ...",
+          file=sys.stderr, flush=True)
+    rows += bench_one(64, "auto", 10.0 if quick else 60.0)
     print(f"[bench live] 4 array(s) with cuas view beside the runner, {seconds:g} s ...",
           file=sys.stderr, flush=True)
     v = measure_live(4, seconds, audio, with_view=True)

@@ -2,7 +2,7 @@
 
 Figures:
 - seconds of audio simulated per wall second for a 60 s `rooftop` session with
-  `mmaud-rig` (mavic2 on the MMAUD Mavic2 flight), median of repeats; goal >= 20x
+  `mmaud-rig` (mavic2 on the MMAUD Mavic2 flight), median of repeats; goal >= 30x
   real time on one core. Also the same per second of process CPU time (robust
   on a shared machine).
 - the fractional-delay read of the propagation stage (4 mics, 1 s of audio):
@@ -62,9 +62,9 @@ def bench(quick: bool) -> list[BenchRow]:
     threads = os.environ.get("OMP_NUM_THREADS", "unset")
     rows = [
         BenchRow("sim", f"rooftop mmaud-rig {dur:.0f} s session, audio s / wall s", dur / wall,
-                 "x realtime", goal=">= 20x realtime", met=dur / wall >= 20.0),
+                 "x realtime", goal=">= 30x realtime", met=dur / wall >= 30.0),
         BenchRow("sim", f"same, audio s / CPU s (OMP_NUM_THREADS={threads})", dur / cpu,
-                 "x realtime", goal=">= 20x realtime", met=dur / cpu >= 20.0),
+                 "x realtime", goal=">= 30x realtime per core", met=dur / cpu >= 30.0),
     ]
     rng = np.random.default_rng(0)
     x = rng.standard_normal(60000).astype(np.float32)
