@@ -6,8 +6,9 @@ and, at the ranges where the arrays hear a drone (metres to ~100 m) against a tr
 position std (centimetres to metres), nearly linear across the covariance: the sigma points
 of a UKF would land where the first-order Jacobian already is, at 13 model evaluations per
 update instead of one closed-form 3x6 Jacobian. The one strongly non-linear case, a track
-started from one bearing with no range, is never made: a track is born only where its
-position is already known (two crossing bearings, or a bearing with a range).
+started from one bearing with no range, is made only on a single-array site for an extra
+source (below), where the direction is what is tracked: elsewhere a track is born only where
+its position is already known (two crossing bearings, or a bearing with a range).
 
 State x = [x, y, z, vx, vy, vz] in the site ENU frame (m, m/s); nearly-constant velocity
 with white acceleration of spectral density q (the single-array Tracker's q):
@@ -34,28 +35,62 @@ measurement that arrives up to `lag_s` late is applied in UTC order exactly as i
 arrived in order. One arriving later than that (its scan already processed) is dropped
 and counted in `dropped_late`. `flush()` processes everything left.
 
-Within a scan, the measurements are applied in (UTC, array_id) order. Association is
-nearest-neighbour: each measurement goes to the live track with the smallest d2 that is
-inside the gate and has not yet taken a measurement of the same array in this scan; the
-track is predicted to the measurement's UTC and updated. The gate: d2 <= the chi-square
-quantile (of the measurement's 2 or 3 dof) at the probability the Tracker's 3-dof
-`gate_d2` stands for (16.27: 99.9 %). A measurement must also pass the presence gate (the
-Tracker's q_min, c_min on its cues) to update or start a track.
+Within a scan, the measurements are applied in (UTC, array_id) order, one array's step at a
+time (an array may give several: the dominant bearing and the extra sources of a
+multi-source front-end). Association is global nearest neighbour (GNN,
+gcs_plugin.loop.association): the step's measurements against the live tracks, each pair's
+d2 from the track predicted to the step's UTC; a pair may be joined when d2 is inside the
+gate, the measurement passed the presence gate (the Tracker's q_min, c_min on its cues) and
+the track has not yet taken a measurement of that array in this scan; the assignment joins
+at most one measurement to a track and one track to a measurement, as many pairs as
+possible, then least total d2. Verified tracks are assigned first, unverified ones (below)
+get what is left. The gate: d2 <= the chi-square quantile (of the measurement's 2 or 3 dof)
+at the probability the Tracker's 3-dof `gate_d2` stands for (16.27: 99.9 %). With one
+measurement per array this is plain nearest neighbour (the track of least d2).
+
+Why GNN and not JPDA, a PHD filter or MHT (Stone Soup has them; it is not installed here and
+is not needed): an array gives one to three bearings per step, clutter is low (the presence
+gate and the front-end's detection test pass few false bearings), and the tracks of two
+drones are rarely in one gate for long: where they are (a crossing), the per-array rule and
+the velocity in the state keep the ids (tests/gcs_plugin/test_fusion_multi.py: two drones
+crossing 2.5 m apart over triangle-3, 10 seeds, 0 id switches, 0 ghosts). JPDA would blend
+two drones' bearings into both tracks exactly at a crossing, and MHT's deferred decisions
+cost a hypothesis tree for a case the birth rules below already handle.
 
 Birth (from the measurements of a scan that no track took, presence passed):
 
-- triangulated: two measurements of different arrays whose bearings cross at
-  >= `min_crossing_deg` (so the rays are not near-parallel), the closest point of the two
-  rays in front of both arrays, least-squares weighted by 1 / (rho_i sigma_u_i)^2, and the
-  rays' miss distance consistent with their sigmas (d2 inside the gate). The position
-  covariance is the inverse of the rays' information (plus the ranges' where finite).
-  `Track` quality "triangulated".
-- single-range: otherwise, and only while there is no track at all (as the Tracker, which
-  starts one only from none; one array's loudness range cannot tell a second drone from a
-  bad range of the first), the measurement with the smallest across-ray std that has a
-  finite range: position o + r u with its bearing and range covariance. Quality
-  "single-range" (lower: a 0.6 m array sees range only through loudness).
+- candidates: every pair of free bearings of different arrays that cross at
+  >= `min_crossing_deg` (so the rays are not near-parallel), whose least-squares point
+  (weighted by 1 / (rho_i sigma_u_i)^2) is in front of both arrays and whose miss distance
+  is consistent with their sigmas (d2 inside the 1-dof gate: 4 rows, 3 unknowns). Each
+  candidate takes, of every other array, the free bearing whose ray passes nearest the
+  point, if inside its 2-dof gate (S with the point's covariance), when all of them
+  together still pass the joint miss gate (2n - 3 dof).
+- supported (three or more arrays): born at once, verified. The candidates with most
+  arrays first, then least d2 per dof; a bearing births at most one track.
+- unsupported pairs (only two arrays agree): born, largest crossing first, each bearing at
+  most once, as unverified tracks: tracked like any other but in no FusionStep and not in
+  `tracks_at` until verified, by `birth_scans` hits in a row (default BIRTH_SCANS = 3, so
+  with the Tracker's n_confirm 3 it is shown on the scan it can be confirmed) or by a
+  bearing of an array other than its two. A ghost (bearings of two different drones that
+  cross where no drone is) is first kept out by the bearings it would need being taken: the
+  real drones' tracks, born from triples, take theirs first. With two arrays only, a ghost
+  whose two bearings keep meeting (two drones moving so that the four points stay nearly
+  coplanar) does persist and is shown: two arrays cannot tell it from a drone.
+- no birth inside a live track's 3-dof position gate (that drone has a track: e.g. a split
+  peak of one drone).
+- single-range: a free measurement with a finite range whose bearing is outside the 2-dof
+  gate of every live track: position o + r u with its bearing and range covariance, quality
+  "single-range" (lower: a 0.6 m array sees range only through loudness); while there is no
+  track it is verified at once (the Tracker's rule), beside a live track it is unverified
+  (one array's loudness range cannot tell a second drone from a bad range of the first; its
+  bearing persisting can). With `lone_birth_sigma_log` (a single-array site, set by
+  SiteFusion) an extra bearing without a range is born at its step's dominant range with
+  that ln-range sigma, so one array holds one track per drone bearing. No single-range birth
+  on a scan that deletes a track (as the Tracker, which starts again a step later).
 
+The triangulated track starts at the best-crossing pair's point and covariance (the inverse
+of the rays' information, plus the ranges' where finite), quality "triangulated".
 A new track starts tentative with zero velocity (std: the Tracker's init_vel_std) and
 xi_bar = the Tracker's xi_bar_init.
 
