@@ -15,7 +15,9 @@ Tables:
                   gcs_plugin.acoustic.reflection_ranging)
     [models]      localizer (one of gcs_plugin.acoustic.registry.LOCALIZER_NAMES: "classical",
                   "classical+refl" (every array then needs reflector_z_m + air_temp_c),
-                  "onnx"), localizer_path, policy (spec), actor_path, step_rate_hz
+                  "onnx"), localizer_path, policy (spec), actor_path, step_rate_hz,
+                  sources ("single", default: one bearing per array step; "multi": also
+                  the multi-source front-end's further bearings, several drones per array)
     [mavlink]     see gcs_plugin.cues.mavlink.config (absent: no MAVLink output)
     [sbs]         SBS-1 (BaseStation) TCP feed: enabled, host, port, rate_hz, max_clients
                   (absent, or enabled = false: no feed)
@@ -127,6 +129,9 @@ class ModelsConfig:
         policy: a `make_policy` spec ("fixed:0.5", "adaptive", ...).
         actor_path: actor ONNX for learned policies (None: the shipped default).
         step_rate_hz: decision rate, Hz.
+        sources: "single" (the localizer's one bearing per step) or "multi" (the pipeline's
+            multi-source front-end too: StepResult.sources, on a fused site one further
+            bearing-only measurement each; gcs_plugin.loop.pipeline.make_pipeline).
     """
 
     localizer: str = "classical"
@@ -134,6 +139,7 @@ class ModelsConfig:
     policy: str = "fixed:0.5"
     actor_path: Path | None = None
     step_rate_hz: float = STEP_RATE_HZ
+    sources: str = "single"
 
     def localizer_spec(self, reflector: ReflectorSite | None) -> LocalizerSpec:
         """The localizer of an array under this table (`reflector`: the array's reflecting
@@ -539,7 +545,8 @@ def _parse_array(t: Any, where: str, site: Site) -> ArrayConfig:
 
 
 def _parse_models(t: dict[str, Any], where: str = "[models]") -> ModelsConfig:
-    _unknown(t, {"localizer", "localizer_path", "policy", "actor_path", "step_rate_hz"}, where)
+    _unknown(t, {"localizer", "localizer_path", "policy", "actor_path", "step_rate_hz",
+                 "sources"}, where)
     loc = _get(t, "localizer", where, (str,), f"one of {LOCALIZER_NAMES}", "classical")
     if loc not in LOCALIZER_NAMES:
         raise ValueError(f"{where}.localizer = {_short(loc)}: expected one of {LOCALIZER_NAMES}")
@@ -550,10 +557,14 @@ def _parse_models(t: dict[str, Any], where: str = "[models]") -> ModelsConfig:
     if not policy.strip():
         raise ValueError(f"{where}.policy = {_short(policy)}: expected a policy spec like "
                          "\"fixed:0.5\"")
+    sources = _get(t, "sources", where, (str,), "\"single\" or \"multi\"", "single")
+    if sources not in ("single", "multi"):
+        raise ValueError(f"{where}.sources = {_short(sources)}: expected \"single\" or "
+                         "\"multi\"")
     return ModelsConfig(localizer=loc, localizer_path=None if lp is None else Path(lp),
                         policy=policy, actor_path=None if ap is None else Path(ap),
                         step_rate_hz=_float(t, "step_rate_hz", where, 0.1, 100.0,
-                                            STEP_RATE_HZ))
+                                            STEP_RATE_HZ), sources=sources)
 
 
 def _parse_ingest(t: dict[str, Any], where: str = "[ingest]") -> IngestLimits:
@@ -762,6 +773,8 @@ localizer = "classical"   # range from the level; "classical+refl": range from t
                           # "onnx": the learned model (models/artifacts/localizer.onnx)
 policy = "fixed:0.5"      # or "adaptive" (ONNX actor), "heuristic", "grid:0.5"
 step_rate_hz = 10.0
+# sources = "multi"       # several drones: each array also reports the further bearings
+                          # of its multi-source front-end (default "single": one per step)
 
 # MAVLink output to a GCS (QGroundControl / Mission Planner listen on UDP 14550).
 # Remove this table to run without MAVLink (tracks still go to zenoh and the log).

@@ -171,7 +171,8 @@ def build_pipeline(geometry: ArrayGeometry, models: ModelsConfig, full_scale_pa:
     return make_pipeline(geometry, models.localizer_spec(reflector), models.policy,
                          full_scale_pa=full_scale_pa,
                          policy_context=PolicyContext(policy_model=models.actor_path),
-                         step_rate_hz=models.step_rate_hz, clock=clock)
+                         step_rate_hz=models.step_rate_hz, clock=clock,
+                         sources=models.sources)
 
 
 class LockedSink(CueSink):

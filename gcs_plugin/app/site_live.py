@@ -4,9 +4,10 @@ With [fusion] enabled (two or more placed [[arrays]]: gcs_plugin.app.config.Fusi
 `cuas run` has three roles:
 
 - `edge`: the arrays' pipelines (gcs_plugin.app.live.ArrayRunner); each step becomes a
-  `StepReport` (its site-frame `Measurement` by gcs_plugin.loop.measurement
-  .measurement_from_step, or a tick when it did not localize) put on
-  `cuas/<site>/array/<array>/measurements` (`EdgeReporter`). No cue sinks.
+  `StepReport` (its site-frame `Measurement`s by gcs_plugin.loop.measurement
+  .measurements_from_step: the dominant bearing, plus one bearing-only measurement per
+  further source when [models] sources = "multi"; or a tick when it did not localize) put
+  on `cuas/<site>/array/<array>/measurements` (`EdgeReporter`). No cue sinks.
 - `fusion`: subscribes to the measurements of the configured arrays (`FusionSubscriber`);
   reports of other arrays, and payloads that do not decode (gcs_plugin.loop
   .measurement_wire), are dropped and counted, as adapters.zenoh_source does for audio;
@@ -44,7 +45,7 @@ from gcs_plugin.app.config import SiteConfig
 from gcs_plugin.artifacts import UNCERTAINTY_JSON
 from gcs_plugin.cues.cue_sink import CueSink
 from gcs_plugin.loop.fusion import FusionStep
-from gcs_plugin.loop.measurement import measurement_from_step
+from gcs_plugin.loop.measurement import measurements_from_step
 from gcs_plugin.loop.measurement_wire import (
     REASONS,
     ReportError,
@@ -194,8 +195,8 @@ class FusionNode:
         self._lock = threading.Lock()
         self._simulated: dict[str, bool] = {}
         self._told: bool | None = None
-        self.counters: dict[str, int] = {"measurements_in": 0, "ticks_in": 0, "scans": 0,
-                                         "fused_published": 0}
+        self.counters: dict[str, int] = {"measurements_in": 0, "extra_measurements_in": 0,
+                                         "ticks_in": 0, "scans": 0, "fused_published": 0}
         self._track_ids: set[int] = set()
         self._confirmed_ids: set[int] = set()
 
@@ -210,7 +211,10 @@ class FusionNode:
                     self.sink.on_stream(FUSED_ARRAY_ID, sim)
             if report.measurement is not None:
                 self.counters["measurements_in"] += 1
-                scans = self.fusion.push_measurement(report.measurement)
+                self.counters["extra_measurements_in"] += len(report.extra)
+                scans = []
+                for m in report.measurements:  # the dominant bearing, then further sources
+                    scans += self.fusion.push_measurement(m)
             else:
                 self.counters["ticks_in"] += 1
                 scans = self.fusion.tick(report.array_id, report.utc)
@@ -273,11 +277,14 @@ class EdgeReporter:
         self.sent = 0
 
     def report(self, array_id: str, step: StepResult) -> StepReport:
-        """The StepReport of one step of `array_id`."""
-        m = measurement_from_step(step, self.placements[array_id], self.uncertainty,
-                                  use_range=self.use_range)
+        """The StepReport of one step of `array_id`: its dominant measurement and one per
+        further source the pipeline found (StepResult.sources; none without the multi-source
+        front-end)."""
+        ms = measurements_from_step(step, self.placements[array_id], self.uncertainty,
+                                    use_range=self.use_range)
         sim = self._simulated(array_id) if self._simulated is not None else None
-        return StepReport(array_id, step.t_k, step.utc_k, m, sim)
+        return StepReport(array_id, step.t_k, step.utc_k, ms[0] if ms else None, sim,
+                          tuple(ms[1:]))
 
     def publish(self, array_id: str, step: StepResult) -> dict[str, Any]:
         """Report one step (zenoh and/or the in-process node); returns the report as a dict."""
