@@ -10,6 +10,8 @@ key a wildcard expression for a subscriber or a liveliness query.
     cuas/<site>/array/<array>/status           one array's status (site fusion)
     cuas/<site>/tracks/<track>                 the plugin's tracks (gcs_plugin.cues.track_publisher)
     cuas/<site>/plugin/worker/<array>          a `cuas run` worker's token once it subscribes
+    cuas/<site>/cue/select                     the operator's choice of the track the cameras
+                                               follow (gcs_plugin.cues.cue_select)
 
 Ownership of these keys under access control is adapters.zenoh_config.ZenohAccess.
 """
@@ -97,3 +99,8 @@ def worker_key(site: str, array_id: str) -> str:
     """`cuas/<site>/plugin/worker/<array>`: the token of the `cuas run` worker that runs the
     array (its first array); `*` for every worker."""
     return plugin_key(site, f"worker/{array_id}")
+
+
+def cue_select_key(site: str) -> str:
+    """`cuas/<site>/cue/select`: the operator's choice of the track the cameras follow."""
+    return f"{site_key(site)}/cue/select"

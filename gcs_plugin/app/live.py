@@ -89,6 +89,7 @@ from gcs_plugin.app.site_live import (
     fused_site,
 )
 from gcs_plugin.app.status import ArrayStatus, StatusPublisher
+from gcs_plugin.cues.cue_select import CueSelection, CueSelectSubscriber
 from gcs_plugin.cues.cue_sink import CueSink, LoggingCueSink, MultiCueSink
 from gcs_plugin.cues.mavlink.config import MavlinkConfig
 from gcs_plugin.cues.mavlink.link import Transport
@@ -193,6 +194,10 @@ class LockedSink(CueSink):
     def on_stream(self, array_id: str, simulated: bool) -> None:
         with self._lock:
             self._sink.on_stream(array_id, simulated)
+
+    def select(self, choice: CueSelection | None) -> None:
+        with self._lock:
+            self._sink.select(choice)
 
     def counters(self) -> dict[str, Any]:
         with self._lock:
@@ -451,6 +456,8 @@ class LiveRunner:
                                           config.status.rate_hz)
             for r in self.runners.values():
                 r.status = ArrayStatus(r.config.array_id, config.status.bands)
+        # the operator's choice of the cameras' track (gcs_plugin.cues.cue_select)
+        self.cue_select = CueSelectSubscriber(self.session, config.site.name, self.sink.select)
         self.started_s = 0.0
         self._closed = False
 
@@ -505,7 +512,8 @@ class LiveRunner:
                                         ).summary_ms()
         totals_d["overhead_ms"] = merged([r.counters.overhead for r in self.runners.values()]
                                          ).summary_ms()
-        out = {"arrays": arrays, "totals": totals_d, "cues": self.sink.counters()}
+        out = {"arrays": arrays, "totals": totals_d, "cues": self.sink.counters(),
+               "cue_select": self.cue_select.counters()}
         if self.reporter is not None:
             out["fusion"] = ({} if self.node is None else self.node.stats()) | {
                 "reports_sent": self.reporter.sent}
@@ -528,6 +536,7 @@ class LiveRunner:
             self.fused_publisher.close()
         if self.status is not None:
             self.status.close()
+        self.cue_select.close()
         self.publisher.close()
         self.sink.close()
         self.session.close()
@@ -560,6 +569,7 @@ class FusionRunner:
             raise
         self.publisher = FusedTrackPublisher(self.session, config.site.name)
         self.node = FusionNode(config, self.sink, self.publisher)
+        self.cue_select = CueSelectSubscriber(self.session, config.site.name, self.sink.select)
         self.subscriber: FusionSubscriber | None = None
         self.runners: dict[str, ArrayRunner] = {}
         self._closed = False
@@ -576,7 +586,8 @@ class FusionRunner:
 
     def counters(self) -> dict[str, Any]:
         sub = self.subscriber.stats() if self.subscriber is not None else {}
-        return {"fusion": self.node.stats() | sub, "cues": self.sink.counters()}
+        return {"fusion": self.node.stats() | sub, "cues": self.sink.counters(),
+                "cue_select": self.cue_select.counters()}
 
     def close(self) -> dict[str, Any]:
         """Stop receiving, release the held scans, close sinks and the session."""
@@ -587,6 +598,7 @@ class FusionRunner:
             self.subscriber.close()
         self.node.flush()
         out = self.counters()
+        self.cue_select.close()
         self.publisher.close()
         self.sink.close()
         self.session.close()
@@ -724,6 +736,7 @@ def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
         sink.on_track(str(m["array"]), track_from_message(m), Utc.now())
 
     listener = TrackListener(session, cfg.site.name, on_message=on_msg, keep=False)
+    cue_select = CueSelectSubscriber(session, cfg.site.name, sink.select)
     tmp = Path(tempfile.mkdtemp(prefix="cuas-run-workers-"))
     procs: list[tuple[subprocess.Popen[str], Path]] = []
     t0 = time.monotonic()
@@ -786,6 +799,7 @@ def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
                 overheads.merge(LatencyHistogram.from_json(d["overhead"]))
         listener.close()
         cues = sink.counters()
+        cue_select.close()
         sink.close()
         session.close()
     return {"event": "stopped", "reason": reason, "workers": k,

@@ -17,7 +17,8 @@ Streams: `on_stream(array_id, simulated)` tells the sinks whether an array's
 input is simulated (the mic node's `info` reply, or the session's meta.toml);
 sinks that mark simulated targets (ADSB_FLAGS_SIMULATED, the SBS-1 callsign)
 use it. `counters()` returns what a sink sent, for the final JSON line of
-`cuas run`.
+`cuas run`. `select(choice)` is the operator's choice of the track the cameras follow
+(gcs_plugin.cues.cue_select; None: the nearest); sinks that cue no camera ignore it.
 """
 
 from __future__ import annotations
@@ -25,11 +26,14 @@ from __future__ import annotations
 import abc
 import logging
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from adapters.clock import Utc
 from adapters.logs import log_event
 from gcs_plugin.types import Track, TrackStatus
+
+if TYPE_CHECKING:
+    from gcs_plugin.cues.cue_select import CueSelection
 
 
 class CueSink(abc.ABC):
@@ -48,6 +52,9 @@ class CueSink(abc.ABC):
     def counters(self) -> dict[str, Any]:
         """What this sink sent so far, by name (empty for sinks that count nothing)."""
         return {}
+
+    def select(self, choice: CueSelection | None) -> None:  # noqa: B027 - optional hook
+        """The operator's choice of the track the cameras follow (None: the nearest)."""
 
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release sockets and files. Idempotent."""
@@ -146,6 +153,10 @@ class MultiCueSink(CueSink):
     def on_stream(self, array_id: str, simulated: bool) -> None:
         for s in self._sinks:
             s.on_stream(array_id, simulated)
+
+    def select(self, choice: CueSelection | None) -> None:
+        for s in self._sinks:
+            s.select(choice)
 
     def counters(self) -> dict[str, Any]:
         """The counters of every sink that has some, merged (sinks name their own keys)."""

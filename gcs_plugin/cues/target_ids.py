@@ -58,3 +58,12 @@ class TargetIdentities:
                            callsign=f"{self._prefix}{(n + 1) % 10000:04d}")
             self._ids[key] = tid
         return tid
+
+    def find(self, icao: int | None = None, callsign: str | None = None
+             ) -> tuple[str, int] | None:
+        """The (array_id, track_id) that holds this address or callsign, None if no track
+        has it. An address reused round-robin names its newest track."""
+        hits = [k for k, t in self._ids.items()
+                if (icao is not None and t.icao == icao)
+                or (callsign is not None and t.callsign == callsign)]
+        return max(hits, key=lambda k: self._ids[k].number) if hits else None

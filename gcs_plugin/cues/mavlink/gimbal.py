@@ -34,8 +34,12 @@ target_system/target_component is 1/1. A separate manager (a companion
 computer, or a gimbal that is its own manager, often component 154) is
 configured with its own ids.
 
-Priority: the confirmed track nearest to the camera (3D range), ties by
-(array_id, track_id). Nothing is sent without a confirmed track.
+Priority: the track the operator chose (gcs_plugin.cues.cue_select: by track key, ICAO
+address or callsign on `cuas/<site>/cue/select`) while it is confirmed; otherwise (no
+choice, or the chosen track is not confirmed now: not yet, coasting, deleted) the confirmed
+track nearest to the camera (3D range), ties by (array_id, track_id). A choice stays in
+force until replaced or cleared, so a chosen track that comes back confirmed is taken again.
+Nothing is sent without a confirmed track.
 
 Why pymavlink and not MAVSDK's gimbal plugin: MAVSDK (PyPI 4.x, ctypes over
 the C++ library) speaks the manager protocol, but it owns its own
@@ -110,8 +114,10 @@ class GimbalCue:
         camera: the camera and its manager's ids.
         link: the MAVLink link (its current source ids are "us").
 
-    Counters: commands_sent (pitch/yaw or ROI commands), configures_sent, refusals
-    (seconds we held back from taking control from another primary controller).
+    Counters: commands_sent (pitch/yaw or ROI commands), commands_on_choice (those aimed at
+    the operator's chosen track), configures_sent, refusals (seconds we held back from
+    taking control from another primary controller); last_target: the (array_id,
+    track_id) of the newest command.
     """
 
     def __init__(self, camera: CameraConfig, link: MavlinkLink) -> None:
@@ -126,7 +132,9 @@ class GimbalCue:
         self.commands_sent = 0
         self.configures_sent = 0
         self.refusals = 0
+        self.commands_on_choice = 0
         self.last_command: PitchYaw | None = None
+        self.last_target: tuple[str, int] | None = None
 
     def _from_manager(self, msg: Any) -> bool:
         return bool(msg.get_srcSystem() == self.camera.target_system
@@ -180,12 +188,15 @@ class GimbalCue:
             self._configure(now, float(self._link.source_system),
                             float(self._link.source_component))
 
-    def update(self, fixes: list[tuple[tuple[str, int], GeoFix]], now: Utc) -> None:
+    def update(self, fixes: list[tuple[tuple[str, int], GeoFix]], now: Utc,
+               chosen: tuple[str, int] | None = None) -> None:
         """Cue from the confirmed tracks' fixes, each predicted to now + latency_s.
 
         Args:
             fixes: K (key, fix) pairs; fix positions are the lead-predicted positions.
             now: the caller's UTC instant (the command's send time).
+            chosen: the operator's track (array_id, track_id): aimed at when among `fixes`,
+                else the nearest (module docstring, Priority).
         """
         if not fixes:
             return
@@ -197,7 +208,8 @@ class GimbalCue:
             return
         aims = [(pitch_yaw_to(cam, f.lat_deg, f.lon_deg, f.alt_amsl_m), key, f)
                 for key, f in fixes]
-        aim, _, fix = min(aims, key=lambda a: (a[0].range_m, a[1]))
+        picked = [a for a in aims if a[1] == chosen]
+        aim, key, fix = picked[0] if picked else min(aims, key=lambda a: (a[0].range_m, a[1]))
         if cam.mode == "roi":
             self._link.send(mavlink2.MAVLink_command_int_message(
                 cam.target_system, cam.target_component, mavlink2.MAV_FRAME_GLOBAL, _CMD_ROI,
@@ -211,7 +223,9 @@ class GimbalCue:
                 math.radians(aim.pitch_deg), math.radians(aim.yaw_deg), float(np.nan),
                 float(np.nan)))
         self.commands_sent += 1
+        self.commands_on_choice += bool(picked)
         self.last_command = aim
+        self.last_target = key
 
     def release(self, now: Utc) -> None:
         """Hand control back if we hold it (ROI mode: clear the ROI we set)."""

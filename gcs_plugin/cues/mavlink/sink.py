@@ -25,7 +25,10 @@ configured, every packet also written to the tlog):
   it is simulated (`on_stream`: the mic node's `info` reply, a session's
   meta.toml in a replay) gets it too.
 - The gimbal cue (gcs_plugin.cues.mavlink.gimbal) per camera and the interceptor cue
-  (gcs_plugin.cues.mavlink.interceptor) when configured.
+  (gcs_plugin.cues.mavlink.interceptor) when configured. Several drones: one ADSB_VEHICLE
+  target per confirmed track (its own ICAO address and callsign); the cameras follow
+  the operator's choice (`select`, gcs_plugin.cues.cue_select) while that track is
+  confirmed, else the nearest confirmed track.
 
 Time: `now` of on_track/tick is the caller's UTC instant (`Utc.now()` live,
 the session's UTC of t_out in a replay); it drives every rate, tslc, the
@@ -51,6 +54,7 @@ from typing import Any
 
 from adapters.clock import Utc
 from adapters.session import Site
+from gcs_plugin.cues.cue_select import CueSelection
 from gcs_plugin.cues.cue_sink import CueSink
 from gcs_plugin.cues.geo import GeoFix, track_to_fix
 from gcs_plugin.cues.mavlink.config import CameraConfig, MavlinkConfig
@@ -140,6 +144,7 @@ class MavlinkCueSink(CueSink):
             self.link.source_system = self.vehicle_sysid
         self.sysid_refused = 0
         self.adsb_sent = 0
+        self._choice: CueSelection | None = None
         self._closed = False
 
     def _clock(self) -> Utc:
@@ -164,10 +169,26 @@ class MavlinkCueSink(CueSink):
             "sysid_refused": self.sysid_refused, "vehicle_sysid": self.vehicle_sysid,
             "adsb_sent": self.adsb_sent,
             "gimbal_refusals": sum(g.refusals for g in self.gimbals),
+            "cue_choice": None if self._choice is None else self._choice.describe(),
             "gimbals": {g.camera.name: {"commands": g.commands_sent,
+                                        "commands_on_choice": g.commands_on_choice,
                                         "configures": g.configures_sent,
                                         "refusals": g.refusals, "in_control": g.in_control}
                         for g in self.gimbals}}}
+
+    def select(self, choice: CueSelection | None) -> None:
+        """The operator's choice of the track the cameras follow (None: the nearest)."""
+        self._choice = choice
+
+    def chosen_key(self) -> tuple[str, int] | None:
+        """The (array_id, track_id) the choice names now (an address or callsign looked up
+        in the identities handed out), or None."""
+        c = self._choice
+        if c is None:
+            return None
+        if c.track is not None:
+            return c.track
+        return self.identities.find(icao=c.icao, callsign=c.callsign)
 
     def site_for(self, array_id: str) -> Site:
         """The site of an array (ValueError naming the array if unknown)."""
@@ -258,7 +279,7 @@ class MavlinkCueSink(CueSink):
             fixes = [(key, track_to_fix(tr, self.site_for(key[0]),
                                         at=max(lead_to, tr.require_utc())))
                      for key, tr in sorted(self._confirmed.items())]
-            g.update(fixes, now)
+            g.update(fixes, now, self.chosen_key())
 
     def tick(self, now: Utc) -> None:
         if self._closed:
