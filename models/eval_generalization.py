@@ -69,13 +69,15 @@ def score(p: np.ndarray, truth: np.ndarray, centre: np.ndarray,
 
 
 def evaluate(benchmark: str, models: list[Path], windows: tuple[float, ...], alpha: float,
-             stride: int, cache_dir: Path, quick: bool = False) -> dict[str, Any]:
-    """The figures of every method (module docstring) as a JSON-ready dict."""
+             stride: int, cache_dir: Path, quick: bool = False,
+             classical: bool = True) -> dict[str, Any]:
+    """The figures of every method (module docstring) as a JSON-ready dict; `classical`
+    False scores the artifacts only."""
     dirs = [Path(p) for p in materialize_benchmark(benchmark, cache_dir, quick=quick)]
     cal = _shipped_calibration()
-    reflect = all(site_from_scene(read_session(d, load_audio=False).scene) is not None
-                  for d in dirs)
-    names = [f"onnx {m.name}" for m in models] + ["classical"] + (
+    reflect = classical and all(
+        site_from_scene(read_session(d, load_audio=False).scene) is not None for d in dirs)
+    names = [f"onnx {m.name}" for m in models] + (["classical"] if classical else []) + (
         ["classical+refl"] if reflect else [])
     P: dict[str, dict[float, list[np.ndarray]]] = {n: {w: [] for w in windows} for n in names}
     S: dict[str, dict[float, list[tuple[float, float]]]] = {n: {w: [] for w in windows}
@@ -87,7 +89,8 @@ def evaluate(benchmark: str, models: list[Path], windows: tuple[float, ...], alp
         centre = np.asarray(s.geometry.mic_positions).mean(axis=0)
         onnx = [OnnxLocalizer(m, s.geometry) for m in models]
         locs = {"classical": ClassicalLocalizer(s.geometry, calibration=cal,
-                                                full_scale_pa=s.full_scale_pa)}
+                                                full_scale_pa=s.full_scale_pa)
+                } if classical else {}
         if reflect:
             locs["classical+refl"] = ClassicalLocalizer(
                 s.geometry, calibration=cal, full_scale_pa=s.full_scale_pa,
@@ -145,16 +148,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache-dir", type=Path, default=Path("data_cache"))
     ap.add_argument("--quick", action="store_true", help="the benchmark's quick variant")
     ap.add_argument("--out", type=Path, default=None, help="write the JSON here")
+    ap.add_argument("--no-classical", action="store_true",
+                    help="score the artifacts only (no classical, classical+refl)")
+    ap.add_argument("--card", type=Path, default=None,
+                    help="also write the figures into this model card (.json) under "
+                         "generalization.BENCHMARK")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     res = evaluate(args.benchmark, list(args.model), tuple(args.windows), args.alpha,
-                   args.stride, args.cache_dir, args.quick)
+                   args.stride, args.cache_dir, args.quick, not args.no_classical)
     res["wall_s"] = round(time.perf_counter() - t0, 1)
     res["command"] = "python -m models.eval_generalization " + " ".join(
         sys.argv[1:] if argv is None else argv)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(res, indent=2) + "\n")
+    if args.card is not None:
+        card = json.loads(args.card.read_text())
+        card.setdefault("generalization", {})[args.benchmark] = res
+        args.card.write_text(json.dumps(card, indent=2) + "\n")
     print(markdown(res))
     return 0
 
