@@ -212,9 +212,8 @@ class FusionNode:
             if report.measurement is not None:
                 self.counters["measurements_in"] += 1
                 self.counters["extra_measurements_in"] += len(report.extra)
-                scans = []
-                for m in report.measurements:  # the dominant bearing, then further sources
-                    scans += self.fusion.push_measurement(m)
+                # the dominant bearing and the further sources, held together (none late)
+                scans = self.fusion.push_measurements(report.measurements)
             else:
                 self.counters["ticks_in"] += 1
                 scans = self.fusion.tick(report.array_id, report.utc)
