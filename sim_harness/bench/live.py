@@ -20,7 +20,8 @@ each with `quick`). Figures:
   (runner counters), against the baseline of the step's compute alone
   (median L_i of the same pipeline fed in-process, measured in the same run);
 - CPU per array: the runner process's user+system CPU over the publishing
-  interval / wall time / N, in % of one core, against N = 1 (goal <= 2.5 %);
+  interval / wall time / N, in % of one core, against N = 1 (goal <= 2.5 %, met only when
+  the runner kept up: a starved runner uses little CPU because it got little);
 - RSS of the runner and its workers, sampled every second (64 arrays: flat within 5 %
   over the last 50 s is the goal).
 
@@ -291,7 +292,8 @@ def bench_one(n_arrays: int, workers: int | str, seconds: float) -> list[BenchRo
                  "step compute L_i median, in-process", base_ms, "<= 50 ms",
                  r["latency_p99_ms"] <= 50.0),
         BenchRow("live", f"{label}: runner CPU per array", r["cpu_pct_per_array"],
-                 "% of a core", goal="<= 2.5 % of a core", met=r["cpu_pct_per_array"] <= 2.5),
+                 "% of a core", goal="<= 2.5 % of a core, keeping up",
+                 met=r["cpu_pct_per_array"] <= 2.5 and r["behind"] == 0),
         BenchRow("live", f"{label}: RSS at the end (runner + workers)",
                  rss[-1] if rss else float("nan"), "MiB", "RSS at the start",
                  rss[0] if rss else float("nan")),
@@ -331,8 +333,8 @@ def bench(quick: bool) -> list[BenchRow]:
                      "step compute L_i median, in-process", base_ms, "< 20 ms",
                      r["latency_p99_ms"] < 20.0),
             BenchRow("live", f"{label} arrays: runner CPU per array", r["cpu_pct_per_array"],
-                     "% of a core", "1 array", cpu1, "<= 2.5 % of a core",
-                     r["cpu_pct_per_array"] <= 2.5),
+                     "% of a core", "1 array", cpu1, "<= 2.5 % of a core, keeping up",
+                     r["cpu_pct_per_array"] <= 2.5 and r["behind"] == 0),
             BenchRow("live", f"{label} arrays: publisher max lateness", r["max_late_s"] * 1e3,
                      "ms"),
         ]
