@@ -385,5 +385,6 @@ if __name__ == "__main__":
         sys.exit(0)
     secs = float(sys.argv[2]) if len(sys.argv) > 2 else 10.0
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 1
-    wk = int(sys.argv[3]) if len(sys.argv) > 3 else 1
+    wk: int | str = sys.argv[3] if len(sys.argv) > 3 else 1
+    wk = wk if wk == "auto" else int(wk)
     print(json.dumps(measure_live(n, secs, synthetic_audio(10.0), workers=wk)))
