@@ -21,6 +21,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from adapters.site_session import is_site_session, read_site_session
 from sim_harness.eval.site_figures import plot_mot
 
 MOT_GOALS: dict[str, tuple[tuple[str, str, float], ...]] = {
@@ -120,6 +121,19 @@ def goal_lines(doc: dict[str, Any]) -> list[str]:
     return out
 
 
+def array_positions(manifest: dict[str, Any], session: str
+                    ) -> dict[str, tuple[float, float]] | None:
+    """id -> (east, north) m of a site session's arrays (its placements), from the
+    manifest's session directory; None for a single-array session or one not on disk."""
+    dirs = dict(zip(manifest.get("sessions", []), manifest.get("session_dirs", []),
+                    strict=False))
+    d = Path(dirs.get(session, ""))
+    if not d.is_dir() or not is_site_session(d):
+        return None
+    site = read_site_session(d, load_audio=False)
+    return {p.array_id: (p.east_m, p.north_m) for p in site.placements}
+
+
 def best_cell(doc: dict[str, Any]) -> str | None:
     """The cell with the lowest mean GOSPA."""
     ok = {n: e["mot"]["gospa_mean"] for n, e in doc["cells"].items()
@@ -153,7 +167,8 @@ def build_multi_section(eval_dir: Path, out_dir: Path, command: str
             fused = Path(doc["_dir"]) / "runs" / doc["cells"][best]["cell_id"] / sess / "fused"
             if (fused / "mot.npz").is_file():
                 png = Path(out_dir) / "img" / f"mot_{b}.png"
-                plot_mot(fused, png, title=f"{b}: {best}, {sess[:40]}")
+                plot_mot(fused, png, title=f"{b}: {best}, {sess[:40]}",
+                         arrays=array_positions(man, sess))
                 figs.append(png)
                 md += [f"![several drones {b}](img/{png.name})", "",
                        f"*{b}, {best}, first session: every drone's truth (black) and every "

@@ -95,11 +95,13 @@ def plot_site_fusion(cell_dir: Path, site_dir: Path, out_png: Path,
 
 
 def plot_mot(fused_dir: Path, out_png: Path, title: str = "",
-             t_span: tuple[float, float] | None = None) -> Path:
+             t_span: tuple[float, float] | None = None,
+             arrays: dict[str, tuple[float, float]] | None = None) -> Path:
     """The multi-target figure of one (cell, session) from its fused/mot.npz
     (sim_harness.eval.mot_eval.save_mot): the plan view (x east, y north) of every drone's
-    truth (black, one line style each) and every confirmed track (one colour per track id,
-    labelled with it), and the per-step GOSPA against time. Returns out_png."""
+    truth (black, one line style each), every confirmed track (one colour per track id,
+    labelled with it) and the arrays (id -> (east, north) m; default one at the origin),
+    and the per-step GOSPA against time. Returns out_png."""
     # function-local: matplotlib is an optional heavy dependency (the eval extra)
     import matplotlib  # noqa: PLC0415
 
@@ -127,7 +129,9 @@ def plot_mot(fused_dir: Path, out_png: Path, title: str = "",
         col = COLOURS[n % len(COLOURS)]
         ax.plot(p[:, 0], p[:, 1], ".", color=col, ms=2.5, label=f"track {int(tid)}")
         ax.annotate(str(int(tid)), p[0, :2], color=col, fontsize=8)
-    ax.plot(0.0, 0.0, "^", color="grey", ms=9, mec="k")
+    for aid, (e, n) in (arrays or {"array": (0.0, 0.0)}).items():
+        ax.plot(e, n, "^", color="grey", ms=9, mec="k")
+        ax.annotate(aid, (e, n), textcoords="offset points", xytext=(6, -10), fontsize=8)
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
     ax.set_aspect("equal", adjustable="datalim")
