@@ -44,9 +44,7 @@ def angle_deg(p: np.ndarray, truth: np.ndarray, centre: np.ndarray) -> np.ndarra
     """(K,) angle between p - centre and truth - centre, deg (p, truth (K, 3) m)."""
     a = p - centre
     b = truth - centre
-    cos = np.sum(a * b, axis=1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1)
-                                   + 1e-12)
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1)))
 
 
 def score(p: np.ndarray, truth: np.ndarray, centre: np.ndarray,
