@@ -314,7 +314,8 @@ def run(args: argparse.Namespace) -> int:
     res = replay_session(args.session, policy_spec=args.policy, alpha=args.alpha,
                          localizer_name=args.localizer, out_dir=args.out, model_path=args.model,
                          calibration_path=args.calibration, progress=True,
-                         reflector=reflector, allow_short=args.allow_short)
+                         reflector=reflector, allow_short=args.allow_short,
+                         sources=getattr(args, "sources", "single"))
     print(f"wrote {res.tracks_csv} ({len(res.steps)} steps)")
     if res.metrics is None:
         print("session has no truth: metrics not computed")

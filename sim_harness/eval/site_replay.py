@@ -24,8 +24,12 @@ them: by each step's output time utc_out (t_k + W/2 + L_i in UTC), ties by utc_k
     --metrics-json PATH  the fused metrics (METRIC_KEYS, CUE_METRIC_KEYS against the site
                          truth), NEES_mean and NEES_in95 of the confirmed primary track
                          (3-dof position NEES; ideal 3 and 0.95), confirmed_tracks (distinct
-                         track ids ever confirmed), and "arrays": {id: that array's own
-                         metrics against its own truth}
+                         track ids ever confirmed), "arrays": {id: that array's own
+                         metrics against its own truth}, and with several drones "mot":
+                         every confirmed fused track against every drone
+                         (sim_harness.eval.mot_eval; the single-target metrics then score
+                         each scan against the drone nearest its track,
+                         sim_harness.eval.drone_truth)
 
 `--arrays a,b` replays and fuses only those arrays (`--arrays a`: one array, the fusion's
 single-array behaviour).
@@ -65,6 +69,7 @@ from gcs_plugin.loop.policy import STEP_RATE_HZ
 from gcs_plugin.loop.site_fusion import DEFAULT_FUSION, FusionOptions, SiteFusion
 from gcs_plugin.types import Action, Estimate, Measurement, ProbeCues, Track, TrackStatus
 from sim_harness.eval import replay as single_replay
+from sim_harness.eval.drone_truth import single_target_truth
 from sim_harness.eval.metrics import (
     CueMetrics,
     Metrics,
@@ -72,6 +77,7 @@ from sim_harness.eval.metrics import (
     compute_metrics,
     format_table,
 )
+from sim_harness.eval.mot_eval import mot_of_scans
 from sim_harness.eval.replay import confirmed_mask, replay_session
 
 NEES_P = 0.95
@@ -222,6 +228,7 @@ class SiteReplayResult:
     cue_metrics: CueMetrics | None
     extra: dict[str, float]
     arrays: dict[str, Any]
+    mot: dict[str, Any] | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The metrics JSON (module docstring)."""
@@ -234,6 +241,8 @@ class SiteReplayResult:
         doc["arrays"] = {a: (r.metrics.as_dict() if r.metrics else {})
                          | (r.cue_metrics.as_dict() if r.cue_metrics else {})
                          for a, r in self.arrays.items()}
+        if self.mot is not None:
+            doc["mot"] = self.mot
         return doc
 
 
@@ -244,16 +253,16 @@ def score_fused(steps: Sequence[StepResult], site: SiteSession
     if site.truth is None or not steps:
         return None, None, None, nees_summary(np.zeros(0))
     tk = np.array([s.t_k for s in steps])
-    truth = site.truth.position_at(tk).reshape(-1, 3)
-    present = np.asarray(site.truth.present_at(tk), dtype=bool).reshape(-1)
     est = np.array([s.estimate.p for s in steps]).reshape(-1, 3)
+    track = np.array([s.track.x[:3] for s in steps]).reshape(-1, 3)
+    truth, present = single_target_truth(site.truth, tk, np.where(np.isfinite(track), track,
+                                                                  est))
     metrics = compute_metrics(est, truth, np.array([s.estimate.W for s in steps]),
                               np.array([s.estimate.L_i for s in steps]), present)
     t_out = np.array([s.estimate.t_out for s in steps])
-    truth_out = site.truth.position_at(t_out).reshape(-1, 3)
-    present_out = np.asarray(site.truth.present_at(t_out), dtype=bool).reshape(-1)
-    cue = compute_cue_metrics(np.array([s.track.x[:3] for s in steps]).reshape(-1, 3),
-                              cue_positions(list(steps)), confirmed_mask(list(steps)), truth,
+    truth_out, present_out = single_target_truth(site.truth, t_out, cue_positions(list(steps)))
+    cue = compute_cue_metrics(track, cue_positions(list(steps)), confirmed_mask(list(steps)),
+                              truth,
                               present, truth_out, present_out, step_s=1.0 / STEP_RATE_HZ)
     return metrics, cue, truth, nees_summary(nees(steps, truth, present))
 
@@ -287,7 +296,8 @@ def replay_site(site_dir: str | Path, policy_spec: str = "fixed:0.23",
                 out_dir: str | Path | None = None, alpha: float = 1.0,
                 model_path: str | Path | None = None, progress: bool = False,
                 options: FusionOptions = DEFAULT_FUSION,
-                sinks: list[CueSink] | None = None) -> SiteReplayResult:
+                sinks: list[CueSink] | None = None, sources: str = "single"
+                ) -> SiteReplayResult:
     """Replay every array (or `arrays`) of a site session and fuse them (module docstring).
 
     Args:
@@ -295,6 +305,8 @@ def replay_site(site_dir: str | Path, policy_spec: str = "fixed:0.23",
             replay_session (one choice for every array). arrays: which arrays (default all).
         out_dir: output directory (default SITE/replay). options: the fusion's.
         sinks: the fused cue sinks (default `fused_sinks`); closed at the end.
+        sources: every array's front-end, "single" or "multi" (replay_session's; the
+            further bearings go to the fusion too).
 
     Raises:
         ValueError: an array id the site does not have. SessionError: bad site session.
@@ -312,7 +324,8 @@ def replay_site(site_dir: str | Path, policy_spec: str = "fixed:0.23",
     for a in ids:
         per[a] = replay_session(site_array_dir(sdir, a), policy_spec=policy_spec, alpha=alpha,
                                 localizer_name=localizer_name, out_dir=out / "arrays" / a,
-                                sinks=[], model_path=model_path, progress=progress)
+                                sinks=[], model_path=model_path, progress=progress,
+                                sources=sources)
     epoch = site.utc_start
     scans = fuse_arrays({a: r.steps for a, r in per.items()},
                         {a: site.placement(a) for a in ids}, load_uncertainty(localizer_name),
@@ -327,8 +340,11 @@ def replay_site(site_dir: str | Path, policy_spec: str = "fixed:0.23",
     metrics, cue, truth, extra = score_fused(steps, site)
     extra = extra | {"confirmed_tracks": len(confirmed_track_ids(scans))}
     tracks = write_tracks_csv(out / "tracks.csv", steps, truth)
+    mot = (mot_of_scans(scans, site.truth)[0].as_dict()
+           if site.truth is not None and len(site.truth.drones) > 1 else None)
     return SiteReplayResult(out_dir=out, tracks_csv=tracks, scans=scans, steps=steps,
-                            metrics=metrics, cue_metrics=cue, extra=extra, arrays=per)
+                            metrics=metrics, cue_metrics=cue, extra=extra, arrays=per,
+                            mot=mot)
 
 
 def run_site(args: argparse.Namespace) -> int:
@@ -343,7 +359,7 @@ def run_site(args: argparse.Namespace) -> int:
     prepare_output_dir(out, "replay", args.force)
     res = replay_site(args.session, policy_spec=args.policy, localizer_name=args.localizer,
                       arrays=arrays, out_dir=out, alpha=args.alpha, model_path=args.model,
-                      progress=True)
+                      progress=True, sources=args.sources)
     print(f"wrote {res.tracks_csv} ({len(res.steps)} fused scans from "
           f"{', '.join(res.arrays)})")
     if res.metrics is None:
@@ -356,6 +372,11 @@ def run_site(args: argparse.Namespace) -> int:
     print(format_table(rows, cues))  # type: ignore[arg-type]
     print(f"NEES {res.extra['NEES_mean']:.2f} (in 95 % band {res.extra['NEES_in95']:.2f}), "
           f"confirmed tracks {res.extra['confirmed_tracks']}")
+    if res.mot is not None:
+        m = res.mot
+        print(f"every confirmed track vs every drone: GOSPA {m['gospa_mean']} m (c = 5 m), "
+              f"E per drone {m['E']} m, detect {m['detect']}, ghost tracks "
+              f"{m['false_tracks']}, id switches {m['id_switches']}")
     if args.metrics_json is not None:
         Path(args.metrics_json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.metrics_json).write_text(json.dumps(res.as_dict(), indent=2) + "\n")
@@ -369,6 +390,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--arrays", default=None, metavar="A,B",
                         help="a site session only: replay and fuse only these arrays "
                              "(default all)")
+    parser.add_argument("--sources", default="single", choices=("single", "multi"),
+                        help="single: the localizer's one bearing per step (default); "
+                             "multi: also the multi-source front-end's further bearings "
+                             "(several drones; on a site they go to the fusion)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -26,6 +26,7 @@ from sim_harness.eval.site_eval import (
     steps_from_arrays,
     write_site_table,
 )
+from sim_harness.eval.site_replay import replay_site
 from sim_harness.world.layouts import get_layout
 from sim_harness.world.simulate import DroneSpec, SimConfig
 from sim_harness.world.site_sim import write_simulated_site
@@ -123,6 +124,12 @@ def test_a_two_drone_site_gets_a_mot_block_of_every_confirmed_track(pair_site: P
         [(t, i, p) for t, i, p in zip(z["track_t"], z["track_id"], z["track_pos"],
                                       strict=True)]))
     assert again.gospa_mean == pytest.approx(mot["gospa_mean"], abs=1e-3)
+    # cuas replay SITE --sources multi: the same fusion of the same steps, the same block
+    rep = replay_site(pair_site, CELL.policy, CELL.localizer, out_dir=tmp_path / "replay",
+                      sources="multi")
+    assert rep.mot is not None and rep.as_dict()["mot"] == rep.mot
+    assert rep.mot["detect"] == pytest.approx(mot["detect"], abs=0.02)
+    assert rep.mot["id_switches"] == mot["id_switches"]
     entry = aggregate_site_cell(CELL, [pair_site], runs, {pair_site.name: res})
     assert entry["mot"]["E"] == mot["E"] and entry["mot"]["sessions"] == 1
     assert entry["sessions_mot"][pair_site.name] == mot
