@@ -23,16 +23,21 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from adapters.session import Truth
+from gcs_plugin.loop.fusion import FusionStep
 from gcs_plugin.types import TrackStatus
 from sim_harness.eval.mot_metrics import MotMetrics, TrackRows, compute_mot_metrics
 
-if TYPE_CHECKING:  # site_replay scores its scans with this module
-    from sim_harness.eval.site_replay import FusedScan
+
+class FusedScan(Protocol):
+    """What is scored of a released scan (sim_harness.eval.site_replay.FusedScan has it)."""
+
+    @property
+    def scan(self) -> FusionStep: ...
 
 __all__ = ["MOT_FILE", "MOT_KEYS", "confirmed_rows", "load_mot", "mot_of_scans", "pool_mot",
            "save_mot", "scan_times"]
