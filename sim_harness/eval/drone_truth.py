@@ -57,4 +57,4 @@ def single_target_truth(truth: Truth, t: np.ndarray, near: np.ndarray | None = N
     pick = np.argmin(np.where(pres, d, np.inf), axis=0)
     pick = np.where(pres.any(axis=0), pick, 0)
     k = np.arange(t.size)
-    return pos[pick, k], pres.any(axis=0)
+    return pos[pick, k], np.asarray(pres.any(axis=0), dtype=bool)

@@ -136,9 +136,9 @@ def direction_errors(truth: Truth, step_t: np.ndarray, tracks: TrackRows,
     k_of = np.searchsorted(step_t, tracks.t)
     for k in range(K):
         here = np.flatnonzero(pres[:, k])
-        for i in here:
-            others = [j for j in here if j != i]
-            ang = [np.degrees(np.arccos(np.clip(u[i, k] @ u[j, k], -1, 1))) for j in others]
+        for i in here.tolist():
+            ang = [np.degrees(np.arccos(np.clip(u[i, k] @ u[j, k], -1, 1)))
+                   for j in here.tolist() if j != i]
             sep[k, i] = all(a >= SEPARATED_DEG for a in ang)
         rows = np.flatnonzero((k_of == k) & (np.abs(tracks.t - step_t[min(k, K - 1)]) < 1e-6))
         if not here.size or not rows.size:

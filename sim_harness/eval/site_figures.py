@@ -129,9 +129,10 @@ def plot_mot(fused_dir: Path, out_png: Path, title: str = "",
         col = COLOURS[n % len(COLOURS)]
         ax.plot(p[:, 0], p[:, 1], ".", color=col, ms=2.5, label=f"track {int(tid)}")
         ax.annotate(str(int(tid)), p[0, :2], color=col, fontsize=8)
-    for aid, (e, n) in (arrays or {"array": (0.0, 0.0)}).items():
-        ax.plot(e, n, "^", color="grey", ms=9, mec="k")
-        ax.annotate(aid, (e, n), textcoords="offset points", xytext=(6, -10), fontsize=8)
+    for aid, (east, north) in (arrays or {"array": (0.0, 0.0)}).items():
+        ax.plot(east, north, "^", color="grey", ms=9, mec="k")
+        ax.annotate(aid, (east, north), textcoords="offset points", xytext=(6, -10),
+                    fontsize=8)
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
     ax.set_aspect("equal", adjustable="datalim")
