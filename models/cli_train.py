@@ -27,7 +27,8 @@ from gcs_plugin.acoustic.registry import LOCALIZER_NAMES
 from gcs_plugin.artifacts import ACTOR_ONNX, ARTIFACTS_DIR, read_card, write_card
 from gcs_plugin.loop.policy import parse_state_mask
 from models.dataclass_flags import add_dataclass_flags, dataclass_from_args
-from models.finalize_policy import export_ablation, finalize, oracle_from_cache
+from models.env import REWARD_ERRORS
+from models.finalize_policy import export_ablation, finalize, finalize_site, oracle_from_cache
 from models.fit_uncertainty import main as fit_uncertainty_main
 from models.imitation import build_baselines
 from models.policy_cache import get_or_build_cache, load_cache
@@ -111,7 +112,7 @@ def add_policy_arguments(parser: argparse.ArgumentParser) -> None:
     then the actions."""
     add_dataclass_flags(parser, PolicyTrainArgs, flags=POLICY_FLAGS,
                         choices={"localizer": LOCALIZER_NAMES, "entropy": ENTROPY_MODES,
-                                 "critic": CRITICS})
+                                 "critic": CRITICS, "reward_error": REWARD_ERRORS})
     # the name documented for cross_fit_calibration = False (as --no-cross-fit-calibration)
     parser.add_argument("--cross-fit-no-calibration", dest="cross_fit_calibration",
                         action="store_false", default=None,
@@ -129,6 +130,13 @@ def add_policy_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--finalize", nargs="+", metavar="RUN_DIR", default=None,
                         help="pick the run best on --select-benchmark, export actor.onnx, "
                              "write the card")
+    parser.add_argument("--finalize-site", nargs="+", metavar="RUN_DIR", default=None,
+                        help="site actors (--reward-error bearing_m): pick the run with the "
+                             "lowest fused E on rooftop-val-tri3 (cuas eval into "
+                             "--site-eval-out), export --artifacts/site_actor.onnx + card and "
+                             "site_grid.json (the grid search on the training cache)")
+    parser.add_argument("--site-eval-out", default="out/eval_site",
+                        help="cuas eval output of --finalize-site (default out/eval_site)")
     parser.add_argument("--export-ablation", nargs="+", metavar="RUN_DIR", default=None,
                         help="export state/feature-control ablation runs as "
                              "--artifacts/actor_<tag>.onnx (+ card) for the report's Table IV")
@@ -158,6 +166,11 @@ def run_policy(args: argparse.Namespace) -> int:
         for rd in args.export_ablation:
             print(f"exported {export_ablation(Path(rd), Path(args.artifacts))}")
         return 0
+    if args.finalize_site:
+        card = finalize_site([Path(p) for p in args.finalize_site], Path(args.artifacts),
+                             targs, Path(args.site_eval_out), progress=progress)
+        print(json.dumps(card["selection"], indent=2))
+        return 0
     if args.finalize:
         card = finalize([Path(p) for p in args.finalize], Path(args.artifacts), targs,
                         progress=progress)
@@ -180,7 +193,7 @@ def run_policy(args: argparse.Namespace) -> int:
               f"({time.perf_counter() - t0:.1f} s)")
         if args.baselines:
             res = build_baselines(cache, make_tracker_factory(cache.step_rate_hz),
-                                  Path(args.artifacts))
+                                  Path(args.artifacts), reward_error=targs.reward_error)
             print(json.dumps(res, indent=2))
         return 0
     out = run_one(targs, progress)

@@ -14,7 +14,12 @@ tracker (which gives xi_k and xi_bar_k), and the reward is
     E_k = ||p_hat_k - p_gt(t_k)||,  W~_k = (W_k - W_min) / (W_max - W_min),
 
 with (lambda_e, lambda_w, lambda_xi) = (1.0, 0.2, 0.1). Ground truth enters
-only the reward. Episodes are contiguous stretches of one flight (steps
+only the reward. For an array that feeds a site's fusion, the range comes from the
+geometry and the array contributes its bearing, so `reward_error="bearing_m"` replaces
+E_k by the bearing error in metres at the true range (`step_error`: the angle between
+p_hat_k and p_gt(t_k) seen from the array centre, in rad, times ||p_gt(t_k)||; the cache
+of array sessions is in each array's frame); the form and the weights stay the paper's.
+Episodes are contiguous stretches of one flight (steps
 where the drone is present), a new tracker per episode.
 
 The environment reads the training cache (models.policy_cache): per step the
@@ -38,6 +43,7 @@ import numpy as np
 from gcs_plugin.loop.policy import StateControl, action_to_unit, unit_to_action
 from gcs_plugin.types import Action
 from models.policy_cache import FlightCache, PolicyCache, present_stretches
+from sim_harness.eval.window_tradeoff import bearing_errors
 
 LAMBDA_E = 1.0
 """Weight of the 3D error E_k (per metre)."""
@@ -45,6 +51,26 @@ LAMBDA_W = 0.2
 """Weight of the normalised window length W~_k."""
 LAMBDA_XI = 0.1
 """Weight of the temporal inconsistency 1 - xi_k."""
+
+REWARD_ERRORS = ("E", "bearing_m")
+"""What the reward's error term measures (`step_error`): the 3D error E_k (paper), or the
+bearing error in metres at the true range (an array that feeds a site's fusion)."""
+
+
+def step_error(p_hat: np.ndarray, truth: np.ndarray, reward_error: str = "E") -> np.ndarray:
+    """The reward's error of localizer outputs p_hat (..., 3) against truth (..., 3), m
+    (array frame, centre at the origin): "E" ||p_hat - truth||, "bearing_m" the angle
+    between them (rad) x ||truth|| (sim_harness.eval.window_tradeoff.bearing_errors; an
+    output at the origin counts as 90 deg).
+
+    Raises:
+        ValueError: reward_error is not one of REWARD_ERRORS.
+    """
+    if reward_error == "E":
+        return np.linalg.norm(np.asarray(p_hat, float) - np.asarray(truth, float), axis=-1)
+    if reward_error == "bearing_m":
+        return bearing_errors(p_hat, truth)[1]
+    raise ValueError(f"reward_error must be one of {REWARD_ERRORS}, got {reward_error!r}")
 
 
 class WindowEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -58,6 +84,8 @@ class WindowEnv(gym.Env[np.ndarray, np.ndarray]):
             gcs_plugin.loop.policy.StateControl the runtime policy applies (`control`).
         interpolation: "nearest" or "linear" mapping of (W, alpha) onto the cache grid.
         lambdas: (lambda_e, lambda_w, lambda_xi).
+        reward_error: what the error term measures, one of REWARD_ERRORS (`step_error`);
+            info["E"] of a step is that error.
     """
 
     metadata: dict[str, Any] = {"render_modes": []}
@@ -67,8 +95,13 @@ class WindowEnv(gym.Env[np.ndarray, np.ndarray]):
                  state_mask: tuple[bool, bool, bool, bool] = (True, True, True, True),
                  mask_value: float = 0.0, feature_control: bool = True,
                  interpolation: str = "nearest",
-                 lambdas: tuple[float, float, float] = (LAMBDA_E, LAMBDA_W, LAMBDA_XI)) -> None:
+                 lambdas: tuple[float, float, float] = (LAMBDA_E, LAMBDA_W, LAMBDA_XI),
+                 reward_error: str = "E") -> None:
         super().__init__()
+        if reward_error not in REWARD_ERRORS:
+            raise ValueError(f"reward_error must be one of {REWARD_ERRORS}, "
+                             f"got {reward_error!r}")
+        self.reward_error = reward_error
         if episode_steps < 1:
             raise ValueError(f"episode_steps must be >= 1, got {episode_steps}")
         if interpolation not in ("nearest", "linear"):
@@ -158,7 +191,7 @@ class WindowEnv(gym.Env[np.ndarray, np.ndarray]):
         # xi is NaN when the tracker had no prediction to compare with (no track, or the
         # step that starts one): no temporal-consistency evidence counts as xi = 0
         xi = float(track.xi) if np.isfinite(track.xi) else 0.0
-        E = float(np.linalg.norm(p_hat - f.truth[k]))
+        E = float(step_error(p_hat, f.truth[k], self.reward_error))
         W_tilde = float(action_to_unit(Action(W=W_used, alpha=alpha))[0])
         le, lw, lx = self.lambdas
         reward = -le * E - lw * W_tilde - lx * (1.0 - xi)

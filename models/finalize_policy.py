@@ -8,7 +8,10 @@ and writes the model card actor.json with the rooftop-test / carpark-test figure
 adaptive policy and the baselines, the learning curves of every seed and a self-check
 on the training cache (`training_cache_rollouts`). `--export-ablation RUN_DIR...`
 (`export_ablation`) exports state / feature-control ablation runs as actor_<tag>.onnx for
-the report's Table IV.
+the report's Table IV. `--finalize-site RUN_DIR...` (`finalize_site`) chooses among site
+actors (the bearing-error reward) by the fused E of `SITE_SELECT_BENCHMARK` and exports the
+chosen one as models/artifacts/site_actor.onnx beside the best fixed window of its
+training cache, site_grid.json.
 """
 
 from __future__ import annotations
@@ -34,7 +37,7 @@ from gcs_plugin.artifacts import (
     REPO_ROOT,
     write_card,
 )
-from gcs_plugin.loop.policies import OnnxActorPolicy
+from gcs_plugin.loop.policies import SITE_ACTOR_ONNX, SITE_GRID_JSON, OnnxActorPolicy
 from gcs_plugin.loop.policy import (
     STATE_CUES,
     W_MAX,
@@ -47,7 +50,7 @@ from gcs_plugin.loop.policy import (
 from gcs_plugin.types import Action
 from models.dataclass_flags import field_docs
 from models.env import LAMBDA_E, LAMBDA_W, LAMBDA_XI, rollout
-from models.imitation import LONG_EPISODE
+from models.imitation import LONG_EPISODE, grid_search
 from models.policy_cache import (
     DEFAULT_RUNS,
     benchmark_sessions,
@@ -64,8 +67,9 @@ from models.train_policy import (
     make_tracker_factory,
     plot_curve,
 )
-from sim_harness.eval.evaluate import concat_steps, git_commit, replay_steps
+from sim_harness.eval.evaluate import EvalConfig, concat_steps, git_commit, replay_steps
 from sim_harness.eval.metrics import compute_metrics
+from sim_harness.eval.site_eval import evaluate_site_benchmark
 
 
 def export_run_actor(run_dir: Path) -> tuple[Path, float]:
@@ -396,7 +400,7 @@ def finalize(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
 
 
 ENV_FIELDS = ("state_mask", "mask_value", "feature_control", "interpolation", "lambda_e",
-              "lambda_w", "lambda_xi")
+              "lambda_w", "lambda_xi", "reward_error")
 """PolicyTrainArgs fields that define the environment a run was trained in."""
 
 
@@ -411,3 +415,87 @@ def _field_docs() -> dict[str, str]:
     """name -> docstring of every PolicyTrainArgs field (for the model card)."""
     docs = field_docs(PolicyTrainArgs)
     return {f.name: docs.get(f.name, "") for f in fields(PolicyTrainArgs)}
+
+
+SITE_SELECT_BENCHMARK = "rooftop-val-tri3"
+"""The validation site set the site actor is chosen on (docs/experiments/selection_rules.md,
+rule_site_bearing)."""
+SITE_TIE_M = 0.005
+"""Fused E within this (m) of the best is a tie; the shorter mean window wins."""
+
+
+def finalize_site(run_dirs: list[Path], artifacts: Path, args: PolicyTrainArgs,
+                  eval_out: Path, jobs: int = 2, progress: bool = True) -> dict[str, Any]:
+    """Choose a site actor and export it (rule_site_bearing).
+
+    Every run's actor is exported (RUN/actor.onnx), the grid search on the training cache
+    (args.cache_spec(), args.reward_error) is written to artifacts/site_grid.json, every
+    actor runs as `adaptive-site:RUN/actor.onnx` with args.localizer through `cuas eval` on
+    SITE_SELECT_BENCHMARK (sim_harness.eval.site_eval, output under eval_out), the run with
+    the lowest fused E is chosen (a tie within SITE_TIE_M goes to the lower mean window
+    latency Lw), and its actor is copied to artifacts/site_actor.onnx with a card: the
+    selection table, the training-cache rollouts (actor, constant, grid) and the run's
+    arguments. Returns the card.
+
+    Raises:
+        ValueError: no run directory, or a run trained with another reward error or
+            localizer than args.
+    """
+    if not run_dirs:
+        raise ValueError("--finalize-site needs at least one run directory")
+    infos = {rd: json.loads((rd / "run.json").read_text()) for rd in run_dirs}
+    for rd, info in infos.items():
+        a = info["args"]
+        if a.get("reward_error", "E") != args.reward_error or a["localizer"] != args.localizer:
+            raise ValueError(f"run {rd} was trained with reward_error="
+                             f"{a.get('reward_error', 'E')!r}, localizer={a['localizer']!r}; "
+                             f"finalizing {args.reward_error!r}, {args.localizer!r}")
+    cache = get_or_build_cache(args.cache_spec(), progress)
+    tf = make_tracker_factory(cache.step_rate_hz)
+    artifacts.mkdir(parents=True, exist_ok=True)
+    grid = grid_search(cache, tf, args.reward_error)
+    grid["cache_meta"] = cache.meta
+    grid_path = artifacts / SITE_GRID_JSON.name
+    write_card(grid_path, grid)
+    exported = {rd: export_run_actor(rd) for rd in run_dirs}
+    specs = {rd: f"adaptive-site:{exported[rd][0]}" for rd in run_dirs}
+    cfg = EvalConfig(benchmark=SITE_SELECT_BENCHMARK, out=eval_out,
+                     localizers=(args.localizer,), policies=tuple(specs.values()), jobs=jobs,
+                     progress=progress,
+                     command="cuas train policy --finalize-site " + " ".join(map(str, run_dirs)))
+    doc = evaluate_site_benchmark(cfg)
+    table = []
+    for rd in run_dirs:
+        m = doc["cells"][f"{specs[rd]}@{args.localizer}"]["metrics"]
+        table.append({"run": str(rd), "seed": infos[rd]["args"]["seed"], "E": m["E"],
+                      "Lt": m["Lt"], "Lw": m["Lw"], "detect": m["detect"], "steps": m["steps"]})
+    e_best = min(r["E"] for r in table)
+    chosen = min((r for r in table if r["E"] <= e_best + SITE_TIE_M), key=lambda r: r["Lw"])
+    rd = Path(chosen["run"])
+    out = artifacts / SITE_ACTOR_ONNX.name
+    shutil.copyfile(exported[rd][0], out)
+    a = infos[rd]["args"]
+    card = {
+        "name": "ppo-site-actor", "file": out.name,
+        "what": "PPO window controller for an array that feeds a site's fusion: the paper's "
+                "reward with the error term replaced by the bearing error x true range "
+                f"(reward_error {a['reward_error']}), localizer {a['localizer']}",
+        **control_of(a).to_card(),
+        "selection": {"rule": "rule_site_bearing (docs/experiments/selection_rules.md): "
+                              "lowest fused E on " + SITE_SELECT_BENCHMARK
+                              + f", ties within {SITE_TIE_M} m to the lower Lw",
+                      "benchmark": SITE_SELECT_BENCHMARK, "candidates": table,
+                      "chosen": chosen},
+        "training_cache_rollouts": training_cache_rollouts(
+            cache, out, dataclass_replace_args(args, a), grid_path),
+        "grid": grid["best"], "args": a, "training_cache": infos[rd].get("cache"),
+        "train_wall_s": infos[rd].get("train_wall_s"), "onnx_parity_max_abs": exported[rd][1],
+        "code_commit": git_commit(),
+    }
+    write_card(out.with_suffix(".json"), card)
+    return card
+
+
+def dataclass_replace_args(args: PolicyTrainArgs, run_args: dict[str, Any]) -> PolicyTrainArgs:
+    """args with the environment fields (ENV_FIELDS) of a run's run.json args."""
+    return PolicyTrainArgs(**{**asdict(args), **_env_args(run_args)})

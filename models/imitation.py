@@ -33,7 +33,7 @@ from torch import nn
 from gcs_plugin.artifacts import GRID_JSON, IMITATION_ONNX, write_card
 from gcs_plugin.loop.policy import StateControl, action_to_unit
 from gcs_plugin.types import Action
-from models.env import Rollout, WindowEnv, rollout
+from models.env import Rollout, WindowEnv, rollout, step_error
 from models.policy_cache import FlightCache, PolicyCache
 from models.policy_net import export_state_action
 
@@ -41,40 +41,48 @@ LONG_EPISODE = 10 ** 9
 """episode_steps of the evaluation envs: one episode per present stretch."""
 
 
-def run_fixed(cache: PolicyCache, tracker_factory: Any, W: float, alpha: float) -> Rollout:
-    """A fixed (W, alpha) over every present stretch of the cache."""
-    env = WindowEnv(cache, tracker_factory, episode_steps=LONG_EPISODE)
+def run_fixed(cache: PolicyCache, tracker_factory: Any, W: float, alpha: float,
+              reward_error: str = "E") -> Rollout:
+    """A fixed (W, alpha) over every present stretch of the cache (reward_error: models.env)."""
+    env = WindowEnv(cache, tracker_factory, episode_steps=LONG_EPISODE,
+                    reward_error=reward_error)
     a = action_to_unit(Action(W=W, alpha=alpha))
     return rollout(env, lambda obs, f, k: a)
 
 
-def grid_search(cache: PolicyCache, tracker_factory: Any) -> dict[str, Any]:
-    """Every grid (W, alpha) on the cache; the best by mean reward. JSON-ready dict."""
+def grid_search(cache: PolicyCache, tracker_factory: Any, reward_error: str = "E"
+                ) -> dict[str, Any]:
+    """Every grid (W, alpha) on the cache; the best by mean reward (its error term
+    `reward_error`, models.env.step_error; "E" in the table is that error). JSON-ready."""
     table = []
     for W in cache.grid_W:
         for alpha in cache.grid_alpha:
-            s = run_fixed(cache, tracker_factory, float(W), float(alpha)).summary()
+            s = run_fixed(cache, tracker_factory, float(W), float(alpha),
+                          reward_error).summary()
             table.append({"W": float(W), "alpha": float(alpha), "reward": s["reward"],
                           "E": s["E"], "steps": s["steps"]})
     best = max(table, key=lambda r: r["reward"])
-    return {"best": {"W": best["W"], "alpha": best["alpha"]},
+    return {"best": {"W": best["W"], "alpha": best["alpha"]}, "reward_error": reward_error,
             "criterion": "highest mean reward r_k = -E - 0.2 W~ - 0.1 (1 - xi) over the "
                          "present steps of the training cache (the PPO objective)",
             "best_E_min": min(table, key=lambda r: r["E"]),
             "table": table}
 
 
-def oracle_unit_action(cache: PolicyCache, f: FlightCache, k: int) -> np.ndarray:
-    """(2,) unit action of the grid candidate with the smallest error at step k (uses truth)."""
-    E = np.linalg.norm(f.p[k].astype(np.float64) - f.truth[k], axis=-1)  # (G_W, G_A)
+def oracle_unit_action(cache: PolicyCache, f: FlightCache, k: int,
+                       reward_error: str = "E") -> np.ndarray:
+    """(2,) unit action of the grid candidate with the smallest error at step k (uses truth;
+    the error of models.env.step_error)."""
+    E = step_error(f.p[k].astype(np.float64), f.truth[k], reward_error)  # (G_W, G_A)
     i, j = np.unravel_index(int(np.argmin(E)), E.shape)
     return action_to_unit(Action(W=float(cache.grid_W[i]), alpha=float(cache.grid_alpha[j])))
 
 
-def run_oracle(cache: PolicyCache, tracker_factory: Any) -> Rollout:
+def run_oracle(cache: PolicyCache, tracker_factory: Any, reward_error: str = "E") -> Rollout:
     """The oracle over every present stretch (its states carry the xi_bar it produces)."""
-    env = WindowEnv(cache, tracker_factory, episode_steps=LONG_EPISODE)
-    return rollout(env, lambda obs, f, k: oracle_unit_action(cache, f, k))
+    env = WindowEnv(cache, tracker_factory, episode_steps=LONG_EPISODE,
+                    reward_error=reward_error)
+    return rollout(env, lambda obs, f, k: oracle_unit_action(cache, f, k, reward_error))
 
 
 @dataclass
@@ -129,22 +137,25 @@ def train_imitation(states: np.ndarray, actions: np.ndarray,
 
 
 def build_baselines(cache: PolicyCache, tracker_factory: Any, artifacts: Path,
-                    args: ImitationArgs | None = None) -> dict[str, Any]:
-    """Grid search -> grid.json; oracle dataset -> imitation MLP -> imitation.onnx + .json."""
+                    args: ImitationArgs | None = None, reward_error: str = "E"
+                    ) -> dict[str, Any]:
+    """Grid search -> grid.json; oracle dataset -> imitation MLP -> imitation.onnx + .json
+    (the reward's and the oracle's error: `reward_error`, models.env.step_error)."""
 
     iargs = args or ImitationArgs()
     t0 = time.perf_counter()
-    grid = grid_search(cache, tracker_factory)
+    grid = grid_search(cache, tracker_factory, reward_error)
     grid["cache_meta"] = cache.meta
     grid["wall_s"] = time.perf_counter() - t0
     write_card(artifacts / GRID_JSON.name, grid)
     t1 = time.perf_counter()
-    orc = run_oracle(cache, tracker_factory)
+    orc = run_oracle(cache, tracker_factory, reward_error)
     net, losses = train_imitation(orc.states, orc.actions, iargs)
     exp = export_state_action(net, 4, artifacts / IMITATION_ONNX.name)
     with torch.no_grad():
         fit = net(torch.from_numpy(orc.states.astype(np.float32))).numpy()
-    imitated = rollout(WindowEnv(cache, tracker_factory, episode_steps=LONG_EPISODE),
+    imitated = rollout(WindowEnv(cache, tracker_factory, episode_steps=LONG_EPISODE,
+                                 reward_error=reward_error),
                        lambda obs, f, k: net(torch.from_numpy(obs[None]))[0].detach().numpy())
     card = {
         "model": "imitation MLP 4-64-64-2 (ReLU, sigmoid output) of the oracle's actions",

@@ -53,7 +53,12 @@ from gcs_plugin.artifacts import LOCALIZER_ONNX, REPO_ROOT, read_card
 from gcs_plugin.loop.policy import ALPHA_GRID, STEP_RATE_HZ, W_MAX, W_MIN, WINDOW_GRID
 from gcs_plugin.types import ProbeCues
 from models.train_localizer import load_checkpoint
-from sim_harness.world.benchmarks import get_benchmark, materialize_benchmark, session_name
+from sim_harness.world.benchmarks import (
+    benchmark_layout,
+    get_benchmark,
+    materialize_benchmark,
+    session_name,
+)
 
 DEFAULT_RUNS = REPO_ROOT / "runs" / "policy"
 """Where training runs and their caches go by default."""
@@ -216,7 +221,7 @@ def build_cache(session_dirs: Sequence[str | Path],
     for d in tqdm(list(session_dirs), desc="policy cache", disable=not progress):
         s = read_session(d)
         flights.append(build_flight_cache(
-            s, Path(d).name, localizer_factory(s), extractor_factory(s),
+            s, flight_name(d), localizer_factory(s), extractor_factory(s),
             grid_W, grid_alpha, step_rate_hz, progress))
     m = dict(meta or {})
     m.update(build_wall_s=time.perf_counter() - t0, sessions=[str(d) for d in session_dirs],
@@ -492,17 +497,21 @@ class CacheSpec:
     """apply the shipped localizer's range calibration to the fold localizers' outputs"""
     cache_workers: int = 1
     """processes for a window-by-window build"""
+    site_arrays: str = ""
+    """comma-separated array ids: of a site benchmark cache only these arrays' sessions (empty:
+    every array)"""
     data_dir: str = str(DEFAULT_DATA)
     """where benchmark sessions are simulated / cached"""
     path: str = ""
     """the cache .npz; empty: `default_path()`"""
 
     def default_path(self) -> Path:
-        """runs/policy/cache_<benchmark>[_quick]_<localizer>[_crossfit[_nocal]].npz"""
+        """runs/policy/cache_<benchmark>[_quick]_<localizer>[_crossfit[_nocal]][_arrays].npz"""
         q = "_quick" if self.quick else ""
         x = ("_crossfit" + ("" if self.cross_fit_calibration else "_nocal")
              if self.cross_fit else "")
-        return DEFAULT_RUNS / f"cache_{self.benchmark}{q}_{self.localizer}{x}.npz"
+        a = "_" + self.site_arrays.replace(",", "") if self.site_arrays else ""
+        return DEFAULT_RUNS / f"cache_{self.benchmark}{q}_{self.localizer}{x}{a}.npz"
 
     def cache_path(self) -> Path:
         """`path` if given, else `default_path()`."""
@@ -537,9 +546,41 @@ def extractor_factory(session: Session) -> AcousticStateExtractor:
     return AcousticStateExtractor(session.geometry.mic_positions, session.geometry.fs)
 
 
-def benchmark_sessions(name: str, data_dir: str | Path, quick: bool) -> list[Path]:
-    """Session directories of a benchmark (simulated on first use)."""
-    return list(materialize_benchmark(name, Path(data_dir), quick=quick))
+def benchmark_sessions(name: str, data_dir: str | Path, quick: bool,
+                       site_arrays: str = "") -> list[Path]:
+    """Session directories of a benchmark (simulated on first use); for a site benchmark
+    (sim_harness.world.benchmarks.SITE_BENCHMARKS) the ordinary sessions of its arrays,
+    SITE/arrays/<id>/ (each in its array's frame), site by site, arrays by id (only the ids
+    of the comma-separated site_arrays if given).
+
+    Raises:
+        ValueError: site_arrays for a single-array benchmark, or an id no site session has.
+    """
+    dirs = list(materialize_benchmark(name, Path(data_dir), quick=quick))
+    if benchmark_layout(name) is None:
+        if site_arrays:
+            raise ValueError(f"site_arrays={site_arrays!r} given for {name!r}, which is not a "
+                             f"site benchmark")
+        return dirs
+    keep = {a.strip() for a in site_arrays.split(",") if a.strip()}
+    out = []
+    for d in dirs:
+        arrays = sorted(p for p in (d / "arrays").iterdir() if p.is_dir())
+        missing = keep - {a.name for a in arrays}
+        if missing:
+            raise ValueError(f"site session {d.name} has no array {sorted(missing)} "
+                             f"(has {[a.name for a in arrays]})")
+        out += [a for a in arrays if not keep or a.name in keep]
+    return out
+
+
+def flight_name(session_dir: str | Path) -> str:
+    """The cache name of a session: its directory name, or SITE:ARRAY for an array session of
+    a site session (SITE/arrays/ARRAY)."""
+    d = Path(session_dir)
+    if d.parent.name == "arrays":
+        return f"{d.parent.parent.name}:{d.name}"
+    return d.name
 
 
 def get_or_build_cache(spec: CacheSpec, progress: bool = True) -> PolicyCache:
@@ -561,8 +602,9 @@ def build_benchmark_cache(spec: CacheSpec, progress: bool = True) -> PolicyCache
     through gcs_plugin)."""
     if spec.cross_fit:
         return build_cross_fit_cache(spec, progress)
-    sessions = benchmark_sessions(spec.benchmark, spec.data_dir, spec.quick)
+    sessions = benchmark_sessions(spec.benchmark, spec.data_dir, spec.quick, spec.site_arrays)
     meta = {"benchmark": spec.benchmark, "quick": spec.quick, "localizer": spec.localizer,
+            "site_arrays": spec.site_arrays,
             "model_path": spec.model_path if spec.localizer == "onnx" else ""}
     ga = spec.grid_alpha
     if spec.localizer == "onnx" and spec.localizer_checkpoint:
@@ -580,7 +622,7 @@ def _flight_cache_job(job: tuple[str, str, str, tuple[float, ...]]) -> FlightCac
     """One session's FlightCache (a process-pool job of `build_cache_parallel`)."""
     d, name, model_path, ga = job
     s = read_session(d)
-    return build_flight_cache(s, Path(d).name, make_localizer_factory(name, model_path)(s),
+    return build_flight_cache(s, flight_name(d), make_localizer_factory(name, model_path)(s),
                               extractor_factory(s), GRID_W, ga)
 
 

@@ -18,7 +18,8 @@ does). Asymmetric actor-critic: Pinto et al., "Asymmetric Actor Critic for Image
 Robot Learning", RSS 2018.
 
 Critic features of step k of a flight (G = G_W * G_A grid points, errors e_k(g) =
-||p_k(g) - truth_k|| in m, clipped at ERR_CLIP_M and divided by ERR_SCALE_M):
+||p_k(g) - truth_k|| in m (or the reward's error, models.env.step_error), clipped at
+ERR_CLIP_M and divided by ERR_SCALE_M):
 
     now_k(g)  = e_k(g)                                              (G)
     next_k(g) = (1 - gamma) sum_{j = k+1}^{b-1} gamma^(j-k-1) e_j(g)  (G)
@@ -39,7 +40,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from models.env import WindowEnv
+from models.env import WindowEnv, step_error
 from models.policy_cache import PolicyCache, present_stretches
 from models.policy_net import HIDDEN, SigmoidGaussianActorCriticPolicy
 
@@ -53,7 +54,7 @@ ERR_SCALE_M = 10.0
 """Critic features are errors divided by this (m), so they sit around [0, 5]."""
 
 def flight_critic_features(p: np.ndarray, truth: np.ndarray, present: np.ndarray,
-                           gamma: float) -> np.ndarray:
+                           gamma: float, reward_error: str = "E") -> np.ndarray:
     """Critic features of every step of one flight (module docstring).
 
     Args:
@@ -61,6 +62,7 @@ def flight_critic_features(p: np.ndarray, truth: np.ndarray, present: np.ndarray
         truth: (K, 3) ground truth, ENU m (NaN where the drone is absent is fine).
         present: (K,) bool.
         gamma: the PPO discount, in [0, 1).
+        reward_error: the error the reward uses (models.env.REWARD_ERRORS).
 
     Returns:
         (K, F) float32, F = 2 G_W G_A + 1; rows of absent steps are 0.
@@ -72,7 +74,7 @@ def flight_critic_features(p: np.ndarray, truth: np.ndarray, present: np.ndarray
         raise ValueError(f"truth {truth.shape} / present {present.shape} do not match "
                          f"p {p.shape}")
     G = int(np.prod(p.shape[1:3]))
-    err = np.linalg.norm(p.reshape(K, G, 3).astype(np.float64) - truth[:, None, :], axis=-1)
+    err = step_error(p.reshape(K, G, 3).astype(np.float64), truth[:, None, :], reward_error)
     x = np.minimum(np.nan_to_num(err, nan=ERR_CLIP_M), ERR_CLIP_M) / ERR_SCALE_M
     out = np.zeros((K, 2 * G + 1), dtype=np.float64)
     for a, b in present_stretches(present):
@@ -85,9 +87,11 @@ def flight_critic_features(p: np.ndarray, truth: np.ndarray, present: np.ndarray
     return out.astype(np.float32)
 
 
-def critic_features(cache: PolicyCache, gamma: float) -> list[np.ndarray]:
+def critic_features(cache: PolicyCache, gamma: float, reward_error: str = "E"
+                    ) -> list[np.ndarray]:
     """`flight_critic_features` of every flight of the cache, in its order."""
-    return [flight_critic_features(f.p, f.truth, f.present, gamma) for f in cache.flights]
+    return [flight_critic_features(f.p, f.truth, f.present, gamma, reward_error)
+            for f in cache.flights]
 
 
 class PrivilegedObs(gym.ObservationWrapper[np.ndarray, np.ndarray, np.ndarray]):

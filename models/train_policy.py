@@ -115,6 +115,9 @@ class PolicyTrainArgs:
     """reward weight of the normalised window W~_k (paper)"""
     lambda_xi: float = 0.1
     """reward weight of 1 - xi_k (paper)"""
+    reward_error: str = "E"
+    """the reward's error term: E (3D error, paper) or bearing_m (bearing error x true range,
+    m: an array that feeds a site's fusion; models.env.step_error)"""
     critic: str = "state"
     """what the critic reads: state (the four cues, the paper's) or privileged (the cues plus
     the cached localizer errors of this and the following steps at every grid point, training
@@ -140,6 +143,8 @@ class PolicyTrainArgs:
     (classical with range from the ground reflection of each session's meta.toml)"""
     cache_workers: int = 1
     """processes for a window-by-window cache build (sessions spread over them)"""
+    site_arrays: str = ""
+    """of a site benchmark, cache only these comma-separated array ids' sessions (empty: all)"""
     model_path: str = str(LOCALIZER_ONNX)
     """the localizer ONNX file (for localizer = onnx)"""
     grid_alpha: str = "0,0.5,1"
@@ -188,7 +193,8 @@ class PolicyTrainArgs:
                          localizer_checkpoint=self.localizer_checkpoint,
                          cross_fit=self.cross_fit,
                          cross_fit_calibration=self.cross_fit_calibration,
-                         cache_workers=self.cache_workers, data_dir=self.data_dir,
+                         cache_workers=self.cache_workers, site_arrays=self.site_arrays,
+                         data_dir=self.data_dir,
                          path=self.cache)
 
     def cache_path(self) -> Path:
@@ -250,7 +256,8 @@ def make_env(cache: PolicyCache, args: PolicyTrainArgs, tracker_factory: Any,
                      episode_steps=args.episode_steps if episode_steps is None else episode_steps,
                      state_mask=parse_state_mask(args.state_mask), mask_value=args.mask_value,
                      feature_control=args.feature_control, interpolation=args.interpolation,
-                     lambdas=(args.lambda_e, args.lambda_w, args.lambda_xi))
+                     lambdas=(args.lambda_e, args.lambda_w, args.lambda_xi),
+                     reward_error=args.reward_error)
 
 
 def make_vec_env(cache: PolicyCache, args: PolicyTrainArgs, tracker_factory: Any) -> Any:
@@ -259,7 +266,7 @@ def make_vec_env(cache: PolicyCache, args: PolicyTrainArgs, tracker_factory: Any
     feats = None
     if args.critic == "privileged":
 
-        feats = critic_features(cache, args.gamma)
+        feats = critic_features(cache, args.gamma, args.reward_error)
     elif args.critic not in CRITICS:
         raise ValueError(f"critic must be one of {CRITICS}, got {args.critic!r}")
 

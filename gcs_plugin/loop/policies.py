@@ -11,6 +11,10 @@ Names registered here (`fixed:W` is gcs_plugin.loop.policy.FixedPolicy):
 
 - `adaptive[:PATH]`  OnnxActorPolicy: the PPO actor `models/artifacts/actor.onnx`
   (onnxruntime, one thread). state (1, 4) -> unit action (1, 2) -> h(.).
+- `adaptive-site[:PATH]` OnnxActorPolicy with the site actor `models/artifacts/site_actor.onnx`
+  (`SITE_ACTOR_ONNX`): trained with the bearing-error reward for arrays that feed a site's
+  fusion (docs/window_site.md); `grid-site` the best fixed window of the same training
+  cache, `models/artifacts/site_grid.json` (`SITE_GRID_JSON`).
 - `grid[:PATH]`      GridSearchPolicy: the best fixed (W, alpha) of a grid on
   rooftop-train, read from `models/artifacts/grid.json` (models.imitation).
 - `heuristic`        HeuristicPolicy: hand rules on the four cues (below).
@@ -40,7 +44,14 @@ from adapters.session import Session, Truth
 from adapters.types import ArrayGeometry
 from gcs_plugin.acoustic.aacs import AcousticStateExtractor
 from gcs_plugin.acoustic.localizer import Localizer
-from gcs_plugin.artifacts import ACTOR_ONNX, GRID_JSON, IMITATION_ONNX, onnx_session, read_card
+from gcs_plugin.artifacts import (
+    ACTOR_ONNX,
+    ARTIFACTS_DIR,
+    GRID_JSON,
+    IMITATION_ONNX,
+    onnx_session,
+    read_card,
+)
 from gcs_plugin.loop.policy import (
     W_MAX,
     W_MIN,
@@ -263,7 +274,23 @@ def _heuristic(arg: str | None, context: PolicyContext) -> Policy:
     return HeuristicPolicy()
 
 
+SITE_ACTOR_ONNX = ARTIFACTS_DIR / "site_actor.onnx"
+"""The site actor (`adaptive-site`): the bearing-error reward on rooftop-train-tri3."""
+SITE_GRID_JSON = ARTIFACTS_DIR / "site_grid.json"
+"""The best fixed window of the site actor's training cache (`grid-site`)."""
+
+
+def _adaptive_site(arg: str | None, context: PolicyContext) -> Policy:
+    return OnnxActorPolicy(Path(arg) if arg else SITE_ACTOR_ONNX, name="adaptive-site")
+
+
+def _grid_site(arg: str | None, context: PolicyContext) -> Policy:
+    return GridSearchPolicy(Path(arg) if arg else SITE_GRID_JSON)
+
+
 register_policy("adaptive", _adaptive)
+register_policy("adaptive-site", _adaptive_site)
+register_policy("grid-site", _grid_site)
 register_policy("imitation", _imitation)
 register_policy("grid", _grid)
 register_policy("heuristic", _heuristic)

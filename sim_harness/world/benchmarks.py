@@ -57,6 +57,8 @@ sim_harness.world.site_sim; materialize_benchmark returns the site session direc
   one seed each (310-312), plus 60 s synthetic approach and pass by mavic3 (seeds 313,
   314), on `carpark-4`.
 - `rooftop-absent-val-tri3`: 2 x 60 s drone-absent, seeds 120 and 121, on `triangle-3`.
+- `rooftop-train-tri3`: the training spans of the training flights and drones (rooftop-train,
+  seed 0 only) on `triangle-3`: the stage III site cache (`--reward-error bearing_m`).
 
 Sets of several drones at once (`SimConfig.extra_drones`; truth.csv with a `drone` column):
 
@@ -388,6 +390,7 @@ SITE_BENCHMARKS: dict[str, tuple[str, Any]] = {
     "rooftop-test-tri3-pair": ("triangle-3", _rooftop_test_pair),
     "rooftop-test-tri3-trio": ("triangle-3", _rooftop_test_trio),
     "rooftop-val-tri3-pair": ("triangle-3", _rooftop_val_pair),
+    "rooftop-train-tri3": ("triangle-3", _rooftop_train_one_seed),
 }
 
 

@@ -16,6 +16,7 @@ from onnx import TensorProto, helper, numpy_helper
 from adapters.session import read_session, write_session
 from gcs_plugin.acoustic.registry import make_localizer
 from gcs_plugin.loop.policies import (
+    SITE_ACTOR_ONNX,
     GridSearchPolicy,
     HeuristicPolicy,
     OnnxActorPolicy,
@@ -122,6 +123,18 @@ def test_registry_names_and_errors(tmp_path: Path, actor_path) -> None:
         GridSearchPolicy(tmp_path / "bad.json")
     with pytest.raises(ValueError, match="no argument"):
         make_policy("heuristic:3")
+
+
+def test_site_policies_take_the_site_artifacts_or_a_path(tmp_path: Path, actor_path) -> None:
+    path, _ = actor_path
+    site = make_policy(f"adaptive-site:{path}")
+    assert isinstance(site, OnnxActorPolicy) and site.name == "adaptive-site"
+    if not SITE_ACTOR_ONNX.is_file():
+        with pytest.raises(FileNotFoundError, match="site_actor.onnx"):
+            make_policy("adaptive-site")
+    (tmp_path / "site_grid.json").write_text(json.dumps({"best": {"W": 0.88, "alpha": 1.0}}))
+    g = make_policy(f"grid-site:{tmp_path / 'site_grid.json'}")
+    assert g.act(AcousticState(0, 0, 0, 0)).W == 0.88
 
 
 def test_heuristic_rules() -> None:

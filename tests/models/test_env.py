@@ -220,3 +220,46 @@ def test_parallel_cache_with_the_reflection_localizer_equals_the_serial_one(
 
     with pytest.raises(ValueError, match="no reflecting plane"):
         loc(read_session(anechoic))
+
+
+def test_bearing_reward_uses_the_bearing_error_at_the_true_range() -> None:
+    from models.env import step_error
+    from models.privileged_critic import flight_critic_features
+
+    cache = make_toy_cache(2, n_flights=1, n_steps=40)
+    f = cache.flights[0]
+    env = WindowEnv(cache, _tracker, episode_steps=20, reward_error="bearing_m")
+    ref = _tracker()
+    env.reset(seed=0, options={"flight": 0, "start": 5})
+    for i in range(20):
+        _, r, _, _, info = env.step(np.array([0.3, 1.0], np.float32))
+        W = W_MIN + 0.3 * (W_MAX - W_MIN)
+        gi = int(np.argmin(np.abs(np.log(cache.grid_W) - np.log(W))))
+        p = f.p[5 + i, gi, -1].astype(np.float64)
+        g = f.truth[5 + i]
+        theta = np.arccos(np.dot(p, g) / (np.linalg.norm(p) * np.linalg.norm(g)))
+        tr = ref.step(float(f.t[5 + i]), p, f.cues(5 + i))
+        xi = tr.xi if np.isfinite(tr.xi) else 0.0
+        expect = -LAMBDA_E * theta * np.linalg.norm(g) \
+            - LAMBDA_W * (cache.grid_W[gi] - W_MIN) / (W_MAX - W_MIN) - LAMBDA_XI * (1 - xi)
+        assert r == pytest.approx(expect, rel=1e-9, abs=1e-9)
+        assert info["E"] == pytest.approx(theta * np.linalg.norm(g), rel=1e-9)
+    # a purely radial miss costs nothing in bearing and its full length in E
+    g = np.array([10.0, 0.0, 0.0])
+    assert step_error(np.array([13.0, 0.0, 0.0]), g, "bearing_m") == pytest.approx(0.0, abs=1e-9)
+    assert step_error(np.array([13.0, 0.0, 0.0]), g, "E") == pytest.approx(3.0)
+    with pytest.raises(ValueError, match="reward_error"):
+        WindowEnv(cache, _tracker, reward_error="range")
+    feats = flight_critic_features(f.p, f.truth, f.present, 0.99, "bearing_m")
+    G = cache.grid_W.size * cache.grid_alpha.size
+    k = 7
+    expect_now = np.minimum(step_error(f.p[k].reshape(G, 3).astype(np.float64), f.truth[k],
+                                       "bearing_m"), 50.0) / 10.0
+    np.testing.assert_allclose(feats[k, :G], expect_now, rtol=1e-5)
+
+
+def test_flight_name_of_an_array_session_names_its_site(tmp_path: Path) -> None:
+    from models.policy_cache import flight_name
+
+    assert flight_name(tmp_path / "siteX" / "arrays" / "b") == "siteX:b"
+    assert flight_name(tmp_path / "rooftop_avata_s1") == "rooftop_avata_s1"
