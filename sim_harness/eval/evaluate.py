@@ -509,8 +509,18 @@ def load_steps(out_dir: Path) -> dict[str, np.ndarray]:
 
 
 def concat_steps(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """Concatenate per-session step arrays (sessions in order)."""
-    return {k: np.concatenate([p[k] for p in parts], axis=0) for k in parts[0]}
+    """Concatenate per-session step arrays (sessions in order); SOURCE_KEYS, whose width
+    J differs between sessions, are NaN-padded to the widest."""
+    out: dict[str, np.ndarray] = {}
+    for k in parts[0]:
+        arrs = [p[k] for p in parts]
+        if k in SOURCE_KEYS:
+            J = max(a.shape[1] for a in arrs)
+            arrs = [np.concatenate([a, np.full((a.shape[0], J - a.shape[1], *a.shape[2:]),
+                                               np.nan, dtype=a.dtype)], axis=1)
+                    for a in arrs]
+        out[k] = np.concatenate(arrs, axis=0)
+    return out
 
 
 def run_constant(cell: Cell, sessions: list[Path], runs: Path, position: np.ndarray) -> None:

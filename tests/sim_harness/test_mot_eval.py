@@ -13,7 +13,7 @@ import pytest
 from adapters.session import Truth, read_session
 from gcs_plugin.artifacts import LOCALIZER_ONNX
 from sim_harness.eval.drone_truth import single_target_truth
-from sim_harness.eval.evaluate import Cell, benchmark_sources, load_steps, run_task
+from sim_harness.eval.evaluate import Cell, benchmark_sources, concat_steps, load_steps, run_task
 from sim_harness.eval.mot_eval import MOT_FILE, load_mot, pool_mot
 from sim_harness.eval.mot_metrics import compute_mot_metrics, track_rows
 from sim_harness.eval.multi_report import write_multi_results
@@ -156,3 +156,14 @@ def test_a_two_drone_site_gets_a_mot_block_of_every_confirmed_track(pair_site: P
 def _truth_of(z: dict[str, np.ndarray]) -> Truth:
     return Truth(t=z["truth_t"], pos=z["truth_pos"], present=z["truth_present"].astype(bool),
                  drone=z["truth_drone"])
+
+
+def test_sessions_with_different_numbers_of_further_sources_concatenate() -> None:
+    a = {"t_k": np.zeros(2), "src_sigma": np.full((2, 1), 0.1, np.float32),
+         "src_u": np.zeros((2, 1, 3), np.float32), "src_score": np.ones((2, 1), np.float32)}
+    b = {"t_k": np.ones(3), "src_sigma": np.full((3, 2), 0.2, np.float32),
+         "src_u": np.zeros((3, 2, 3), np.float32), "src_score": np.ones((3, 2), np.float32)}
+    c = concat_steps([a, b])
+    assert c["src_u"].shape == (5, 2, 3) and c["src_sigma"].shape == (5, 2)
+    assert np.isnan(c["src_sigma"][:2, 1]).all() and (c["src_sigma"][2:] == 0.2).all()
+    assert c["t_k"].tolist() == [0, 0, 1, 1, 1]
