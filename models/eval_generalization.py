@@ -66,6 +66,23 @@ def score(p: np.ndarray, truth: np.ndarray, centre: np.ndarray,
     return out
 
 
+def fit_sigma_scale(theta_rad: np.ndarray, log_ratio: np.ndarray, sigma: np.ndarray
+                    ) -> tuple[float, float]:
+    """Scales (k_u, k_r) of the sigmas, each the k on a log grid (0.03-30, 601 points) that
+    minimises the larger miss of its coverage, max(|c1 - 0.6827|, |c2 - 0.9545|), with c1,
+    c2 the fractions within 1 and 2 sigma (`gcs_plugin.acoustic.uncertainty` conventions):
+    one scale cannot fix both for heavy-tailed errors, so it balances them."""
+    grid = np.exp(np.linspace(np.log(0.03), np.log(30.0), 601))
+
+    def best(cov: Any) -> float:
+        miss = [max(abs(c1 - 0.6827), abs(c2 - 0.9545)) for c1, c2 in (cov(k) for k in grid)]
+        return float(grid[int(np.argmin(miss))])
+
+    k_u = best(lambda k: direction_coverage(theta_rad, k * sigma[:, 0]))
+    k_r = best(lambda k: range_coverage(log_ratio, k * sigma[:, 1]))
+    return k_u, k_r
+
+
 def evaluate(benchmark: str, models: list[Path], windows: tuple[float, ...], alpha: float,
              stride: int, cache_dir: Path, quick: bool = False,
              classical: bool = True) -> dict[str, Any]:
@@ -102,14 +119,26 @@ def evaluate(benchmark: str, models: list[Path], windows: tuple[float, ...], alp
                     S[f"onnx {m.name}"][W].append(sig)
             for n, loc in locs.items():
                 P[n][W].append(loc.localize(win, 1.0))
+    resid: dict[str, dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
+    for n in names:
+        for W in windows:
+            if S[n][W]:
+                p, t = np.asarray(P[n][W]), np.asarray(T[W])
+                th = np.radians(angle_deg(p, t, centre))
+                e = np.log(np.linalg.norm(p - centre, axis=1) / np.linalg.norm(t - centre, axis=1))
+                resid.setdefault(n, {})[W] = (th, e, np.asarray(S[n][W]))
     rows: dict[str, dict[str, Any]] = {}
     for n in names:
         rows[n] = {}
         for W in windows:
             sig = np.asarray(S[n][W]) if S[n][W] else None
             rows[n][f"W={W:g}"] = score(np.asarray(P[n][W]), np.asarray(T[W]), centre, sig)
-    return {"benchmark": benchmark, "quick": quick, "stride": stride, "alpha": alpha,
-            "windows_s": list(windows), "sessions": [d.name for d in dirs], "methods": rows}
+    out: dict[str, Any] = {"benchmark": benchmark, "quick": quick, "stride": stride,
+                           "alpha": alpha, "windows_s": list(windows),
+                           "sessions": [d.name for d in dirs], "methods": rows}
+    if resid:
+        out["_residuals"] = resid  # not JSON: for --fit-sigma-scale, removed before writing
+    return out
 
 
 def markdown(res: dict[str, Any]) -> str:
@@ -148,6 +177,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="write the JSON here")
     ap.add_argument("--no-classical", action="store_true",
                     help="score the artifacts only (no classical, classical+refl)")
+    ap.add_argument("--fit-sigma-scale", action="store_true",
+                    help="fit the first artifact's sigma_calibration on this (validation) "
+                         "benchmark, pooled over --windows, and write it into --card; a test "
+                         "benchmark is refused")
     ap.add_argument("--card", type=Path, default=None,
                     help="also write the figures into this model card (.json) under "
                          "generalization.BENCHMARK")
@@ -155,6 +188,41 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     res = evaluate(args.benchmark, list(args.model), tuple(args.windows), args.alpha,
                    args.stride, args.cache_dir, args.quick, not args.no_classical)
+    resid = res.pop("_residuals", {})
+    if args.fit_sigma_scale:
+        if "test" in args.benchmark:
+            raise SystemExit(f"--fit-sigma-scale: {args.benchmark!r} is a test benchmark; fit "
+                             "on validation only")
+        if args.card is None or not args.model:
+            raise SystemExit("--fit-sigma-scale needs --model and --card")
+        name = f"onnx {args.model[0].name}"
+        if name not in resid:
+            raise SystemExit(f"--fit-sigma-scale: {args.model[0]} has no sigma outputs")
+        parts = list(resid[name].values())
+        k_u, k_r = fit_sigma_scale(np.concatenate([p[0] for p in parts]),
+                                   np.concatenate([p[1] for p in parts]),
+                                   np.concatenate([p[2] for p in parts]))
+        card = json.loads(args.card.read_text())
+        old = card.get("sigma_calibration") or {}  # the sigmas above already carry it
+        card["sigma_calibration"] = {
+            "scale_u": k_u * float(old.get("scale_u", 1.0)),
+            "scale_log_range": k_r * float(old.get("scale_log_range", 1.0)),
+            "fitted_on": args.benchmark,
+            "windows_s": list(args.windows), "stride": args.stride,
+            "rule": "each scale minimises max(|c1 - 0.6827|, |c2 - 0.9545|) of its coverage "
+                    "over the fit windows pooled (models.eval_generalization.fit_sigma_scale)",
+            "note": "the graph's sigmas are multiplied by these in OnnxLocalizer"}
+        args.card.write_text(json.dumps(card, indent=2) + "\n")
+        after = {}
+        for W, (th, e, sg) in resid[name].items():
+            d1, d2 = direction_coverage(th, k_u * sg[:, 0])
+            r1, r2 = range_coverage(e, k_r * sg[:, 1])
+            after[f"W={W:g}"] = {"cov_dir_1sigma": d1, "cov_dir_2sigma": d2,
+                                 "cov_logr_1sigma": r1, "cov_logr_2sigma": r2}
+        res["sigma_calibration_fitted"] = {"scale_u": k_u, "scale_log_range": k_r,
+                                           "coverage_after_scaling (in-sample)": after}
+        print(f"coverage after scaling (in-sample): {after}")
+        print(f"sigma calibration: scale_u {k_u:.3f}, scale_log_range {k_r:.3f}")
     res["wall_s"] = round(time.perf_counter() - t0, 1)
     res["command"] = "python -m models.eval_generalization " + " ".join(
         sys.argv[1:] if argv is None else argv)

@@ -6,7 +6,9 @@ from round(W_min fs) to round(W_max fs)) and `alpha` float32 [1]; output
 also has `sigma_u` float32 [1] (rad, the 1-sigma direction error per tangent axis) and
 `sigma_log_range` float32 [1] (1-sigma of ln(r_hat / r_true)), the conventions of
 `gcs_plugin.acoustic.uncertainty`. `localize` returns the position and keeps the sigmas of
-that window in `last_sigma` (None for a graph without them). The model card
+that window in `last_sigma` (None for a graph without them), each multiplied by the card's
+`sigma_calibration` scale when it has one (`scale_u`, `scale_log_range`: fitted on
+validation by `python -m models.eval_generalization --fit-sigma-scale`). The model card
 (`<model>.json` beside the `.onnx`) gives fs, M and the window range; the
 window is checked against them before it reaches the graph.
 
@@ -82,6 +84,11 @@ class OnnxLocalizer(Localizer):
             raise ValueError(f"model {path.name} has outputs {outs}, expected 'position'")
         self.has_sigma = all(n in outs for n in SIGMA_OUTPUTS)
         self._outputs = ["position", *(SIGMA_OUTPUTS if self.has_sigma else ())]
+        cal = self.card.get("sigma_calibration") or {}
+        self.sigma_scale = (float(cal.get("scale_u", 1.0)), float(cal.get("scale_log_range", 1.0)))
+        if not all(math.isfinite(v) and v > 0 for v in self.sigma_scale):
+            raise ValueError(f"model {path.name}: sigma_calibration scales {self.sigma_scale} "
+                             "must be finite and > 0")
         self.last_sigma: tuple[float, float] | None = None
         """(sigma_u rad, sigma_log_range) of the last window, None without sigma outputs."""
 
@@ -104,8 +111,8 @@ class OnnxLocalizer(Localizer):
         outs = self._session.run(self._outputs, {"audio": x,
                                                  "alpha": np.array([a], dtype=np.float32)})
         if self.has_sigma:
-            self.last_sigma = (float(np.asarray(outs[1]).reshape(-1)[0]),
-                               float(np.asarray(outs[2]).reshape(-1)[0]))
+            self.last_sigma = (float(np.asarray(outs[1]).reshape(-1)[0]) * self.sigma_scale[0],
+                               float(np.asarray(outs[2]).reshape(-1)[0]) * self.sigma_scale[1])
         return np.asarray(outs[0], dtype=np.float64).reshape(3)
 
     def localize_with_sigma(self, window: np.ndarray, alpha: float

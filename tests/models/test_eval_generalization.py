@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from models.eval_generalization import angle_deg, markdown, score
+from models.eval_generalization import angle_deg, fit_sigma_scale, markdown, score
 
 
 def test_angle_and_error_of_known_estimates() -> None:
@@ -44,3 +44,15 @@ def test_coverage_of_calibrated_and_too_narrow_sigmas() -> None:
     res = {"benchmark": "b", "stride": 1, "alpha": 1.0, "windows_s": [1.0],
            "methods": {"onnx m.onnx": {"W=1": good}}}
     assert "coverage of onnx m.onnx" in markdown(res)
+
+
+def test_sigma_scale_fit_recovers_a_known_miscalibration() -> None:
+    rng = np.random.default_rng(1)
+    K = 20000
+    su, sr = 0.02, 0.3
+    theta = su * np.sqrt(rng.standard_normal(K) ** 2 + rng.standard_normal(K) ** 2)
+    e = sr * rng.standard_normal(K)
+    sig = np.tile([su / 3, sr * 2], (K, 1))  # direction 3x too narrow, range 2x too wide
+    k_u, k_r = fit_sigma_scale(theta, e, sig)
+    assert k_u == pytest.approx(3.0, rel=0.05)
+    assert k_r == pytest.approx(0.5, rel=0.05)

@@ -4,7 +4,9 @@ uncertainty model; the NLL's minimum sits at the residual's size."""
 
 from __future__ import annotations
 
+import json
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +107,23 @@ def test_onnx_localizer_reads_the_sigmas_and_uncertainty_uses_them(
     loc.localize(win2, 0.0)
     assert loc.last_sigma is not None and loc.last_sigma != sig
     assert model.sigma_u(0.5, 0.5, 1.0, 0.3) == pytest.approx(loc.last_sigma[0])
+
+
+def test_the_cards_sigma_calibration_scales_the_graphs_sigmas(
+        trained: tuple[Path, Path], tmp_path: Path) -> None:
+    _, path = trained
+    geo = ArrayGeometry(mic_positions=POS, fs=FS, array_id="rig")
+    win = (0.01 * np.random.default_rng(2).standard_normal((4, int(0.5 * FS)))).astype(
+        np.float32)
+    raw = OnnxLocalizer(path, geo).localize_with_sigma(win, 1.0)[1]
+    copy = tmp_path / "m.onnx"
+    shutil.copy(path, copy)
+    card = json.loads(path.with_suffix(".json").read_text())
+    card["sigma_calibration"] = {"scale_u": 2.0, "scale_log_range": 0.5}
+    copy.with_suffix(".json").write_text(json.dumps(card))
+    got = OnnxLocalizer(copy, geo).localize_with_sigma(win, 1.0)[1]
+    assert raw is not None and got is not None
+    assert got[0] == pytest.approx(2.0 * raw[0]) and got[1] == pytest.approx(0.5 * raw[1])
 
 
 def test_without_sigma_outputs_the_card_model_is_used() -> None:
