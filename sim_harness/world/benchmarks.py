@@ -37,8 +37,15 @@ Sets (physics defaults: `mmaud-rig` array, `rooftop` scene, int16 at 48 kHz):
   and the validation spans each by 4 others: 18 and 12 types that no localizer was
   trained on. For the window controller: what the shipped localizer does on a drone
   it never heard, which is what it meets in the field (docs/ppo.md).
+- `rooftop-train-dr`, `rooftop-val-dr`: domain-randomized (`randomization.randomized`:
+  one draw per session of source model, level, roof, air, ambient, wind, microphone
+  mismatch, clock offset and heading): the training spans in 45 s pieces, 4 draws each, plus
+  four synthetic flights; the validation spans, 2 draws each (`_rooftop_train_dr`).
 - `rooftop-test`: the Avata and M300 flights (avata / m300 profiles), whole,
   2 seeds each. Never used for training.
+- `rooftop-test-alt`: rooftop-test's flights, drones and seeds through the alternate
+  synthesis path (`alt_synthesis.simulate_alt`): a held-out style, never used for training
+  or selection.
 - `carpark-test`: the `carpark` scene (louder ambient, machinery, asphalt):
   the Avata and M300 flights scaled up in range (x4.5 and x3.5: up to ~90 m)
   plus 60 s synthetic approaches and passes by mavic2 and phantom4 (ranges
