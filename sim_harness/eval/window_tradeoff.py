@@ -18,10 +18,11 @@ step t_k with the drone present, the localizer runs on the window of every W of
   `Q_EDGES`.
 
 `python -m sim_harness.eval.window_tradeoff --benchmark rooftop-val-tri3 --benchmark
-rooftop-test-tri3 --localizer classical --stride 5 --out out/window_tradeoff --figure
-docs/img/window_site.png` computes (or reloads) OUT/<benchmark>_<localizer>.npz, prints the
-tables (mean bearing error in m and median in deg per W, by kind and by Q bin) and draws
-the figure; docs/window_site.md holds what it showed.
+rooftop-test-tri3 --localizer classical --stride 5 --stride 20 --out out/window_tradeoff
+--figure docs/img/window_site.png` computes (or reloads)
+OUT/<benchmark>_<localizer>_s<stride>.npz, prints the tables (mean bearing error in m and
+median in deg per W, by kind and by Q bin) and draws the figure; docs/window_site.md holds
+what it showed.
 """
 
 from __future__ import annotations
@@ -56,8 +57,9 @@ MANOEUVRE_MIN_ACCEL = 0.5
 (turning, braking or speeding up), whatever its speed (about the top 10 % of the steps)."""
 DIFF_H_S = 0.5
 """Half-span of the central differences of the truth for speed and acceleration, s."""
-Q_EDGES: tuple[float, ...] = (0.0, 0.5, 0.7, 0.85, 1.0)
-"""Bin edges of the probe cue Q (the SNR bins of the figure)."""
+Q_EDGES: tuple[float, ...] = (0.0, 0.14, 0.2, 0.33, 1.0)
+"""Bin edges of the probe cue Q (the SNR bins of the figure): about the quartiles of Q on
+rooftop-val-tri3's steps (0.14 / 0.20 / 0.33; 97 % of them below 0.5)."""
 
 
 @dataclass(frozen=True)
@@ -285,7 +287,7 @@ def tradeoff_table(err: StepErrors, title: str) -> str:
 
 
 def plot_tradeoff(sets: dict[str, StepErrors], path: str | Path) -> Path:
-    """Mean bearing error (m at the true range) against W (log axis): one row per set, by
+    """Mean bearing error (m at the true range) against W (log axes): one row per set, by
     flight kind (left) and by Q bin (right), each curve labelled with its steps; PNG."""
     # function-local: matplotlib is an optional heavy dependency (the eval extra)
     import matplotlib  # noqa: PLC0415
@@ -306,6 +308,7 @@ def plot_tradeoff(sets: dict[str, StepErrors], path: str | Path) -> Path:
             mall, _, _ = group_means(err, np.zeros(err.n_steps, int), 1)
             ax.plot(err.grid_W, mall[0], color="k", lw=2, ls="--", label=f"all ({err.n_steps})")
             ax.set_xscale("log")
+            ax.set_yscale("log")  # both ends of the U: metres when short, decimetres at best
             ax.set_xticks(err.grid_W[::2], [f"{w:g}" for w in err.grid_W[::2]])
             ax.set_xlabel("window W (s)")
             ax.set_ylabel("bearing error x true range (m)")
@@ -326,27 +329,37 @@ def main(argv: list[str] | None = None) -> int:
                     help="site benchmark (repeat; e.g. rooftop-val-tri3, rooftop-test-tri3)")
     ap.add_argument("--localizer", default="classical",
                     help="classical, classical+refl or onnx (the shipped localizer.onnx)")
-    ap.add_argument("--stride", type=int, default=5, help="every stride-th 10 Hz step")
+    ap.add_argument("--stride", type=int, action="append", default=None,
+                    help="every stride-th 10 Hz step (default 5); once for every benchmark "
+                         "or once per --benchmark, in their order")
     ap.add_argument("--workers", type=int, default=1, help="processes (array sessions)")
     ap.add_argument("--data-dir", default="data_cache", help="benchmark sessions")
     ap.add_argument("--out", type=Path, default=Path("out/window_tradeoff"),
                     help="per-step errors OUT/<benchmark>_<localizer>.npz (reused if present)")
     ap.add_argument("--figure", type=Path, default=None, help="draw the figure into this PNG")
     ns = ap.parse_args(argv)
+    strides = ns.stride or [5]
+    if len(strides) == 1:
+        strides = strides * len(ns.benchmark)
+    if len(strides) != len(ns.benchmark):
+        print(f"error: {len(strides)} --stride values for {len(ns.benchmark)} benchmarks "
+              f"(give one, or one per --benchmark)", file=sys.stderr)
+        return 2
     sets: dict[str, StepErrors] = {}
-    for b in ns.benchmark:
-        path = ns.out / f"{b}_{ns.localizer}_s{ns.stride}.npz"
+    for b, stride in zip(ns.benchmark, strides, strict=True):
+        path = ns.out / f"{b}_{ns.localizer}_s{stride}.npz"
         if path.is_file():
             err = StepErrors.load(path)
         else:
             try:
-                err = benchmark_step_errors(b, ns.data_dir, ns.localizer, ns.stride, ns.workers)
+                err = benchmark_step_errors(b, ns.data_dir, ns.localizer, stride, ns.workers)
             except ValueError as e:
                 print(f"error: {e}", file=sys.stderr)
                 return 2
             err.save(path)
-        sets[f"{b} ({ns.localizer})"] = err
-        print(f"\n{b}, {ns.localizer}: mean bearing error x true range, m (median deg)\n")
+        sets[f"{b} ({ns.localizer}, every {stride}th step)"] = err
+        print(f"\n{b}, {ns.localizer}, every {stride}th step: mean bearing error x true "
+              f"range, m (median deg)\n")
         print(tradeoff_table(err, "W (s)"))
     if ns.figure:
         print(f"\nfigure: {plot_tradeoff(sets, ns.figure)}")
