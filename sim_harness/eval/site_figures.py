@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from adapters.site_session import ARRAYS_DIR, read_site_session
+from sim_harness.eval.drone_truth import single_target_truth
 from sim_harness.eval.evaluate import load_steps
 from sim_harness.eval.mot_eval import load_mot
 from sim_harness.eval.site_eval import FUSED_DIR
@@ -60,7 +61,9 @@ def plot_site_fusion(cell_dir: Path, site_dir: Path, out_png: Path,
         ok = np.isfinite(r) & (r > 0) & (ta >= t0) & (ta <= t1)
         idx = np.flatnonzero(ok)[::max(1, ray_every)]
         o = pl.origin
-        truth_a = site.truth.position_at(ta[idx]).reshape(-1, 3) if site.truth else None
+        # several drones: the ray ends at the range of the drone nearest the estimate
+        truth_a = (single_target_truth(site.truth, ta[idx], pl.to_site(est[idx]))[0]
+                   if site.truth else None)
         for n, k in enumerate(idx):
             u = pl.dir_to_site(est[k] / r[k])
             L = float(np.linalg.norm(truth_a[n] - o)) if truth_a is not None else r[k]

@@ -27,6 +27,7 @@ from sim_harness.eval.site_eval import (
     write_site_table,
 )
 from sim_harness.eval.site_replay import replay_site
+from sim_harness.eval.site_report import write_fusion_results
 from sim_harness.world.layouts import get_layout
 from sim_harness.world.simulate import DroneSpec, SimConfig
 from sim_harness.world.site_sim import write_simulated_site
@@ -89,7 +90,7 @@ def pair_site(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_a_two_drone_site_gets_a_mot_block_of_every_confirmed_track(pair_site: Path,
                                                                     tmp_path: Path) -> None:
-    bdir = tmp_path / "eval" / "rooftop-val-tri3-pair-quick"
+    bdir = tmp_path / "eval" / "rooftop-val-tri3-pair"
     runs = bdir / "runs"
     assert benchmark_sources("rooftop-val-tri3-pair") == "multi"
     assert benchmark_sources("rooftop-val-tri3") == "single"
@@ -142,15 +143,20 @@ def test_a_two_drone_site_gets_a_mot_block_of_every_confirmed_track(pair_site: P
     assert rows[0]["what"] == "fused" and rows[0]["mot_detect_1"] != ""
     assert rows[1]["what"] == "array a" and rows[1]["mot_gospa_mean"] == ""
     # cuas report: the mot table and the figure from what cuas eval wrote
-    doc = {"benchmark": "rooftop-val-tri3-pair", "quick": True, "site": True,
+    doc = {"benchmark": "rooftop-val-tri3-pair", "quick": False, "site": True,
            "aggregation": "pooled", "sessions": [pair_site.name], "cells": {CELL.name: entry}}
     (bdir / "metrics.json").write_text(json.dumps(doc, allow_nan=True))
+    (bdir / "manifest.json").write_text(json.dumps({"sessions": [pair_site.name],
+                                                    "session_dirs": [str(pair_site)]}))
     md = write_multi_results(tmp_path / "eval", tmp_path / "report", "cuas report ...")
     assert md is not None and (tmp_path / "report" / "img" /
-                               "mot_rooftop-val-tri3-pair-quick.png").stat().st_size > 0
+                               "mot_rooftop-val-tri3-pair.png").stat().st_size > 0
+    # the fusion section's figure of the same set (its rays end at the nearest drone)
+    assert write_fusion_results(tmp_path / "eval", tmp_path / "report", {}, "...") is not None
+    assert (tmp_path / "report" / "img" / "fusion_rooftop-val-tri3-pair.png").is_file()
     text = md.read_text()
     assert f"| {CELL.name} | {mot['gospa_mean']:.2f} |" in text
-    assert "ghost tracks" in text and "mot_rooftop-val-tri3-pair-quick.png" in text
+    assert "ghost tracks" in text and "mot_rooftop-val-tri3-pair.png" in text
 
 
 def _truth_of(z: dict[str, np.ndarray]) -> Truth:
