@@ -28,6 +28,7 @@ what it showed.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -323,9 +324,78 @@ def plot_tradeoff(sets: dict[str, StepErrors], path: str | Path) -> Path:
     return out
 
 
+def kinds_of_track(t: np.ndarray, truth: np.ndarray, h: float = DIFF_H_S) -> np.ndarray:
+    """(K,) flight kind (FLIGHT_KINDS) of scans at times t (K,) s from their truth (K, 3) m
+    (NaN rows allowed), by `flight_kind` on central differences over +-h of the truth
+    interpolated in time."""
+    ok = np.all(np.isfinite(truth), axis=1)
+    if ok.sum() < 2:
+        return np.zeros(t.shape[0], int)
+
+    def pos(tt: np.ndarray) -> np.ndarray:
+        return np.stack([np.interp(tt, t[ok], truth[ok, i]) for i in range(3)], axis=1)
+
+    def vel(tt: np.ndarray) -> np.ndarray:
+        return (pos(tt + h) - pos(tt - h)) / (2 * h)
+
+    v = vel(t)
+    a = (vel(t + h) - vel(t - h)) / (2 * h)
+    return flight_kind(np.linalg.norm(v, axis=1), np.linalg.norm(a, axis=1))
+
+
+def fused_by_kind(bench_dir: str | Path) -> str:
+    """Markdown table of a site `cuas eval` output (OUT/BENCH): per cell of its metrics.json
+    the fused E pooled (metrics.json), L_t, the mean window and the fused E per flight kind
+    (`kinds_of_track` on each site session's fused steps: scans with the drone present and a
+    fused estimate), with the scans of each kind.
+
+    Raises:
+        FileNotFoundError: no metrics.json in bench_dir.
+    """
+    # function-local: evaluate pulls the replay stack, needed by this table only
+    from sim_harness.eval.evaluate import load_steps  # noqa: PLC0415
+
+    b = Path(bench_dir)
+    doc_path = b / "metrics.json"
+    if not doc_path.is_file():
+        raise FileNotFoundError(f"{doc_path} does not exist (run cuas eval on a site set)")
+    doc = json.loads(doc_path.read_text())
+    head = ("| cell | fused E (m) | L_t (s) | mean W (s) | "
+            + " | ".join(f"E {k} (m)" for k in FLIGHT_KINDS) + " |")
+    lines = [head, "|" + "---|" * (4 + len(FLIGHT_KINDS))]
+    counts: np.ndarray | None = None
+    for name, cell in doc["cells"].items():
+        if cell.get("status", "ok") != "ok" or cell["policy"] == "constant":
+            continue
+        m = cell["metrics"]
+        errs: list[list[float]] = [[] for _ in FLIGHT_KINDS]
+        ws: list[np.ndarray] = []
+        for fused in sorted((b / "runs" / cell["cell_id"]).glob("*/fused/steps.npz")):
+            z = load_steps(fused.parent)
+            ok = z["present"] & np.all(np.isfinite(z["est"]), axis=1)
+            kind = kinds_of_track(z["t_k"], np.where(z["present"][:, None], z["truth"], np.nan))
+            e = np.linalg.norm(z["est"].astype(float) - z["truth"].astype(float), axis=1)
+            for k in range(len(FLIGHT_KINDS)):
+                errs[k] += list(e[ok & (kind == k)])
+            ws.append(z["W"][np.isfinite(z["W"])])
+        n = np.array([len(v) for v in errs])
+        counts = n if counts is None else counts
+        w = np.concatenate(ws) if ws else np.array([np.nan])
+        per_kind = " | ".join(f"{np.mean(v):.3f}" if v else "" for v in errs)
+        lines.append(f"| {name} | {m['E']:.3f} | {m['Lt']:.3f} | {np.mean(w):.2f} | "
+                     f"{per_kind} |")
+    if counts is not None:
+        lines.append("| scans (first cell) | | | | "
+                     + " | ".join(str(int(c)) for c in counts) + " |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--benchmark", action="append", required=True,
+    ap.add_argument("--fused", type=Path, default=None,
+                    help="instead: the fused E per flight kind of every cell of a site "
+                         "`cuas eval` output OUT/BENCH (its metrics.json and fused steps)")
+    ap.add_argument("--benchmark", action="append", default=None,
                     help="site benchmark (repeat; e.g. rooftop-val-tri3, rooftop-test-tri3)")
     ap.add_argument("--localizer", default="classical",
                     help="classical, classical+refl or onnx (the shipped localizer.onnx)")
@@ -338,6 +408,15 @@ def main(argv: list[str] | None = None) -> int:
                     help="per-step errors OUT/<benchmark>_<localizer>.npz (reused if present)")
     ap.add_argument("--figure", type=Path, default=None, help="draw the figure into this PNG")
     ns = ap.parse_args(argv)
+    if ns.fused is not None:
+        try:
+            print(fused_by_kind(ns.fused))
+        except FileNotFoundError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        return 0
+    if not ns.benchmark:
+        ap.error("--benchmark is required (or --fused)")
     strides = ns.stride or [5]
     if len(strides) == 1:
         strides = strides * len(ns.benchmark)

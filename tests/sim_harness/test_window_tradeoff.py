@@ -17,6 +17,8 @@ from sim_harness.eval.window_tradeoff import (
     array_step_errors,
     bearing_errors,
     flight_kind,
+    fused_by_kind,
+    kinds_of_track,
     main,
     plot_tradeoff,
     q_bins,
@@ -85,3 +87,19 @@ def test_main_refuses_a_single_array_benchmark(capsys: pytest.CaptureFixture[str
                                                tmp_path: Path) -> None:
     assert main(["--benchmark", "rooftop-test", "--out", str(tmp_path)]) == 2
     assert "not a site benchmark" in capsys.readouterr().err
+
+
+def test_kinds_of_track_from_the_truth_of_fused_scans() -> None:
+    t = np.arange(0.0, 20.0, 0.1)
+    still = np.zeros((t.size, 3))
+    fast = np.stack([2.0 * t, 0 * t, 0 * t], axis=1)  # 2 m/s straight: a fast pass
+    assert set(kinds_of_track(t, still)[10:-10]) == {FLIGHT_KINDS.index("hover")}
+    assert set(kinds_of_track(t, fast)[10:-10]) == {FLIGHT_KINDS.index("fast pass")}
+    circle = np.stack([5 * np.cos(0.2 * t), 5 * np.sin(0.2 * t), 0 * t], axis=1)  # 1 m/s,
+    # 0.2 m/s^2: cruise
+    assert set(kinds_of_track(t, circle)[10:-10]) == {FLIGHT_KINDS.index("cruise")}
+
+
+def test_fused_by_kind_refuses_a_directory_without_metrics(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="metrics.json"):
+        fused_by_kind(tmp_path)
