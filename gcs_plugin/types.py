@@ -6,6 +6,7 @@ P = M(M-1)/2 microphone pairs (i < j, lexicographic order).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -190,6 +191,9 @@ class Measurement:
         source_index: 0 for the step's dominant source (the localizer's estimate); 1, 2, ...
             for the further sources a multi-source front-end found in the same step
             (`gcs_plugin.loop.measurement.measurements_from_step`: bearings only).
+        detection_score: the multi-source front-end's detection score of this bearing
+            (peak over background, passed its detection test); NaN: not from a detection
+            (the localizer's own direction), whose presence the step's cues decide.
     """
 
     array_id: str
@@ -204,6 +208,7 @@ class Measurement:
     alpha: float
     cues: ProbeCues | AcousticState
     source_index: int = 0
+    detection_score: float = math.nan
 
     def __post_init__(self) -> None:
         if not self.array_id:

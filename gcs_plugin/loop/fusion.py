@@ -40,8 +40,9 @@ time (an array may give several: the dominant bearing and the extra sources of a
 multi-source front-end). Association is global nearest neighbour (GNN,
 gcs_plugin.loop.association): the step's measurements against the live tracks, each pair's
 d2 from the track predicted to the step's UTC; a pair may be joined when d2 is inside the
-gate, the measurement passed the presence gate (the Tracker's q_min, c_min on its cues) and
-the track has not yet taken a measurement of that array in this scan; the assignment joins
+gate, the measurement passed the presence gate (the Tracker's q_min, c_min on its cues; for
+a multi-source detection, its detection test: `FusionTracker.present`) and the track has not
+yet taken a measurement of that array in this scan; the assignment joins
 at most one measurement to a track and one track to a measurement, as many pairs as
 possible, then least total d2. Verified tracks are assigned first, unverified ones (below)
 get what is left. The gate: d2 <= the chi-square quantile (of the measurement's 2 or 3 dof)
@@ -434,6 +435,14 @@ class FusionTracker:
                           n_measurements=len(ms), n_used=n_used,
                           updated=tuple(sorted(k for k, v in took.items() if v and k in shown)))
 
+    def present(self, m: Measurement) -> bool:
+        """The presence test of one measurement: a multi-source detection (finite
+        detection_score) passed the front-end's own test; any other the Tracker's presence
+        gate on its step's cues."""
+        if math.isfinite(m.detection_score):
+            return True
+        return self.lc.presence(m.cues)  # type: ignore[arg-type]
+
     def _associate(self, group: list[Measurement], tracks: list[_FusedTrack],
                    took: dict[int, list[float]], nearest: dict[int, float],
                    used_arrays: dict[int, set[str]]) -> list[Measurement]:
@@ -441,7 +450,7 @@ class FusionTracker:
         tracks they are assigned to; returns the free ones (presence passed, none)."""
         if not group:
             return []
-        present = [self.lc.presence(m.cues) for m in group]  # type: ignore[arg-type]
+        present = [self.present(m) for m in group]
         d2 = np.zeros((len(group), len(tracks)))
         allowed = np.zeros(d2.shape, dtype=bool)
         pred = []

@@ -24,13 +24,16 @@ nanoseconds since the Unix epoch):
     range_m            > 0, m; null: no range
     sigma_log_range    > 0; null: inf (no range, or a range not to be used)
     W, alpha           window s (> 0), feature weight
+    score              optional: the multi-source front-end's detection score (Measurement.
+                       detection_score); absent or null: NaN (not a detection)
     cues               {"kind": "probe", "Q", "D", "C_clo", "tau": [P], "q": [P]} (ProbeCues)
                        or {"kind": "state", "Q", "D", "C_clo", "xi_bar"} (AcousticState);
                        a cue number may be null (NaN: the step's own cue was undefined)
     extra              optional, kind "measurement" only: the step's further sources (a
                        multi-source front-end, gcs_plugin.loop.measurement.
                        measurements_from_step), a list of at most MAX_EXTRA objects
-                       {"source_index": int >= 1, "u": [e, n, u], "sigma_u_rad": > 0};
+                       {"source_index": int >= 1, "u": [e, n, u], "sigma_u_rad": > 0,
+                       "score": optional as above};
                        each is a bearing-only Measurement sharing the rest of the fields
                        with the dominant one (range null, sigma_log_range null). Absent:
                        none. A reader that predates the field ignores it (and sees the
@@ -133,6 +136,8 @@ def encode_report(report: StepReport) -> bytes:
               "sigma_u_rad": m.sigma_u_rad,
               "range_m": _num(m.range_m), "sigma_log_range": _num(m.sigma_log_range),
               "W": m.W, "alpha": m.alpha, "cues": _cues_dict(m.cues)}
+        if math.isfinite(m.detection_score):
+            d["score"] = m.detection_score
     if report.extra:
         if m is None:
             raise ValueError(f"report of {report.array_id!r}: extra sources need the "
@@ -147,7 +152,10 @@ def encode_report(report: StepReport) -> bytes:
                                  f"{e.source_index} is not a bearing-only further source "
                                  "of the same array and step")
         d["extra"] = [{"source_index": e.source_index, "u": [float(v) for v in e.u],
-                       "sigma_u_rad": e.sigma_u_rad} for e in report.extra]
+                       "sigma_u_rad": e.sigma_u_rad}
+                      | ({"score": e.detection_score} if math.isfinite(e.detection_score)
+                         else {})
+                      for e in report.extra]
     return json.dumps(d, allow_nan=False, separators=(",", ":")).encode()
 
 
@@ -249,12 +257,20 @@ def decode_report(payload: bytes, array_id: str | None = None) -> StepReport:
                         range_m=_real(d, "range_m", where, nullable=True),
                         sigma_log_range=math.inf if math.isnan(srange) else srange,
                         W=_real(d, "W", where), alpha=_real(d, "alpha", where),
-                        cues=_cues(_field(d, "cues", where), where))
+                        cues=_cues(_field(d, "cues", where), where),
+                        detection_score=_score(d, where))
     except ReportError:
         raise
     except (ValueError, TypeError) as exc:
         raise ReportError("value", f"{where}: {str(exc)[:160]}") from None
     return StepReport(aid, t_k, utc, m, sim, _extra(d, m, where))
+
+
+def _score(d: dict[str, Any], where: str) -> float:
+    """The optional "score" (absent or null: NaN)."""
+    if d.get("score") is None:
+        return math.nan
+    return _real(d, "score", where)
 
 
 def _extra(d: dict[str, Any], m: Measurement, where: str) -> tuple[Measurement, ...]:
@@ -276,7 +292,8 @@ def _extra(d: dict[str, Any], m: Measurement, where: str) -> tuple[Measurement, 
         try:
             out.append(replace(m, u=_reals(e, "u", w, 3),
                                sigma_u_rad=_real(e, "sigma_u_rad", w), range_m=math.nan,
-                               sigma_log_range=math.inf, source_index=si))
+                               sigma_log_range=math.inf, source_index=si,
+                               detection_score=_score(e, w)))
         except ReportError:
             raise
         except (ValueError, TypeError) as exc:

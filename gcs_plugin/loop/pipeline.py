@@ -88,9 +88,10 @@ class StepResult:
         track: the tracker's output (its `utc` set). localized: whether the localizer ran.
         gap: whether the probe or window had missing samples.
         utc_k: t_k in UTC. utc_out: t_out (estimate.t_out) in UTC.
-        sources: the further sources a multi-source front-end found in the step's window
-            (array frame, strongest first), those farther than its dominant_separation_deg
-            from the localizer's direction; () without a front-end or on a gap step.
+        sources: every source a multi-source front-end found in the step's window (array
+            frame, strongest first), the one the localizer also saw among them; () without
+            a front-end, on a gap step, or when the front-end found none.
+            `gcs_plugin.loop.measurement.measurements_from_step` turns them into bearings.
     """
 
     t_k: float
@@ -277,9 +278,7 @@ class Pipeline:
         assert clock is not None  # set by the push that filled the buffer
         sources: tuple[DirectionDetection, ...] = ()
         if p is not None and self.multi_source is not None:
-            n_p = float(np.linalg.norm(p))
-            sources = self.multi_source.extra_sources(
-                self.multi_source.detect(window), p / n_p if n_p > 0 else None)
+            sources = self.multi_source.detect(window)
         track = self.tracker.step(pend.t_k, p, pend.cues)
         track = replace(track, utc=clock.utc(track.t))
         L_i = pend.elapsed + (self.clock() - t1)

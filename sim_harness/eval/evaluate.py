@@ -199,6 +199,12 @@ def missing_reason(cell: Cell, localizer_model: Path) -> str | None:
     return None
 
 
+SOURCES_LAYOUT = "every-detection"
+"""What a multi-source replay's StepResult.sources holds (part of the fingerprint, so a
+change makes older multi-source results stale): every detection of the front-end, strongest
+first (earlier: only those away from the localizer's direction)."""
+
+
 def fingerprint(cell: Cell, localizer_model: Path, sources: str = "single") -> str:
     """sha256 of the cell spec and of every artifact it uses (what makes a result stale);
     sources "multi" (a multi-source replay) is part of it, "single" leaves it as it was."""
@@ -207,7 +213,7 @@ def fingerprint(cell: Cell, localizer_model: Path, sources: str = "single") -> s
     spec: dict[str, Any] = {"policy": cell.policy, "localizer": cell.localizer,
                             "anchor": cell.anchor, "artifacts": arts}
     if sources != "single":
-        spec["sources"] = sources
+        spec["sources"] = f"{sources}/{SOURCES_LAYOUT}"
     desc = json.dumps(spec, sort_keys=True)
     return hashlib.sha256(desc.encode()).hexdigest()
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -194,3 +195,19 @@ def test_extras_must_be_bearing_only_further_sources_of_the_step() -> None:
         encode_report(StepReport("b", m.t_k, m.utc, None, extra=(_extra(m, 1, m.u, 0.1),)))
     with pytest.raises(ValueError, match="bearing-only"):
         encode_report(StepReport("b", m.t_k, m.utc, m, extra=(m,)))
+
+
+def test_detection_scores_round_trip_and_absent_ones_read_as_nan() -> None:
+    m = replace(_measurement(), detection_score=14.5)
+    e1 = replace(_extra(m, 1, np.array([0.0, 0.6, 0.8]), 0.021), detection_score=11.25)
+    got = decode_report(encode_report(StepReport("b", m.t_k, m.utc, m, simulated=True,
+                                                 extra=(e1,))), "b")
+    assert [x.detection_score for x in got.measurements] == [14.5, 11.25]
+    plain = decode_report(encode_report(StepReport("b", m.t_k, m.utc, _measurement(),
+                                                   simulated=True)), "b")
+    assert math.isnan(plain.measurement.detection_score)
+    d = json.loads(encode_report(StepReport("b", m.t_k, m.utc, m, simulated=True)))
+    d["score"] = "high"
+    with pytest.raises(ReportError) as err:
+        decode_report(json.dumps(d).encode(), "b")
+    assert err.value.reason == "field"

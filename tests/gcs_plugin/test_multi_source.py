@@ -151,11 +151,12 @@ def test_the_pipeline_carries_the_second_source_and_is_unchanged_without_the_fro
         assert a.t_k == b.t_k and a.localized == b.localized
     full = [s for s in on if s.estimate.W >= 0.5 - 1e-9]
     assert full
-    for s in full:
+    for s in full:  # every detection: the dominant drone's and the other's
         u_dom = s.estimate.p / np.linalg.norm(s.estimate.p)
-        other = d2 if angle_deg(u_dom, d1) < angle_deg(u_dom, d2) else d1
-        assert len(s.sources) == 1
-        assert angle_deg(s.sources[0].u, other) < 1.5
+        mine, other = (d1, d2) if angle_deg(u_dom, d1) < angle_deg(u_dom, d2) else (d2, d1)
+        assert len(s.sources) == 2
+        assert min(angle_deg(d.u, mine) for d in s.sources) < 1.5
+        assert min(angle_deg(d.u, other) for d in s.sources) < 1.5
 
     placement = ArrayPlacement("mmaud-rig", east_m=5.0, north_m=-2.0, up_m=1.0, yaw_deg=90.0)
     model = UncertaintyModel("classical", coef_u=(math.log(0.02),), coef_logr=(math.log(0.3),),
@@ -164,13 +165,19 @@ def test_the_pipeline_carries_the_second_source_and_is_unchanged_without_the_fro
     ms = measurements_from_step(step, placement, model)
     first = measurement_from_step(step, placement, model)
     assert first is not None and len(ms) == 2
-    np.testing.assert_array_equal(ms[0].u, first.u)
-    assert ms[0].source_index == 0 and ms[0].has_range
+    u_dom = step.estimate.p / np.linalg.norm(step.estimate.p)
+    near = min(step.sources, key=lambda d: angle_deg(d.u, u_dom))
+    far = next(d for d in step.sources if d is not near)
+    # the dominant measurement: the front-end's direction nearest the localizer's, with the
+    # localizer's range; the other detection bearing-only
+    np.testing.assert_allclose(ms[0].u, placement.dir_to_site(near.u), atol=1e-12)
+    assert ms[0].sigma_u_rad == near.sigma_u_rad
+    assert ms[0].source_index == 0 and ms[0].has_range and ms[0].range_m == first.range_m
     extra = ms[1]
     assert extra.source_index == 1 and not extra.has_range
     assert math.isnan(extra.range_m) and extra.sigma_log_range == math.inf
-    assert extra.sigma_u_rad == step.sources[0].sigma_u_rad
-    np.testing.assert_allclose(extra.u, placement.dir_to_site(step.sources[0].u), atol=1e-12)
+    assert extra.sigma_u_rad == far.sigma_u_rad
+    np.testing.assert_allclose(extra.u, placement.dir_to_site(far.u), atol=1e-12)
     np.testing.assert_array_equal(extra.origin, placement.origin)
     assert (extra.t_k, extra.utc, extra.W) == (first.t_k, first.utc, first.W)
     plain = measurements_from_step(off[-1], placement, model)
