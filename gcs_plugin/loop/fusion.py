@@ -69,8 +69,13 @@ Birth (from the measurements of a scan that no track took, presence passed):
   together still pass the joint miss gate (2n - 3 dof).
 - supported (three or more arrays): born at once, verified. The candidates with most
   arrays first, then least d2 per dof; a bearing births at most one track.
-- unsupported pairs (only two arrays agree): born, largest crossing first, each bearing at
-  most once, as unverified tracks: tracked like any other but in no FusionStep and not in
+- unsupported pairs (only two arrays agree): born, least miss d2 first (then largest
+  crossing), each bearing at most once, as unverified tracks (least miss first: a
+  front-end's weak spurious bearing crossing another drone's true one misses by more than
+  that drone's two true bearings, and must not take one of them; in the simulated
+  two-drone triangle-3 test, largest-crossing-first gave drone 2 detect 0.18 and a false
+  track, least-miss-first 0.95 and none; rooftop-val-tri3-pair unchanged): tracked like
+  any other but in no FusionStep and not in
   `tracks_at` until verified, by `birth_scans` hits in a row (default BIRTH_SCANS = 3, so
   with the Tracker's n_confirm 3 it is shown on the scan it can be confirmed) or by a
   bearing of an array other than its two. A ghost (bearings of two different drones that
@@ -505,7 +510,7 @@ class FusionTracker:
             if used.isdisjoint(c.members) and not self._near_track(c.p, c.Pp):
                 self._start(c.p, c.Pp, utc, QUALITY_TRIANGULATED, [free[i] for i in c.members])
                 used |= set(c.members)
-        for c in sorted((c for c in cands if len(c.members) == 2), key=lambda c: -c.ang):
+        for c in sorted((c for c in cands if len(c.members) == 2), key=lambda c: (c.d2, -c.ang)):
             if used.isdisjoint(c.members) and not self._near_track(c.p, c.Pp):
                 self._start(c.p, c.Pp, utc, QUALITY_TRIANGULATED, [free[i] for i in c.members],
                             verified=False)

@@ -150,7 +150,9 @@ def test_the_edge_reports_every_bearing_of_a_step_and_the_fusion_takes_them_all(
     node = FusionNode(cfg, NoCueSink())
     rep = EdgeReporter(None, cfg, node)
     u1 = np.array([-0.6, 0.8, 0.0])
-    step = _step((DirectionDetection(u=u1, sigma_u_rad=0.03, score=9.0),))
+    u0 = np.array([3.0, 8.0, 6.0]) / np.linalg.norm([3.0, 8.0, 6.0])  # the localizer's
+    step = _step((DirectionDetection(u=u0, sigma_u_rad=0.01, score=30.0),
+                  DirectionDetection(u=u1, sigma_u_rad=0.03, score=12.0)))
     report = rep.report("b", step)
     assert len(report.measurements) == 2 and report.extra[0].source_index == 1
     # the further bearing is in the site frame: array b's yaw applied

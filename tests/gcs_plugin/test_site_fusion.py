@@ -176,7 +176,9 @@ def test_a_single_array_site_tracks_an_extra_source_as_a_second_drone() -> None:
             d = pl.dir_to_array(second_drone(k * DT) - pl.origin)
             d = d / np.linalg.norm(d) + SIGMA_U * rng.standard_normal(3)
             extra = DirectionDetection(u=d / np.linalg.norm(d), sigma_u_rad=SIGMA_U, score=8.0)
-            out.append(replace(s, sources=(extra,) if with_extra else ()))
+            p = np.asarray(s.estimate.p)  # the front-end's detection of the dominant drone
+            dom = DirectionDetection(u=p / np.linalg.norm(p), sigma_u_rad=SIGMA_U, score=20.0)
+            out.append(replace(s, sources=(dom, extra) if with_extra else ()))
         return out
 
     for with_extra in (True, False):
