@@ -40,6 +40,7 @@ import tempfile
 import threading
 import time
 import urllib.request
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -75,9 +76,10 @@ def _cpu_s(pid: int) -> float:
     return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _cpu_tree_s(pid: int) -> float:
-    """CPU seconds of `pid` and its live children (the worker processes)."""
-    total = _cpu_s(pid)
+def _tree_sum(pid: int, value: Callable[[int], float]) -> float:
+    """value(p) summed over `pid` and its live children (the worker processes); a child
+    that is gone (OSError) counts 0."""
+    total = value(pid)
     try:
         with open(f"/proc/{pid}/task/{pid}/children") as fh:
             kids = [int(c) for c in fh.read().split()]
@@ -85,33 +87,29 @@ def _cpu_tree_s(pid: int) -> float:
         kids = []
     for k in kids:
         try:
-            total += _cpu_s(k)
+            total += value(k)
         except OSError:
             continue
     return total
+
+
+def _rss_mb(p: int) -> float:
+    """Resident memory of process p, MiB."""
+    with open(f"/proc/{p}/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return 0.0
+
+
+def _cpu_tree_s(pid: int) -> float:
+    """CPU seconds of `pid` and its live children (the worker processes)."""
+    return _tree_sum(pid, _cpu_s)
 
 
 def _rss_tree_mb(pid: int) -> float:
     """Resident memory (MiB) of `pid` and its live children (the worker processes)."""
-    def rss(p: int) -> float:
-        with open(f"/proc/{p}/status") as fh:
-            for line in fh:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024.0
-        return 0.0
-
-    total = rss(pid)
-    try:
-        with open(f"/proc/{pid}/task/{pid}/children") as fh:
-            kids = [int(c) for c in fh.read().split()]
-    except OSError:
-        kids = []
-    for k in kids:
-        try:
-            total += rss(k)
-        except OSError:
-            continue
-    return total
+    return _tree_sum(pid, _rss_mb)
 
 
 def rss_flatness(samples: list[tuple[float, float]], last_s: float) -> float:

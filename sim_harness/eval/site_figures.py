@@ -19,6 +19,7 @@ site session's placements).
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -87,14 +88,7 @@ def plot_site_fusion(cell_dir: Path, site_dir: Path, out_png: Path,
     az.set_ylabel("z up (m)")
     az.legend(fontsize=7, loc="best", ncol=2)
     az.set_title("height", fontsize=9)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=90)
-    plt.close(fig)
-    return out_png
+    return _save(fig, out_png, title)
 
 
 def plot_mot(fused_dir: Path, out_png: Path, title: str = "",
@@ -147,6 +141,13 @@ def plot_mot(fused_dir: Path, out_png: Path, title: str = "",
     ag.set_xlabel("t (s)")
     ag.set_ylabel("GOSPA (m; c = 5, p = 2)")
     ag.set_title("GOSPA per step", fontsize=9)
+    return _save(fig, out_png, title)
+
+
+def _save(fig: Any, out_png: Path | str, title: str) -> Path:
+    """Title, lay out, write (parents made) and close a figure; returns the PNG path."""
+    # function-local: matplotlib is an optional heavy dependency (the eval extra)
+    import matplotlib.pyplot as plt  # noqa: PLC0415
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
