@@ -100,7 +100,9 @@ from sim_harness.world.benchmarks import SITE_BENCHMARKS, get_benchmark, materia
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CACHE = REPO / "data_cache"
-EVAL_BENCHMARKS = ("rooftop-test", "carpark-test", "rooftop-val")
+EVAL_BENCHMARKS = ("rooftop-test", "carpark-test", "rooftop-val", "rooftop-test-alt")
+"""Single-array benchmarks `cuas eval` scores (rooftop-test-alt: rooftop-test's flights
+through the held-out second synthesis path, sim_harness.world.alt_synthesis; reported only)."""
 MULTI_DRONE_BENCHMARKS = ("rooftop-test-pair", "rooftop-val-pair")
 """Single-array benchmarks of several drones: `cuas eval` scores them with
 sim_harness.eval.multi_eval (every confirmed track vs every drone, direction per drone)."""

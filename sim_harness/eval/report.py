@@ -637,6 +637,15 @@ def build_report(eval_dir: Path, out_dir: Path, command: str) -> Path:
     else:
         md += ["## Table II analog: carpark-test (zero-shot cross-domain)", "",
                f"missing: no carpark-test eval in {eval_dir}", ""]
+    alt = evals.get("rooftop-test-alt")
+    if alt is not None:
+        md += ["## The held-out synthesis style: rooftop-test-alt (every cell)", "",
+               "rooftop-test's flights, drones and seeds through the second synthesis path "
+               "(sim_harness/world/alt_synthesis.py: its own source, reflection and noise "
+               "models), never used to train or choose: how each localizer carries to a "
+               "world that is not our simulator. Compare with the same cells of Table I.", "",
+               provenance(alt), "",
+               metric_table(alt, [Row(c, c) for c in sorted(alt.doc["cells"])], T1_COLS), ""]
     base = rt or cp or next(iter(evals.values()))
     md += [f"## Table III analog: E (m) at each fixed window vs adaptive ({base.benchmark})", "",
            provenance(base), "", table_iii(base), "",
