@@ -170,7 +170,8 @@ def test_cuas_stop_and_unload_join_the_runner_threads(rooftop: Path, tmp_path: P
         mod.cmd_cuas(["stop"])
         said = capsys.readouterr().out
         assert "cuas: live plugin stopped: 100 chunks" in said, said
-        assert {t.ident for t in threading.enumerate()} <= before
+        left = [t.name for t in threading.enumerate() if t.ident not in before]
+        assert not left, f"threads left after stop: {left}"
         mod.cmd_cuas(["live", str(cfg)])  # start again, then unload stops it
         end = time.monotonic() + 20.0
         while "cuas: live on site" not in capsys.readouterr().out:
@@ -178,7 +179,8 @@ def test_cuas_stop_and_unload_join_the_runner_threads(rooftop: Path, tmp_path: P
             mod.idle_task()
             time.sleep(0.02)
         mod.unload()
-        assert {t.ident for t in threading.enumerate()} <= before
+        left = [t.name for t in threading.enumerate() if t.ident not in before]
+        assert not left, f"threads left after unload: {left}"
     finally:
         mod.unload()
         if sess is not None:
