@@ -721,6 +721,11 @@ def _merge(parts: list[dict[str, Any]], latencies: LatencyHistogram,
     return {"arrays": arrays, "totals": totals}
 
 
+WORKER_DRAIN_S = 0.3
+"""How long the parent of `--workers` keeps its zenoh session open after the workers
+exit, s, so their last track messages reach the other peers."""
+
+
 def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
                 stop: threading.Event) -> dict[str, Any]:
     """Parent of `--workers K`: a zenoh router on `zs.listen`, K `cuas run --worker` clients
@@ -797,6 +802,10 @@ def run_workers(cfg: SiteConfig, args: argparse.Namespace, zs: ZenohSettings,
                 d = json.loads(lat.read_text())
                 latencies.merge(LatencyHistogram.from_json(d["latency"]))
                 overheads.merge(LatencyHistogram.from_json(d["overhead"]))
+        # the workers' last tracks (their final flush) may still be in this session's
+        # routing queue to other peers when the workers exit: let them drain before closing
+        # (a fresh-clone CI run once lost 1 of 51 without this)
+        time.sleep(WORKER_DRAIN_S)
         listener.close()
         cues = sink.counters()
         cue_select.close()
