@@ -85,7 +85,8 @@ DEFAULT_THRESHOLD = 10.0
 DEFAULT_RELATIVE_THRESHOLD = 0.4
 """Score a further source must reach as a fraction of the strongest one's (step 5)."""
 DOMINANT_SEPARATION_DEG = 8.0
-"""A detection within this angle of the localizer's direction is the dominant source."""
+"""A detection within this angle of the localizer's direction is the dominant source
+(`gcs_plugin.loop.measurement.measurements_from_step`, which gives it the localizer's range)."""
 SIGMA_U_K = 0.4
 SIGMA_U_MIN = math.radians(0.5)
 SIGMA_U_MAX = math.radians(20.0)
@@ -128,8 +129,6 @@ class MultiSourceFrontEnd:
         mask_coherence: phase agreement above which a band bin belongs to a found source.
         refine_steps: Newton steps per peak.
         full_scale_pa: pascals at digital full scale (for level_db); None: level NaN.
-        dominant_separation_deg: `extra_sources` keeps the detections farther than this
-            from the dominant direction.
         c: speed of sound, m/s.
     """
 
@@ -140,7 +139,6 @@ class MultiSourceFrontEnd:
                  min_elevation_deg: float = 0.0, min_separation_deg: float = 8.0,
                  mask_coherence: float = 0.5, refine_steps: int = 6,
                  full_scale_pa: float | None = None,
-                 dominant_separation_deg: float = DOMINANT_SEPARATION_DEG,
                  c: float = 343.0) -> None:
         pos = np.asarray(geometry.mic_positions, dtype=np.float64)
         if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] < 3:
@@ -168,7 +166,6 @@ class MultiSourceFrontEnd:
         self.mask_coherence = float(mask_coherence)
         self.refine_steps = int(refine_steps)
         self.full_scale_pa = None if full_scale_pa is None else float(full_scale_pa)
-        self.dominant_separation_deg = float(dominant_separation_deg)
         pairs = pair_indices(self.n_mics)
         self._pi = np.array([i for i, _ in pairs])
         self._pj = np.array([j for _, j in pairs])
@@ -336,14 +333,3 @@ class MultiSourceFrontEnd:
             if not alive.any():
                 break
         return tuple(found)
-
-    def extra_sources(self, detections: tuple[DirectionDetection, ...],
-                      u_dominant: np.ndarray | None) -> tuple[DirectionDetection, ...]:
-        """The detections that are not the dominant source: farther than
-        `dominant_separation_deg` from u_dominant (3,) array frame (None: no dominant
-        direction, so every detection but the strongest, which stands for it)."""
-        if u_dominant is None or not np.all(np.isfinite(u_dominant)) \
-                or float(np.linalg.norm(u_dominant)) < 1e-12:
-            return tuple(detections[1:])
-        return tuple(d for d in detections
-                     if angle_deg(d.u, u_dominant) > self.dominant_separation_deg)

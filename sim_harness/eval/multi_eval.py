@@ -50,7 +50,6 @@ import os
 import time
 from collections.abc import Sequence
 from dataclasses import asdict
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -73,7 +72,6 @@ from sim_harness.eval.evaluate import (
     benchmark_sources,
     concat_steps,
     fingerprint,
-    git_commit,
     load_steps,
     missing_reason,
 )
@@ -85,6 +83,7 @@ from sim_harness.eval.site_eval import (
     mot_summary_line,
     site_cells,
     steps_from_arrays,
+    write_manifest,
 )
 from sim_harness.eval.site_replay import fuse_arrays
 from sim_harness.world.benchmarks import materialize_benchmark
@@ -293,13 +292,7 @@ def evaluate_multi_benchmark(cfg: EvalConfig, options: FusionOptions = DEFAULT_F
            "cells": entries}
     _atomic_json(bdir / "metrics.json", doc)
     write_multi_table(bdir / "metrics.csv", entries)
-    _atomic_json(bdir / "manifest.json", {
-        "benchmark": cfg.benchmark, "quick": cfg.quick, "commit": git_commit(),
-        "command": cfg.command, "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
-        "jobs": cfg.jobs, "wall_s": time.perf_counter() - t0,
-        "sessions": [s.name for s in sessions], "session_dirs": [str(s) for s in sessions],
-        "cells": [asdict(c) | {"name": c.name, "cell_id": c.cell_id} for c in cells],
-        "fusion_options": asdict(options)})
+    write_manifest(bdir, cfg, t0, sessions, cells, options)
     return doc
 
 

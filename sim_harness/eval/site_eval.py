@@ -369,13 +369,7 @@ def evaluate_site_benchmark(cfg: EvalConfig, options: FusionOptions = DEFAULT_FU
            "cells": entries, "constant_position_m": [float(v) for v in position]}
     _atomic_json(bdir / "metrics.json", doc)
     write_site_table(bdir / "metrics.csv", entries)
-    _atomic_json(bdir / "manifest.json", {
-        "benchmark": cfg.benchmark, "quick": cfg.quick, "commit": git_commit(),
-        "command": cfg.command, "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
-        "jobs": cfg.jobs, "wall_s": time.perf_counter() - t0,
-        "sessions": [s.name for s in sites], "session_dirs": [str(s) for s in sites],
-        "cells": [asdict(c) | {"name": c.name, "cell_id": c.cell_id} for c in cells],
-        "fusion_options": asdict(options)})
+    write_manifest(bdir, cfg, t0, sites, cells, options)
     return doc
 
 
@@ -393,6 +387,20 @@ def mot_csv_fields(mot: dict[str, Any] | None, n_drones: int) -> list[Any]:
             mot["detect"][i] if i < len(mot["detect"]) else None) for i in range(n_drones)]
     return [("" if mot.get(k) is None else mot[k]) for k in MOT_COLUMNS] + [
         "" if v is None else v for pair in per for v in pair]
+
+
+def write_manifest(bdir: Path, cfg: EvalConfig, t0: float, sessions: Sequence[Path],
+                   cells: Sequence[Cell], options: FusionOptions) -> None:
+    """OUT/BENCH/manifest.json of a fused eval (site sets and one-array sets of several
+    drones): commit, command, wall time since t0 (perf_counter s), sessions, cells, the
+    fusion options."""
+    _atomic_json(bdir / "manifest.json", {
+        "benchmark": cfg.benchmark, "quick": cfg.quick, "commit": git_commit(),
+        "command": cfg.command, "created_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+        "jobs": cfg.jobs, "wall_s": time.perf_counter() - t0,
+        "sessions": [s.name for s in sessions], "session_dirs": [str(s) for s in sessions],
+        "cells": [asdict(c) | {"name": c.name, "cell_id": c.cell_id} for c in cells],
+        "fusion_options": asdict(options)})
 
 
 def write_site_table(path: Path, entries: dict[str, Any]) -> None:

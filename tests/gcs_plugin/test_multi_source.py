@@ -112,15 +112,6 @@ def test_bad_arguments_are_refused_with_the_value() -> None:
         DirectionDetection(u=np.array([1.0, 1.0, 0.0]), sigma_u_rad=0.1, score=12.0)
 
 
-def test_extra_sources_are_those_away_from_the_dominant_direction() -> None:
-    front = MultiSourceFrontEnd(GEOM)
-    a, b = pair_20_deg_apart()
-    dets = (DirectionDetection(a, 0.01, 50.0), DirectionDetection(b, 0.02, 30.0))
-    assert front.extra_sources(dets, unit(37.0, 15.0)) == (dets[1],)  # 2 deg from a
-    assert front.extra_sources(dets, unit(200.0, 10.0)) == dets  # neither
-    assert front.extra_sources(dets, None) == (dets[1],)
-
-
 def _pipe(front: MultiSourceFrontEnd | None) -> Pipeline:
     ticks = itertools.count()
     return Pipeline(GEOM, AcousticStateExtractor(RIG, FS), FixedPolicy(0.5, 1.0),
