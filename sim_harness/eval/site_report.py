@@ -3,7 +3,9 @@
 For every site benchmark in a `cuas eval` output (metrics.json with "site": true; full sets,
 then --quick ones), one table: per cell the fused row, then each array alone (pooled over the
 benchmark), then the constant predictor and the paper's adaptive row (MMAUD-V1, one array with
-a camera-free audio model; passed in by the caller, sim_harness.eval.report). Then the goals
+a camera-free audio model; passed in by the caller, sim_harness.eval.report); then, except on
+the drone-free sets, the fused E per flight kind with each cell's L_t and mean window
+(`window_tradeoff.fused_by_kind`). Then the goals
 of the site benchmarks, each with the measured value of the best fused cell, and one figure
 per benchmark (sim_harness.eval.site_figures) of its best fused cell's first site session.
 """
@@ -16,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from sim_harness.eval.site_figures import plot_site_fusion
+from sim_harness.eval.window_tradeoff import fused_by_kind
 
 COLS = ("E", "P95", "SR05", "Lt", "E_track", "E_cue", "detect", "false_cue_s")
 FUSED_COLS = ("NEES_mean", "NEES_in95", "confirmed_tracks", "E_multi", "E_single")
@@ -129,6 +132,10 @@ def build_site_section(eval_dir: Path, out_dir: Path, paper: dict[str, float],
                f"{len(doc['sessions'])} site sessions; {doc['aggregation']}; fusion options "
                f"`{json.dumps(doc.get('fusion_options', {}))}`.", "",
                site_table(doc, paper), ""]
+        if not b.startswith("rooftop-absent"):
+            md += ["Fused E by flight kind (the truth's speed and acceleration, "
+                   "`sim_harness.eval.window_tradeoff`), with each cell's L_t and mean window:",
+                   "", fused_by_kind(doc["_dir"]), ""]
         gl = goal_lines(doc)
         if gl:
             md += ["Goals:", "", *gl, ""]

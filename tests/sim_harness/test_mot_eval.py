@@ -152,8 +152,13 @@ def test_a_two_drone_site_gets_a_mot_block_of_every_confirmed_track(pair_site: P
     assert md is not None and (tmp_path / "report" / "img" /
                                "mot_rooftop-val-tri3-pair.png").stat().st_size > 0
     # the fusion section's figure of the same set (its rays end at the nearest drone)
-    assert write_fusion_results(tmp_path / "eval", tmp_path / "report", {}, "...") is not None
+    fusion_md = write_fusion_results(tmp_path / "eval", tmp_path / "report", {}, "...")
+    assert fusion_md is not None
     assert (tmp_path / "report" / "img" / "fusion_rooftop-val-tri3-pair.png").is_file()
+    # the per-flight-kind table of the same cells (sim_harness.eval.window_tradeoff)
+    fusion_text = fusion_md.read_text()
+    assert "Fused E by flight kind" in fusion_text
+    assert f"| {CELL.name} | " in fusion_text.split("Fused E by flight kind")[1]
     text = md.read_text()
     assert f"| {CELL.name} | {mot['gospa_mean']:.2f} |" in text
     assert "ghost tracks" in text and "mot_rooftop-val-tri3-pair.png" in text
