@@ -97,11 +97,16 @@ class MicNodePublisher:
             "simulated": bool(simulated),
         } | dict(extra_info or {})
         self._session = session
-        # BLOCK: a slow subscriber slows the node down instead of losing audio; express:
-        # no batching delay. Real-time priority over the tracks and queries.
+        # BLOCK: a slow subscriber slows the node down instead of losing audio. Not express:
+        # zenoh batches what is queued (its batching time limit is about a millisecond,
+        # against 20 ms chunks), and per-message sends were the larger cost of 64 arrays
+        # on one machine (cuas bench --suite live --arrays 64, 2 workers: the router 0.33
+        # -> 0.13 cores, each worker's zenoh rx threads 0.21 -> 0.10, the publishing
+        # process 0.22 -> 0.07; docs/performance.md). Real-time priority over the tracks
+        # and queries.
         self._pub = session.declare_publisher(audio_key(site, geometry.array_id),
                                               congestion_control=zenoh.CongestionControl.BLOCK,
-                                              priority=zenoh.Priority.REAL_TIME, express=True)
+                                              priority=zenoh.Priority.REAL_TIME, express=False)
         self.source_id = self._pub.id
         self.source = source_name(self.source_id)
         # the reply names its publisher: a receiver takes geometry only from the owner

@@ -3,8 +3,12 @@
 The zenoh callback only hands the payload bytes (and their arrival time) to
 the array's queue. The array's worker thread decodes them (adapters.wire),
 orders them by `first_sample` (never by arrival time) in `ArrayStream`, and
-calls the handler with each in-order `Delivery`; the handler (the runner's
-pipeline, the recorder) therefore runs on that worker thread.
+hands each in-order `Delivery` to the source's one handler thread, which calls the
+handler (the runner's pipeline, the recorder) for every array in turn, in the order the
+deliveries came (at most HANDLER_SLOTS of an array's waiting there: past them its worker
+leaves the chunks in its bounded queue). One handler thread, not one per array: 32
+arrays' loops on their own threads cost 7.7 ms of CPU per fixed:0.5 step, against 4.3 ms
+taking turns on one thread (the GIL handed over at every FFT; docs/performance.md).
 
 `ArrayStream` counts: arrived (payloads the zenoh callback saw on the array's key),
 received (payloads the worker took), rejected by reason (the `WireError` field:
@@ -341,6 +345,7 @@ class _Worker:
         self.owner_last_s = 0.0
         self.alive: set[str] = set()  # sources with a token ("" = a token without source)
         self.max_payload_bytes = self._payload_bound()
+        self.slots = threading.Semaphore(HANDLER_SLOTS)  # deliveries at the handler thread
         self.thread = threading.Thread(target=self.loop, name=f"cuas-src-{spec.array_id}",
                                        daemon=True)
 
@@ -490,14 +495,17 @@ class _Worker:
                        self.geometry.fs)
 
     def handle(self, deliveries: list[Delivery]) -> None:
+        """Hand the deliveries to the source's handler thread, in order; blocks while
+        HANDLER_SLOTS of this array's are still waiting there (so the backlog stays in
+        this array's bounded queue, where it is counted)."""
         if self.geometry is None:
             return
-        for d in deliveries:
-            try:
-                self.src.handler(self.geometry, d)
-            except Exception:  # noqa: BLE001 - a bad step must not stop the stream
-                self.stream.counters.handler_errors += 1
-                _log.exception("array=%s handler failed", self.spec.array_id)
+        for i, d in enumerate(deliveries):
+            while not self.slots.acquire(timeout=0.05):
+                if self.src.stopping.is_set():
+                    self.stream.counters.unprocessed_at_stop += len(deliveries) - i
+                    return
+            self.src.submit(self, self.geometry, d)
 
     def loop(self) -> None:
         held: deque[tuple[bytes, float]] = deque()
@@ -546,6 +554,10 @@ class _Worker:
         self.stream.counters.unprocessed_at_stop += len(held)
 
 
+HANDLER_SLOTS = 4
+"""Deliveries of one array that may wait at the source's handler thread; past them the
+array's worker stops taking chunks off its queue (which is bounded and counted)."""
+
 UNKNOWN_IDS_KEPT = 16
 """How many distinct unknown array ids the source remembers (the count has no such cap)."""
 
@@ -553,8 +565,9 @@ UNKNOWN_IDS_KEPT = 16
 class ZenohSource:
     """Subscribes to every array of a site and feeds `handler` per configured array.
 
-    One subscriber on `cuas/<site>/array/*/audio`: a chunk on an array id that is not
-    configured is counted (`unknown_array`, site_counters) and dropped without copying it.
+    One subscriber on `cuas/<site>/array/*/audio` (`arrays_only`: one per array): a chunk
+    on an array id that is not configured is counted (`unknown_array`, site_counters) and
+    dropped without copying it.
 
     Ownership: the publisher of an array's first chunk owns its stream (zenoh's
     source_info of the sample, `<zid>-<eid>`; "" for a publisher that sets none). While
@@ -569,7 +582,8 @@ class ZenohSource:
         session: open zenoh session (the caller owns it).
         site: site name.
         arrays: the arrays to subscribe to.
-        handler: called on the array's worker thread as handler(geometry, delivery).
+        handler: called as handler(geometry, delivery) on the source's handler thread, one
+            delivery at a time, each array's in order.
         queue_chunks: per-array queue bound in chunks (counted queue_dropped).
         queue_bytes: per-array queue bound in payload bytes (default 8 MiB; a payload that
             would pass it is dropped before it is copied: queue_bytes_dropped).
@@ -585,6 +599,10 @@ class ZenohSource:
         info_timeout_s: timeout of one `info` query.
         info_retry_s: interval between `info` queries while a geometry is unknown.
         clock: monotonic clock for arrival times (s).
+        arrays_only: subscribe to each array's own audio key instead of the site's
+            `array/*/audio` (a process that runs some of a site's arrays: the zenoh router
+            then forwards it only their chunks, not every array's, and `unknown_array`
+            counts nothing).
     """
 
     def __init__(self, session: zenoh.Session, site: str, arrays: list[SourceArray],
@@ -594,7 +612,8 @@ class ZenohSource:
                  info_timeout_s: float = 1.0,
                  info_retry_s: float = 0.5, reorder_frames: int = 2880,
                  restart_frames: int = 48000, reorder_timeout_s: float = 0.1,
-                 clock: Callable[[], float] = time.perf_counter) -> None:
+                 clock: Callable[[], float] = time.perf_counter,
+                 arrays_only: bool = False) -> None:
         ids = [a.array_id for a in arrays]
         if len(set(ids)) != len(ids) or not ids:
             raise ValueError(f"arrays must be a non-empty list of distinct ids, got {ids}")
@@ -622,7 +641,14 @@ class ZenohSource:
         self.restart_frames = int(restart_frames)
         self.reorder_timeout_s = float(reorder_timeout_s)
         self.clock = clock
+        self.arrays_only = bool(arrays_only)
         self.stopping = threading.Event()
+        self._handler_q: queue.SimpleQueue[tuple[_Worker, ArrayGeometry, Delivery] | None] = \
+            queue.SimpleQueue()
+        self._handler_pending = 0  # submitted, not yet handled (under _pending_lock)
+        self._pending_lock = threading.Lock()
+        self._handler_thread = threading.Thread(target=self._handler_loop,
+                                                name="cuas-src-handler", daemon=True)
         self._workers = {a.array_id: _Worker(self, a) for a in arrays}
         self._subs: list[Any] = []
         self._array_prefix = arrays_prefix(site)
@@ -632,12 +658,49 @@ class ZenohSource:
 
     def start(self) -> None:
         """Declare the subscribers and start the worker threads."""
-        self._subs.append(self.session.declare_subscriber(
-            audio_key(self.site, "*"), self._on_audio))
+        keys = [audio_key(self.site, aid) for aid in self._workers] if self.arrays_only \
+            else [audio_key(self.site, "*")]
+        for key in keys:
+            self._subs.append(self.session.declare_subscriber(key, self._on_audio))
         self._subs.append(self.session.liveliness().declare_subscriber(
             f"{alive_key(self.site, '*')}/**", self._on_alive, history=True))
+        self._handler_thread.start()
         for w in self._workers.values():
             w.thread.start()
+
+    def submit(self, w: _Worker, geometry: ArrayGeometry, d: Delivery) -> None:
+        """Queue one delivery of array `w` for the handler thread (w holds a slot)."""
+        with self._pending_lock:
+            self._handler_pending += 1
+        self._handler_q.put((w, geometry, d))
+
+    def _handler_loop(self) -> None:
+        """The one thread that runs the handler, every array's deliveries in arrival order;
+        after the stop, what is still queued is counted unprocessed_at_stop, not handled."""
+        while True:
+            item = self._handler_q.get()
+            if item is None:
+                return
+            w, geometry, d = item
+            try:
+                if self.stopping.is_set():
+                    w.stream.counters.unprocessed_at_stop += 1
+                else:
+                    self.handler(geometry, d)
+            except Exception:  # noqa: BLE001 - a bad step must not stop the stream
+                w.stream.counters.handler_errors += 1
+                _log.exception("array=%s handler failed", w.spec.array_id)
+            finally:
+                with self._pending_lock:
+                    self._handler_pending -= 1
+                w.slots.release()
+
+    def _idle(self) -> bool:
+        """Nothing queued for any array, nothing waiting at or in the handler."""
+        with self._pending_lock:
+            if self._handler_pending:
+                return False
+        return all(w.q.empty() or not w.thread.is_alive() for w in self._workers.values())
 
     def _key_parts(self, key: str) -> list[str]:
         return key[len(self._array_prefix):].split("/") \
@@ -694,17 +757,27 @@ class ZenohSource:
             return {"unknown_array": self._unknown,
                     "unknown_array_ids": sorted(self._unknown_ids)}
 
-    def close(self, timeout_s: float = 5.0) -> None:
-        """Undeclare subscribers, stop and join the workers (idempotent)."""
+    def close(self, timeout_s: float = 5.0, drain_s: float = 0.0) -> None:
+        """Undeclare subscribers, stop and join the workers (idempotent).
+
+        `drain_s`: first let the workers process what has already arrived, for at most this
+        long (s; 0: stop at once), so `unprocessed_at_stop` counts a backlog the consumer
+        could not clear, not the chunks in flight when the stop came."""
         if self.stopping.is_set():
             return
         for s in self._subs:
             with contextlib.suppress(zenoh.ZError):
                 s.undeclare()
         self._subs.clear()
+        deadline = time.monotonic() + max(0.0, float(drain_s))
+        while time.monotonic() < deadline and not self._idle():
+            time.sleep(0.01)
         self.stopping.set()
         for w in self._workers.values():
             if w.thread.is_alive():
                 w.thread.join(timeout_s)
             w.stream.counters.unprocessed_at_stop += sum(
                 1 for kind, _, _ in list(w.q.queue) if kind == "audio")
+        self._handler_q.put(None)  # after the workers: what they queued is counted first
+        if self._handler_thread.is_alive():
+            self._handler_thread.join(timeout_s)

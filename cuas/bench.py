@@ -25,6 +25,7 @@ SUITES: dict[str, str] = {
     "core": "sim_harness.bench.core:bench",
     "mavlink": "sim_harness.bench.mavlink:bench",
     "live": "sim_harness.bench.live:bench",
+    "fusion": "sim_harness.bench.fusion:bench",
     "sim": "sim_harness.bench.sim:bench",
     "ppo": "models.bench_models:bench_ppo",
     "models": "models.bench_models:bench",

@@ -157,6 +157,11 @@ def workers_arg(text: str) -> int | str:
     return k
 
 
+STOP_DRAIN_S = 2.0
+"""On stop, the arrays' workers first process the chunks already queued, for at most this
+long (s; ZenohSource.close drain_s); what is still queued after it is counted
+unprocessed_at_stop."""
+
 MAX_GAP_S = 3.0
 """A forward jump longer than this is a new stream (the source's max_jump_s, counted `jumps`):
 the loop resets once instead of coasting through it one step per 0.1 s; shorter gaps coast."""
@@ -520,11 +525,12 @@ class LiveRunner:
         return out
 
     def close(self) -> dict[str, Any]:
-        """Stop the source (joins the workers), close sinks and the session; final counters."""
+        """Stop the source (the chunks already queued are processed first, for at most
+        STOP_DRAIN_S; then joins the workers), close sinks and the session; final counters."""
         if self._closed:
             return self.counters()
         self._closed = True
-        self.source.close()
+        self.source.close(drain_s=STOP_DRAIN_S)
         for r in self.runners.values():
             r.close()
         if self.node is not None:

@@ -120,7 +120,9 @@ class TrackPublisher:
         with self._lock:
             pub = self._pubs.get(key)
             if pub is None:
-                pub = self._pubs[key] = self._session.declare_publisher(key, express=True)
+                # not express: zenoh batches what is queued (about a millisecond at most),
+                # one send per track was the larger cost at 64 arrays (docs/performance.md)
+                pub = self._pubs[key] = self._session.declare_publisher(key)
         pub.put(json.dumps(msg, allow_nan=False))
         return msg
 

@@ -9,9 +9,9 @@ stream as an open page does), against the same 4 arrays without it in the same r
 view's load on the runner is its zenoh deliveries of tracks and status, nothing else.
 
 For each N, `cuas run` runs as its own process (loopback-only zenoh, classical
-localizer, fixed:0.5 policy); this process publishes N arrays at once, each a
-MicNodePublisher on its own thread with real-time pacing, for 30 s (64 arrays: 60 s; 10 s
-each with `quick`). Figures:
+localizer, fixed:0.5 policy); this process publishes N arrays at once, a MicNodePublisher
+per array, all paced by one thread (`play_all`: one encode per 20 ms tick, one put per
+array), for 30 s (64 arrays: 60 s; 10 s each with `quick`). Figures:
 
 - chunks lost: published - arrived at the runner's zenoh callbacks, and
   chunks that arrived but were still queued when the runner was stopped 0.5 s
@@ -48,8 +48,9 @@ import numpy as np
 import tomli_w
 
 from adapters.types import ArrayGeometry, AudioChunk
+from adapters.wire import WIRE_VERSION, encode_chunk
 from adapters.zenoh_config import ZenohSettings, free_loopback_endpoint, open_session
-from adapters.zenoh_publisher import MicNodePublisher
+from adapters.zenoh_publisher import DEFAULT_CHUNK_FRAMES, MicNodePublisher, PlayStats
 from gcs_plugin.app.config import ModelsConfig
 from gcs_plugin.app.live import build_pipeline
 from sim_harness.bench.rows import BenchRow
@@ -68,6 +69,46 @@ def synthetic_audio(seconds: float, seed: int = 0) -> np.ndarray:
     x = np.stack([s[d:d + n] for d in (10, 14, 19, 12)])
     x += 0.005 * rng.standard_normal(x.shape, dtype=np.float32)
     return (np.round(x * 32768) / 32768).astype(np.float32)
+
+
+def play_all(pubs: list[MicNodePublisher], audio: np.ndarray, stop: threading.Event,
+             chunk_frames: int = DEFAULT_CHUNK_FRAMES,
+             clock: Callable[[], float] = time.monotonic) -> PlayStats:
+    """Play `audio` (M, N) float32 in a loop on every publisher at once, in real time, from
+    this one thread, until `stop` is set: every chunk_frames (20 ms) tick, one payload is
+    encoded (the arrays share the audio, seq, first_sample and capture time, and the wire
+    header names no array) and put on each array's key (MicNodePublisher.publish_raw, with
+    that publisher's source info), on the absolute schedule of `MicNodePublisher.play`.
+
+    One thread instead of one per array: 64 pacing threads of their own took about 30 % of
+    the machine's samples at 16 arrays (their wake-ups, GIL hand-overs and 64 encodes of
+    the same chunk) and still ran 35 s late at 64. Returns the stats of one array (chunks
+    per array; max_late_s of the tick that went out latest, all arrays included)."""
+    fs = pubs[0].geometry.fs
+    n_total = audio.shape[1]
+    t_start = clock()
+    utc_start_ns = time.time_ns()
+    max_late = 0.0
+    frames = pos = seq = chunks = 0
+    while not stop.is_set():
+        if pos >= n_total:
+            pos = 0
+        block = audio[:, pos:pos + chunk_frames]
+        wait = t_start + (frames + block.shape[1]) / fs - clock()
+        if wait > 0 and stop.wait(wait):
+            break
+        payload = encode_chunk(AudioChunk(pubs[0].geometry.array_id, seq, frames,
+                                          utc_start_ns + round(frames / fs * 1e9), fs, block),
+                               "int16", WIRE_VERSION)
+        for p in pubs:
+            p.publish_raw(payload)
+        # lateness of the tick's last put against the chunk's due time
+        max_late = max(max_late, clock() - (t_start + (frames + block.shape[1]) / fs))
+        seq = (seq + 1) % (1 << 32)
+        chunks += 1
+        frames += block.shape[1]
+        pos += block.shape[1]
+    return PlayStats(chunks=chunks, frames=frames, max_late_s=max_late, wall_s=clock() - t_start)
 
 
 def _cpu_s(pid: int) -> float:
@@ -214,12 +255,12 @@ def measure_live(n_arrays: int, seconds: float, audio: np.ndarray,
                 for i in range(n_arrays)]
         time.sleep(0.5)
         stop = threading.Event()
-        stats: list[Any] = [None] * n_arrays
+        stats: list[PlayStats | None] = [None]
 
-        def play(i: int) -> None:
-            stats[i] = pubs[i].play(audio, loop=True, stop=stop)
+        def play() -> None:
+            stats[0] = play_all(pubs, audio, stop)
 
-        threads = [threading.Thread(target=play, args=(i,), daemon=True) for i in range(n_arrays)]
+        threads = [threading.Thread(target=play, daemon=True)]
         cpu0, w0 = _cpu_tree_s(proc.pid), time.monotonic()
         for th in threads:
             th.start()
@@ -255,7 +296,7 @@ def measure_live(n_arrays: int, seconds: float, audio: np.ndarray,
             sess.close()
     line = [ln for ln in out.splitlines() if ln.startswith("{")][-1]
     tot = json.loads(line)["totals"]
-    published = sum(s.chunks for s in stats if s is not None)
+    published = sum(s.chunks for s in stats if s is not None) * n_arrays
     return {"arrays": n_arrays, "published": published, "received": tot["arrived"],
             "delivered": tot["delivered"], "lost": published - tot["arrived"],
             "behind": tot["unprocessed_at_stop"], "steps": tot["steps"],
