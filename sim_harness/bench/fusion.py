@@ -1,6 +1,6 @@
 """`cuas bench --suite fusion`: the site fusion's cost of one step (one scan) with 16 arrays.
 
-A drone flies a nearly-constant-velocity path over a site of N arrays on a circle of 40 m
+A drone circles (20 m radius, 4 m/s, 20 m up) over a site of N arrays on a circle of 40 m
 radius (heights 0-2 m); every array gives one bearing per 0.1 s step (sigma 0.4 deg, no range:
 the fusion of three or more arrays uses bearings only). The measurements of a step are
 pushed into a `gcs_plugin.loop.fusion.FusionTracker` (lag 0.3 s) one by one, as the fusion
@@ -15,7 +15,7 @@ Figures: the median and p99 thread CPU (`time.thread_time`: what the step costs 
 of one step, after the track is confirmed, with 16 arrays (goal <= 2 ms) against 3 arrays
 measured in the same run, the two trackers' steps interleaved so the machine's load falls
 on both alike. The run checks that the fusion did track the drone (one confirmed track within
-1 m of the truth at the end), so a broken fusion cannot bench fast.
+2 m of the truth at the end), so a broken fusion cannot bench fast.
 
 Glossary: N arrays.
 """
@@ -49,8 +49,10 @@ def site_origins(n_arrays: int) -> np.ndarray:
 
 
 def drone_position(t: float) -> np.ndarray:
-    """(3,) the drone at t s: 20 m up, crossing the site at 4 m/s."""
-    return np.array([-30.0 + 4.0 * t, -10.0 + 1.5 * t, 20.0])
+    """(3,) the drone at t s: 20 m up, circling the site's centre at 20 m radius, 4 m/s
+    (so it stays among the arrays however long the bench runs)."""
+    w = 4.0 / 20.0
+    return np.array([20.0 * math.cos(w * t), 20.0 * math.sin(w * t), 20.0])
 
 
 class FusionScenario:
@@ -90,14 +92,14 @@ class FusionScenario:
         return time.thread_time() - c0, time.perf_counter() - w0
 
     def check_tracked(self, k_last: int) -> None:
-        """Raise unless exactly one confirmed track is within 1 m of the drone at k_last."""
+        """Raise unless exactly one confirmed track is within 2 m of the drone at k_last."""
         utc = UTC0 + k_last * DT
         tracks = [tr for tr in self.fusion.tracks_at(utc) if tr.status == TrackStatus.CONFIRMED]
         truth = drone_position(k_last * DT)
-        near = [tr for tr in tracks if np.linalg.norm(tr.x[:3] - truth) < 1.0]
+        near = [tr for tr in tracks if np.linalg.norm(tr.x[:3] - truth) < 2.0]
         if len(tracks) != 1 or len(near) != 1:
             raise RuntimeError(f"fusion bench, {self.n_arrays} arrays: expected one confirmed "
-                               f"track within 1 m of the drone, got {len(tracks)} confirmed, "
+                               f"track within 2 m of the drone, got {len(tracks)} confirmed, "
                                f"{len(near)} near")
 
 

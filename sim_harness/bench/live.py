@@ -13,9 +13,10 @@ localizer, fixed:0.5 policy); this process publishes N arrays at once, a MicNode
 per array, all paced by one thread (`play_all`: one encode per 20 ms tick, one put per
 array), for 30 s (64 arrays: 60 s; 10 s each with `quick`). Figures:
 
-- chunks lost: published - arrived at the runner's zenoh callbacks, and
-  chunks that arrived but were still queued when the runner was stopped 0.5 s
-  after the publishers (the runner falling behind real time);
+- chunks lost: published - arrived at the runner's zenoh callbacks; chunks dropped by the
+  runner (DROP_COUNTERS: its bounded per-array queues full); and chunks that arrived but
+  were still queued when the runner was stopped 0.5 s after the publishers, after its
+  bounded drain (gcs_plugin.app.live.STOP_DRAIN_S: the runner falling behind real time);
 - added latency p50 / p99: last needed chunk available -> track published
   (runner counters), against the baseline of the step's compute alone
   (median L_i of the same pipeline fed in-process, measured in the same run);
@@ -59,6 +60,12 @@ REPO = Path(__file__).resolve().parents[2]
 FS = 48000
 POS = [[0.3, 0.3, 0.1], [-0.3, 0.3, -0.1], [-0.3, -0.3, 0.1], [0.3, -0.3, -0.1]]
 SITE = "bench"
+
+
+DROP_COUNTERS = ("queue_dropped", "queue_bytes_dropped", "too_big", "foreign",
+                 "hold_bytes_dropped")
+"""The runner's counters of chunks that arrived and were dropped before the loop saw them
+(adapters.zenoh_source): a runner far behind fills its bounded per-array queues."""
 
 
 def synthetic_audio(seconds: float, seed: int = 0) -> np.ndarray:
@@ -299,6 +306,7 @@ def measure_live(n_arrays: int, seconds: float, audio: np.ndarray,
     published = sum(s.chunks for s in stats if s is not None) * n_arrays
     return {"arrays": n_arrays, "published": published, "received": tot["arrived"],
             "delivered": tot["delivered"], "lost": published - tot["arrived"],
+            "dropped": sum(int(tot.get(k, 0)) for k in DROP_COUNTERS),
             "behind": tot["unprocessed_at_stop"], "steps": tot["steps"],
             "latency_p50_ms": tot["latency_ms"]["p50"], "latency_p99_ms": tot["latency_ms"]["p99"],
             "cpu_pct_per_array": 100.0 * (cpu1 - cpu0) / (w1 - w0) / n_arrays,
@@ -323,6 +331,11 @@ def bench_one(n_arrays: int, workers: int | str, seconds: float) -> list[BenchRo
     return [
         BenchRow("live", f"{label}: chunks lost", float(r["lost"]), "chunks",
                  "chunks published", float(r["published"]), "0", r["lost"] == 0),
+        BenchRow("live", f"{label}: chunks dropped by the runner (full queues)",
+                 float(r["dropped"]), "chunks", "chunks received", float(r["received"]), "0",
+                 r["dropped"] == 0),
+        BenchRow("live", f"{label}: chunks the loops processed", float(r["delivered"]),
+                 "chunks", "chunks real time asks for", n_arrays * seconds * FS / 960.0),
         BenchRow("live", f"{label}: chunks not yet processed at stop", float(r["behind"]),
                  "chunks", "chunks received", float(r["received"]), "0", r["behind"] == 0),
         BenchRow("live", f"{label}: added latency p50", float(r["latency_p50_ms"]), "ms",
