@@ -7,8 +7,9 @@ hands each in-order `Delivery` to the source's one handler thread, which calls t
 handler (the runner's pipeline, the recorder) for every array in turn, in the order the
 deliveries came (at most HANDLER_SLOTS of an array's waiting there: past them its worker
 leaves the chunks in its bounded queue). One handler thread, not one per array: 32
-arrays' loops on their own threads cost 7.7 ms of CPU per fixed:0.5 step, against 4.3 ms
-taking turns on one thread (the GIL handed over at every FFT; docs/performance.md).
+arrays' loops on their own threads cost 7.3-7.9 ms of process CPU per fixed:0.5 step,
+against 3.8-4.0 ms taking turns on one thread (the GIL handed over at every FFT;
+`python -m sim_harness.bench.live threads`, docs/performance.md).
 
 `ArrayStream` counts: arrived (payloads the zenoh callback saw on the array's key),
 received (payloads the worker took), rejected by reason (the `WireError` field:

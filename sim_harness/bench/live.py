@@ -430,7 +430,57 @@ def view_load(repeats: int = 3, seconds: float = 15.0, n_arrays: int = 4) -> dic
             for mode, rs in runs.items()}
 
 
+def _drain_pipeline(p: Any, q: Any, steps: list[int], k: int) -> None:
+    """thread_cost's thread of one array: push every queued chunk until None."""
+    while (c := q.get()) is not None:
+        steps[k] += len(p.push(c))
+
+
+def thread_cost(n_arrays: int = 32, seconds: float = 4.0) -> dict[str, float]:
+    """Process CPU per fixed:0.5 step (ms) of `n_arrays` in-process pipelines fed the same
+    chunks, run on one thread in turn ("one thread", what ZenohSource's handler thread
+    does) and each on its own thread fed by a queue ("thread per array", the loop before)
+    (`python -m sim_harness.bench.live threads [N] [SECONDS]`)."""
+    import queue
+
+    audio = synthetic_audio(seconds)
+    g = ArrayGeometry(np.array(POS), FS, "a0")
+    chunks = [AudioChunk("a0", i, i * 960, 0, FS, audio[:, i * 960:(i + 1) * 960].copy())
+              for i in range(audio.shape[1] // 960)]
+    out: dict[str, float] = {}
+    for mode in ("one thread", "thread per array"):
+        pipes = [build_pipeline(g, ModelsConfig(policy="fixed:0.5"), 20.0)
+                 for _ in range(n_arrays)]
+        steps = [0] * n_arrays
+        c0 = time.process_time()
+        if mode == "one thread":
+            for c in chunks:
+                for k, p in enumerate(pipes):
+                    steps[k] += len(p.push(c))
+        else:
+            qs: list[queue.SimpleQueue[AudioChunk | None]] = [queue.SimpleQueue()
+                                                              for _ in pipes]
+
+            threads = [threading.Thread(target=_drain_pipeline, args=(pipes[k], qs[k], steps, k))
+                       for k in range(n_arrays)]
+            for th in threads:
+                th.start()
+            for c in chunks:
+                for q in qs:
+                    q.put(c)
+            for q in qs:
+                q.put(None)
+            for th in threads:
+                th.join()
+        out[mode] = (time.process_time() - c0) / sum(steps) * 1e3
+    return out
+
+
 if __name__ == "__main__":
+    if sys.argv[1:2] == ["threads"]:
+        print(json.dumps(thread_cost(int(sys.argv[2]) if len(sys.argv) > 2 else 32,
+                                     float(sys.argv[3]) if len(sys.argv) > 3 else 4.0)))
+        sys.exit(0)
     if sys.argv[1:2] == ["view"]:
         print(json.dumps(view_load(int(sys.argv[2]) if len(sys.argv) > 2 else 3,
                                    float(sys.argv[3]) if len(sys.argv) > 3 else 15.0), indent=1))
