@@ -153,11 +153,21 @@ def cv_transition(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def tangent_basis(u: np.ndarray) -> np.ndarray:
-    """(3, 2) orthonormal basis of the plane perpendicular to unit vector u."""
-    a = np.array([1.0, 0.0, 0.0]) if abs(u[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(u, a)
-    e1 /= np.linalg.norm(e1)
-    return np.column_stack([e1, np.cross(u, e1)])
+    """(3, 2) orthonormal basis of the plane perpendicular to unit vector u.
+
+    The cross products are written out: `np.cross` on (3,) vectors costs about 10 us each in
+    numpy's generic path (axis handling), over half of a 16-array fusion step
+    (`cuas bench --suite fusion`)."""
+    ux, uy, uz = float(u[0]), float(u[1]), float(u[2])
+    if abs(ux) < 0.9:  # e1 = u x (1, 0, 0)
+        e1x, e1y, e1z = 0.0, uz, -uy
+    else:  # e1 = u x (0, 1, 0)
+        e1x, e1y, e1z = -uz, 0.0, ux
+    n = math.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
+    e1x, e1y, e1z = e1x / n, e1y / n, e1z / n
+    return np.array([[e1x, uy * e1z - uz * e1y],
+                     [e1y, uz * e1x - ux * e1z],
+                     [e1z, ux * e1y - uy * e1x]])
 
 
 def measurement_model(x: np.ndarray, m: Measurement) -> tuple[np.ndarray, np.ndarray,
@@ -325,8 +335,14 @@ class FusionTracker:
 
     # -- public --------------------------------------------------------------------------
     def gate(self, dof: int) -> float:
-        """The d2 gate of a `dof`-row measurement (same probability as the Tracker's)."""
-        return self._gate[dof]
+        """The d2 gate of a `dof`-row measurement or joint miss (same probability as the
+        Tracker's); any dof >= 1 (a birth from n arrays' bearings has 2n - 3)."""
+        g = self._gate.get(dof)
+        if g is None:
+            if dof < 1:
+                raise ValueError(f"gate dof must be >= 1, got {dof}")
+            g = self._gate[dof] = float(chi2.ppf(self.gate_p, dof))
+        return g
 
     def push(self, m: Measurement) -> list[FusionStep]:
         """Add one measurement; returns the scans it completed (maybe none), in UTC order."""

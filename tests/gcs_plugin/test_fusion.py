@@ -105,6 +105,25 @@ def test_three_arrays_recover_a_moving_target_within_its_covariance() -> None:
     assert np.mean(err) < 0.3  # 0.4 deg bearings from 20 m apart: decimetres
 
 
+def test_a_target_heard_by_sixteen_arrays_is_born_and_tracked() -> None:
+    """A birth from the free bearings of many arrays at once needs the joint gate of 2n - 3
+    dof (29 at 16 arrays), beyond the few dof a small site uses; the track then follows."""
+    rng = np.random.default_rng(3)
+    ring = [ArrayPlacement(f"r{i}", 40.0 * np.cos(2 * np.pi * i / 16),
+                           40.0 * np.sin(2 * np.pi * i / 16), 0.5 * (i % 3), 22.5 * i)
+            for i in range(16)]
+    x = truth_run(rng, 40)
+    steps = run([bearing(a, x[i, :3], i * DT, rng) for i in range(40) for a in ring])
+    assert len(steps) == 40
+    last = steps[-1].tracks
+    assert len(last) == 1 and last[0].status == TrackStatus.CONFIRMED
+    assert float(np.linalg.norm(last[0].x[:3] - x[-1, :3])) < 0.3
+    f = FusionTracker()
+    assert f.gate(29) == pytest.approx(chi2.ppf(f.gate_p, 29))
+    with pytest.raises(ValueError, match="dof must be >= 1"):
+        f.gate(0)
+
+
 def test_two_drones_heard_by_three_arrays_give_two_tracks() -> None:
     """Nearest-neighbour association keeps two targets 26 m apart on two tracks, no ghost."""
     rng = np.random.default_rng(1)
