@@ -174,20 +174,23 @@ def measurement_model(x: np.ndarray, m: Measurement) -> tuple[np.ndarray, np.nda
                                                                np.ndarray]:
     """(nu (D,), H (D, 6), R (D, D)) of measurement m at state x; D = 2 or 3 (with range)."""
     d = x[:3] - m.origin
-    rho = float(np.linalg.norm(d))
-    rho = max(rho, 1e-6)
+    rho = max(math.sqrt(float(d @ d)), 1e-6)
     uh = d / rho
-    B = tangent_basis(m.u)
-    rows_nu = [-(B.T @ uh)]
-    Hp = [B.T @ (np.eye(3) - np.outer(uh, uh)) / rho]
-    rdiag = [m.sigma_u_rad ** 2, m.sigma_u_rad ** 2]
-    if m.has_range:
-        rows_nu.append(np.array([math.log(m.range_m) - math.log(rho)]))
-        Hp.append(uh[None, :] / rho)
-        rdiag.append(m.sigma_log_range ** 2)
-    nu = np.concatenate(rows_nu)
-    H = np.hstack([np.vstack(Hp), np.zeros((len(nu), 3))])
-    return nu, H, np.diag(rdiag)
+    Bt = tangent_basis(m.u).T
+    Bu = Bt @ uh
+    rng = m.has_range
+    D = 3 if rng else 2
+    nu = np.empty(D)
+    nu[:2] = -Bu
+    H = np.zeros((D, 6))
+    H[:2, :3] = (Bt - np.outer(Bu, uh)) / rho  # B^T (I - uh uh^T) / rho
+    R = np.zeros((D, D))
+    R[0, 0] = R[1, 1] = m.sigma_u_rad ** 2
+    if rng:
+        nu[2] = math.log(m.range_m) - math.log(rho)
+        H[2, :3] = uh / rho
+        R[2, 2] = m.sigma_log_range ** 2
+    return nu, H, R
 
 
 def measurement_position_info(m: Measurement, rho: float) -> np.ndarray:
