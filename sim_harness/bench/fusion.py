@@ -6,10 +6,8 @@ the fusion of three or more arrays uses bearings only). The measurements of a st
 pushed into a `gcs_plugin.loop.fusion.FusionTracker` (lag 0.3 s) one by one, as the fusion
 node receives them; "one step" is the cost of pushing one step's N measurements, which
 completes one scan (association, EKF updates, lifecycle) of the track. During the warm-up
-only three arrays hear the drone (its track is born from their bearings), then all N: a
-birth from the free bearings of five or more arrays at once raises in FusionTracker today
-(`FusionTracker.gate` holds gates of 1 to 6 dof; the joint miss gate of n arrays has 2n - 3,
-29 at 16), so the bench times what a site sees once the drone is tracked.
+only three arrays hear the drone (its track is born from their bearings, as when it comes
+into the site), then all N; the timed steps are those of a tracked drone.
 
 Figures: the median and p99 thread CPU (`time.thread_time`: what the step costs on one core)
 of one step, after the track is confirmed, with 16 arrays (goal <= 2 ms) against 3 arrays
