@@ -146,9 +146,16 @@ it when only two arrays hear (module docstring, "Birth")."""
 
 def cv_transition(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
     """(F (6, 6), Q (6, 6)) of the nearly-constant-velocity model over dt s (dt may be 0)."""
-    eye = np.eye(3)
-    F = np.block([[eye, dt * eye], [np.zeros((3, 3)), eye]])
-    Qm = q * np.block([[dt ** 3 / 3 * eye, dt ** 2 / 2 * eye], [dt ** 2 / 2 * eye, dt * eye]])
+    # filled in place, the same values as the block form (np.block was a fifth of a
+    # 16-array fusion step: cuas bench --suite fusion)
+    F = np.eye(6)
+    Qm = np.zeros((6, 6))
+    a, b, c = q * (dt ** 3 / 3), q * (dt ** 2 / 2), q * dt
+    for i in range(3):
+        F[i, i + 3] = dt
+        Qm[i, i] = a
+        Qm[i, i + 3] = Qm[i + 3, i] = b
+        Qm[i + 3, i + 3] = c
     return F, Qm
 
 
@@ -509,8 +516,12 @@ class FusionTracker:
         return self._predict(tr.x, tr.P, utc.seconds_since(tr.utc))
 
     def _predict(self, x: np.ndarray, P: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        """(x, P) dt s later under the motion model (never backwards)."""
-        F, Qm = cv_transition(max(dt, 0.0), self.lc.q)
+        """(x, P) dt s later under the motion model (never backwards). dt <= 0 gives x and
+        P themselves (what F = I, Q = 0 would give exactly): the arrays after the first in a
+        scan find the track already at the scan's time."""
+        if dt <= 0.0:
+            return x, P
+        F, Qm = cv_transition(dt, self.lc.q)
         return F @ x, F @ P @ F.T + Qm
 
     def _lifecycle(self, tr: _FusedTrack, hit: bool) -> None:
