@@ -38,6 +38,8 @@ def gnn_assign(d2: np.ndarray, allowed: np.ndarray) -> list[tuple[int, int]]:
         return []
     if not np.all(np.isfinite(d2[allowed])):
         raise ValueError("d2 must be finite on every allowed pair")
+    if d2.shape == (1, 1):  # one bearing, one track: the usual case (no solver call)
+        return [(0, 0)]
     cost = np.where(allowed, d2, FORBIDDEN_COST)
     rows, cols = linear_sum_assignment(cost)
     return sorted((int(i), int(j)) for i, j in zip(rows, cols, strict=True) if allowed[i, j])

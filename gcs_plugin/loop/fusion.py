@@ -485,12 +485,15 @@ class FusionTracker:
         d2 = np.zeros((len(group), len(tracks)))
         allowed = np.zeros(d2.shape, dtype=bool)
         pred = []
+        models: dict[tuple[int, int], tuple[np.ndarray, ...]] = {}  # reused by the update
         for c, tr in enumerate(tracks):
             x, P = self._predicted(tr, group[0].utc)
             pred.append((x, P))
             for r, m in enumerate(group):
                 nu, H, R = measurement_model(x, m)
-                d2[r, c] = float(nu @ np.linalg.solve(H @ P @ H.T + R, nu))
+                S = H @ P @ H.T + R
+                models[r, c] = (nu, H, R, S)
+                d2[r, c] = float(nu @ np.linalg.solve(S, nu))
                 if d2[r, c] < nearest.get(tr.track_id, math.inf):
                     nearest[tr.track_id] = d2[r, c]
                 allowed[r, c] = (present[r] and d2[r, c] <= self.gate(len(nu))
@@ -499,8 +502,7 @@ class FusionTracker:
         for r, c in gnn_assign(d2, allowed):
             m, tr = group[r], tracks[c]
             x, P = pred[c]
-            nu, H, R = measurement_model(x, m)
-            S = H @ P @ H.T + R
+            nu, H, R, S = models[r, c]
             K = np.linalg.solve(S, H @ P).T
             tr.x = x + K @ nu
             IKH = np.eye(6) - K @ H

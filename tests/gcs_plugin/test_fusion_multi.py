@@ -180,3 +180,6 @@ def test_gnn_takes_the_assignment_of_least_total_d2() -> None:
     allowed = np.array([[True, False], [True, False]])
     assert gnn_assign(d2, allowed) == [(0, 0)]
     assert gnn_assign(np.zeros((0, 3)), np.zeros((0, 3), dtype=bool)) == []
+    # one bearing and one track: joined when allowed, not otherwise
+    assert gnn_assign(np.array([[4.0]]), np.array([[True]])) == [(0, 0)]
+    assert gnn_assign(np.array([[4.0]]), np.array([[False]])) == []
