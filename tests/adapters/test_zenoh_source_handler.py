@@ -5,38 +5,18 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
 import numpy as np
 import pytest
 
 from adapters.types import ArrayGeometry, AudioChunk
-from adapters.zenoh_config import loopback_pair, open_session
 from adapters.zenoh_publisher import MicNodePublisher
 from adapters.zenoh_source import Delivery, SourceArray, ZenohSource
 
 POS = np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1]])
 IDS = ("rig1", "rig2")
 N_CHUNKS = 30
-
-
-def _wait(pred: Callable[[], bool], timeout: float = 10.0) -> bool:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
-
-
-@pytest.fixture()
-def sessions() -> Iterator[tuple]:
-    lis, con = loopback_pair()
-    a = open_session(lis)
-    b = open_session(con)
-    yield a, b
-    b.close()
-    a.close()
 
 
 class _SlowSink:
@@ -70,14 +50,14 @@ def _source(rx, sink: _SlowSink, **kw) -> ZenohSource:
 
 
 def test_one_handler_thread_in_order_and_the_drain_at_close_clears_the_backlog(
-        sessions: tuple) -> None:
-    rx, tx = sessions
+        zenoh_pair: tuple, wait_until: Callable[..., bool]) -> None:
+    rx, tx = zenoh_pair
     sink = _SlowSink(0.01)  # 60 deliveries: 0.6 s of handler time, far behind the burst
     src = _source(rx, sink)
     src.start()
     time.sleep(0.3)
     pubs = _burst(tx)
-    assert _wait(lambda: all(c["arrived"] == N_CHUNKS for c in src.counters().values()))
+    assert wait_until(lambda: all(c["arrived"] == N_CHUNKS for c in src.counters().values()))
     assert len(sink.items) < 2 * N_CHUNKS  # still behind when the stop comes
     src.close(drain_s=5.0)
     counters = src.counters()
@@ -89,14 +69,15 @@ def test_one_handler_thread_in_order_and_the_drain_at_close_clears_the_backlog(
         p.close()
 
 
-def test_without_a_drain_the_backlog_is_counted_unprocessed(sessions: tuple) -> None:
-    rx, tx = sessions
+def test_without_a_drain_the_backlog_is_counted_unprocessed(
+        zenoh_pair: tuple, wait_until: Callable[..., bool]) -> None:
+    rx, tx = zenoh_pair
     sink = _SlowSink(0.02)
     src = _source(rx, sink)
     src.start()
     time.sleep(0.3)
     pubs = _burst(tx)
-    assert _wait(lambda: all(c["arrived"] == N_CHUNKS for c in src.counters().values()))
+    assert wait_until(lambda: all(c["arrived"] == N_CHUNKS for c in src.counters().values()))
     src.close(drain_s=0.0)
     counters = src.counters()
     handled = {i: sum(1 for a, _, _ in sink.items if a == i) for i in IDS}
@@ -108,16 +89,16 @@ def test_without_a_drain_the_backlog_is_counted_unprocessed(sessions: tuple) -> 
 
 
 @pytest.mark.parametrize("arrays_only", [False, True])
-def test_arrays_only_takes_only_the_configured_arrays_off_zenoh(sessions: tuple,
-                                                               arrays_only: bool) -> None:
-    rx, tx = sessions
+def test_arrays_only_takes_only_the_configured_arrays_off_zenoh(
+        zenoh_pair: tuple, wait_until: Callable[..., bool], arrays_only: bool) -> None:
+    rx, tx = zenoh_pair
     sink = _SlowSink(0.0)
     src = ZenohSource(rx, "lab", [SourceArray("rig1", ArrayGeometry(POS, 48000, "rig1"))],
                       sink, arrays_only=arrays_only)
     src.start()
     time.sleep(0.3)
     pubs = _burst(tx, ("rig1", "other"))
-    assert _wait(lambda: src.counters()["rig1"]["arrived"] == N_CHUNKS)
+    assert wait_until(lambda: src.counters()["rig1"]["arrived"] == N_CHUNKS)
     time.sleep(0.2)
     unknown = src.site_counters()["unknown_array"]
     assert unknown == (0 if arrays_only else N_CHUNKS)

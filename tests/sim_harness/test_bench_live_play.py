@@ -5,31 +5,18 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterator
 
 import numpy as np
-import pytest
 
 from adapters.types import ArrayGeometry
 from adapters.wire import decode_payload
-from adapters.zenoh_config import loopback_pair, open_session
 from adapters.zenoh_keys import audio_key, source_name
 from adapters.zenoh_publisher import MicNodePublisher
 from sim_harness.bench.live import FS, POS, play_all, synthetic_audio
 
 
-@pytest.fixture()
-def sessions() -> Iterator[tuple]:
-    lis, con = loopback_pair()
-    a = open_session(lis)
-    b = open_session(con)
-    yield a, b
-    b.close()
-    a.close()
-
-
-def test_play_all_puts_each_chunk_on_every_array_in_real_time(sessions: tuple) -> None:
-    rx, tx = sessions
+def test_play_all_puts_each_chunk_on_every_array_in_real_time(zenoh_pair: tuple) -> None:
+    rx, tx = zenoh_pair
     got: dict[str, list[tuple[bytes, str]]] = {}
     lock = threading.Lock()
 
