@@ -52,13 +52,17 @@ Q_MIN, C_MIN = 0.3, 0.7  # the tracker's presence gate (gcs_plugin.loop.tracker 
 PROBE_S = 0.1
 
 
-def collect(benchmark: str, stride: int, windows: tuple[float, ...]) -> dict[str, np.ndarray]:
-    """Per window: W, theta (rad), log ratio, raw sigma_u (rad), raw sigma_log_range, Q, C_clo."""
+def collect(benchmark: str, stride: int, windows: tuple[float, ...], model: Path = MODEL,
+            exclude: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Per window: W, theta (rad), log ratio, raw sigma_u (rad), raw sigma_log_range, Q, C_clo
+    (sessions whose name contains a string of `exclude` are skipped)."""
     cols: dict[str, list[float]] = {k: [] for k in ("W", "theta", "lr", "su", "sr", "Q", "C")}
     for d in materialize_benchmark(benchmark, REPO / "data_cache"):
+        if any(x in Path(d).name for x in exclude):
+            continue
         s = read_session(d)
         c = np.asarray(s.geometry.mic_positions).mean(axis=0)
-        loc = OnnxLocalizer(MODEL, s.geometry)
+        loc = OnnxLocalizer(model, s.geometry)
         ex = AcousticStateExtractor(np.asarray(s.geometry.mic_positions), s.geometry.fs)
         n_probe = int(s.geometry.fs * PROBE_S)
         for W, win, g in eval_windows(s, windows, stride):
@@ -147,23 +151,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("benchmarks", nargs="+", help="BENCHMARK:STRIDE; the first is the fit set")
     ap.add_argument("--windows", type=float, nargs="+", default=[0.23, 1.0, 2.0])
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--model", type=Path, default=MODEL, help="ONNX artifact with sigma outputs")
+    ap.add_argument("--exclude", nargs="*", default=[],
+                    help="skip sessions whose name contains one of these (e.g. a fit half)")
     args = ap.parse_args(argv)
     specs = [(b.split(":")[0], int(b.split(":")[1]) if ":" in b else 30) for b in args.benchmarks]
     if "test" in specs[0][0]:
         raise SystemExit(f"the fit set {specs[0][0]!r} is a test benchmark; fit on validation")
-    card = json.loads(MODEL.with_suffix(".json").read_text())
+    card_p = args.model.with_suffix(".json")
+    card = json.loads(card_p.read_text()) if card_p.is_file() else {}
     cal = card.get("sigma_calibration") or {}
     scales = (float(cal.get("scale_u", 1.0)), float(cal.get("scale_log_range", 1.0)))
     data = {}
     for i, (b, stride) in enumerate(specs):
         ws = tuple(args.windows) if i == 0 else tuple(w for w in args.windows if w <= 1.0)
-        data[b] = collect(b, stride, ws)
+        data[b] = collect(b, stride, ws, args.model, tuple(args.exclude))
     fit = data[specs[0][0]]
     g = (fit["Q"] >= Q_MIN) & (fit["C"] >= C_MIN)
     fit_g = {k: v[g] for k, v in fit.items()}
     pu, pr = fit_map(fit_g, "u"), fit_map(fit_g, "r")
     res: dict[str, Any] = {
-        "model": MODEL.name, "card_scales": scales, "fit_set": specs[0][0],
+        "model": args.model.name, "exclude": list(args.exclude), "card_scales": scales,
+        "fit_set": specs[0][0],
         "map_u": {"floor_deg": float(np.degrees(np.exp(pu[0]))), "floor_W_exp": float(pu[1]),
                   "k": float(np.exp(pu[2])), "gamma": float(np.exp(pu[3]))},
         "map_log_range": {"floor": float(np.exp(pr[0])), "floor_W_exp": float(pr[1]),
