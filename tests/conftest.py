@@ -1,10 +1,9 @@
 """Fixtures shared by the test packages: a connected pair of real zenoh sessions on
-loopback, and a polling wait."""
+loopback. (Its directory on sys.path also makes tests/polling.py importable.)"""
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import pytest
 import zenoh
@@ -21,19 +20,3 @@ def zenoh_pair() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
     yield a, b
     b.close()
     a.close()
-
-
-def _wait_until(pred: Callable[[], bool], timeout: float = 10.0) -> bool:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
-
-
-@pytest.fixture()
-def wait_until() -> Callable[..., bool]:
-    """wait_until(pred, timeout=10.0): poll pred every 10 ms until it holds or the timeout
-    (s) passes; returns its last value."""
-    return _wait_until

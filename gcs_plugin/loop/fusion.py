@@ -329,7 +329,7 @@ class FusionTracker:
         self.min_crossing_rad = math.radians(min_crossing_deg)
         self.dt = self.lc.dt
         self.gate_p = float(chi2.cdf(self.lc.gate_d2, 3))
-        self._gate = {k: float(chi2.ppf(self.gate_p, k)) for k in (1, 2, 3, 4, 5, 6)}
+        self._gate: dict[int, float] = {}  # dof -> d2 gate, filled by gate()
         self.epoch = epoch
         self.xi_min = self.lc.xi_min if xi_min is None else float(xi_min)
         if not 0.0 <= self.xi_min <= 1.0:

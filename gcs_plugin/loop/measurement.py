@@ -96,12 +96,8 @@ def measurements_from_step(step: StepResult, placement: ArrayPlacement,
     out = []
     for i, det in enumerate(ordered):
         u = placement.dir_to_site(np.asarray(det.u, dtype=np.float64).reshape(3))
-        u = u / np.linalg.norm(u)
-        if i == 0:
-            out.append(replace(first, u=u, sigma_u_rad=det.sigma_u_rad,
-                               detection_score=det.score))
-        else:
-            out.append(replace(first, u=u, sigma_u_rad=det.sigma_u_rad, range_m=math.nan,
-                               sigma_log_range=math.inf, source_index=i,
-                               detection_score=det.score))
+        bearing_only = {} if i == 0 else {"range_m": math.nan, "sigma_log_range": math.inf,
+                                          "source_index": i}
+        out.append(replace(first, u=u / np.linalg.norm(u), sigma_u_rad=det.sigma_u_rad,
+                           detection_score=det.score, **bearing_only))
     return out

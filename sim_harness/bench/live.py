@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import signal
 import socket
 import subprocess
@@ -262,15 +263,11 @@ def measure_live(n_arrays: int, seconds: float, audio: np.ndarray,
                 for i in range(n_arrays)]
         time.sleep(0.5)
         stop = threading.Event()
-        stats: list[PlayStats | None] = [None]
-
-        def play() -> None:
-            stats[0] = play_all(pubs, audio, stop)
-
-        threads = [threading.Thread(target=play, daemon=True)]
+        stats: list[PlayStats] = []  # the one player's, once it returns
+        player = threading.Thread(target=lambda: stats.append(play_all(pubs, audio, stop)),
+                                  daemon=True)
         cpu0, w0 = _cpu_tree_s(proc.pid), time.monotonic()
-        for th in threads:
-            th.start()
+        player.start()
         rss: list[tuple[float, float]] = []
         while time.monotonic() - w0 < seconds:
             try:
@@ -279,8 +276,7 @@ def measure_live(n_arrays: int, seconds: float, audio: np.ndarray,
                 break
             time.sleep(max(0.0, min(1.0, seconds - (time.monotonic() - w0))))
         stop.set()
-        for th in threads:
-            th.join(10)
+        player.join(10)
         time.sleep(0.5)
         cpu1, w1 = _cpu_tree_s(proc.pid), time.monotonic()
         for p in pubs:
@@ -303,14 +299,14 @@ def measure_live(n_arrays: int, seconds: float, audio: np.ndarray,
             sess.close()
     line = [ln for ln in out.splitlines() if ln.startswith("{")][-1]
     tot = json.loads(line)["totals"]
-    published = sum(s.chunks for s in stats if s is not None) * n_arrays
+    published = sum(s.chunks for s in stats) * n_arrays  # every array got each chunk
     return {"arrays": n_arrays, "published": published, "received": tot["arrived"],
             "delivered": tot["delivered"], "lost": published - tot["arrived"],
             "dropped": sum(int(tot.get(k, 0)) for k in DROP_COUNTERS),
             "behind": tot["unprocessed_at_stop"], "steps": tot["steps"],
             "latency_p50_ms": tot["latency_ms"]["p50"], "latency_p99_ms": tot["latency_ms"]["p99"],
             "cpu_pct_per_array": 100.0 * (cpu1 - cpu0) / (w1 - w0) / n_arrays,
-            "max_late_s": max(s.max_late_s for s in stats if s is not None),
+            "max_late_s": max(s.max_late_s for s in stats),
             "workers": json.loads(line).get("workers", 1), "rss_mb": rss}
 
 
@@ -441,8 +437,6 @@ def thread_cost(n_arrays: int = 32, seconds: float = 4.0) -> dict[str, float]:
     chunks, run on one thread in turn ("one thread", what ZenohSource's handler thread
     does) and each on its own thread fed by a queue ("thread per array", the loop before)
     (`python -m sim_harness.bench.live threads [N] [SECONDS]`)."""
-    import queue
-
     audio = synthetic_audio(seconds)
     g = ArrayGeometry(np.array(POS), FS, "a0")
     chunks = [AudioChunk("a0", i, i * 960, 0, FS, audio[:, i * 960:(i + 1) * 960].copy())

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import pytest
 import zenoh
+from polling import wait_until
 
 from adapters.types import ArrayGeometry, AudioChunk
 from adapters.wire import encode_chunk
@@ -56,15 +57,6 @@ def _plane_wave(seconds: float, seed: int = 1) -> np.ndarray:
     x = np.stack([s[d:d + n] for d in (10, 14, 19, 12)])
     x += 0.005 * rng.standard_normal(x.shape, dtype=np.float32)
     return (np.round(x * 32768) / 32768).astype(np.float32)
-
-
-def _wait(pred: Callable[[], bool], timeout: float = 10.0) -> bool:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
 
 
 def _rss_mib() -> float:
@@ -105,7 +97,7 @@ class Rig:
         self.attacker = MicNodePublisher(self.atk, "lab", self.geometry)
         self.raw = self.atk.declare_publisher(audio_key("lab", "rig1"),
                                               congestion_control=zenoh.CongestionControl.BLOCK)
-        assert _wait(lambda: self.c()["appeared"] >= 2)
+        assert wait_until(lambda: self.c()["appeared"] >= 2)
         time.sleep(0.2)
 
     def c(self) -> dict[str, Any]:
@@ -116,7 +108,7 @@ class Rig:
         self.node.play(audio, first_sample=first_sample, on_chunk=on_chunk)
 
     def settle(self, delivered: int) -> dict[str, Any]:
-        assert _wait(lambda: self.c()["delivered"] >= delivered), (self.c(), _worker_stacks())
+        assert wait_until(lambda: self.c()["delivered"] >= delivered), (self.c(), _worker_stacks())
         time.sleep(0.3)
         return self.c()
 
@@ -318,7 +310,7 @@ def test_unknown_array_ids_counted_and_bounded(rig: Rig) -> None:
     for _ in range(5):
         for p in pubs:
             p.put(payload)
-    assert _wait(lambda: rig.runner.counters()["totals"]["unknown_array"] == 200), \
+    assert wait_until(lambda: rig.runner.counters()["totals"]["unknown_array"] == 200), \
         rig.runner.counters()["totals"]["unknown_array"]
     t = rig.runner.counters()["totals"]
     assert len(t["unknown_array_ids"]) == 16 and rig.c()["arrived"] == 0
@@ -345,7 +337,7 @@ def test_junk_and_foreign_info_while_geometry_unknown() -> None:
         for i, p in enumerate(good):
             real.put(p, source_info=zenoh.SourceInfo(real.id, i + 1))
             real.put(rng.bytes(200), source_info=zenoh.SourceInfo(real.id, 1000 + i))
-        assert _wait(lambda: src.counters()["rig1"]["received"] == 60), src.counters()
+        assert wait_until(lambda: src.counters()["rig1"]["received"] == 60), src.counters()
         c = src.counters()["rig1"]
         assert c["rejected_total"] == 30 and c["delivered"] == 0
         assert c["hold_bytes_dropped"] == 30 - (64 * 1024) // len(good[0])
@@ -380,10 +372,10 @@ def test_geometry_from_the_owners_info_only() -> None:
         node = MicNodePublisher(tx, "lab", g4)
         time.sleep(0.3)
         node.publish_chunk(AudioChunk("rig1", 0, 0, 0, FS, AUDIO[:, :N]))
-        assert _wait(lambda: src.owner("rig1") == node.source)
+        assert wait_until(lambda: src.owner("rig1") == node.source)
         liar = MicNodePublisher(atk, "lab", ArrayGeometry(
             np.random.default_rng(0).uniform(-1, 1, (48, 3)), FS, "rig1"))
-        assert _wait(lambda: src.geometry("rig1") is not None)
+        assert wait_until(lambda: src.geometry("rig1") is not None)
         geometry = src.geometry("rig1")
         assert geometry is not None and geometry.n_mics == 4
         liar.close()

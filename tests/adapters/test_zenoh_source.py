@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from polling import wait_until
 
 from adapters.types import ArrayGeometry
 from adapters.zenoh_config import loopback_pair, open_session
@@ -20,15 +21,6 @@ GEOM = ArrayGeometry(np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1]]
 def _audio(n: int, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     return (rng.integers(-20000, 20000, size=(4, n)) / 32768.0).astype(np.float32)
-
-
-def _wait(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
 
 
 @pytest.fixture()
@@ -57,7 +49,7 @@ def test_publish_receive_geometry_from_info_and_pacing(sessions: tuple) -> None:
     src = ZenohSource(rx, "lab", [SourceArray("rig1")], sink)
     src.start()
     pub = MicNodePublisher(tx, "lab", GEOM)
-    assert _wait(lambda: src.geometry("rig1") is not None)
+    assert wait_until(lambda: src.geometry("rig1") is not None)
     g = src.geometry("rig1")
     assert g is not None and g.fs == 48000
     np.testing.assert_array_equal(g.mic_positions, GEOM.mic_positions)
@@ -66,19 +58,19 @@ def test_publish_receive_geometry_from_info_and_pacing(sessions: tuple) -> None:
     # absolute schedule: 25 chunks of 20 ms take 0.5 s of wall time; lateness never adds up
     assert stats.chunks == 25 and stats.frames == 24000
     assert 0.5 - 1e-3 <= stats.wall_s <= 0.5 + stats.max_late_s + 0.05
-    assert _wait(lambda: len(sink.items) == 25)
+    assert wait_until(lambda: len(sink.items) == 25)
     got = np.concatenate([d.chunk.data for _, d in sink.items], axis=1)
     np.testing.assert_array_equal(got, audio)
     c = src.counters()["rig1"]
     assert c["received"] == 25 and c["rejected_total"] == 0 and c["gaps"] == 0
     assert c["appeared"] == 1
     pub.close()
-    assert _wait(lambda: src.counters()["rig1"]["disappeared"] == 1)
+    assert wait_until(lambda: src.counters()["rig1"]["disappeared"] == 1)
     # the node comes back (a restart: frame 0, seq 0): new stream
     pub2 = MicNodePublisher(tx, "lab", GEOM)
-    assert _wait(lambda: src.counters()["rig1"]["appeared"] == 2)
+    assert wait_until(lambda: src.counters()["rig1"]["appeared"] == 2)
     pub2.play(audio[:, :9600], speed=8.0)
-    assert _wait(lambda: len(sink.items) == 35)
+    assert wait_until(lambda: len(sink.items) == 35)
     c = src.counters()["rig1"]
     assert c["restarts"] == 1 and sink.items[25][1].new_stream
     pub2.close()
@@ -92,9 +84,9 @@ def test_configured_geometry_checked_against_info(sessions: tuple) -> None:
     src = ZenohSource(rx, "lab", [SourceArray("rig1", wrong)], sink)
     src.start()
     pub = MicNodePublisher(tx, "lab", GEOM)
-    assert _wait(lambda: src.counters()["rig1"]["geometry_mismatch"] == 1)
+    assert wait_until(lambda: src.counters()["rig1"]["geometry_mismatch"] == 1)
     pub.play(_audio(1920), speed=8.0)
-    assert _wait(lambda: len(sink.items) == 2)
+    assert wait_until(lambda: len(sink.items) == 2)
     assert sink.items[0][0] is wrong  # the configured geometry stays in force
     pub.close()
     src.close()
@@ -113,7 +105,7 @@ def test_wrong_channel_count_rejected_stream_keeps_going(sessions: tuple) -> Non
     good = MicNodePublisher(tx, "lab", GEOM)
     time.sleep(0.2)
     good.play(_audio(1920), speed=8.0)
-    assert _wait(lambda: len(sink.items) == 2)
+    assert wait_until(lambda: len(sink.items) == 2)
     c = src.counters()["rig1"]
     assert c["rejected"] == {"channels": 2} and c["delivered"] == 2
     good.close()

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
 
 import numpy as np
 import pytest
+from polling import wait_until
 
 from adapters.types import ArrayGeometry, AudioChunk
 from adapters.zenoh_publisher import MicNodePublisher
@@ -50,7 +50,7 @@ def _source(rx, sink: _SlowSink, **kw) -> ZenohSource:
 
 
 def test_one_handler_thread_in_order_and_the_drain_at_close_clears_the_backlog(
-        zenoh_pair: tuple, wait_until: Callable[..., bool]) -> None:
+        zenoh_pair: tuple) -> None:
     rx, tx = zenoh_pair
     sink = _SlowSink(0.01)  # 60 deliveries: 0.6 s of handler time, far behind the burst
     src = _source(rx, sink)
@@ -70,7 +70,7 @@ def test_one_handler_thread_in_order_and_the_drain_at_close_clears_the_backlog(
 
 
 def test_without_a_drain_the_backlog_is_counted_unprocessed(
-        zenoh_pair: tuple, wait_until: Callable[..., bool]) -> None:
+        zenoh_pair: tuple) -> None:
     rx, tx = zenoh_pair
     sink = _SlowSink(0.02)
     src = _source(rx, sink)
@@ -90,7 +90,7 @@ def test_without_a_drain_the_backlog_is_counted_unprocessed(
 
 @pytest.mark.parametrize("arrays_only", [False, True])
 def test_arrays_only_takes_only_the_configured_arrays_off_zenoh(
-        zenoh_pair: tuple, wait_until: Callable[..., bool], arrays_only: bool) -> None:
+        zenoh_pair: tuple, arrays_only: bool) -> None:
     rx, tx = zenoh_pair
     sink = _SlowSink(0.0)
     src = ZenohSource(rx, "lab", [SourceArray("rig1", ArrayGeometry(POS, 48000, "rig1"))],

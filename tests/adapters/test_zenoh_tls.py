@@ -6,12 +6,13 @@ from __future__ import annotations
 import json
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 import zenoh
+from polling import wait_until
 
 from adapters.types import ArrayGeometry
 from adapters.zenoh_config import (
@@ -29,15 +30,6 @@ from gcs_plugin.app.certs import make_ca, make_node_cert
 SITE = "lab"
 GEOM = ArrayGeometry(np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0, 0, 0.1]]), 48000, "rig1")
 CONNECT_WAIT_S = 2.0  # far longer than a loopback TLS handshake (~10 ms)
-
-
-def _wait(pred: Callable[[], bool], timeout: float = 5.0) -> bool:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return pred()
 
 
 def _audio(n: int) -> np.ndarray:
@@ -98,12 +90,12 @@ def test_listed_node_streams_through_mutual_tls(plugin: tuple, certs: dict[str, 
     rx, src, sink, ep = plugin
     node = _node(ep, _tls(certs["site"], "node-rig1"))
     try:
-        assert _wait(lambda: len(list(rx.info.peers_zid())) == 1)
+        assert wait_until(lambda: len(list(rx.info.peers_zid())) == 1)
         pub = MicNodePublisher(node, SITE, GEOM)
-        assert _wait(lambda: src.geometry("rig1") is not None)  # info reply allowed
+        assert wait_until(lambda: src.geometry("rig1") is not None)  # info reply allowed
         audio = _audio(9600)
         pub.play(audio, speed=4.0)
-        assert _wait(lambda: len(sink.items) == 10)
+        assert wait_until(lambda: len(sink.items) == 10)
         got = np.concatenate([d.chunk.data for d in sink.items], axis=1)
         np.testing.assert_array_equal(got, audio)
         c = src.counters()["rig1"]
@@ -170,7 +162,7 @@ def test_valid_certificate_not_listed_for_the_array_cannot_put_on_it(
     rx, src, sink, ep = plugin
     node = _node(ep, _tls(certs["site"], "node-rig2"))  # a site node, listed for no array
     try:
-        assert _wait(lambda: len(list(rx.info.peers_zid())) == 1)  # it does connect
+        assert wait_until(lambda: len(list(rx.info.peers_zid())) == 1)  # it does connect
         _assert_nothing_arrives(rx, src, sink, node)  # audio, info reply: denied by the ACL
     finally:
         node.close()
@@ -188,11 +180,11 @@ def test_only_the_plugin_certificate_may_put_tracks(certs: dict[str, Path]) -> N
     node = _node(ep, _tls(certs["site"], "node-rig1"))
     plug = _node(ep, _tls(certs["site"], "plugin"))
     try:
-        assert _wait(lambda: len(list(consumer.info.peers_zid())) == 2)
+        assert wait_until(lambda: len(list(consumer.info.peers_zid())) == 2)
         time.sleep(0.3)  # the subscriber's declaration reaches both
         node.put(tracks_key(SITE, "rig1-1"), "from-node")
         plug.put(tracks_key(SITE, "rig1-1"), "from-plugin")
-        assert _wait(lambda: "from-plugin" in got)
+        assert wait_until(lambda: "from-plugin" in got)
         time.sleep(0.3)
         assert got == ["from-plugin"]
     finally:

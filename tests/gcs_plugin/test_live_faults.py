@@ -11,13 +11,14 @@ from __future__ import annotations
 import struct
 import time
 import tomllib
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from polling import wait_until
 
 from adapters.types import AudioChunk
 from adapters.wire import encode_chunk
@@ -50,15 +51,6 @@ def _plane_wave(seconds: float, seed: int = 1) -> np.ndarray:
     return (np.round(x * 32768) / 32768).astype(np.float32)  # int16-exact
 
 
-def _wait(pred: Callable[[], bool], timeout: float = 10.0) -> bool:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
-
-
 class Rig:
     """A runner, a zenoh peer for injection, a mic node publisher and a track listener."""
 
@@ -83,7 +75,7 @@ class Rig:
     def new_publisher(self) -> MicNodePublisher:
         self.t0_ns += 10**12  # a (re)started node reads a later capture clock
         pub = MicNodePublisher(self.tx, "lab", self.geometry)  # type: ignore[arg-type]
-        _wait(lambda: self.c()["appeared"] >= 1)
+        wait_until(lambda: self.c()["appeared"] >= 1)
         time.sleep(0.1)
         return pub
 
@@ -103,7 +95,7 @@ class Rig:
         return self.listener.snapshot()
 
     def settle(self, n_delivered: int) -> None:
-        assert _wait(lambda: self.c()["delivered"] >= n_delivered), self.c()
+        assert wait_until(lambda: self.c()["delivered"] >= n_delivered), self.c()
         n0 = -1
         while n0 != len(self.steps()):  # until the listener stops growing
             n0 = len(self.steps())
@@ -200,7 +192,7 @@ def test_random_bytes_and_truncations_never_stop_the_runner(shared_rig: Rig,
         rig.pub.publish_raw(full[:j[1]] if isinstance(j, tuple) else j)
     rig.send(range(i0 + 3, i0 + 6))
     _state["next"] = i0 + 6
-    assert _wait(lambda: rig.c()["delivered"] == before["delivered"] + 6), rig.c()
+    assert wait_until(lambda: rig.c()["delivered"] == before["delivered"] + 6), rig.c()
     after = rig.c()
     assert after["received"] - before["received"] == 6 + len(junk)
     assert after["rejected_total"] - before["rejected_total"] == len(junk)
@@ -239,9 +231,9 @@ def test_publisher_restart_is_a_new_stream(rig: Rig) -> None:
     rig.send(range(0, 100))
     rig.settle(100)
     rig.pub.close()
-    assert _wait(lambda: rig.c()["disappeared"] == 1)
+    assert wait_until(lambda: rig.c()["disappeared"] == 1)
     rig.pub = rig.new_publisher()  # a restarted node: frame 0 and seq 0 again
-    assert _wait(lambda: rig.c()["appeared"] == 2)
+    assert wait_until(lambda: rig.c()["appeared"] == 2)
     n0 = len(rig.steps())
     rig.send(range(0, 150))
     rig.settle(250)
@@ -258,10 +250,10 @@ def test_publisher_disappears_and_comes_back_where_it_was(rig: Rig) -> None:
     rig.send(range(0, 60))
     rig.settle(60)
     rig.pub.close()
-    assert _wait(lambda: rig.c()["disappeared"] == 1)
+    assert wait_until(lambda: rig.c()["disappeared"] == 1)
     time.sleep(0.3)
     rig.pub = rig.new_publisher()
-    assert _wait(lambda: rig.c()["appeared"] == 2)
+    assert wait_until(lambda: rig.c()["appeared"] == 2)
     rig.send(range(110, 200))  # resumes 1 s later on its stream: a gap, not a restart
     rig.settle(150)
     c = rig.c()
